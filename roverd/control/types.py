@@ -1,0 +1,83 @@
+"""Value types that cross the controller's boundary. SI units, radians."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleState:
+    """What the controller needs of the rover, in the NED frame.
+
+    ``speed_m_s`` is signed along the heading (negative when reversing);
+    ``heading_rad`` is 0 at north, clockwise positive; ``yaw_rate_rad_s``
+    is positive turning right.
+    """
+
+    speed_m_s: float
+    heading_rad: float
+    yaw_rate_rad_s: float
+    north_m: float = 0.0
+    east_m: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class Command:
+    """Speed and heading commanded by guidance or the ground station."""
+
+    speed_m_s: float
+    heading_rad: float
+
+
+@dataclass(frozen=True, slots=True)
+class ActuatorOutputs:
+    """Per-channel outputs: throttle normalised to [-1, 1], steering in rad."""
+
+    throttle_front: float = 0.0
+    throttle_rear: float = 0.0
+    steer_front_rad: float = 0.0
+    steer_rear_rad: float = 0.0
+
+    def as_tuple(self) -> tuple[float, float, float, float]:
+        return (self.throttle_front, self.throttle_rear, self.steer_front_rad, self.steer_rear_rad)
+
+
+NEUTRAL = ActuatorOutputs()
+
+
+@dataclass(frozen=True, slots=True)
+class Diagnostics:
+    """What one controller step did, for telemetry and the flight log."""
+
+    speed_ref_m_s: float = 0.0
+    speed_ref_accel_m_s2: float = 0.0
+    heading_ref_rad: float = 0.0
+    yaw_rate_ref_rad_s: float = 0.0
+    yaw_accel_ref_rad_s2: float = 0.0
+    speed_error_m_s: float = 0.0
+    heading_error_rad: float = 0.0
+    yaw_rate_error_rad_s: float = 0.0
+    speed_integral_m: float = 0.0
+    pseudo_control_speed_m_s2: float = 0.0
+    pseudo_control_yaw_rad_s2: float = 0.0
+    nn_speed_m_s2: float = 0.0
+    nn_yaw_rad_s2: float = 0.0
+    weight_norm_speed: float = 0.0
+    weight_norm_yaw: float = 0.0
+    hedge_speed_m_s2: float = 0.0
+    hedge_yaw_rad_s2: float = 0.0
+    throttle_cmd: float = 0.0
+    steer_cmd_rad: float = 0.0
+    throttle_saturated: bool = False
+    steer_saturated: bool = False
+    adapting_speed: bool = False
+    adapting_yaw: bool = False
+    adaptation_fault: str = ""
+    input_fault: str = ""
+    flags: tuple[str, ...] = field(default_factory=tuple)
+
+
+@dataclass(frozen=True, slots=True)
+class StepResult:
+    outputs: ActuatorOutputs
+    diagnostics: Diagnostics

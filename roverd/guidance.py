@@ -1,0 +1,165 @@
+"""Closed-loop path guidance: position and heading in, speed and heading commands out.
+
+The path is a polyline in the local NED plane with a speed per segment. The
+follower keeps its progress along the path (so that a path that crosses
+itself is not short-cut), finds the closest point ahead of it, and aims at a
+point a lookahead distance further along: the heading command points at that
+point (pure pursuit on the heading channel, which is what the inner loop
+takes). The speed command is the segment's speed, ramped to zero over the
+last ``stop_distance_m`` of the path.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from roverd.control.mathutil import FloatArray
+from roverd.control.types import Command
+
+
+@dataclass(frozen=True)
+class Path:
+    """Vertices ``(north_m, east_m)`` and the speed for the segment that starts at each."""
+
+    points: FloatArray  # shape (n, 2)
+    speeds_m_s: FloatArray  # shape (n - 1,)
+
+    def __post_init__(self) -> None:
+        if self.points.ndim != 2 or self.points.shape[1] != 2 or len(self.points) < 2:
+            raise ValueError("a path needs at least two (north, east) points")
+        if len(self.speeds_m_s) != len(self.points) - 1:
+            raise ValueError("a path needs one speed per segment")
+        if not (np.all(np.isfinite(self.points)) and np.all(np.isfinite(self.speeds_m_s))):
+            raise ValueError("path points and speeds must be finite")
+
+    @property
+    def segment_lengths_m(self) -> FloatArray:
+        lengths: FloatArray = np.linalg.norm(np.diff(self.points, axis=0), axis=1)
+        return lengths
+
+    @property
+    def length_m(self) -> float:
+        return float(self.segment_lengths_m.sum())
+
+
+def rounded_rectangle(
+    length_m: float = 30.0,
+    width_m: float = 15.0,
+    corner_radius_m: float = 4.0,
+    straight_speed_m_s: float = 1.5,
+    corner_speed_m_s: float = 0.8,
+    laps: int = 1,
+    spacing_m: float = 0.25,
+) -> Path:
+    """The paper's Fig. 3 path: a rectangle with rounded corners, driven clockwise.
+
+    Starts at the origin heading north along the left long side; corners are
+    driven at ``corner_speed_m_s``, straights at ``straight_speed_m_s``.
+    """
+    if not 0.0 < corner_radius_m <= min(length_m, width_m) / 2.0:
+        raise ValueError("corner_radius_m must be positive and at most half the shorter side")
+    rad = corner_radius_m
+    pts: list[tuple[float, float]] = []
+    speeds: list[float] = []
+
+    def straight(n0: float, e0: float, n1: float, e1: float) -> None:
+        steps = max(1, math.ceil(math.hypot(n1 - n0, e1 - e0) / spacing_m))
+        for i in range(steps):
+            pts.append((n0 + (n1 - n0) * i / steps, e0 + (e1 - e0) * i / steps))
+            speeds.append(straight_speed_m_s)
+
+    def arc(cn: float, ce: float, start: float) -> None:
+        # clockwise in NED (north up, east right) = angle increasing in atan2(e, n)
+        steps = max(2, math.ceil(rad * math.pi / 2.0 / spacing_m))
+        for i in range(steps):
+            a = start + (math.pi / 2.0) * i / steps
+            pts.append((cn + rad * math.cos(a), ce + rad * math.sin(a)))
+            speeds.append(corner_speed_m_s)
+
+    L, W = length_m, width_m
+    for _ in range(laps):
+        straight(rad, 0.0, L - rad, 0.0)
+        arc(L - rad, rad, -math.pi / 2.0)
+        straight(L, rad, L, W - rad)
+        arc(L - rad, W - rad, 0.0)
+        straight(L - rad, W, rad, W)
+        arc(rad, W - rad, math.pi / 2.0)
+        straight(0.0, W - rad, 0.0, rad)
+        arc(rad, rad, math.pi)
+    pts.append((rad, 0.0))
+    # the rectangle spans [0, L] x [0, W]; shift it so the path starts at the origin
+    arr = np.array(pts) - np.array([rad, 0.0])
+    return Path(points=arr, speeds_m_s=np.array(speeds))
+
+
+def _closest_on_segment(p: FloatArray, a: FloatArray, b: FloatArray) -> tuple[float, float]:
+    """Return (fraction along a->b of the closest point, signed offset; right positive)."""
+    ab = b - a
+    length2 = float(ab @ ab)
+    frac = 0.0 if length2 == 0.0 else min(1.0, max(0.0, float((p - a) @ ab) / length2))
+    closest = a + frac * ab
+    offset = p - closest
+    # NED: right of the direction of travel is positive (cross product sign)
+    cross = ab[0] * offset[1] - ab[1] * offset[0]
+    return frac, math.copysign(float(np.linalg.norm(offset)), cross)
+
+
+class PathFollower:
+    """Stateful only in its progress along the path (segment index)."""
+
+    def __init__(
+        self,
+        path: Path,
+        lookahead_m: float = 2.0,
+        stop_distance_m: float = 2.0,
+        search_segments: int = 40,
+    ) -> None:
+        self.path = path
+        self.lookahead_m = lookahead_m
+        self.stop_distance_m = stop_distance_m
+        self._search = search_segments
+        self._seg = 0
+        self._cum = np.concatenate([[0.0], np.cumsum(path.segment_lengths_m)])
+        self.cross_track_m = 0.0
+        self.progress_m = 0.0
+
+    @property
+    def finished(self) -> bool:
+        return bool(self.progress_m >= self._cum[-1] - 1e-6)
+
+    def _point_at(self, distance_m: float) -> FloatArray:
+        d = min(max(distance_m, 0.0), float(self._cum[-1]))
+        i = int(np.searchsorted(self._cum, d, side="right")) - 1
+        i = min(i, len(self.path.points) - 2)
+        seg_len = self._cum[i + 1] - self._cum[i]
+        frac = 0.0 if seg_len == 0.0 else (d - self._cum[i]) / seg_len
+        start, end = self.path.points[i], self.path.points[i + 1]
+        point: FloatArray = start + frac * (end - start)
+        return point
+
+    def update(self, north_m: float, east_m: float) -> Command:
+        p = np.array([north_m, east_m])
+        pts = self.path.points
+        best = (math.inf, self._seg, 0.0, 0.0)
+        last = min(len(pts) - 2, self._seg + self._search)
+        for i in range(self._seg, last + 1):
+            frac, offset = _closest_on_segment(p, pts[i], pts[i + 1])
+            if abs(offset) < best[0]:
+                best = (abs(offset), i, frac, offset)
+        _, seg, frac, offset = best
+        self._seg = seg
+        self.cross_track_m = offset
+        self.progress_m = float(self._cum[seg] + frac * (self._cum[seg + 1] - self._cum[seg]))
+        target = self._point_at(self.progress_m + self.lookahead_m)
+        delta = target - p
+        heading = math.atan2(float(delta[1]), float(delta[0]))
+        remaining = float(self._cum[-1]) - self.progress_m
+        speed = float(self.path.speeds_m_s[seg])
+        if remaining < self.stop_distance_m:
+            speed *= max(0.0, remaining / self.stop_distance_m)
+        if self.finished:
+            speed = 0.0
+        return Command(speed_m_s=speed, heading_rad=heading)
