@@ -69,7 +69,7 @@ class AdaptationConfig(_Frozen):
 
     enabled: bool = True
     gamma_speed: NonNegative = 2.0
-    gamma_yaw: NonNegative = 2.0
+    gamma_yaw: NonNegative = 20.0
     q_integral_speed: Positive = 0.05
     q_integral_yaw: Positive = 0.05
     centers_per_input: Annotated[int, Field(ge=1, le=7)] = 3
@@ -79,7 +79,8 @@ class AdaptationConfig(_Frozen):
     speed_pseudo_control_range_m_s2: tuple[Finite, Finite] = (-2.0, 2.0)
     yaw_pseudo_control_range_rad_s2: tuple[Finite, Finite] = (-1.5, 1.5)
     weight_bound: Positive = 5.0
-    dead_zone: NonNegative = 0.005
+    dead_zone_speed: NonNegative = 0.005
+    dead_zone_yaw: NonNegative = 0.001
     min_yaw_adapt_speed_m_s: NonNegative = 0.3
     output_limit_speed_m_s2: Positive = 4.0
     output_limit_yaw_rad_s2: Positive = 4.0

@@ -95,16 +95,24 @@ def rounded_rectangle(
     return Path(points=arr, speeds_m_s=np.array(speeds))
 
 
-def _closest_on_segment(p: FloatArray, a: FloatArray, b: FloatArray) -> tuple[float, float]:
-    """Return (fraction along a->b of the closest point, signed offset; right positive)."""
-    ab = b - a
-    length2 = float(ab @ ab)
-    frac = 0.0 if length2 == 0.0 else min(1.0, max(0.0, float((p - a) @ ab) / length2))
-    closest = a + frac * ab
-    offset = p - closest
-    # NED: right of the direction of travel is positive (cross product sign)
-    cross = ab[0] * offset[1] - ab[1] * offset[0]
-    return frac, math.copysign(float(np.linalg.norm(offset)), cross)
+def closest_on_segments(
+    p: FloatArray, starts: FloatArray, ends: FloatArray
+) -> tuple[int, float, float]:
+    """Closest of the segments ``starts[i] -> ends[i]`` to ``p``.
+
+    Returns (index, fraction along it, signed offset; right of travel positive).
+    """
+    ab = ends - starts
+    length2 = np.einsum("ij,ij->i", ab, ab)
+    ap = p - starts
+    safe = np.where(length2 > 0.0, length2, 1.0)
+    frac = np.clip(np.einsum("ij,ij->i", ap, ab) / safe, 0.0, 1.0)
+    offset = ap - frac[:, None] * ab
+    dist2 = np.einsum("ij,ij->i", offset, offset)
+    i = int(np.argmin(dist2))
+    # NED: a point to the right of the direction of travel has a positive cross product
+    cross = ab[i, 0] * offset[i, 1] - ab[i, 1] * offset[i, 0]
+    return i, float(frac[i]), math.copysign(math.sqrt(float(dist2[i])), cross)
 
 
 class PathFollower:
@@ -131,25 +139,27 @@ class PathFollower:
         return bool(self.progress_m >= self._cum[-1] - 1e-6)
 
     def _point_at(self, distance_m: float) -> FloatArray:
-        d = min(max(distance_m, 0.0), float(self._cum[-1]))
-        i = int(np.searchsorted(self._cum, d, side="right")) - 1
-        i = min(i, len(self.path.points) - 2)
+        """The point ``distance_m`` along the path; past its end, along the last segment."""
+        pts = self.path.points
+        total = float(self._cum[-1])
+        if distance_m >= total:
+            last = pts[-1] - pts[-2]
+            beyond: FloatArray = pts[-1] + (distance_m - total) * last / np.linalg.norm(last)
+            return beyond
+        d = max(distance_m, 0.0)
+        i = min(int(np.searchsorted(self._cum, d, side="right")) - 1, len(pts) - 2)
         seg_len = self._cum[i + 1] - self._cum[i]
         frac = 0.0 if seg_len == 0.0 else (d - self._cum[i]) / seg_len
-        start, end = self.path.points[i], self.path.points[i + 1]
-        point: FloatArray = start + frac * (end - start)
+        point: FloatArray = pts[i] + frac * (pts[i + 1] - pts[i])
         return point
 
     def update(self, north_m: float, east_m: float) -> Command:
         p = np.array([north_m, east_m])
         pts = self.path.points
-        best = (math.inf, self._seg, 0.0, 0.0)
-        last = min(len(pts) - 2, self._seg + self._search)
-        for i in range(self._seg, last + 1):
-            frac, offset = _closest_on_segment(p, pts[i], pts[i + 1])
-            if abs(offset) < best[0]:
-                best = (abs(offset), i, frac, offset)
-        _, seg, frac, offset = best
+        end = min(len(pts) - 1, self._seg + self._search)
+        starts, ends = pts[self._seg : end], pts[self._seg + 1 : end + 1]
+        i, frac, offset = closest_on_segments(p, starts, ends)
+        seg = self._seg + i
         self._seg = seg
         self.cross_track_m = offset
         self.progress_m = float(self._cum[seg] + frac * (self._cum[seg + 1] - self._cum[seg]))

@@ -72,7 +72,7 @@ class AdaptiveController:
             q_integral=ad.q_integral_speed,
             gamma=ad.gamma_speed,
             weight_bound=ad.weight_bound,
-            dead_zone=ad.dead_zone,
+            dead_zone=ad.dead_zone_speed,
             sign=adaptation_sign,
         )
         self.nn_yaw = AdaptiveChannel(
@@ -82,7 +82,7 @@ class AdaptiveController:
             q_integral=ad.q_integral_yaw,
             gamma=ad.gamma_yaw,
             weight_bound=ad.weight_bound,
-            dead_zone=ad.dead_zone,
+            dead_zone=ad.dead_zone_yaw,
             sign=adaptation_sign,
         )
         self.adaptation_enabled = ad.enabled

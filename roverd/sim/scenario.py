@@ -1,0 +1,153 @@
+"""Scenarios as data: a TOML file says plant, faults, commands or path, duration, seed.
+
+The format is documented in the README ("Writing a scenario"). Validation is
+strict, like the rover's own configuration: an unknown key or a bad value is a
+:class:`roverd.errors.ScenarioError` that names the key.
+"""
+
+from __future__ import annotations
+
+import math
+from enum import StrEnum
+from pathlib import Path
+from typing import Annotated, Any, Literal, Self
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from roverd.config import (
+    ControllerConfig,
+    RoverConfig,
+    deep_merge,
+    format_validation_error,
+    read_toml,
+)
+from roverd.errors import ScenarioError
+from roverd.sim.plants import CHANNEL_NAMES
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+
+class PlantKind(StrEnum):
+    LOWFI = "lowfi"
+    NONLINEAR = "nonlinear"
+    MUJOCO = "mujoco"
+
+
+class PlantSpec(_Strict):
+    kind: PlantKind = PlantKind.NONLINEAR
+    params: dict[str, float] = Field(default_factory=dict)
+    substeps: Annotated[int, Field(ge=1, le=100)] = 2
+
+
+class SensorSpec(_Strict):
+    velocity_noise_m_s: Annotated[float, Field(ge=0.0)] = 0.02
+    heading_noise_rad: Annotated[float, Field(ge=0.0)] = 0.002
+    yaw_rate_noise_rad_s: Annotated[float, Field(ge=0.0)] = 0.005
+    yaw_rate_bias_rad_s: float = 0.0
+    position_noise_m: Annotated[float, Field(ge=0.0)] = 0.02
+    quantise: bool = True
+
+
+class InitialState(_Strict):
+    north_m: float = 0.0
+    east_m: float = 0.0
+    speed_m_s: float = 0.0
+    heading_deg: float = 0.0
+
+
+class FaultKind(StrEnum):
+    STUCK = "stuck"  # the channel's output is held at ``value``
+    SCALE = "scale"  # the channel's output is multiplied by ``value``
+    PARAM = "param"  # the plant parameter ``param`` becomes ``value``
+
+
+class FaultSpec(_Strict):
+    at_s: Annotated[float, Field(ge=0.0)] = 0.0
+    kind: FaultKind
+    channel: str | None = None
+    param: str | None = None
+    value: float
+
+    @model_validator(mode="after")
+    def _target_matches_kind(self) -> Self:
+        if self.kind is FaultKind.PARAM:
+            if not self.param:
+                raise ValueError("a 'param' fault needs 'param' (a plant parameter name)")
+        elif self.channel not in CHANNEL_NAMES:
+            raise ValueError(f"'channel' must be one of {list(CHANNEL_NAMES)}")
+        return self
+
+
+class CommandStep(_Strict):
+    at_s: Annotated[float, Field(ge=0.0)]
+    speed_m_s: Annotated[float, Field(ge=-5.0, le=5.0)]
+    heading_deg: float
+
+
+class PathSpec(_Strict):
+    kind: Literal["rounded-rectangle", "points"] = "rounded-rectangle"
+    length_m: Annotated[float, Field(gt=0.0)] = 30.0
+    width_m: Annotated[float, Field(gt=0.0)] = 15.0
+    corner_radius_m: Annotated[float, Field(gt=0.0)] = 4.0
+    straight_speed_m_s: Annotated[float, Field(gt=0.0, le=5.0)] = 1.5
+    corner_speed_m_s: Annotated[float, Field(gt=0.0, le=5.0)] = 0.8
+    laps: Annotated[int, Field(ge=1, le=100)] = 1
+    points: list[tuple[float, float, float]] = Field(default_factory=list)
+    lookahead_m: Annotated[float, Field(gt=0.0)] = 2.0
+
+    @model_validator(mode="after")
+    def _points_when_needed(self) -> Self:
+        if self.kind == "points" and len(self.points) < 2:
+            raise ValueError("a 'points' path needs at least two [north_m, east_m, speed] rows")
+        return self
+
+
+class Scenario(_Strict):
+    name: str
+    description: str = ""
+    duration_s: Annotated[float, Field(gt=0.0, le=36000.0)]
+    seed: int = 0
+    rate_hz: Annotated[float, Field(ge=10.0, le=1000.0)] = 100.0
+    plant: PlantSpec = PlantSpec()
+    sensor: SensorSpec = SensorSpec()
+    initial: InitialState = InitialState()
+    controller: dict[str, Any] = Field(default_factory=dict)
+    faults: list[FaultSpec] = Field(default_factory=list)
+    commands: list[CommandStep] = Field(default_factory=list)
+    path: PathSpec | None = None
+
+    @model_validator(mode="after")
+    def _one_command_source(self) -> Self:
+        if (self.path is None) == (not self.commands):
+            raise ValueError("give either [[commands]] or a [path], not both and not neither")
+        times = [c.at_s for c in self.commands]
+        if times != sorted(times):
+            raise ValueError("[[commands]] must be in order of at_s")
+        if any(not math.isfinite(c.heading_deg) for c in self.commands):
+            raise ValueError("heading_deg must be finite")
+        return self
+
+    def controller_config(self, base: RoverConfig | None = None) -> ControllerConfig:
+        """The rover's controller config with this scenario's ``[controller]`` overrides."""
+        base_dict = (base or RoverConfig()).controller.model_dump(mode="json")
+        merged = deep_merge(base_dict, self.controller)
+        try:
+            return ControllerConfig.model_validate(merged)
+        except ValidationError as err:
+            msg = format_validation_error(err, f"scenario {self.name}: controller")
+            raise ScenarioError(msg) from err
+
+
+def parse_scenario(data: dict[str, Any], source: str = "<scenario>") -> Scenario:
+    try:
+        scenario = Scenario.model_validate(data)
+    except ValidationError as err:
+        raise ScenarioError(format_validation_error(err, source)) from err
+    scenario.controller_config()  # the overrides must validate too
+    return scenario
+
+
+def load_scenario(path: Path) -> Scenario:
+    return parse_scenario(read_toml(path), str(path))

@@ -1,0 +1,63 @@
+"""What the NAV420 would report of a true state: noise, bias and its quantisation.
+
+Quantisation steps are those of the NAV420 'N' packet (protocols.md): heading
+2 pi / 2^16 rad, body rates 7 pi / 2^16 rad/s, NED velocity 512 / 2^16 m/s.
+The measured speed is the NED velocity projected on the measured heading, as
+the daemon computes it from a real packet.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from roverd.control.mathutil import FloatArray, wrap_angle
+from roverd.control.types import VehicleState
+
+HEADING_LSB_RAD = 2.0 * math.pi / 65536.0
+RATE_LSB_RAD_S = 7.0 * math.pi / 65536.0
+VELOCITY_LSB_M_S = 512.0 / 65536.0
+
+
+@dataclass(frozen=True)
+class SensorParams:
+    velocity_noise_m_s: float = 0.02
+    heading_noise_rad: float = 0.002
+    yaw_rate_noise_rad_s: float = 0.005
+    yaw_rate_bias_rad_s: float = 0.0
+    position_noise_m: float = 0.02
+    quantise: bool = True
+
+
+def _quantise(value: float, lsb: float) -> float:
+    return round(value / lsb) * lsb
+
+
+class NavSensor:
+    def __init__(self, params: SensorParams, rng: np.random.Generator) -> None:
+        self.params = params
+        self._rng = rng
+
+    def measure(self, x: FloatArray) -> VehicleState:
+        p = self.params
+        north, east, v, psi, r = (float(s) for s in x[:5])
+        noise = self._rng.standard_normal(6)
+        v_north = v * math.cos(psi) + p.velocity_noise_m_s * noise[0]
+        v_east = v * math.sin(psi) + p.velocity_noise_m_s * noise[1]
+        heading = wrap_angle(psi + p.heading_noise_rad * noise[2])
+        rate = r + p.yaw_rate_bias_rad_s + p.yaw_rate_noise_rad_s * noise[3]
+        if p.quantise:
+            v_north = _quantise(v_north, VELOCITY_LSB_M_S)
+            v_east = _quantise(v_east, VELOCITY_LSB_M_S)
+            heading = wrap_angle(_quantise(heading, HEADING_LSB_RAD))
+            rate = _quantise(rate, RATE_LSB_RAD_S)
+        speed = v_north * math.cos(heading) + v_east * math.sin(heading)
+        return VehicleState(
+            speed_m_s=speed,
+            heading_rad=heading,
+            yaw_rate_rad_s=rate,
+            north_m=north + p.position_noise_m * noise[4],
+            east_m=east + p.position_noise_m * noise[5],
+        )

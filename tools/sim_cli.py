@@ -1,0 +1,121 @@
+"""``roverd-sim``: run a scenario in lockstep and say how each controller did.
+
+roverd-sim run config/scenarios/friction-mismatch.toml
+roverd-sim run SCENARIO --controller adaptive --json
+roverd-sim run SCENARIO --controller all --plot out/
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from roverd.config import RoverConfig, load_rover_config
+from roverd.errors import ConfigError
+from roverd.sim.runner import ControllerKind, RunResult, run_scenario
+from roverd.sim.scenario import load_scenario
+
+SUMMARY_KEYS = (
+    ("rms_speed_error_m_s", "speed err m/s"),
+    ("rms_heading_error_rad", "heading err rad"),
+    ("rms_yaw_rate_error_rad_s", "yaw-rate err rad/s"),
+    ("rms_cross_track_m", "cross-track m"),
+    ("speed_sign_reversals", "reversals"),
+    ("saturation_fraction", "saturated"),
+    ("throttle_activity", "thr activity"),
+    ("steering_activity", "steer activity"),
+    ("max_weight_norm", "max |W|"),
+    ("realtime_factor", "x real time"),
+)
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="roverd-sim", description=__doc__.split("\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    run = sub.add_parser("run", help="run a scenario file in lockstep (not on the wall clock)")
+    run.add_argument("scenario", type=Path, help="scenario TOML (see config/scenarios/)")
+    run.add_argument(
+        "--controller",
+        choices=[k.value for k in ControllerKind] + ["all"],
+        default="all",
+        help="which controller to run (default: all three, side by side)",
+    )
+    run.add_argument(
+        "--config", type=Path, help="rover config whose controller table to start from"
+    )
+    run.add_argument(
+        "--json", action="store_true", help="print metrics as JSON (one object per controller)"
+    )
+    run.add_argument(
+        "--window", type=float, default=100.0, help="window length for per-window errors [s]"
+    )
+    run.add_argument("--plot", type=Path, metavar="DIR", help="write PNG figures into DIR")
+    return parser
+
+
+def _format_value(value: object) -> str:
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    return str(value)
+
+
+def summary_table(results: Sequence[RunResult]) -> str:
+    """A table a person reads: one column per controller, then windows."""
+    names = [r.controller for r in results]
+    width = max(20, *(len(n) + 2 for n in names))
+    lines = [
+        f"scenario {results[0].scenario}",
+        f"{'':22}" + "".join(f"{n:>{width}}" for n in names),
+    ]
+    for key, label in SUMMARY_KEYS:
+        if key not in results[0].metrics:
+            continue
+        row = "".join(f"{_format_value(r.metrics[key]):>{width}}" for r in results)
+        lines.append(f"{label:22}{row}")
+    lines.append("per window (speed err m/s | heading err rad):")
+    for i, window in enumerate(results[0].metrics["windows"]):
+        cells = []
+        for r in results:
+            w = r.metrics["windows"][i]
+            cells.append(f"{w['rms_speed_error_m_s']:.3f} | {w['rms_heading_error_rad']:.4f}")
+        span = f"  {window['t0_s']:.0f}-{window['t1_s']:.0f} s"
+        lines.append(f"{span:22}" + "".join(f"{c:>{width}}" for c in cells))
+    return "\n".join(lines)
+
+
+def _run(args: argparse.Namespace) -> int:
+    rover: RoverConfig | None = load_rover_config(args.config) if args.config else None
+    scenario = load_scenario(args.scenario)
+    kinds = list(ControllerKind) if args.controller == "all" else [ControllerKind(args.controller)]
+    results = [run_scenario(scenario, kind, rover, args.window) for kind in kinds]
+    if args.json:
+        for result in results:
+            print(
+                json.dumps(
+                    {"scenario": result.scenario, "controller": result.controller, **result.metrics}
+                )
+            )
+    else:
+        print(summary_table(results))
+    if args.plot:
+        from roverd.sim.plots import plot_runs  # noqa: PLC0415 (matplotlib is slow to import)
+
+        for path in plot_runs(results, args.plot):
+            print(f"wrote {path}", file=sys.stderr)
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        return _run(args)
+    except ConfigError as err:
+        print(f"roverd-sim: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
