@@ -80,7 +80,7 @@ class AdaptationConfig(_Frozen):
     yaw_pseudo_control_range_rad_s2: tuple[Finite, Finite] = (-1.5, 1.5)
     weight_bound: Positive = 5.0
     dead_zone_speed: NonNegative = 0.005
-    dead_zone_yaw: NonNegative = 0.001
+    dead_zone_yaw: NonNegative = 0.002
     min_yaw_adapt_speed_m_s: NonNegative = 0.3
     output_limit_speed_m_s2: Positive = 4.0
     output_limit_yaw_rad_s2: Positive = 4.0

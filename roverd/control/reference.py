@@ -59,13 +59,21 @@ class SpeedReference:
         return SpeedRef(self._speed_m_s, clamp(accel, -self._accel_limit, self._accel_limit))
 
     def advance(self, command_m_s: float, dt_s: float, hedge_m_s2: float = 0.0) -> None:
+        """Propagate one step; the hedge acts after the acceleration limit.
+
+        Were the hedge inside the limit, a large command would keep the
+        reference at its limit whatever the actuators do, and the tracking
+        error would see the saturation that hedging exists to hide.
+        """
         if dt_s != self._decay_dt:
             self._decay_dt = dt_s
             self._decay = math.exp(-dt_s / self._tau_s)
-        target = command_m_s - self._tau_s * hedge_m_s2
-        exact = target + (self._speed_m_s - target) * self._decay
+        exact = command_m_s + (self._speed_m_s - command_m_s) * self._decay
         max_step = self._accel_limit * dt_s
-        self._speed_m_s += clamp(exact - self._speed_m_s, -max_step, max_step)
+        step = clamp(exact - self._speed_m_s, -max_step, max_step)
+        # exact zero-order-hold response to a constant hedge over the step
+        step -= self._tau_s * hedge_m_s2 * (1.0 - self._decay)
+        self._speed_m_s += step
 
 
 class HeadingReference:
@@ -118,19 +126,23 @@ class HeadingReference:
         self._phi_dt = dt_s
 
     def advance(self, command_rad: float, dt_s: float, hedge_rad_s2: float = 0.0) -> None:
+        """Propagate one step; as for speed, the hedge acts after the limits."""
         if dt_s != self._phi_dt:
             self._transition(dt_s)
         phi, gamma = self._phi, self._gamma
         error = wrap_angle(self._heading_rad - command_rad)
         rate = self._rate_rad_s
-        next_error = phi[0, 0] * error + phi[0, 1] * rate - gamma[0] * hedge_rad_s2
-        next_rate = phi[1, 0] * error + phi[1, 1] * rate - gamma[1] * hedge_rad_s2
+        next_error = phi[0, 0] * error + phi[0, 1] * rate
+        next_rate = phi[1, 0] * error + phi[1, 1] * rate
         max_change = self._accel_limit * dt_s
         limited_rate = clamp(next_rate, rate - max_change, rate + max_change)
         limited_rate = clamp(limited_rate, -self._rate_limit, self._rate_limit)
         if limited_rate != next_rate:
             # a limit is active: integrate the limited rate (trapezoid) instead
-            self._heading_rad = wrap_angle(self._heading_rad + 0.5 * (rate + limited_rate) * dt_s)
+            heading = self._heading_rad + 0.5 * (rate + limited_rate) * dt_s
         else:
-            self._heading_rad = wrap_angle(command_rad + next_error)
-        self._rate_rad_s = limited_rate
+            heading = command_rad + next_error
+        self._heading_rad = wrap_angle(heading - gamma[0] * hedge_rad_s2)
+        self._rate_rad_s = clamp(
+            limited_rate - gamma[1] * hedge_rad_s2, -self._rate_limit, self._rate_limit
+        )
