@@ -6,6 +6,7 @@ import numpy as np
 
 from roverd.control.adaptive import AdaptiveController
 from roverd.control.rbf import AdaptiveChannel, RbfBasis
+from roverd.control.types import Command, VehicleState
 from roverd.sim.runner import ControllerKind, run_scenario
 
 from .helpers import NOISELESS, controller_config, heading_steps_scenario, speed_steps_scenario
@@ -14,12 +15,13 @@ HALF_STEERING = [
     {"kind": "scale", "channel": "steer_front", "value": 0.5},
     {"kind": "scale", "channel": "steer_rear", "value": 0.5},
 ]
-NO_BOUND = {"adaptation": {"weight_bound": 1e9, "output_limit_yaw_rad_s2": 1e9,
-                           "output_limit_speed_m_s2": 1e9}}
-
-
-def _last_window(metrics: dict, key: str) -> float:
-    return float(metrics["windows"][-1][key])
+NO_BOUND = {
+    "adaptation": {
+        "weight_bound": 1e9,
+        "output_limit_yaw_rad_s2": 1e9,
+        "output_limit_speed_m_s2": 1e9,
+    }
+}
 
 
 def test_derived_sign_learns_a_halved_steering_gain() -> None:
@@ -51,7 +53,9 @@ def test_flipped_sign_diverges_on_the_speed_channel() -> None:
     scenario = speed_steps_scenario(duration_s=60.0, plant=plant, controller=NO_BOUND)
     cfg = scenario.controller_config()
     derived = run_scenario(scenario, controller=AdaptiveController(cfg)).metrics
-    flipped = run_scenario(scenario, controller=AdaptiveController(cfg, adaptation_sign=-1.0)).metrics
+    flipped = run_scenario(
+        scenario, controller=AdaptiveController(cfg, adaptation_sign=-1.0)
+    ).metrics
     fixed = run_scenario(scenario, ControllerKind.FIXED).metrics
     key = "rms_speed_error_m_s"
     assert derived[key] < 0.7 * fixed[key]
@@ -105,12 +109,10 @@ def test_adaptation_fault_falls_back_and_keeps_weights() -> None:
     cfg = controller_config({"adaptation": {"output_limit_yaw_rad_s2": 0.01}})
     ctrl = AdaptiveController(cfg)
     ctrl.nn_yaw.weights[0] = 1.0  # bias weight alone gives output 1.0 > 0.01
-    from roverd.control.types import Command, VehicleState
-
     result = ctrl.step(VehicleState(1.0, 0.0, 0.0), Command(1.0, 0.0), 0.01)
     assert "yaw network output" in result.diagnostics.adaptation_fault
     assert result.diagnostics.nn_yaw_rad_s2 == 0.0
-    assert not ctrl.adapting
+    assert ctrl.adaptation_fault
     assert ctrl.nn_yaw.weights[0] == 1.0  # kept for inspection
     ctrl.reset_adaptation()
     assert ctrl.adapting

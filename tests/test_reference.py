@@ -42,7 +42,9 @@ def test_heading_reference_matches_second_order_step_response(zeta: float, dt: f
     ref = HeadingReference(ReferenceConfig(heading_wn_rad_s=wn, heading_zeta=zeta, **UNLIMITED))
     for k in range(1, 200):
         ref.advance(step, dt)
-        assert ref.heading_rad == pytest.approx(step * _second_order_step(k * dt, wn, zeta), abs=1e-9)
+        assert ref.heading_rad == pytest.approx(
+            step * _second_order_step(k * dt, wn, zeta), abs=1e-9
+        )
 
 
 def test_heading_reference_rate_is_derivative_of_heading() -> None:

@@ -90,13 +90,21 @@ def main() -> int:
     defaults = ControllerConfig().baseline.model_dump()
     with ProcessPoolExecutor(max_workers=2) as pool:
         speed_gains, speed_m = _best(
-            scenario, _grid(SPEED_GRID), "rms_speed_error_m_s", "throttle_activity",
-            throttle_cap, pool,
+            scenario,
+            _grid(SPEED_GRID),
+            "rms_speed_error_m_s",
+            "throttle_activity",
+            throttle_cap,
+            pool,
         )
         scenario = _with_baseline(scenario, speed_gains)
         steer_gains, steer_m = _best(
-            scenario, _grid(STEER_GRID), "rms_heading_error_rad", "steering_activity",
-            steer_cap, pool,
+            scenario,
+            _grid(STEER_GRID),
+            "rms_heading_error_rad",
+            "steering_activity",
+            steer_cap,
+            pool,
         )
     print(
         f"best: speed err {speed_m['rms_speed_error_m_s']:.4f} m/s at throttle activity "

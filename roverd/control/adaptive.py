@@ -39,10 +39,21 @@ from roverd.control.types import (
 )
 
 MAX_DT_S = 0.2  # a controller not called for longer than this starts afresh
+# beyond these a sample is not a rover's, whatever the sensor says
+PLAUSIBLE_SPEED_M_S = 50.0
+PLAUSIBLE_YAW_RATE_RAD_S = 20.0
 
 
-def _valid_dt(dt_s: float) -> bool:
-    return math.isfinite(dt_s) and dt_s > 0.0
+def valid_inputs(state: VehicleState, command: Command, dt_s: float) -> bool:
+    """Finite, physically plausible state and command, and a positive finite dt."""
+    return (
+        math.isfinite(dt_s)
+        and dt_s > 0.0
+        and all_finite(state.heading_rad, command.heading_rad)
+        and abs(state.speed_m_s) < PLAUSIBLE_SPEED_M_S
+        and abs(state.yaw_rate_rad_s) < PLAUSIBLE_YAW_RATE_RAD_S
+        and abs(command.speed_m_s) < PLAUSIBLE_SPEED_M_S
+    )
 
 
 class AdaptiveController:
@@ -121,11 +132,7 @@ class AdaptiveController:
     # -- the step ---------------------------------------------------------------------
 
     def step(self, state: VehicleState, command: Command, dt_s: float) -> StepResult:
-        if not (
-            _valid_dt(dt_s)
-            and all_finite(state.speed_m_s, state.heading_rad, state.yaw_rate_rad_s)
-            and all_finite(command.speed_m_s, command.heading_rad)
-        ):
+        if not valid_inputs(state, command, dt_s):
             # nothing is trusted: neutral out, no internal state touched
             return StepResult(NEUTRAL, Diagnostics(input_fault="non-finite input or bad dt"))
         if not self._initialised or dt_s > MAX_DT_S:

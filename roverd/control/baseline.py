@@ -14,9 +14,10 @@ from __future__ import annotations
 import math
 
 from roverd.config import BaselineConfig, ControllerConfig
+from roverd.control.adaptive import valid_inputs
 from roverd.control.allocation import Allocator
 from roverd.control.inversion import effective_speed
-from roverd.control.mathutil import all_finite, clamp, wrap_angle
+from roverd.control.mathutil import clamp, wrap_angle
 from roverd.control.reference import HeadingReference, SpeedReference
 from roverd.control.types import NEUTRAL, Command, Diagnostics, StepResult, VehicleState
 
@@ -65,12 +66,7 @@ class BaselineController:
         self._initialised = state is not None
 
     def step(self, state: VehicleState, command: Command, dt_s: float) -> StepResult:
-        if not (
-            math.isfinite(dt_s)
-            and dt_s > 0.0
-            and all_finite(state.speed_m_s, state.heading_rad, state.yaw_rate_rad_s)
-            and all_finite(command.speed_m_s, command.heading_rad)
-        ):
+        if not valid_inputs(state, command, dt_s):
             return StepResult(NEUTRAL, Diagnostics(input_fault="non-finite input or bad dt"))
         if not self._initialised or dt_s > 0.2:
             self.reset(state)

@@ -110,8 +110,11 @@ class AdaptiveChannel:
         s = self.training_signal(z_integral, z_error)
         if s == 0.0:
             return False
-        self.weights += (self._sign * self._gamma * dt_s * s) * phi
-        norm = float(np.linalg.norm(self.weights))
+        step = (self._sign * self._gamma * dt_s * s) * phi
+        norm = math.hypot(*(self.weights + step)) if np.all(np.isfinite(step)) else math.inf
+        if not math.isfinite(norm):
+            return False  # an absurd error must not poison the weights
+        self.weights += step
         if norm > self._bound:
             self.weights *= self._bound / norm
         return True
