@@ -133,13 +133,13 @@ class BaselineConfig(_Frozen):
 
     throttle_ff_per_m_s: NonNegative = 0.333
     speed_p: NonNegative = 0.3
-    speed_i: NonNegative = 0.2
+    speed_i: NonNegative = 1.0
     speed_d: NonNegative = 0.0
     speed_i_limit: Positive = 0.5
-    heading_p: NonNegative = 1.0
+    heading_p: NonNegative = 6.0
     turn_rate_ff: NonNegative = 0.22
-    turn_rate_p: NonNegative = 0.3
-    turn_rate_i: NonNegative = 0.1
+    turn_rate_p: NonNegative = 0.6
+    turn_rate_i: NonNegative = 0.3
     turn_rate_d: NonNegative = 0.0
     turn_rate_i_limit: Positive = 0.3
 

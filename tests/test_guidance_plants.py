@@ -1,0 +1,107 @@
+"""Guidance geometry and the plants' physics against closed-form expectations."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import pytest
+
+from roverd.control.mathutil import FloatArray
+from roverd.guidance import Path, PathFollower, rounded_rectangle
+from roverd.sim.plants import (
+    Dynamics,
+    LowFiParams,
+    NonlinearParams,
+    lowfi_dynamics,
+    nonlinear_dynamics,
+    rk4_step,
+)
+from roverd.sim.runner import count_sign_reversals
+
+
+def test_rounded_rectangle_is_closed_continuous_and_right_sized() -> None:
+    path = rounded_rectangle(length_m=30, width_m=15, corner_radius_m=4)
+    gaps = np.linalg.norm(np.diff(path.points, axis=0), axis=1)
+    assert gaps.max() <= 0.25 + 1e-9
+    assert np.allclose(path.points[0], path.points[-1])
+    expected = 2 * (30 - 8) + 2 * (15 - 8) + 2 * math.pi * 4
+    assert path.length_m == pytest.approx(expected, rel=0.01)
+    assert set(np.round(path.speeds_m_s, 3)) == {1.5, 0.8}
+
+
+def test_follower_on_the_path_commands_the_path_direction() -> None:
+    follower = PathFollower(rounded_rectangle(), lookahead_m=2.0)
+    cmd = follower.update(5.0, 0.0)  # on the first (northbound) straight
+    assert cmd.heading_rad == pytest.approx(0.0, abs=1e-9)
+    assert cmd.speed_m_s == 1.5
+    assert follower.cross_track_m == pytest.approx(0.0, abs=1e-9)
+
+
+def test_cross_track_is_positive_to_the_right_and_heading_corrects_it() -> None:
+    follower = PathFollower(rounded_rectangle(), lookahead_m=2.0)
+    cmd = follower.update(5.0, 0.5)  # half a metre east (right of a northbound path)
+    assert follower.cross_track_m == pytest.approx(0.5)
+    assert cmd.heading_rad < 0.0  # turn left, back to the path
+
+
+def test_follower_stops_at_the_end_of_the_path() -> None:
+    path = Path(points=np.array([[0.0, 0.0], [10.0, 0.0]]), speeds_m_s=np.array([1.0]))
+    follower = PathFollower(path, stop_distance_m=2.0)
+    assert follower.update(5.0, 0.0).speed_m_s == 1.0
+    assert follower.update(9.0, 0.0).speed_m_s == pytest.approx(0.5)
+    end = follower.update(10.5, 0.0)
+    assert end.speed_m_s == 0.0
+    assert end.heading_rad == pytest.approx(0.0)  # keeps the last segment's direction
+
+
+def test_path_validation() -> None:
+    with pytest.raises(ValueError, match="two"):
+        Path(points=np.zeros((1, 2)), speeds_m_s=np.zeros(0))
+    with pytest.raises(ValueError, match="finite"):
+        Path(points=np.array([[0.0, 0.0], [math.nan, 1.0]]), speeds_m_s=np.ones(1))
+
+
+def _simulate(
+    f: Dynamics, params: Any, x0: list[float], u: list[float], seconds: float, h: float = 0.01
+) -> FloatArray:
+    x = np.array(x0, dtype=float)
+    for k in range(round(seconds / h)):
+        x = rk4_step(f, k * h, x, np.array(u), params, h)
+    return x
+
+
+def test_lowfi_steady_state_matches_eq_22_and_24() -> None:
+    p = LowFiParams()
+    x = _simulate(lowfi_dynamics, p, [0, 0, 0, 0, 0], [0.5, 0.5, 0.1, 0.1], 40.0)
+    v_ss = (p.Kvf + p.Kvr) * 0.5 / p.Kdv
+    assert x[2] == pytest.approx(v_ss, rel=1e-4)
+    assert x[4] == pytest.approx((p.Kwf + p.Kwr) * v_ss * 0.1 / p.Kdr, rel=1e-3)
+
+
+def test_nonlinear_plant_kinematic_yaw_rate_and_servo_limits() -> None:
+    p = NonlinearParams()
+    x0 = [0, 0, 1.0, 0, 0, 0, 0, 0, 0]
+    # steering beyond the servo's maximum: the road wheels stop at it
+    x = _simulate(nonlinear_dynamics, p, x0, [0.4, 0.4, 1.0, 1.0], 30.0)
+    assert x[7] == pytest.approx(p.steer_max_rad, abs=1e-6)
+    expected_r = x[2] * 2 * math.tan(p.steer_max_rad) / p.wheelbase_m
+    assert x[4] == pytest.approx(expected_r, rel=0.01)
+
+
+def test_nonlinear_servo_rate_limit() -> None:
+    p = NonlinearParams()
+    x = _simulate(nonlinear_dynamics, p, [0] * 9, [0, 0, 0.4, 0.4], 0.05, h=0.001)
+    assert x[7] <= p.steer_rate_limit_rad_s * 0.05 + 1e-9
+
+
+def test_nonlinear_coulomb_friction_stops_the_rover() -> None:
+    p = NonlinearParams(mu=0.2)
+    x = _simulate(nonlinear_dynamics, p, [0, 0, 1.0, 0, 0, 0, 0, 0, 0], [0, 0, 0, 0], 5.0)
+    assert abs(x[2]) < 0.05
+
+
+def test_sign_reversal_counting_uses_hysteresis() -> None:
+    assert count_sign_reversals(np.array([0.1, 0.04, -0.04, 0.1])) == 0
+    assert count_sign_reversals(np.array([0.1, -0.1, 0.0, 0.1, -0.2])) == 3

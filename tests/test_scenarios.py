@@ -1,0 +1,79 @@
+"""The paper's claims, as pass conditions on the shipped scenarios (lockstep runs).
+
+Every error is measured against the same un-hedged yardstick for every
+controller (see roverd/sim/runner.py).
+"""
+
+from __future__ import annotations
+
+from functools import cache
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from roverd.sim.runner import ControllerKind, run_scenario
+from roverd.sim.scenario import load_scenario
+
+SCENARIOS = Path(__file__).resolve().parent.parent / "config/scenarios"
+SPEED_NOISE_FLOOR_M_S = 0.01
+HEADING_NOISE_FLOOR_RAD = 0.002
+YAW_RATE_NOISE_FLOOR_RAD_S = 0.001  # not given by the issue: a fifth of the rate noise
+
+pytestmark = pytest.mark.slow
+
+
+@cache
+def metrics(name: str, kind: str) -> dict[str, Any]:
+    return run_scenario(load_scenario(SCENARIOS / f"{name}.toml"), ControllerKind(kind)).metrics
+
+
+def test_rear_steer_stuck_adaptive_halves_the_last_100_s_heading_error() -> None:
+    adaptive = metrics("rear-steer-stuck", "adaptive")["windows"]
+    fixed = metrics("rear-steer-stuck", "fixed")["windows"]
+    key = "rms_heading_error_rad"
+    assert adaptive[-1]["t1_s"] - adaptive[-1]["t0_s"] == pytest.approx(100.0)
+    assert adaptive[-1][key] <= 0.5 * fixed[-1][key]
+    # the paper compares first and last 100 s: adaptive must be ahead in every window
+    for a, f in zip(adaptive, fixed, strict=True):
+        assert a[key] < f[key]
+
+
+def test_friction_mismatch_adaptive_halves_the_speed_error_without_reversing() -> None:
+    adaptive = metrics("friction-mismatch", "adaptive")
+    fixed = metrics("friction-mismatch", "fixed")
+    assert adaptive["rms_speed_error_m_s"] <= 0.5 * fixed["rms_speed_error_m_s"]
+    assert adaptive["speed_sign_reversals"] == 0
+    # the fault is real: without adaptation the rover surges forward and back
+    assert fixed["speed_sign_reversals"] > 0
+
+
+@pytest.mark.parametrize(
+    ("key", "floor"),
+    [
+        ("rms_speed_error_m_s", SPEED_NOISE_FLOOR_M_S),
+        ("rms_heading_error_rad", HEADING_NOISE_FLOOR_RAD),
+        ("rms_yaw_rate_error_rad_s", YAW_RATE_NOISE_FLOOR_RAD_S),
+        ("rms_cross_track_m", 0.0),
+    ],
+)
+def test_nominal_adaptation_does_no_harm(key: str, floor: float) -> None:
+    adaptive = metrics("nominal", "adaptive")
+    fixed = metrics("nominal", "fixed")
+    assert adaptive[key] <= 1.1 * fixed[key] + floor
+
+
+@pytest.mark.parametrize(
+    ("scenario", "key"),
+    [("rear-steer-stuck", "rms_heading_error_rad"), ("friction-mismatch", "rms_speed_error_m_s")],
+)
+def test_adaptive_beats_the_tuned_baseline_on_the_faults(scenario: str, key: str) -> None:
+    assert metrics(scenario, "adaptive")[key] <= 0.7 * metrics(scenario, "baseline")[key]
+
+
+def test_baseline_activity_is_within_the_fairness_bound_on_nominal() -> None:
+    """The baseline's gains were tuned under this constraint (tools/tune_baseline.py)."""
+    adaptive = metrics("nominal", "adaptive")
+    baseline = metrics("nominal", "baseline")
+    for key in ("throttle_activity", "steering_activity"):
+        assert baseline[key] <= 1.5 * adaptive[key]
