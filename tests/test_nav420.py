@@ -118,7 +118,7 @@ def test_round_trip_property(heading: float, rate: float, v: float, alt: float) 
 
 
 def test_negative_altitude_uses_the_shifted_encoding() -> None:
-    (d,) = Nav420Decoder().decode(encode_nav_packet(replace(sample(), altitude_m=-50.0)))  # type: ignore[arg-type]
+    (d,) = Nav420Decoder().decode(encode_nav_packet(replace(sample(), altitude_m=-50.0)))
     assert isinstance(d, NavSample)
     assert d.altitude_m == -50.0
 
