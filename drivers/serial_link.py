@@ -38,10 +38,9 @@ Opener = Callable[[str, int], Port]
 
 def open_serial(port: str, baud: int) -> Port:
     handle = serial.serial_for_url(port, baudrate=baud, timeout=0, write_timeout=0)
-    try:
-        handle.set_low_latency_mode(True)  # FTDI latency timer; raises on a pty
-    except (AttributeError, OSError, ValueError, serial.SerialException):
-        pass
+    # FTDI latency timer; raises on a pty
+    with contextlib.suppress(AttributeError, OSError, ValueError, serial.SerialException):
+        handle.set_low_latency_mode(True)
     return cast(Port, handle)
 
 
