@@ -1,0 +1,118 @@
+"""The NAV420 on a serial port: configure, read without blocking, report link health.
+
+At (re)connect the unit is configured as a working driver does (quiet, poll
+'N', poll 'N', packet type 'N', output rate) without waiting for an
+acknowledgement, which the unit may not send: the configuration is confirmed
+by the packets that then arrive at the configured rate.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+from roverd.drivers.nav420 import (
+    Nav420Decoder,
+    NavSample,
+    divider_for_rate,
+    encode_poll,
+    encode_set_packet_type,
+    encode_set_rate,
+)
+from roverd.drivers.nav440 import Nav440Decoder
+from roverd.drivers.serial_link import Opener, ReconnectingSerial, open_serial
+
+RATE_WINDOW_S = 1.0
+
+
+@dataclass(frozen=True, slots=True)
+class Nav420Health:
+    connected: bool
+    age_of_last_sample_s: float  # inf before the first sample
+    packet_rate_hz: float
+    configured_rate_hz: float
+    rate_confirmed: bool
+    packets: int
+    checksum_errors: int
+    bytes_discarded: int
+    reconnects: int
+    last_error: str
+
+
+class Nav420Link:
+    def __init__(
+        self,
+        port: str,
+        baud: int = 57600,
+        *,
+        framing: str = "nav420",
+        rate_hz: float = 100.0,
+        configure: bool = True,
+        opener: Opener = open_serial,
+    ) -> None:
+        if framing not in ("nav420", "nav440"):
+            raise ValueError(f"framing {framing!r}: 'nav420' or 'nav440'")
+        self.serial = ReconnectingSerial(port, baud, opener=opener)
+        self.framing = framing
+        self.rate_hz = rate_hz
+        self._divider = divider_for_rate(rate_hz)
+        self._configure = configure
+        self.decoder: Nav420Decoder | Nav440Decoder = (
+            Nav440Decoder() if framing == "nav440" else Nav420Decoder()
+        )
+        self._last_sample_s: float | None = None
+        self._arrivals: deque[float] = deque()
+        self.samples = 0
+
+    def fileno(self) -> int | None:
+        return self.serial.fileno()
+
+    def _configure_unit(self, now_s: float) -> None:
+        sequence = (
+            encode_set_rate(0)
+            + encode_poll("N")
+            + encode_poll("N")
+            + encode_set_packet_type("N")
+            + encode_set_rate(self._divider)
+        )
+        self.serial.write(sequence, now_s)
+
+    def poll(self, now_s: float) -> list[NavSample]:
+        """Whatever navigation samples have arrived since the last call (never blocks)."""
+        if self.serial.ensure_open(now_s) and self._configure:
+            self._configure_unit(now_s)
+        data = self.serial.read_available(now_s)
+        if not data:
+            return []
+        samples = [e for e in self.decoder.decode(data) if isinstance(e, NavSample)]
+        for _ in samples:
+            self._arrivals.append(now_s)
+        if samples:
+            self._last_sample_s = now_s
+            self.samples += len(samples)
+        return samples
+
+    def _packet_rate(self, now_s: float) -> float:
+        while self._arrivals and self._arrivals[0] < now_s - RATE_WINDOW_S:
+            self._arrivals.popleft()
+        return len(self._arrivals) / RATE_WINDOW_S
+
+    def health(self, now_s: float) -> Nav420Health:
+        rate = self._packet_rate(now_s)
+        age = float("inf") if self._last_sample_s is None else now_s - self._last_sample_s
+        counters = self.serial.counters
+        return Nav420Health(
+            connected=self.serial.connected,
+            age_of_last_sample_s=age,
+            packet_rate_hz=rate,
+            configured_rate_hz=self.rate_hz,
+            rate_confirmed=abs(rate - self.rate_hz) <= 0.2 * self.rate_hz,
+            packets=self.samples,
+            checksum_errors=self.decoder.checksum_errors,
+            bytes_discarded=self.decoder.bytes_discarded,
+            reconnects=max(0, counters.opens - 1),
+            last_error=counters.last_error,
+        )
+
+    def close(self) -> None:
+        self.serial.close()
