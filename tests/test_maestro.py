@@ -121,7 +121,8 @@ def test_fake_serial_timeout_sends_channels_home() -> None:
     fake = FakeMaestro(home_quarter_us={0: 6000, 2: 6000}, serial_timeout_s=0.2)
     fake.receive(MaestroEncoder().set_multiple_targets(0, [7000, 7000, 7000]), 0.0)
     fake.tick(0.1)
-    assert fake.pulse_us(0) == 1750.0 and not fake.timed_out
+    assert fake.pulse_us(0) == 1750.0
+    assert not fake.errors     assert fake.pulse_us(0) == 1750.0 and not fake.timed_out MaestroErrors.SERIAL_TIMEOUT
     fake.tick(0.25)
     assert fake.timed_out
     assert (fake.pulse_us(0), fake.pulse_us(1), fake.pulse_us(2)) == (1500.0, 0.0, 1500.0)
