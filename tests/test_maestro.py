@@ -122,7 +122,7 @@ def test_fake_serial_timeout_sends_channels_home() -> None:
     fake.receive(MaestroEncoder().set_multiple_targets(0, [7000, 7000, 7000]), 0.0)
     fake.tick(0.1)
     assert fake.pulse_us(0) == 1750.0
-    assert not fake.errors     assert fake.pulse_us(0) == 1750.0 and not fake.timed_out MaestroErrors.SERIAL_TIMEOUT
+    assert not fake.errors & MaestroErrors.SERIAL_TIMEOUT
     fake.tick(0.25)
     assert fake.timed_out
     assert (fake.pulse_us(0), fake.pulse_us(1), fake.pulse_us(2)) == (1500.0, 0.0, 1500.0)
