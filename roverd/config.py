@@ -12,7 +12,7 @@ import math
 import tomllib
 from enum import StrEnum
 from pathlib import Path
-from typing import Annotated, Any, Self
+from typing import Annotated, Any, Literal, Self
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
@@ -153,12 +153,76 @@ class ControllerConfig(_Frozen):
     baseline: BaselineConfig = BaselineConfig()
 
 
+class Nav420Config(_Frozen):
+    """The INS/GPS on its serial port. Status bits are unverified on hardware: configurable."""
+
+    port: str = "/dev/serial/by-id/usb-FTDI_FT232R_USB_UART_NAV420-if00-port0"
+    baud: Literal[9600, 19200, 38400, 57600] = 57600
+    framing: Literal["nav420", "nav440"] = "nav420"
+    rate_hz: Literal[2, 10, 20, 25, 50, 100] = 100
+    configure_on_start: bool = True
+    stale_after_s: Annotated[float, Field(gt=0.0, le=5.0)] = 0.1
+    invalid_status_mask: Annotated[int, Field(ge=0, le=0xFFFF)] = 0x0100
+    max_accuracy: Annotated[int, Field(ge=0, le=3)] = 2
+    origin_lat_deg: Annotated[float, Field(ge=-90.0, le=90.0)] | None = None
+    origin_lon_deg: Annotated[float, Field(ge=-180.0, le=180.0)] | None = None
+
+
+class ServoChannelConfig(_Frozen):
+    """One Maestro channel: pulse widths [us] at full reverse/left, neutral, full forward/right."""
+
+    channel: Annotated[int, Field(ge=0, le=23)]
+    min_us: Annotated[float, Field(ge=400.0, le=3000.0)] = 1000.0
+    neutral_us: Annotated[float, Field(ge=400.0, le=3000.0)] = 1500.0
+    max_us: Annotated[float, Field(ge=400.0, le=3000.0)] = 2000.0
+    reversed: bool = False
+
+    @model_validator(mode="after")
+    def _ordered(self) -> Self:
+        if not self.min_us <= self.neutral_us <= self.max_us:
+            raise ValueError("need min_us <= neutral_us <= max_us")
+        return self
+
+
+class MaestroConfig(_Frozen):
+    """The servo controller on its serial port (USB command port in dual-port mode)."""
+
+    port: str = (
+        "/dev/serial/by-id/"
+        "usb-Pololu_Corporation_Pololu_Mini_Maestro_6-Channel_USB_Servo_Controller-if00"
+    )
+    baud: Annotated[int, Field(ge=1200, le=250000)] = 115200
+    protocol: Literal["compact", "pololu"] = "compact"
+    device_number: Annotated[int, Field(ge=0, le=127)] = 12
+    crc: bool = False
+    set_multiple: bool = True
+    error_poll_hz: Annotated[float, Field(gt=0.0, le=50.0)] = 2.0
+    steer_full_scale_rad: Annotated[float, Field(gt=0.0, le=1.5)] = 0.5
+    front_throttle: ServoChannelConfig = ServoChannelConfig(channel=0)
+    rear_throttle: ServoChannelConfig = ServoChannelConfig(channel=1)
+    front_steer: ServoChannelConfig = ServoChannelConfig(channel=2)
+    rear_steer: ServoChannelConfig = ServoChannelConfig(channel=3)
+
+    @model_validator(mode="after")
+    def _distinct_channels(self) -> Self:
+        used = [c.channel for c in self.channels()]
+        if len(set(used)) != len(used):
+            raise ValueError(f"two functions share a channel: {used}")
+        return self
+
+    def channels(self) -> tuple[ServoChannelConfig, ...]:
+        """In the controller's order: front/rear throttle, front/rear steering."""
+        return (self.front_throttle, self.rear_throttle, self.front_steer, self.rear_steer)
+
+
 class RoverConfig(_Frozen):
     """The whole rover configuration file."""
 
     name: Annotated[str, Field(pattern=r"^[a-z0-9][a-z0-9_-]{0,31}$")] = "max1"
     rate_hz: Annotated[float, Field(ge=10.0, le=1000.0)] = 100.0
     controller: ControllerConfig = ControllerConfig()
+    nav420: Nav420Config = Nav420Config()
+    maestro: MaestroConfig = MaestroConfig()
 
 
 def format_validation_error(err: ValidationError, source: str) -> str:

@@ -61,3 +61,33 @@ class NavSensor:
             north_m=north + p.position_noise_m * noise[4],
             east_m=east + p.position_noise_m * noise[5],
         )
+
+
+@dataclass(frozen=True, slots=True)
+class NavMeasurement:
+    """Everything a NAV420 'N' packet carries, before encoding (local NED, SI)."""
+
+    roll_rad: float
+    pitch_rad: float
+    heading_rad: float
+    yaw_rate_rad_s: float
+    v_north_m_s: float
+    v_east_m_s: float
+    north_m: float
+    east_m: float
+
+
+def measure_nav(x: FloatArray, params: SensorParams, rng: np.random.Generator) -> NavMeasurement:
+    """The plant's state as the INS reports it (noise here; the encoder quantises)."""
+    north, east, v, psi, r = (float(s) for s in x[:5])
+    noise = rng.standard_normal(6)
+    return NavMeasurement(
+        roll_rad=0.0,
+        pitch_rad=0.0,
+        heading_rad=wrap_angle(psi + params.heading_noise_rad * noise[0]),
+        yaw_rate_rad_s=r + params.yaw_rate_bias_rad_s + params.yaw_rate_noise_rad_s * noise[1],
+        v_north_m_s=v * math.cos(psi) + params.velocity_noise_m_s * noise[2],
+        v_east_m_s=v * math.sin(psi) + params.velocity_noise_m_s * noise[3],
+        north_m=north + params.position_noise_m * noise[4],
+        east_m=east + params.position_noise_m * noise[5],
+    )
