@@ -215,6 +215,37 @@ class MaestroConfig(_Frozen):
         return (self.front_throttle, self.rear_throttle, self.front_steer, self.rear_steer)
 
 
+class ZenohConfig(_Frozen):
+    """The rover's Zenoh session. Multicast scouting is off unless asked for."""
+
+    mode: Literal["peer", "client", "router"] = "peer"
+    listen: list[str] = Field(default_factory=lambda: ["tcp/0.0.0.0:7447"])
+    connect: list[str] = Field(default_factory=list)
+    multicast_scouting: bool = False
+    lease_s: Annotated[float, Field(ge=0.5, le=60.0)] = 2.5
+    telemetry_hz: Annotated[float, Field(gt=0.0, le=200.0)] = 50.0
+    status_hz: Annotated[float, Field(gt=0.0, le=10.0)] = 1.0
+    json5: dict[str, Any] = Field(default_factory=dict)  # expert: extra session settings
+
+
+class FailsafeConfig(_Frozen):
+    """Timeouts that send a driving rover to HOLD, each with a logged reason."""
+
+    command_timeout_s: Annotated[float, Field(gt=0.0, le=10.0)] = 0.5
+    station_timeout_s: Annotated[float, Field(gt=0.0, le=60.0)] = 3.0
+    hold_stop_speed_m_s: Annotated[float, Field(gt=0.0, le=1.0)] = 0.1
+    hold_settle_s: Annotated[float, Field(ge=0.0, le=10.0)] = 0.5
+    command_rate_limit_hz: Annotated[float, Field(gt=0.0, le=1000.0)] = 50.0
+    command_burst: Annotated[int, Field(ge=1, le=1000)] = 20
+
+
+class LoopConfig(_Frozen):
+    realtime_priority: Annotated[int, Field(ge=0, le=99)] = 20  # SCHED_FIFO; 0 = off
+    lock_memory: bool = True
+    gc_freeze: bool = True
+    switch_interval_s: Annotated[float, Field(gt=0.0, le=0.1)] = 0.0005
+
+
 class RoverConfig(_Frozen):
     """The whole rover configuration file."""
 
@@ -223,6 +254,9 @@ class RoverConfig(_Frozen):
     controller: ControllerConfig = ControllerConfig()
     nav420: Nav420Config = Nav420Config()
     maestro: MaestroConfig = MaestroConfig()
+    zenoh: ZenohConfig = ZenohConfig()
+    failsafe: FailsafeConfig = FailsafeConfig()
+    loop: LoopConfig = LoopConfig()
 
 
 def format_validation_error(err: ValidationError, source: str) -> str:

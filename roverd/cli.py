@@ -1,0 +1,85 @@
+"""``roverd``: the daemon's command line.
+
+roverd --config /etc/roverd/rover.toml      run the daemon
+roverd check-config /etc/roverd/rover.toml  validate a config and say what it sets
+roverd demo [--seconds 60]                  the daemon on the built-in fake rover
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from roverd.config import RoverConfig, load_rover_config
+from roverd.errors import ConfigError
+
+
+def _check(path: Path) -> int:
+    try:
+        cfg = load_rover_config(path)
+    except ConfigError as err:
+        print(f"{err}", file=sys.stderr)
+        return 2
+    print(summary(cfg))
+    return 0
+
+
+def summary(cfg: RoverConfig) -> str:
+    z = cfg.zenoh
+    return "\n".join(
+        [
+            f"config OK: rover '{cfg.name}' at {cfg.rate_hz:g} Hz",
+            f"  nav420   {cfg.nav420.port} ({cfg.nav420.framing}, {cfg.nav420.baud} baud, "
+            f"{cfg.nav420.rate_hz} Hz)",
+            f"  maestro  {cfg.maestro.port} ({cfg.maestro.protocol}, channels "
+            f"{[c.channel for c in cfg.maestro.channels()]})",
+            f"  zenoh    {z.mode}, listen {z.listen}, connect {z.connect}, "
+            f"multicast scouting {'on' if z.multicast_scouting else 'off'}",
+            f"  keys     rover/{cfg.name}/{{cmd,telemetry,status,alive}}",
+            f"  adaptation {'on' if cfg.controller.adaptation.enabled else 'off'}",
+        ]
+    )
+
+
+def _run(path: Path) -> int:
+    from roverd.logs import configure_logging  # noqa: PLC0415
+
+    try:
+        cfg = load_rover_config(path)
+    except ConfigError as err:
+        print(f"roverd: {err}", file=sys.stderr)
+        return 2
+    configure_logging()
+    from roverd.daemon import Daemon  # noqa: PLC0415 (zenoh and serial only to run)
+
+    try:
+        daemon = Daemon(cfg)
+    except Exception as err:
+        print(f"roverd: start-up failed: {err}", file=sys.stderr)
+        return 1
+    return daemon.run()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = list(sys.argv[1:] if argv is None else argv)
+    if args and args[0] == "check-config":
+        parser = argparse.ArgumentParser(prog="roverd check-config")
+        parser.add_argument("config", type=Path)
+        return _check(parser.parse_args(args[1:]).config)
+    if args and args[0] == "demo":
+        from roverd.tools.demo import main as demo_main  # noqa: PLC0415
+
+        return demo_main(args[1:])
+    parser = argparse.ArgumentParser(
+        prog="roverd",
+        description=__doc__.split("\n")[0],
+        epilog="subcommands: check-config PATH, demo",
+    )
+    parser.add_argument("--config", type=Path, required=True, help="rover config (TOML)")
+    return _run(parser.parse_args(args).config)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,141 @@
+"""The process: open the devices and Zenoh, run the fixed-rate loop, shut down cleanly.
+
+Each tick runs on this (the main) thread within its budget; no other Python
+thread does work (Zenoh callbacks are plain channel puts inside Zenoh). On
+SIGTERM or SIGINT the loop ends after the current tick and neutral pulses are
+written before the process exits; the Maestro's serial timeout covers the
+cases where the process cannot do that (``kill -9``, a crash, a hung kernel).
+"""
+
+from __future__ import annotations
+
+import signal
+import time
+import traceback
+from types import FrameType
+
+import structlog
+
+from roverd.config import RoverConfig
+from roverd.devices import neutral_targets
+from roverd.drivers.maestro import MaestroEncoder, Protocol
+from roverd.drivers.maestro_link import MaestroLink
+from roverd.drivers.nav420_link import Nav420Link
+from roverd.realtime import prepare_process
+from roverd.rover import Rover
+from roverd.timing import Scheduler
+from roverd.watchdog import Notifier
+
+log = structlog.get_logger("roverd")
+MAX_CONSECUTIVE_TICK_ERRORS = 100
+NEUTRAL_REPEATS = 3
+
+
+def make_devices(cfg: RoverConfig) -> tuple[Nav420Link, MaestroLink]:
+    nav = Nav420Link(
+        cfg.nav420.port,
+        cfg.nav420.baud,
+        framing=cfg.nav420.framing,
+        rate_hz=float(cfg.nav420.rate_hz),
+        configure=cfg.nav420.configure_on_start,
+    )
+    encoder = MaestroEncoder(
+        protocol=Protocol(cfg.maestro.protocol),
+        device_number=cfg.maestro.device_number,
+        crc=cfg.maestro.crc,
+    )
+    servo = MaestroLink(
+        cfg.maestro.port,
+        cfg.maestro.baud,
+        encoder=encoder,
+        use_set_multiple=cfg.maestro.set_multiple,
+        error_poll_period_s=1.0 / cfg.maestro.error_poll_hz,
+    )
+    return nav, servo
+
+
+class Daemon:
+    def __init__(self, cfg: RoverConfig) -> None:
+        from roverd.bridge import ZenohLink  # noqa: PLC0415 (zenoh is imported only to run)
+
+        self.cfg = cfg
+        self.stop_requested = False
+        self.nav, self.servo = make_devices(cfg)
+        self.link = ZenohLink(cfg.name, cfg.zenoh)
+        self.scheduler = Scheduler(round(1e9 / cfg.rate_hz), time.monotonic_ns, time.sleep)
+        self.rover = Rover(cfg, self.nav, self.servo, self.link, self.scheduler)
+        self.notifier = Notifier()
+        self.tick_errors = 0
+
+    def request_stop(self, signum: int, frame: FrameType | None) -> None:
+        self.stop_requested = True
+
+    def run(self) -> int:
+        signal.signal(signal.SIGTERM, self.request_stop)
+        signal.signal(signal.SIGINT, self.request_stop)
+        applied = prepare_process(self.cfg.loop)
+        log.info(
+            "roverd running",
+            rover=self.cfg.name,
+            rate_hz=self.cfg.rate_hz,
+            nav420=self.cfg.nav420.port,
+            maestro=self.cfg.maestro.port,
+            listen=self.cfg.zenoh.listen,
+            connect=self.cfg.zenoh.connect,
+            **applied,
+        )
+        self.notifier.ready()
+        code = 0
+        try:
+            code = self._loop()
+        finally:
+            self.shutdown()
+        return code
+
+    def _loop(self) -> int:
+        consecutive = 0
+        while not self.stop_requested:
+            timing = self.scheduler.wait()
+            now_s = timing.started_ns / 1e9
+            try:
+                self.rover.tick(now_s)
+                consecutive = 0
+                self.notifier.healthy_tick(now_s)
+            except Exception as err:
+                consecutive += 1
+                self.tick_errors += 1
+                self._write_neutral(now_s)
+                if consecutive == 1 or consecutive % 100 == 0:
+                    log.error(
+                        "tick failed; neutral pulses written",
+                        error=repr(err),
+                        consecutive=consecutive,
+                        traceback=traceback.format_exc(),
+                    )
+                if consecutive >= MAX_CONSECUTIVE_TICK_ERRORS:
+                    log.critical("giving up after repeated tick failures")
+                    return 1
+            self.scheduler.finished(timing)
+        return 0
+
+    def _write_neutral(self, now_s: float) -> None:
+        try:
+            self.servo.write_targets(neutral_targets(self.rover.cals), now_s)
+        except Exception as err:
+            log.error("could not write neutral pulses", error=repr(err))
+
+    def shutdown(self) -> None:
+        self.notifier.stopping()
+        now_s = time.monotonic()
+        for _ in range(NEUTRAL_REPEATS):
+            self._write_neutral(now_s)
+        log.info(
+            "roverd stopping: neutral pulses written",
+            overruns=self.scheduler.overruns,
+            ticks=self.scheduler.ticks,
+        )
+        for closer in (self.link.close, self.servo.close, self.nav.close):
+            try:
+                closer()
+            except Exception as err:
+                log.error("close failed", error=repr(err))

@@ -1,0 +1,69 @@
+"""Real-time priority, locked memory and garbage-collection settings for the loop."""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import gc
+import os
+import sys
+
+import structlog
+
+from roverd.config import LoopConfig
+
+log = structlog.get_logger("roverd")
+MCL_CURRENT, MCL_FUTURE = 1, 2
+
+
+def set_realtime_priority(priority: int) -> bool:
+    """SCHED_FIFO for the calling thread (call after zenoh.open: its threads stay normal)."""
+    if priority <= 0:
+        log.info("real-time priority off by configuration")
+        return False
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (PermissionError, OSError, AttributeError) as err:
+        log.info(
+            "real-time priority not available; running at normal priority",
+            reason=str(err),
+            hint="grant CAP_SYS_NICE (systemd: AmbientCapabilities)",
+        )
+        return False
+    log.info("real-time priority set", policy="SCHED_FIFO", priority=priority)
+    return True
+
+
+def lock_memory() -> bool:
+    libc_name = ctypes.util.find_library("c")
+    if libc_name is None:
+        log.info("memory not locked: no libc found")
+        return False
+    libc = ctypes.CDLL(libc_name, use_errno=True)
+    if libc.mlockall(MCL_CURRENT | MCL_FUTURE) != 0:
+        errno = ctypes.get_errno()
+        log.info(
+            "memory not locked",
+            reason=os.strerror(errno),
+            hint="grant CAP_IPC_LOCK or raise LimitMEMLOCK",
+        )
+        return False
+    log.info("memory locked (mlockall)")
+    return True
+
+
+def prepare_process(cfg: LoopConfig) -> dict[str, bool]:
+    """Apply the [loop] settings; return what took effect (for the status message)."""
+    sys.setswitchinterval(cfg.switch_interval_s)
+    applied = {
+        "realtime": set_realtime_priority(cfg.realtime_priority),
+        "memory_locked": lock_memory() if cfg.lock_memory else False,
+        "gc_frozen": False,
+    }
+    if cfg.gc_freeze:
+        # everything allocated at start-up is moved out of the collector's sight, so a
+        # collection during a tick walks only what the loop itself allocates
+        gc.collect()
+        gc.freeze()
+        applied["gc_frozen"] = True
+    return applied

@@ -1,0 +1,144 @@
+"""A ground-station session: commands as queries, telemetry and status subscriptions.
+
+Used by ``roverctl``, by ``roverd demo`` and by the end-to-end tests; anyone
+writing their own ground station can read it with ``docs/zenoh.md``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import socket
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import zenoh
+
+from roverd.messages import SCHEMA_VERSION
+
+
+class GroundError(Exception):
+    """No such rover, no answer, or a refused command (the message says which, and why)."""
+
+
+@dataclass(frozen=True)
+class Answer:
+    accepted: bool
+    reason: str
+    mode: str
+
+
+def default_station_name() -> str:
+    host = "".join(c if c.isalnum() or c in "-_." else "-" for c in socket.gethostname())
+    return (host or "station")[:48]
+
+
+def client_config(
+    connect: list[str], listen: list[str] | None = None, mode: str = "peer"
+) -> zenoh.Config:
+    conf = zenoh.Config()
+    conf.insert_json5("mode", json.dumps(mode))
+    conf.insert_json5("connect/endpoints", json.dumps(connect))
+    conf.insert_json5("listen/endpoints", json.dumps(listen or []))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("transport/link/tx/lease", "2500")
+    return conf
+
+
+class GroundStation:
+    def __init__(
+        self,
+        rover: str,
+        connect: list[str],
+        station: str | None = None,
+        timeout_s: float = 2.0,
+        config: zenoh.Config | None = None,
+    ) -> None:
+        self.rover = rover
+        self.station = station or default_station_name()
+        self.timeout_s = timeout_s
+        self.session = zenoh.open(config or client_config(connect))
+        self._token = self.session.liveliness().declare_token(f"station/{self.station}/alive")
+        self._seq = 0
+        self._subscribers: list[Any] = []
+
+    def rover_alive(self, timeout_s: float | None = None) -> bool:
+        replies = self.session.liveliness().get(
+            f"rover/{self.rover}/alive", timeout=timeout_s or self.timeout_s
+        )
+        return any(r.ok is not None for r in replies)
+
+    def rovers(self, timeout_s: float = 1.0) -> list[str]:
+        replies = self.session.liveliness().get("rover/*/alive", timeout=timeout_s)
+        return sorted(str(r.ok.key_expr).split("/")[1] for r in replies if r.ok is not None)
+
+    def send(self, command: dict[str, Any]) -> Answer:
+        """One command as a query; raises GroundError when nobody answers."""
+        self._seq += 1
+        payload = json.dumps(
+            {
+                "schema": SCHEMA_VERSION,
+                "station": self.station,
+                "seq": self._seq,
+                "command": command,
+            }
+        )
+        return self.send_raw(payload.encode())
+
+    def send_raw(self, payload: bytes) -> Answer:
+        replies = list(
+            self.session.get(f"rover/{self.rover}/cmd", payload=payload, timeout=self.timeout_s)
+        )
+        for reply in replies:
+            if reply.ok is not None:
+                body = json.loads(reply.ok.payload.to_bytes())
+                return Answer(
+                    bool(body["accepted"]), str(body.get("reason", "")), str(body.get("mode", ""))
+                )
+        if not self.rover_alive(0.5):
+            raise GroundError(
+                f"no such rover: nothing answers as rover/{self.rover} "
+                "(is roverd running, and is --connect right?)"
+            )
+        raise GroundError(f"rover/{self.rover} did not answer within {self.timeout_s} s")
+
+    def subscribe(self, what: str, callback: Callable[[dict[str, Any]], None]) -> None:
+        """``what`` is "telemetry" or "status"; the callback gets the decoded message."""
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            with contextlib.suppress(ValueError, KeyError):
+                callback(json.loads(sample.payload.to_bytes()))
+
+        self._subscribers.append(
+            self.session.declare_subscriber(f"rover/{self.rover}/{what}", on_sample)
+        )
+
+    def latest(self, what: str, timeout_s: float = 3.0) -> dict[str, Any] | None:
+        """The next message on ``what`` within ``timeout_s`` (None if none came)."""
+        sub = self.session.declare_subscriber(
+            f"rover/{self.rover}/{what}", zenoh.handlers.FifoChannel(16)
+        )
+        try:
+            sample = None
+            end = time.monotonic() + timeout_s
+            while sample is None and time.monotonic() < end:
+                sample = sub.try_recv()
+                if sample is None:
+                    time.sleep(0.02)
+            return None if sample is None else json.loads(sample.payload.to_bytes())
+        finally:
+            sub.undeclare()
+
+    def close(self) -> None:
+        for sub in self._subscribers:
+            sub.undeclare()
+        self._token.undeclare()
+        self.session.close()
+
+    def __enter__(self) -> GroundStation:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -1,0 +1,272 @@
+"""``roverctl``: drive and watch a rover from the ground-station laptop.
+
+    roverctl [--rover max1] [--connect tcp/192.0.2.5:7447] COMMAND ...
+
+    arm | disarm | estop | reset
+    mode HOLD|MANUAL|AUTO|PATH
+    drive --speed M_S --heading DEG [--seconds N]   (AUTO; keeps a heartbeat; HOLD on exit)
+    manual --throttle X --steer Y [--seconds N]     (MANUAL, normalised -1..1)
+    adapt on|off|reset
+    path upload FILE                                (CSV or JSON rows: north_m, east_m, speed_m_s)
+    status [--json]
+    watch                                           (live telemetry, one line a second)
+    record FILE                                     (telemetry and status as JSON lines)
+
+Exit codes: 0 done, 1 refused or no answer (the reason is printed), 2 usage.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+from roverd.tools.ground import Answer, GroundError, GroundStation
+
+SETPOINT_PERIOD_S = 0.1  # 10 Hz: well inside the rover's 0.5 s command timeout
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="roverctl",
+        description=__doc__.split("\n")[0],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="\n".join(__doc__.split("\n")[4:]),
+    )
+    p.add_argument("--rover", default="max1", help="rover name (key space rover/<name>/...)")
+    p.add_argument(
+        "--connect",
+        action="append",
+        default=None,
+        help="rover endpoint, e.g. tcp/192.0.2.5:7447 (repeatable)",
+    )
+    p.add_argument("--station", help="this ground station's name (default: host name)")
+    p.add_argument("--timeout", type=float, default=2.0, help="answer timeout [s]")
+    sub = p.add_subparsers(dest="command", required=True)
+    for name in ("arm", "disarm", "estop", "reset"):
+        sub.add_parser(name)
+    mode = sub.add_parser("mode")
+    mode.add_argument("mode", choices=["HOLD", "MANUAL", "AUTO", "PATH"], type=str.upper)
+    drive = sub.add_parser("drive")
+    drive.add_argument("--speed", type=float, required=True, help="m/s")
+    drive.add_argument("--heading", type=float, required=True, help="degrees, 0 = north, cw")
+    drive.add_argument("--seconds", type=float, help="then HOLD (default: until Ctrl-C)")
+    manual = sub.add_parser("manual")
+    manual.add_argument("--throttle", type=float, required=True)
+    manual.add_argument("--steer", type=float, required=True)
+    manual.add_argument("--seconds", type=float)
+    adapt = sub.add_parser("adapt")
+    adapt.add_argument("action", choices=["on", "off", "reset"])
+    path = sub.add_parser("path")
+    path.add_argument("action", choices=["upload"])
+    path.add_argument("file", type=Path)
+    path.add_argument("--lookahead", type=float, default=2.0)
+    status = sub.add_parser("status")
+    status.add_argument("--json", action="store_true")
+    sub.add_parser("watch")
+    record = sub.add_parser("record")
+    record.add_argument("file", type=Path)
+    record.add_argument("--seconds", type=float)
+    return p
+
+
+def _answer(answer: Answer, what: str) -> int:
+    if answer.accepted:
+        print(f"{what}: accepted (mode {answer.mode})")
+        return 0
+    print(f"{what}: refused: {answer.reason} (mode {answer.mode})", file=sys.stderr)
+    return 1
+
+
+def load_path_file(path: Path) -> list[list[float]]:
+    text = path.read_text()
+    if path.suffix.lower() == ".json":
+        rows = json.loads(text)
+        if isinstance(rows, dict):
+            rows = rows["points"]
+    else:
+        rows = [
+            r
+            for r in csv.reader(
+                line
+                for line in text.splitlines()
+                if line.strip() and not line.lstrip().startswith("#")
+            )
+        ]
+    points = [[float(v) for v in row[:3]] for row in rows]
+    if any(len(p) != 3 for p in points):
+        raise ValueError("each row needs north_m, east_m, speed_m_s")
+    return points
+
+
+class _Stop:
+    def __init__(self) -> None:
+        self.flag = threading.Event()
+        signal.signal(signal.SIGINT, self._set)
+        signal.signal(signal.SIGTERM, self._set)
+
+    def _set(self, signum: int, frame: FrameType | None) -> None:
+        self.flag.set()
+
+
+def stream_setpoints(
+    gs: GroundStation, mode: str, command: dict[str, Any], seconds: float | None
+) -> int:
+    """Enter ``mode``, stream ``command`` (a heartbeat too) until done, then HOLD."""
+    entered = gs.send({"type": "mode", "mode": mode})
+    if not entered.accepted:
+        return _answer(entered, f"mode {mode}")
+    stop = _Stop()
+    end = None if seconds is None else time.monotonic() + seconds
+    code = 0
+    try:
+        while not stop.flag.is_set() and (end is None or time.monotonic() < end):
+            answer = gs.send(command)
+            if not answer.accepted:
+                code = _answer(answer, command["type"])
+                break
+            stop.flag.wait(SETPOINT_PERIOD_S)
+    finally:
+        held = gs.send({"type": "mode", "mode": "HOLD"})
+        print(
+            f"stopped streaming; HOLD {'accepted' if held.accepted else 'refused: ' + held.reason}"
+        )
+    return code
+
+
+def format_status(status: dict[str, Any]) -> str:
+    loop = status.get("loop", {})
+    nav = status.get("nav420", {})
+    servo = status.get("maestro", {})
+    age = nav.get("age_of_last_sample_s")
+    lines = [
+        f"rover {status.get('rover')}  mode {status.get('mode')}"
+        + ("  E-STOP LATCHED" if status.get("estop_latched") else ""),
+        f"  failsafes: {', '.join(status.get('failsafes', [])) or 'none'}",
+        f"  last transition: {status.get('last_transition')}",
+        f"  nav420: connected {nav.get('connected')}, {nav.get('packet_rate_hz', 0):.0f} Hz, "
+        f"last sample {'-' if age is None else f'{age * 1000:.0f} ms'} ago, "
+        f"checksum errors {nav.get('checksum_errors')}",
+        f"  maestro: connected {servo.get('connected')}, errors seen {servo.get('errors_seen')}, "
+        f"serial timeouts {servo.get('serial_timeouts_seen')}",
+        f"  loop: period error p50/p99/max {_triple(loop.get('period_error_us'))} us, "
+        f"exec {_triple(loop.get('exec_time_us'))} us, overruns {loop.get('overruns')}",
+        f"  adaptation: {status.get('adaptation')}",
+        f"  stations: {', '.join(status.get('stations', [])) or 'none'}",
+    ]
+    return "\n".join(lines)
+
+
+def _triple(values: Any) -> str:
+    if not values:
+        return "-"
+    return "/".join(f"{v:.0f}" for v in values)
+
+
+def format_telemetry(t: dict[str, Any]) -> str:
+    return (
+        f"{t['mode']:8} V {t['speed_m_s']:+5.2f} m/s (ref {t['speed_ref_m_s']:+5.2f})  "
+        f"hdg {math.degrees(t['heading_rad']):6.1f} deg "
+        f"(ref {math.degrees(t['heading_ref_rad']):6.1f})  "
+        f"r {math.degrees(t['yaw_rate_rad_s']):+5.1f} deg/s  "
+        f"N {t['north_m']:7.1f} E {t['east_m']:7.1f}  thr {t['throttle'][0]:+.2f} "
+        f"steer {math.degrees(t['steer_rad'][0]):+5.1f} deg  |W| {t['weight_norm_speed']:.2f}/"
+        f"{t['weight_norm_yaw']:.2f}"
+        + (f"  FAILSAFE {'; '.join(t['failsafes'])}" if t["failsafes"] else "")
+    )
+
+
+def watch(gs: GroundStation) -> int:
+    latest: dict[str, Any] = {}
+    gs.subscribe("telemetry", latest.update)
+    stop = _Stop()
+    while not stop.flag.wait(1.0):
+        print(format_telemetry(latest) if latest else "(no telemetry yet)", flush=True)
+    return 0
+
+
+def record(gs: GroundStation, path: Path, seconds: float | None) -> int:
+    lock = threading.Lock()
+    count = [0]
+    with path.open("w") as out:
+
+        def writer(topic: str) -> Any:
+            def write(message: dict[str, Any]) -> None:
+                with lock:
+                    out.write(json.dumps({"topic": topic, **message}) + "\n")
+                    count[0] += 1
+
+            return write
+
+        gs.subscribe("telemetry", writer("telemetry"))
+        gs.subscribe("status", writer("status"))
+        stop = _Stop()
+        stop.flag.wait(seconds)
+    print(f"recorded {count[0]} messages to {path}", file=sys.stderr)
+    return 0
+
+
+def run(args: argparse.Namespace, gs: GroundStation) -> int:
+    cmd = args.command
+    if cmd in ("arm", "disarm", "estop", "reset"):
+        return _answer(gs.send({"type": cmd}), cmd)
+    if cmd == "mode":
+        return _answer(gs.send({"type": "mode", "mode": args.mode}), f"mode {args.mode}")
+    if cmd == "adapt":
+        return _answer(gs.send({"type": "adapt", "action": args.action}), f"adapt {args.action}")
+    if cmd == "drive":
+        heading = math.radians(math.remainder(args.heading, 360.0))
+        return stream_setpoints(
+            gs,
+            "AUTO",
+            {"type": "drive", "speed_m_s": args.speed, "heading_rad": heading},
+            args.seconds,
+        )
+    if cmd == "manual":
+        return stream_setpoints(
+            gs,
+            "MANUAL",
+            {"type": "manual", "throttle": args.throttle, "steer": args.steer},
+            args.seconds,
+        )
+    if cmd == "path":
+        points = load_path_file(args.file)
+        answer = gs.send({"type": "path", "points": points, "lookahead_m": args.lookahead})
+        return _answer(answer, f"path upload ({len(points)} points)")
+    if cmd == "status":
+        if not gs.rover_alive():
+            raise GroundError(f"no such rover: nothing answers as rover/{args.rover}")
+        status = gs.latest("status", timeout_s=3.0)
+        if status is None:
+            raise GroundError(f"rover/{args.rover} is alive but published no status within 3 s")
+        print(json.dumps(status, indent=2) if args.json else format_status(status))
+        return 0
+    if cmd == "watch":
+        return watch(gs)
+    return record(gs, args.file, args.seconds)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    connect = args.connect or ["tcp/127.0.0.1:7447"]
+    try:
+        with GroundStation(args.rover, connect, args.station, args.timeout) as gs:
+            return run(args, gs)
+    except GroundError as err:
+        print(f"roverctl: {err}", file=sys.stderr)
+        return 1
+    except (OSError, ValueError) as err:
+        print(f"roverctl: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
