@@ -177,7 +177,17 @@ class Rover:
         age = now_s - self._sample_s
         if age > nav_cfg.stale_after_s:
             return f"nav420: stale, last sample {age:.2f} s ago"
-        status = self._sample.status
+        s = self._sample
+        if not all_finite(
+            s.heading_rad,
+            s.yaw_rate_rad_s,
+            s.v_north_m_s,
+            s.v_east_m_s,
+            s.latitude_rad,
+            s.longitude_rad,
+        ):
+            return "nav420: non-finite sample"
+        status = s.status
         if status.raw & nav_cfg.invalid_status_mask:
             return f"nav420: invalid solution (status {status.raw:#06x})"
         if status.accuracy > nav_cfg.max_accuracy:

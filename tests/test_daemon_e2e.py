@@ -1,0 +1,211 @@
+"""The whole daemon: a real roverd process, real pseudo-terminals, Zenoh on loopback."""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+import tomllib
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from roverd.config import deep_merge
+from roverd.tomlwrite import dumps
+from roverd.tools.demo import free_port
+from roverd.tools.ground import GroundStation, client_config
+from roverd.tools.hil import HilRig
+
+pytestmark = pytest.mark.slow
+
+
+@dataclass
+class Running:
+    rig: HilRig
+    daemon: subprocess.Popen[bytes]
+    gs: GroundStation
+    port: int
+    config: Path
+    telemetry: dict[str, Any]
+
+
+def _start_rig_thread(rig: HilRig, stop: list[bool]) -> threading.Thread:
+    thread = threading.Thread(target=rig.run, args=(None, stop), daemon=True)
+    thread.start()
+    return thread
+
+
+@pytest.fixture
+def running(tmp_path: Path) -> Iterator[Running]:
+    rig = HilRig(tmp_path, maestro_timeout_s=0.3)
+    stop = [False]
+    thread = _start_rig_thread(rig, stop)
+    port = free_port()
+    data = deep_merge(
+        tomllib.loads(rig.config_path.read_text()),
+        {
+            "zenoh": {"listen": [f"tcp/127.0.0.1:{port}"], "connect": [], "lease_s": 1.0},
+            "loop": {"realtime_priority": 0, "lock_memory": False},
+        },
+    )
+    config = tmp_path / "daemon.toml"
+    config.write_text(dumps(data))
+    log = (tmp_path / "roverd.log").open("wb")
+    daemon = subprocess.Popen(
+        [sys.executable, "-m", "roverd.cli", "--config", str(config)], stdout=log, stderr=log
+    )
+    gs = GroundStation("max1", [], "test-station", config=client_config([f"tcp/127.0.0.1:{port}"]))
+    telemetry: dict[str, Any] = {}
+    gs.subscribe("telemetry", telemetry.update)
+    try:
+        deadline = time.monotonic() + 20
+        while not (telemetry and not any(f.startswith("nav420") for f in telemetry["failsafes"])):
+            assert daemon.poll() is None, (tmp_path / "roverd.log").read_text()
+            assert time.monotonic() < deadline, "rover did not come up"
+            time.sleep(0.1)
+        yield Running(rig, daemon, gs, port, config, telemetry)
+    finally:
+        gs.close()
+        if daemon.poll() is None:
+            daemon.kill()
+        daemon.wait()
+        log.close()
+        stop[0] = True
+        thread.join(timeout=5)
+        rig.close()
+
+
+def _stream(gs: GroundStation, command: dict[str, Any], seconds: float) -> None:
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        assert gs.send(command).accepted
+        time.sleep(0.1)
+
+
+def _wait(predicate: Any, timeout_s: float) -> float:
+    start = time.monotonic()
+    while not predicate():
+        if time.monotonic() - start > timeout_s:
+            raise AssertionError(f"not within {timeout_s} s")
+        time.sleep(0.02)
+    return time.monotonic() - start
+
+
+def test_drive_in_auto_then_hold_when_the_operator_goes_quiet(running: Running) -> None:
+    gs, t = running.gs, running.telemetry
+    assert gs.send({"type": "arm"}).accepted
+    assert gs.send({"type": "mode", "mode": "AUTO"}).accepted
+    heading = math.radians(30.0)
+    _stream(gs, {"type": "drive", "speed_m_s": 1.0, "heading_rad": heading}, 8.0)
+    assert t["mode"] == "AUTO"
+    assert abs(t["speed_m_s"] - 1.0) < 0.15
+    assert abs(math.remainder(t["heading_rad"] - heading, math.tau)) < math.radians(5)
+    # stop streaming: the 0.5 s command timeout puts the rover in HOLD, then it stops
+    waited = _wait(lambda: t["mode"] == "HOLD", 3.0)
+    assert waited < 1.5
+    _wait(lambda: t["hold_stopped"], 10.0)
+    assert abs(t["speed_m_s"]) < 0.15
+
+
+def test_sigterm_writes_neutral_pulses_and_exits_cleanly(running: Running) -> None:
+    gs = running.gs
+    gs.send({"type": "arm"})
+    gs.send({"type": "mode", "mode": "MANUAL"})
+    _stream(gs, {"type": "manual", "throttle": 0.4, "steer": 0.2}, 1.0)
+    assert running.rig.fake_maestro.pulse_us(0) > 1600
+    running.daemon.send_signal(signal.SIGTERM)
+    assert running.daemon.wait(timeout=10) == 0
+    assert [running.rig.fake_maestro.pulse_us(c) for c in range(4)] == [1500.0] * 4
+    assert not running.rig.fake_maestro.timed_out  # neutral came from roverd, not the backstop
+
+
+def test_kill_9_is_caught_by_the_maestro_serial_timeout(running: Running) -> None:
+    gs = running.gs
+    gs.send({"type": "arm"})
+    gs.send({"type": "mode", "mode": "MANUAL"})
+    _stream(gs, {"type": "manual", "throttle": 0.5, "steer": 0.0}, 1.0)
+    assert running.rig.fake_maestro.pulse_us(0) > 1600
+    os.kill(running.daemon.pid, signal.SIGKILL)
+    running.daemon.wait(timeout=5)
+    waited = _wait(lambda: running.rig.fake_maestro.pulse_us(0) == 1500.0, 2.0)
+    assert waited < 1.0  # the fake's timeout is 0.3 s
+    assert running.rig.fake_maestro.timed_out
+
+
+def test_roverctl_status_and_refusals(running: Running) -> None:
+    base = [
+        sys.executable,
+        "-m",
+        "roverd.tools.roverctl",
+        "--connect",
+        f"tcp/127.0.0.1:{running.port}",
+        "--station",
+        "cli",
+    ]
+    status = subprocess.run(
+        [*base, "status"], capture_output=True, text=True, timeout=30, check=False
+    )
+    assert status.returncode == 0, status.stderr
+    assert "mode DISARMED" in status.stdout and "nav420: connected True" in status.stdout
+    refused = subprocess.run(
+        [*base, "mode", "AUTO"], capture_output=True, text=True, timeout=30, check=False
+    )
+    assert refused.returncode == 1 and "not armed" in refused.stderr
+    nosuch_cmd = [
+        sys.executable,
+        "-m",
+        "roverd.tools.roverctl",
+        "--rover",
+        "nosuch",
+        "--connect",
+        f"tcp/127.0.0.1:{running.port}",
+        "--timeout",
+        "0.5",
+        "arm",
+    ]
+    nosuch = subprocess.run(nosuch_cmd, capture_output=True, text=True, timeout=30, check=False)
+    assert nosuch.returncode == 1 and "no such rover" in nosuch.stderr
+
+
+def test_check_config_names_the_bad_key(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[controller.feedback]\nKp_speed = -1.0\n[zenoh]\nlisen = ["tcp/127.0.0.1:1"]\n')
+    result = subprocess.run(
+        [sys.executable, "-m", "roverd.cli", "check-config", str(bad)],
+        capture_output=True,
+        text=True,
+        timeout=30,
+        check=False,
+    )
+    assert result.returncode == 2
+    assert "controller.feedback.Kp_speed" in result.stderr
+    assert "zenoh.lisen" in result.stderr
+    good = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "roverd.cli",
+            "check-config",
+            str(Path(__file__).parent.parent / "config/rover.toml"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=30,
+        check=False,
+    )
+    assert good.returncode == 0 and "config OK" in good.stdout
+    run_bad = subprocess.run(
+        [sys.executable, "-m", "roverd.cli", "--config", str(bad)],
+        capture_output=True,
+        text=True,
+        timeout=30,
+        check=False,
+    )
+    assert run_bad.returncode == 2 and "Kp_speed" in run_bad.stderr
