@@ -1,0 +1,122 @@
+"""Benchmark: the daemon's loop timing on the HIL rig, and what gc.freeze buys.
+
+Method:
+- loop: ``roverd-hil`` and ``roverd`` as separate processes (as in
+  ``roverd demo``, real-time priority off: CI has no CAP_SYS_NICE), the rover
+  following the paper's path in PATH mode for ``--seconds``; the figures are
+  the daemon's own, from its last status message: period error (wake-up time
+  minus deadline) and tick execution time as p50/p99/max over the last 2,000
+  ticks, overruns and missed periods over the whole run;
+- gc: in this process, a Rover with fake devices ticked 2,000 times; then the
+  time of a full ``gc.collect()``, median of 20, without and with
+  ``gc.freeze()`` after start-up (what the daemon does).
+
+    python -m roverd.tools.bench_loop [--seconds 30]
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from roverd.tools.demo import free_port, start_hil, stop, wait_for_rover, write_daemon_config
+from roverd.tools.ground import GroundStation, client_config
+
+
+def loop_figures(seconds: float) -> dict[str, Any]:
+    directory = Path(tempfile.mkdtemp(prefix="roverd-bench-"))
+    procs: list[subprocess.Popen[Any]] = []
+    try:
+        hil, info = start_hil(directory, None)
+        procs.append(hil)
+        port = free_port()
+        config = write_daemon_config(
+            Path(info["config"]),
+            port,
+            directory / "d.toml",
+            {"loop": {"realtime_priority": 0, "lock_memory": False}},
+        )
+        daemon = subprocess.Popen(
+            [sys.executable, "-m", "roverd.cli", "--config", str(config)], stderr=subprocess.DEVNULL
+        )
+        procs.append(daemon)
+        gs = GroundStation("max1", [], "bench", config=client_config([f"tcp/127.0.0.1:{port}"]))
+        try:
+            wait_for_rover(gs, 20.0)
+            pts = [[0.0, 0.0, 1.0], [200.0, 0.0, 1.0]]
+            for cmd in (
+                {"type": "arm"},
+                {"type": "path", "points": pts},
+                {"type": "mode", "mode": "PATH"},
+            ):
+                assert gs.send(cmd).accepted
+            end = time.monotonic() + seconds
+            while time.monotonic() < end:
+                gs.send({"type": "heartbeat"})
+                time.sleep(0.5)
+            status = gs.latest("status", 3.0)
+        finally:
+            gs.close()
+        assert status is not None
+        return dict(status["loop"])
+    finally:
+        for proc in reversed(procs):
+            stop(proc)
+        shutil.rmtree(directory, ignore_errors=True)
+
+
+def gc_figures() -> tuple[float, float]:
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+    from roverd.config import RoverConfig  # noqa: PLC0415
+    from roverd.rover import Rover  # noqa: PLC0415
+    from tests.fakes import FakeLink, FakeNav, FakeServo  # noqa: PLC0415
+
+    rover = Rover(RoverConfig(), FakeNav(), FakeServo(), FakeLink())
+    for k in range(2000):
+        rover.tick(100.0 + k * 0.01)
+
+    def full_collect_ms() -> float:
+        times = []
+        for _ in range(20):
+            t0 = time.perf_counter()
+            gc.collect()
+            times.append((time.perf_counter() - t0) * 1000.0)
+        return statistics.median(times)
+
+    before = full_collect_ms()
+    gc.freeze()
+    after = full_collect_ms()
+    gc.unfreeze()
+    return before, after
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--seconds", type=float, default=30.0)
+    args = parser.parse_args()
+    loop = loop_figures(args.seconds)
+    pe, ex, age = loop["period_error_us"], loop["exec_time_us"], loop["sample_age_ms"]
+    print(
+        f"loop at 100 Hz over {loop['ticks']} ticks: period error p50 {pe[0]:.0f} us, "
+        f"p99 {pe[1]:.0f} us, max {pe[2]:.0f} us"
+    )
+    print(
+        f"  tick execution p50 {ex[0]:.0f} us, p99 {ex[1]:.0f} us, max {ex[2]:.0f} us; "
+        f"sample age p50 {age[0]:.1f} ms, p99 {age[1]:.1f} ms"
+    )
+    print(f"  overruns {loop['overruns']}, missed periods {loop['missed_periods']}")
+    before, after = gc_figures()
+    print(f"full gc.collect(): {before:.2f} ms without gc.freeze, {after:.2f} ms with")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
