@@ -14,9 +14,11 @@ from __future__ import annotations
 
 import math
 import struct
+from abc import ABC, abstractmethod
 from collections import Counter
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
+from typing import Generic, TypeVar
 
 HEADER = b"\x55\x55"
 ANGLE_SCALE = 2.0 * math.pi / 65536.0  # rad per LSB
@@ -159,6 +161,7 @@ class PingReply:
 
 
 Nav420Event = NavSample | AnglePacket | ScaledPacket | PingReply
+E = TypeVar("E")
 
 
 def checksum16(data: bytes | bytearray | memoryview) -> int:
@@ -229,14 +232,11 @@ _PING_TYPE = b"P"[0]
 _PING_SECOND = b"K"[0]
 
 
-class Nav420Decoder:
-    """Feed bytes with :meth:`feed`; take events with :meth:`events`.
+class HeaderSyncDecoder(ABC, Generic[E]):
+    """What every 0x55 0x55 framing shares: the buffer, the counters, the resync.
 
-    Counters: ``packets`` (by type letter), ``checksum_errors``,
-    ``bytes_discarded`` (bytes given up while resynchronising).
+    Subclasses implement :meth:`next_event`, calling :meth:`_at_header` first.
     """
-
-    MAX_BUFFER = 4096  # bytes kept while waiting for the rest of a frame
 
     def __init__(self) -> None:
         self._buf = bytearray()
@@ -251,32 +251,50 @@ class Nav420Decoder:
     def feed(self, data: bytes | bytearray | memoryview) -> None:
         self._buf += data
 
-    def events(self) -> Iterator[Nav420Event]:
+    def events(self) -> Iterator[E]:
         """Yield every complete event in the buffer; keep a partial frame for later."""
         while (event := self.next_event()) is not None:
             yield event
 
-    def decode(self, data: bytes | bytearray | memoryview) -> list[Nav420Event]:
+    def decode(self, data: bytes | bytearray | memoryview) -> list[E]:
         """Feed ``data`` and return all events now complete."""
         self.feed(data)
         return list(self.events())
+
+    @abstractmethod
+    def next_event(self) -> E | None:
+        """The next complete event, or None when more bytes are needed."""
 
     def _discard(self, n: int) -> None:
         del self._buf[:n]
         self.bytes_discarded += n
 
+    def _at_header(self, min_bytes: int) -> bool:
+        """Drop bytes up to the next header; True when ``min_bytes`` are there from it."""
+        buf = self._buf
+        start = buf.find(HEADER)
+        if start < 0:
+            # keep a trailing 0x55: it may be the first header byte
+            self._discard(len(buf) - (1 if buf.endswith(b"\x55") else 0))
+            return False
+        if start:
+            self._discard(start)
+        return len(buf) >= min_bytes
+
+
+class Nav420Decoder(HeaderSyncDecoder[Nav420Event]):
+    """Feed bytes with :meth:`feed`; take events with :meth:`events`.
+
+    Counters: ``packets`` (by type letter), ``checksum_errors``,
+    ``bytes_discarded`` (bytes given up while resynchronising).
+    """
+
+    MAX_BUFFER = 4096  # bytes kept while waiting for the rest of a frame
+
     def next_event(self) -> Nav420Event | None:
         buf = self._buf
         while True:
-            start = buf.find(HEADER)
-            if start < 0:
-                # keep a trailing 0x55: it may be the first header byte
-                keep = 1 if buf.endswith(b"\x55") else 0
-                self._discard(len(buf) - keep)
-                return None
-            if start:
-                self._discard(start)
-            if len(buf) < 3:
+            if not self._at_header(3):
                 return None
             kind = buf[2]
             size = PAYLOAD_SIZES.get(kind)

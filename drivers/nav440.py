@@ -15,8 +15,6 @@ raw.
 from __future__ import annotations
 
 import struct
-from collections import Counter
-from collections.abc import Iterator
 from dataclasses import dataclass
 
 from roverd.drivers.nav420 import (
@@ -26,6 +24,7 @@ from roverd.drivers.nav420 import (
     POSITION_SCALE,
     RATE_SCALE,
     VELOCITY_SCALE,
+    HeaderSyncDecoder,
     Nav420Status,
     NavSample,
     PingReply,
@@ -122,45 +121,13 @@ def _decode_n1(payload: bytes | memoryview) -> Nav440N1:
     )
 
 
-class Nav440Decoder:
+class Nav440Decoder(HeaderSyncDecoder[Nav440Event]):
     """Same contract and counters as :class:`roverd.drivers.nav420.Nav420Decoder`."""
-
-    def __init__(self) -> None:
-        self._buf = bytearray()
-        self.packets: Counter[str] = Counter()
-        self.checksum_errors = 0
-        self.bytes_discarded = 0
-
-    @property
-    def buffered(self) -> int:
-        return len(self._buf)
-
-    def feed(self, data: bytes | bytearray | memoryview) -> None:
-        self._buf += data
-
-    def decode(self, data: bytes | bytearray | memoryview) -> list[Nav440Event]:
-        self.feed(data)
-        return list(self.events())
-
-    def events(self) -> Iterator[Nav440Event]:
-        while (event := self.next_event()) is not None:
-            yield event
-
-    def _discard(self, n: int) -> None:
-        del self._buf[:n]
-        self.bytes_discarded += n
 
     def next_event(self) -> Nav440Event | None:
         buf = self._buf
         while True:
-            start = buf.find(HEADER)
-            if start < 0:
-                keep = 1 if buf.endswith(b"\x55") else 0
-                self._discard(len(buf) - keep)
-                return None
-            if start:
-                self._discard(start)
-            if len(buf) < 5:
+            if not self._at_header(5):
                 return None
             length = buf[4]
             expected = KNOWN_LENGTHS.get(bytes(buf[2:4]))
