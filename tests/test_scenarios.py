@@ -28,9 +28,10 @@ def metrics(name: str, kind: str) -> dict[str, Any]:
     return run_scenario(load_scenario(SCENARIOS / f"{name}.toml"), ControllerKind(kind)).metrics
 
 
-def test_rear_steer_stuck_adaptive_halves_the_last_100_s_heading_error() -> None:
-    adaptive = metrics("rear-steer-stuck", "adaptive")["windows"]
-    fixed = metrics("rear-steer-stuck", "fixed")["windows"]
+@pytest.mark.parametrize("name", ["rear-steer-stuck", "rear-steer-stuck-mujoco"])
+def test_rear_steer_stuck_adaptive_halves_the_last_100_s_heading_error(name: str) -> None:
+    adaptive = metrics(name, "adaptive")["windows"]
+    fixed = metrics(name, "fixed")["windows"]
     key = "rms_heading_error_rad"
     assert adaptive[-1]["t1_s"] - adaptive[-1]["t0_s"] == pytest.approx(100.0)
     assert adaptive[-1][key] <= 0.5 * fixed[-1][key]
@@ -39,9 +40,10 @@ def test_rear_steer_stuck_adaptive_halves_the_last_100_s_heading_error() -> None
         assert a[key] < f[key]
 
 
-def test_friction_mismatch_adaptive_halves_the_speed_error_without_reversing() -> None:
-    adaptive = metrics("friction-mismatch", "adaptive")
-    fixed = metrics("friction-mismatch", "fixed")
+@pytest.mark.parametrize("name", ["friction-mismatch", "friction-mismatch-mujoco"])
+def test_friction_mismatch_adaptive_halves_the_speed_error_without_reversing(name: str) -> None:
+    adaptive = metrics(name, "adaptive")
+    fixed = metrics(name, "fixed")
     assert adaptive["rms_speed_error_m_s"] <= 0.5 * fixed["rms_speed_error_m_s"]
     assert adaptive["speed_sign_reversals"] == 0
     # the fault is real: without adaptation the rover surges forward and back
@@ -65,7 +67,12 @@ def test_nominal_adaptation_does_no_harm(key: str, floor: float) -> None:
 
 @pytest.mark.parametrize(
     ("scenario", "key"),
-    [("rear-steer-stuck", "rms_heading_error_rad"), ("friction-mismatch", "rms_speed_error_m_s")],
+    [
+        ("rear-steer-stuck", "rms_heading_error_rad"),
+        ("friction-mismatch", "rms_speed_error_m_s"),
+        ("rear-steer-stuck-mujoco", "rms_heading_error_rad"),
+        ("friction-mismatch-mujoco", "rms_speed_error_m_s"),
+    ],
 )
 def test_adaptive_beats_the_tuned_baseline_on_the_faults(scenario: str, key: str) -> None:
     assert metrics(scenario, "adaptive")[key] <= 0.7 * metrics(scenario, "baseline")[key]

@@ -79,7 +79,9 @@ def make_plant(spec: PlantSpec, initial: InitialState) -> Plant:
             return OdePlant(nonlinear_dynamics, params, _initial_vector(initial, 9), spec.substeps)
     except ValueError as err:
         raise ScenarioError(str(err)) from err
-    raise ScenarioError(f"plant.kind: '{spec.kind}' is not available in this version")
+    from roverd.sim.mujoco_plant import make_mujoco_plant  # noqa: PLC0415 (heavy, optional)
+
+    return make_mujoco_plant(spec, initial)
 
 
 class FaultSchedule:
