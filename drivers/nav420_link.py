@@ -63,6 +63,7 @@ class Nav420Link:
         self._last_sample_s: float | None = None
         self._arrivals: deque[float] = deque()
         self.samples = 0
+        self.last_raw = b""  # the bytes the last poll read, for the flight log
 
     def fileno(self) -> int | None:
         return self.serial.fileno()
@@ -82,6 +83,7 @@ class Nav420Link:
         if self.serial.ensure_open(now_s) and self._configure:
             self._configure_unit(now_s)
         data = self.serial.read_available(now_s)
+        self.last_raw = data
         if not data:
             return []
         samples = [e for e in self.decoder.decode(data) if isinstance(e, NavSample)]

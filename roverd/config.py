@@ -246,6 +246,15 @@ class LoopConfig(_Frozen):
     switch_interval_s: Annotated[float, Field(gt=0.0, le=0.1)] = 0.0005
 
 
+class LogConfig(_Frozen):
+    """The flight recorder (MCAP, JSON channels; Foxglove opens it as is)."""
+
+    enabled: bool = True
+    directory: str = "/var/lib/roverd/logs"
+    max_file_mb: Annotated[float, Field(gt=0.0, le=100_000.0)] = 256.0
+    queue_size: Annotated[int, Field(ge=16, le=1_000_000)] = 8192
+
+
 class RoverConfig(_Frozen):
     """The whole rover configuration file."""
 
@@ -257,6 +266,7 @@ class RoverConfig(_Frozen):
     zenoh: ZenohConfig = ZenohConfig()
     failsafe: FailsafeConfig = FailsafeConfig()
     loop: LoopConfig = LoopConfig()
+    log: LogConfig = LogConfig()
 
 
 def format_validation_error(err: ValidationError, source: str) -> str:

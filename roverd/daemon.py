@@ -9,9 +9,11 @@ cases where the process cannot do that (``kill -9``, a crash, a hung kernel).
 
 from __future__ import annotations
 
+import datetime
 import signal
 import time
 import traceback
+from pathlib import Path
 from types import FrameType
 
 import structlog
@@ -21,9 +23,11 @@ from roverd.devices import neutral_targets
 from roverd.drivers.maestro import MaestroEncoder, Protocol
 from roverd.drivers.maestro_link import MaestroLink
 from roverd.drivers.nav420_link import Nav420Link
+from roverd.flightlog import FlightRecorder
 from roverd.realtime import prepare_process
 from roverd.rover import Rover
 from roverd.timing import Scheduler
+from roverd.tomlwrite import dumps
 from roverd.watchdog import Notifier
 
 log = structlog.get_logger("roverd")
@@ -54,6 +58,22 @@ def make_devices(cfg: RoverConfig) -> tuple[Nav420Link, MaestroLink]:
     return nav, servo
 
 
+def open_recorder(cfg: RoverConfig) -> FlightRecorder | None:
+    if not cfg.log.enabled:
+        return None
+    stamp = datetime.datetime.now(datetime.UTC).strftime("%Y%m%dT%H%M%SZ")
+    path = Path(cfg.log.directory) / f"{cfg.name}-{stamp}.mcap"
+    recorder = FlightRecorder(
+        path,
+        {"source": "roverd", "rate_hz": cfg.rate_hz, "rover": cfg.name},
+        dumps(cfg.model_dump(mode="json")),
+        max_bytes=round(cfg.log.max_file_mb * 1024 * 1024),
+        queue_size=cfg.log.queue_size,
+    )
+    log.info("flight log", path=str(path))
+    return recorder
+
+
 class Daemon:
     def __init__(self, cfg: RoverConfig) -> None:
         from roverd.bridge import ZenohLink  # noqa: PLC0415 (zenoh is imported only to run)
@@ -63,7 +83,8 @@ class Daemon:
         self.nav, self.servo = make_devices(cfg)
         self.link = ZenohLink(cfg.name, cfg.zenoh)
         self.scheduler = Scheduler(round(1e9 / cfg.rate_hz), time.monotonic_ns, time.sleep)
-        self.rover = Rover(cfg, self.nav, self.servo, self.link, self.scheduler)
+        self.recorder = open_recorder(cfg)
+        self.rover = Rover(cfg, self.nav, self.servo, self.link, self.scheduler, self.recorder)
         self.notifier = Notifier()
         self.tick_errors = 0
 
@@ -134,7 +155,16 @@ class Daemon:
             overruns=self.scheduler.overruns,
             ticks=self.scheduler.ticks,
         )
-        for closer in (self.link.close, self.servo.close, self.nav.close):
+        closers = [self.link.close, self.servo.close, self.nav.close]
+        if self.recorder is not None:
+            closers.append(self.recorder.close)
+            log.info(
+                "flight log closed",
+                files=[str(p) for p in self.recorder.paths],
+                written=self.recorder.stats.written,
+                dropped=self.recorder.stats.dropped,
+            )
+        for closer in closers:
             try:
                 closer()
             except Exception as err:

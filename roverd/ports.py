@@ -12,6 +12,8 @@ from roverd.drivers.nav420_link import Nav420Health
 
 
 class NavSource(Protocol):
+    last_raw: bytes  # what the last poll read (for the flight log)
+
     def poll(self, now_s: float) -> list[NavSample]: ...
 
     def health(self, now_s: float) -> Nav420Health: ...

@@ -23,6 +23,7 @@ from roverd.control.mathutil import all_finite
 from roverd.control.types import NEUTRAL, ActuatorOutputs, Command, Diagnostics, VehicleState
 from roverd.devices import calibrations, pulse_targets
 from roverd.drivers.nav420 import NavSample
+from roverd.flightlog import FlightRecorder, nav_raw_record
 from roverd.geodesy import to_local
 from roverd.guidance import Path, PathFollower
 from roverd.messages import (
@@ -96,12 +97,14 @@ class Rover:
         servo: ServoSink,
         link: GroundLink | None,
         scheduler: Scheduler | None = None,
+        recorder: FlightRecorder | None = None,
     ) -> None:
         self.cfg = cfg
         self.nav = nav
         self.servo = servo
         self.link = link
         self.scheduler = scheduler
+        self.recorder = recorder
         self.controller = AdaptiveController(cfg.controller)
         self.manual_allocator = Allocator(cfg.controller.actuators)
         self.modes = ModeMachine()
@@ -136,6 +139,7 @@ class Rover:
         self.diagnostics = Diagnostics()
         self.command = Command(0.0, 0.0)
         self._ticks = 0
+        self._servo_connected = False
         self._telemetry_seq = 0
         self._last_logged: dict[str, float] = {}
 
@@ -144,12 +148,16 @@ class Rover:
     def tick(self, now_s: float) -> None:
         dt = 0.0 if self._last_tick_s is None else now_s - self._last_tick_s
         self._last_tick_s = now_s
+        # one reading of the servo link per tick, so every decision in it agrees (and replays)
+        self._servo_connected = self.servo.health().connected
         self._read_nav(now_s)
         self._drain_ground_link(now_s)
         self._apply_failsafes(now_s)
         outputs = self._control(now_s, dt)
         self._write_servos(outputs, now_s)
         self._publish(now_s)
+        if self.recorder is not None:
+            self._record(now_s, dt)
         self._ticks += 1
 
     @property
@@ -160,6 +168,10 @@ class Rover:
 
     def _read_nav(self, now_s: float) -> None:
         samples = self.nav.poll(now_s)
+        if self.recorder is not None and self.nav.last_raw:
+            self.recorder.log(
+                "/nav420/raw", _ns(now_s), nav_raw_record(now_s, self._ticks, self.nav.last_raw)
+            )
         if samples:
             self._sample = samples[-1]
             self._sample_s = now_s
@@ -211,6 +223,12 @@ class Rover:
         if self.link is None:
             return
         for station, alive in self.link.poll_presence():
+            if self.recorder is not None:
+                self.recorder.log(
+                    "/presence",
+                    _ns(now_s),
+                    {"t_s": now_s, "tick": self._ticks, "station": station, "alive": alive},
+                )
             if alive:
                 self.stations.alive.add(station)
                 log.info("ground station present", station=station)
@@ -219,7 +237,19 @@ class Rover:
                 log.warning("ground station gone", station=station)
         for incoming in self.link.poll_commands(MAX_COMMANDS_PER_TICK):
             reply = self.handle_command(incoming.payload, now_s)
-            incoming.reply(reply.model_dump_json(by_alias=True).encode())
+            encoded = reply.model_dump_json(by_alias=True).encode()
+            incoming.reply(encoded)
+            if self.recorder is not None:
+                self.recorder.log(
+                    "/command",
+                    _ns(now_s),
+                    {
+                        "t_s": now_s,
+                        "tick": self._ticks,
+                        "payload": incoming.payload.decode("utf-8", "replace"),
+                        "reply": encoded.decode(),
+                    },
+                )
 
     # -- commands ------------------------------------------------------------------------
 
@@ -320,7 +350,7 @@ class Rover:
     def arming_failure(self) -> str:
         if self.nav_fault:
             return f"cannot arm: {self.nav_fault}"
-        if not self.servo.health().connected:
+        if not self._servo_connected:
             return "cannot arm: maestro not connected"
         return ""
 
@@ -331,7 +361,7 @@ class Rover:
             return f"{event} needs navigation: {self.nav_fault}"
         if event is Event.PATH and self.path is None:
             return "no path uploaded"
-        if event is Event.MANUAL and not self.servo.health().connected:
+        if event is Event.MANUAL and not self._servo_connected:
             return "maestro not connected"
         return ""
 
@@ -367,7 +397,7 @@ class Rover:
         reasons = []
         if self.nav_fault:
             reasons.append(self.nav_fault)
-        if not self.servo.health().connected:
+        if not self._servo_connected:
             reasons.append("maestro: link down")
         if self.mode in (Mode.MANUAL, Mode.AUTO):
             silence = now_s - self._last_operator_s
@@ -541,6 +571,55 @@ class Rover:
             counters=self.counters.as_dict(),
         )
 
+    def tick_record(self, now_s: float, dt: float) -> dict[str, Any]:
+        """Everything the tick did, flat, for the flight log (``roverd.flightlog.TICK_FIELDS``)."""
+        s, d = self.state, self.diagnostics
+        sched = self.scheduler
+        return {
+            "t_s": now_s,
+            "tick": self._ticks,
+            "dt_s": dt,
+            "mode": str(self.mode),
+            "hold_stopped": self.hold_stopped,
+            "failsafes": self.failsafes,
+            "state_valid": s is not None,
+            "speed_m_s": s.speed_m_s if s else None,
+            "heading_rad": s.heading_rad if s else None,
+            "yaw_rate_rad_s": s.yaw_rate_rad_s if s else None,
+            "north_m": s.north_m if s else math.nan,
+            "east_m": s.east_m if s else math.nan,
+            "speed_cmd_m_s": self.command.speed_m_s,
+            "heading_cmd_rad": self.command.heading_rad,
+            "speed_ref_m_s": d.speed_ref_m_s,
+            "speed_ref_accel_m_s2": d.speed_ref_accel_m_s2,
+            "heading_ref_rad": d.heading_ref_rad,
+            "yaw_rate_ref_rad_s": d.yaw_rate_ref_rad_s,
+            "yaw_accel_ref_rad_s2": d.yaw_accel_ref_rad_s2,
+            "speed_error_m_s": d.speed_error_m_s,
+            "heading_error_rad": d.heading_error_rad,
+            "yaw_rate_error_rad_s": d.yaw_rate_error_rad_s,
+            "pseudo_control_speed_m_s2": d.pseudo_control_speed_m_s2,
+            "pseudo_control_yaw_rad_s2": d.pseudo_control_yaw_rad_s2,
+            "nn_speed_m_s2": d.nn_speed_m_s2,
+            "nn_yaw_rad_s2": d.nn_yaw_rad_s2,
+            "weight_norm_speed": d.weight_norm_speed,
+            "weight_norm_yaw": d.weight_norm_yaw,
+            "adapting": self.controller.adapting,
+            "hedge_speed_m_s2": d.hedge_speed_m_s2,
+            "hedge_yaw_rad_s2": d.hedge_yaw_rad_s2,
+            "throttle_saturated": d.throttle_saturated,
+            "steer_saturated": d.steer_saturated,
+            "outputs": list(self.outputs.as_tuple()),
+            "pulses_us": list(self._pulses_us()),
+            "servo_connected": self._servo_connected,
+            "period_error_us": sched.last_period_error_us if sched else 0.0,
+            "exec_time_us": sched.last_exec_time_us if sched else 0.0,
+        }
+
+    def _record(self, now_s: float, dt: float) -> None:
+        assert self.recorder is not None
+        self.recorder.log("/tick", _ns(now_s), self.tick_record(now_s, dt))
+
     def _log_throttled(self, event: str, now_s: float, **fields: Any) -> None:
         key = f"{event}:{fields.get('reason', '')}"
         if now_s - self._last_logged.get(key, -math.inf) >= LOG_REPEAT_S:
@@ -548,6 +627,10 @@ class Rover:
             if len(self._last_logged) > 256:
                 self._last_logged.clear()
             log.warning(event, **fields)
+
+
+def _ns(t_s: float) -> int:
+    return max(0, round(t_s * 1e9))
 
 
 def _slots(obj: object) -> dict[str, Any]:

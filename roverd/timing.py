@@ -63,6 +63,8 @@ class Scheduler:
         self.ticks = 0
         self.period_error_us = RollingStats()
         self.exec_time_us = RollingStats()
+        self.last_period_error_us = 0.0
+        self.last_exec_time_us = 0.0
 
     def wait(self) -> TickTiming:
         """Block until the next deadline; return when it was due and when we woke."""
@@ -80,14 +82,16 @@ class Scheduler:
             self._sleep_s(delay_ns / 1e9)
         started = self._clock_ns()
         scheduled = self._next_ns
-        self.period_error_us.add(abs(started - scheduled) / 1000.0)
+        self.last_period_error_us = abs(started - scheduled) / 1000.0
+        self.period_error_us.add(self.last_period_error_us)
         self._next_ns += self.period_ns
         self.ticks += 1
         return TickTiming(scheduled, started)
 
     def finished(self, timing: TickTiming) -> None:
         end = self._clock_ns()
-        self.exec_time_us.add((end - timing.started_ns) / 1000.0)
+        self.last_exec_time_us = (end - timing.started_ns) / 1000.0
+        self.exec_time_us.add(self.last_exec_time_us)
 
     def stats(self, sample_age_ms: RollingStats) -> LoopStats:
         return LoopStats(

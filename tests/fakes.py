@@ -37,6 +37,7 @@ def nav_sample(speed: float = 0.0, heading: float = 0.0, status: int = 0) -> Nav
 class FakeNav:
     sample: NavSample | None = field(default_factory=nav_sample)
     silent: bool = False
+    last_raw: bytes = b""
 
     def poll(self, now_s: float) -> list[NavSample]:
         return [] if self.silent or self.sample is None else [self.sample]

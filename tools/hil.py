@@ -79,6 +79,7 @@ class HilRig:
                     }
                 ),
                 "maestro": base.maestro.model_copy(update={"port": str(self.maestro_device.link)}),
+                "log": base.log.model_copy(update={"directory": str(directory / "logs")}),
             }
         )
         self.cals = calibrations(self.rover.maestro)

@@ -15,8 +15,10 @@ from pathlib import Path
 
 from roverd.config import RoverConfig, load_rover_config
 from roverd.errors import ConfigError
+from roverd.flightlog import FlightRecorder
 from roverd.sim.runner import ControllerKind, RunResult, run_scenario
-from roverd.sim.scenario import load_scenario
+from roverd.sim.scenario import Scenario, load_scenario
+from roverd.tomlwrite import dumps
 
 SUMMARY_KEYS = (
     ("rms_speed_error_m_s", "speed err m/s"),
@@ -53,6 +55,12 @@ def _parser() -> argparse.ArgumentParser:
         "--window", type=float, default=100.0, help="window length for per-window errors [s]"
     )
     run.add_argument("--plot", type=Path, metavar="DIR", help="write PNG figures into DIR")
+    run.add_argument(
+        "--log",
+        type=Path,
+        metavar="FILE.mcap",
+        help="flight log of the run (one file per controller when several run)",
+    )
     return parser
 
 
@@ -86,11 +94,43 @@ def summary_table(results: Sequence[RunResult]) -> str:
     return "\n".join(lines)
 
 
+def _recorder(
+    path: Path | None,
+    kind: ControllerKind,
+    several: bool,
+    scenario: Scenario,
+    rover: RoverConfig | None,
+) -> FlightRecorder | None:
+    if path is None:
+        return None
+    if several:
+        path = path.with_name(f"{path.stem}-{kind.value}{path.suffix}")
+    base = rover or RoverConfig()
+    cfg = base.model_copy(update={"controller": scenario.controller_config(rover)})
+    meta = {
+        "source": "roverd-sim",
+        "rate_hz": scenario.rate_hz,
+        "controller": kind.value,
+        "scenario": scenario.name,
+    }
+    # a lockstep run writes far faster than real time: let the queue hold all of it
+    n = round(scenario.duration_s * scenario.rate_hz) + 16
+    return FlightRecorder(path, meta, dumps(cfg.model_dump(mode="json")), queue_size=n)
+
+
 def _run(args: argparse.Namespace) -> int:
     rover: RoverConfig | None = load_rover_config(args.config) if args.config else None
     scenario = load_scenario(args.scenario)
     kinds = list(ControllerKind) if args.controller == "all" else [ControllerKind(args.controller)]
-    results = [run_scenario(scenario, kind, rover, args.window) for kind in kinds]
+    results = []
+    for kind in kinds:
+        recorder = _recorder(args.log, kind, len(kinds) > 1, scenario, rover)
+        try:
+            results.append(run_scenario(scenario, kind, rover, args.window, recorder=recorder))
+        finally:
+            if recorder is not None:
+                recorder.close()
+                print(f"wrote {recorder.paths[0]}", file=sys.stderr)
     if args.json:
         for result in results:
             print(

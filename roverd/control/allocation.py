@@ -95,6 +95,6 @@ class Allocator:
             outputs=ActuatorOutputs(th_f, th_r, st_f, st_r),
             throttle_effective=throttle_eff,
             steer_effective_rad=steer_eff,
-            throttle_saturated=abs(throttle_eff - throttle) > self._SATURATION_TOLERANCE,
-            steer_saturated=abs(steer_eff - steer_rad) > self._SATURATION_TOLERANCE,
+            throttle_saturated=bool(abs(throttle_eff - throttle) > self._SATURATION_TOLERANCE),
+            steer_saturated=bool(abs(steer_eff - steer_rad) > self._SATURATION_TOLERANCE),
         )

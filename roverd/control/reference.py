@@ -91,8 +91,8 @@ class HeadingReference:
         self._heading_rad = 0.0
         self._rate_rad_s = 0.0
         self._phi_dt = -1.0
-        self._phi = np.eye(2)
-        self._gamma = np.zeros(2)
+        self._phi: tuple[tuple[float, ...], ...] = ((1.0, 0.0), (0.0, 1.0))
+        self._gamma = (0.0, 0.0)
 
     @property
     def heading_rad(self) -> float:
@@ -121,8 +121,9 @@ class HeadingReference:
         wn, zeta = self._wn, self._zeta
         augmented = np.array([[0.0, 1.0, 0.0], [-(wn**2), -2.0 * zeta * wn, 1.0], [0.0, 0.0, 0.0]])
         exp = expm(augmented * dt_s)
-        self._phi = exp[:2, :2].copy()
-        self._gamma = exp[:2, 2].copy()
+        # plain floats: numpy scalars would make every step of the yaw channel slower
+        self._phi = tuple(tuple(float(v) for v in row) for row in exp[:2, :2])
+        self._gamma = (float(exp[0, 2]), float(exp[1, 2]))
         self._phi_dt = dt_s
 
     def advance(self, command_rad: float, dt_s: float, hedge_rad_s2: float = 0.0) -> None:
@@ -132,8 +133,8 @@ class HeadingReference:
         phi, gamma = self._phi, self._gamma
         error = wrap_angle(self._heading_rad - command_rad)
         rate = self._rate_rad_s
-        next_error = phi[0, 0] * error + phi[0, 1] * rate
-        next_rate = phi[1, 0] * error + phi[1, 1] * rate
+        next_error = phi[0][0] * error + phi[0][1] * rate
+        next_rate = phi[1][0] * error + phi[1][1] * rate
         max_change = self._accel_limit * dt_s
         limited_rate = clamp(next_rate, rate - max_change, rate + max_change)
         limited_rate = clamp(limited_rate, -self._rate_limit, self._rate_limit)

@@ -22,6 +22,7 @@ from roverd.control.baseline import BaselineController
 from roverd.control.mathutil import FloatArray, wrap_angle
 from roverd.control.reference import HeadingReference, SpeedReference
 from roverd.control.types import Command, StepResult, VehicleState
+from roverd.flightlog import FlightRecorder
 from roverd.guidance import Path, PathFollower, rounded_rectangle
 from roverd.sim.scenario import PathSpec, Scenario
 from roverd.sim.sensors import NavSensor, SensorParams
@@ -178,8 +179,13 @@ def run_scenario(
     rover: RoverConfig | None = None,
     window_s: float = 100.0,
     controller: Controller | None = None,
+    recorder: FlightRecorder | None = None,
 ) -> RunResult:
-    """Run ``scenario`` in lockstep with the controller ``kind`` and measure it."""
+    """Run ``scenario`` in lockstep with the controller ``kind`` and measure it.
+
+    With a ``recorder``, every tick goes to the flight log as the daemon's
+    do (mode "SIM"), with the exact state the controller saw, for replay.
+    """
     cfg = scenario.controller_config(rover)
     ctrl = controller or make_controller(kind, cfg)
     plant = make_plant(scenario.plant, scenario.initial)
@@ -215,6 +221,8 @@ def run_scenario(
         result = ctrl.step(meas, cmd, dt)
         u = np.array(result.outputs.as_tuple())
         _record(tr, k, t, x, cmd, yard_speed, yard_heading, result)
+        if recorder is not None:
+            recorder.log("/tick", round(t * 1e9), sim_tick_record(k, t, dt, meas, cmd, result))
         yard_speed.advance(cmd.speed_m_s, dt)
         yard_heading.advance(cmd.heading_rad, dt)
         plant.step(faults.apply(t, u, plant), dt)
@@ -224,6 +232,52 @@ def run_scenario(
     metrics = compute_metrics(tr, follower is not None, window_s)
     metrics["realtime_factor"] = scenario.duration_s / wall if wall > 0 else math.inf
     return RunResult(scenario.name, str(kind), tr, metrics)
+
+
+def sim_tick_record(
+    k: int, t: float, dt: float, meas: VehicleState, cmd: Command, result: StepResult
+) -> dict[str, Any]:
+    d = result.diagnostics
+    return {
+        "t_s": t,
+        "tick": k,
+        "dt_s": dt,
+        "mode": "SIM",
+        "hold_stopped": False,
+        "failsafes": [],
+        "state_valid": True,
+        "speed_m_s": meas.speed_m_s,
+        "heading_rad": meas.heading_rad,
+        "yaw_rate_rad_s": meas.yaw_rate_rad_s,
+        "north_m": meas.north_m,
+        "east_m": meas.east_m,
+        "speed_cmd_m_s": cmd.speed_m_s,
+        "heading_cmd_rad": cmd.heading_rad,
+        "speed_ref_m_s": d.speed_ref_m_s,
+        "speed_ref_accel_m_s2": d.speed_ref_accel_m_s2,
+        "heading_ref_rad": d.heading_ref_rad,
+        "yaw_rate_ref_rad_s": d.yaw_rate_ref_rad_s,
+        "yaw_accel_ref_rad_s2": d.yaw_accel_ref_rad_s2,
+        "speed_error_m_s": d.speed_error_m_s,
+        "heading_error_rad": d.heading_error_rad,
+        "yaw_rate_error_rad_s": d.yaw_rate_error_rad_s,
+        "pseudo_control_speed_m_s2": d.pseudo_control_speed_m_s2,
+        "pseudo_control_yaw_rad_s2": d.pseudo_control_yaw_rad_s2,
+        "nn_speed_m_s2": d.nn_speed_m_s2,
+        "nn_yaw_rad_s2": d.nn_yaw_rad_s2,
+        "weight_norm_speed": d.weight_norm_speed,
+        "weight_norm_yaw": d.weight_norm_yaw,
+        "adapting": d.adapting_speed or d.adapting_yaw,
+        "hedge_speed_m_s2": d.hedge_speed_m_s2,
+        "hedge_yaw_rad_s2": d.hedge_yaw_rad_s2,
+        "throttle_saturated": d.throttle_saturated,
+        "steer_saturated": d.steer_saturated,
+        "outputs": list(result.outputs.as_tuple()),
+        "pulses_us": [],
+        "servo_connected": True,
+        "period_error_us": 0.0,
+        "exec_time_us": 0.0,
+    }
 
 
 def _record(

@@ -43,7 +43,7 @@ class NavSensor:
     def measure(self, x: FloatArray) -> VehicleState:
         p = self.params
         north, east, v, psi, r = (float(s) for s in x[:5])
-        noise = self._rng.standard_normal(6)
+        noise = [float(n) for n in self._rng.standard_normal(6)]
         v_north = v * math.cos(psi) + p.velocity_noise_m_s * noise[0]
         v_east = v * math.sin(psi) + p.velocity_noise_m_s * noise[1]
         heading = wrap_angle(psi + p.heading_noise_rad * noise[2])
@@ -80,7 +80,7 @@ class NavMeasurement:
 def measure_nav(x: FloatArray, params: SensorParams, rng: np.random.Generator) -> NavMeasurement:
     """The plant's state as the INS reports it (noise here; the encoder quantises)."""
     north, east, v, psi, r = (float(s) for s in x[:5])
-    noise = rng.standard_normal(6)
+    noise = [float(n) for n in rng.standard_normal(6)]
     return NavMeasurement(
         roll_rad=0.0,
         pitch_rad=0.0,

@@ -1,0 +1,286 @@
+"""The flight recorder: every tick, the raw NAV420 bytes and every command, in MCAP.
+
+Channels carry JSON messages with JSON Schemas, so Foxglove opens a log as
+is. The loop hands records to :meth:`FlightRecorder.log`, which never blocks:
+a bounded queue feeds a writer thread (which spends its time in
+``json.dumps`` and in file writes that release the GIL); when the queue is
+full the record is dropped and counted. Files rotate by size, each one
+self-contained (schemas, config and metadata are written again).
+
+Topics:
+``/meta`` (source, schema version, rate), ``/config`` (the rover config as
+TOML), ``/tick`` (one record a tick: see ``TICK_SCHEMA``), ``/nav420/raw``
+(bytes as received, base64), ``/command`` (payload and reply),
+``/presence`` (ground stations coming and going).
+"""
+
+from __future__ import annotations
+
+import base64
+import contextlib
+import json
+import math
+import queue
+import threading
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, Any
+
+from mcap.reader import make_reader
+from mcap.writer import Writer
+
+LOG_SCHEMA_VERSION = 1
+_NUMBER = {"type": "number"}
+_STRING = {"type": "string"}
+_BOOL = {"type": "boolean"}
+_INT = {"type": "integer"}
+
+TICK_FIELDS: dict[str, dict[str, Any]] = {
+    "t_s": _NUMBER,
+    "tick": _INT,
+    "dt_s": _NUMBER,
+    "mode": _STRING,
+    "hold_stopped": _BOOL,
+    "failsafes": {"type": "array", "items": _STRING},
+    "state_valid": _BOOL,
+    "speed_m_s": _NUMBER,
+    "heading_rad": _NUMBER,
+    "yaw_rate_rad_s": _NUMBER,
+    "north_m": _NUMBER,
+    "east_m": _NUMBER,
+    "speed_cmd_m_s": _NUMBER,
+    "heading_cmd_rad": _NUMBER,
+    "speed_ref_m_s": _NUMBER,
+    "speed_ref_accel_m_s2": _NUMBER,
+    "heading_ref_rad": _NUMBER,
+    "yaw_rate_ref_rad_s": _NUMBER,
+    "yaw_accel_ref_rad_s2": _NUMBER,
+    "speed_error_m_s": _NUMBER,
+    "heading_error_rad": _NUMBER,
+    "yaw_rate_error_rad_s": _NUMBER,
+    "pseudo_control_speed_m_s2": _NUMBER,
+    "pseudo_control_yaw_rad_s2": _NUMBER,
+    "nn_speed_m_s2": _NUMBER,
+    "nn_yaw_rad_s2": _NUMBER,
+    "weight_norm_speed": _NUMBER,
+    "weight_norm_yaw": _NUMBER,
+    "adapting": _BOOL,
+    "hedge_speed_m_s2": _NUMBER,
+    "hedge_yaw_rad_s2": _NUMBER,
+    "throttle_saturated": _BOOL,
+    "steer_saturated": _BOOL,
+    "outputs": {"type": "array", "items": _NUMBER, "minItems": 4, "maxItems": 4},
+    "pulses_us": {"type": "array", "items": _NUMBER},
+    "servo_connected": _BOOL,
+    "period_error_us": _NUMBER,
+    "exec_time_us": _NUMBER,
+}
+
+
+def _object(properties: dict[str, Any], title: str) -> dict[str, Any]:
+    return {"title": title, "type": "object", "properties": properties}
+
+
+SCHEMAS: dict[str, dict[str, Any]] = {
+    "/meta": _object(
+        {
+            "source": _STRING,
+            "log_schema": _INT,
+            "rate_hz": _NUMBER,
+            "controller": _STRING,
+            "scenario": _STRING,
+        },
+        "roverd.Meta",
+    ),
+    "/config": _object({"toml": _STRING}, "roverd.Config"),
+    "/tick": _object(TICK_FIELDS, "roverd.Tick"),
+    "/nav420/raw": _object({"t_s": _NUMBER, "tick": _INT, "data_b64": _STRING}, "roverd.Nav420Raw"),
+    "/command": _object(
+        {"t_s": _NUMBER, "tick": _INT, "payload": _STRING, "reply": _STRING}, "roverd.Command"
+    ),
+    "/presence": _object(
+        {"t_s": _NUMBER, "tick": _INT, "station": _STRING, "alive": _BOOL}, "roverd.Presence"
+    ),
+}
+
+_STOP = object()
+
+
+def _finite(value: Any) -> Any:
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_finite(v) for v in value]
+    return value
+
+
+def _plain(value: Any) -> Any:
+    """numpy scalars and anything else with ``item()`` become Python values."""
+    item = getattr(value, "item", None)
+    return item() if callable(item) else str(value)
+
+
+def to_json(record: dict[str, Any]) -> bytes:
+    """JSON bytes; non-finite numbers become null (JSON has none, Foxglove reads JSON)."""
+    try:
+        return json.dumps(record, allow_nan=False, default=_plain).encode()
+    except ValueError:
+        return json.dumps(_finite(record), allow_nan=False, default=_plain).encode()
+
+
+@dataclass
+class RecorderStats:
+    written: int = 0
+    dropped: int = 0
+    files: int = 0
+    bytes_written: int = 0
+
+
+class _McapFile:
+    def __init__(self, path: Path, header: list[tuple[str, dict[str, Any]]]) -> None:
+        self.path = path
+        self._fh: IO[bytes] = path.open("wb")
+        self._writer = Writer(self._fh)
+        self._writer.start(profile="", library="roverd")
+        self._channels: dict[str, int] = {}
+        for topic, schema in SCHEMAS.items():
+            schema_id = self._writer.register_schema(
+                name=schema["title"], encoding="jsonschema", data=json.dumps(schema).encode()
+            )
+            self._channels[topic] = self._writer.register_channel(
+                topic=topic, message_encoding="json", schema_id=schema_id
+            )
+        for topic, record in header:
+            self.write(topic, 0, record)
+
+    def write(self, topic: str, t_ns: int, record: dict[str, Any]) -> int:
+        data = to_json(record)
+        self._writer.add_message(self._channels[topic], log_time=t_ns, data=data, publish_time=t_ns)
+        return len(data)
+
+    def size(self) -> int:
+        return self._fh.tell()
+
+    def close(self) -> None:
+        self._writer.finish()
+        self._fh.close()
+
+
+class FlightRecorder:
+    """Non-blocking for the caller; ``close()`` flushes and joins the writer thread."""
+
+    def __init__(
+        self,
+        path: Path,
+        meta: dict[str, Any],
+        config_toml: str,
+        *,
+        max_bytes: int = 256 * 1024 * 1024,
+        queue_size: int = 8192,
+    ) -> None:
+        self.base_path = path
+        self.max_bytes = max_bytes
+        self.stats = RecorderStats()
+        self._header = [
+            ("/meta", {"log_schema": LOG_SCHEMA_VERSION, **meta}),
+            ("/config", {"toml": config_toml}),
+        ]
+        self._queue: queue.Queue[Any] = queue.Queue(maxsize=queue_size)
+        self._file = self._open(path)
+        self._thread = threading.Thread(target=self._run, name="flight-recorder", daemon=True)
+        self._thread.start()
+        self.paths = [path]
+
+    def _open(self, path: Path) -> _McapFile:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self.stats.files += 1
+        return _McapFile(path, self._header)
+
+    def log(self, topic: str, t_ns: int, record: dict[str, Any]) -> bool:
+        """Queue a record; False (and counted) when the queue is full."""
+        try:
+            self._queue.put_nowait((topic, t_ns, record))
+        except queue.Full:
+            self.stats.dropped += 1
+            return False
+        return True
+
+    def _run(self) -> None:
+        while True:
+            item = self._queue.get()
+            if item is _STOP:
+                break
+            topic, t_ns, record = item
+            try:
+                self.stats.bytes_written += self._file.write(topic, t_ns, record)
+            except (TypeError, ValueError, KeyError):
+                self.stats.dropped += 1  # a record that cannot be written must not stop the log
+                continue
+            self.stats.written += 1
+            if self._file.size() > self.max_bytes:
+                self._rotate()
+        self._file.close()
+
+    def _rotate(self) -> None:
+        self._file.close()
+        path = self.base_path.with_name(
+            f"{self.base_path.stem}-{len(self.paths):04d}{self.base_path.suffix}"
+        )
+        self.paths.append(path)
+        self._file = self._open(path)
+
+    def close(self, timeout_s: float = 10.0) -> None:
+        with contextlib.suppress(queue.Full):
+            self._queue.put(_STOP, timeout=timeout_s)
+        self._thread.join(timeout=timeout_s)
+
+
+def nav_raw_record(t_s: float, tick: int, data: bytes) -> dict[str, Any]:
+    return {"t_s": t_s, "tick": tick, "data_b64": base64.b64encode(data).decode()}
+
+
+def read_log(
+    path: Path, topics: list[str] | None = None
+) -> Iterator[tuple[str, int, dict[str, Any]]]:
+    """(topic, log time ns, decoded record) for every message, in log-time order."""
+    with path.open("rb") as fh:
+        reader = make_reader(fh)
+        for _schema, channel, message in reader.iter_messages(topics=topics, log_time_order=True):
+            yield channel.topic, message.log_time, json.loads(message.data)
+
+
+@dataclass
+class LoadedLog:
+    meta: dict[str, Any]
+    config_toml: str
+    ticks: list[dict[str, Any]]
+    nav_raw: dict[int, bytes]
+    commands: dict[int, list[dict[str, Any]]]
+    presence: dict[int, list[tuple[str, bool]]]
+
+
+def load_log(path: Path) -> LoadedLog:
+    meta: dict[str, Any] = {}
+    config = ""
+    ticks: list[dict[str, Any]] = []
+    nav: dict[int, bytes] = {}
+    commands: dict[int, list[dict[str, Any]]] = {}
+    presence: dict[int, list[tuple[str, bool]]] = {}
+    for topic, _t, rec in read_log(path):
+        if topic == "/meta":
+            meta = rec
+        elif topic == "/config":
+            config = rec["toml"]
+        elif topic == "/tick":
+            ticks.append(rec)
+        elif topic == "/nav420/raw":
+            nav[rec["tick"]] = nav.get(rec["tick"], b"") + base64.b64decode(rec["data_b64"])
+        elif topic == "/command":
+            commands.setdefault(rec["tick"], []).append(rec)
+        elif topic == "/presence":
+            presence.setdefault(rec["tick"], []).append((rec["station"], rec["alive"]))
+    ticks.sort(key=lambda r: r["tick"])
+    return LoadedLog(meta, config, ticks, nav, commands, presence)
