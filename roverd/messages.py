@@ -100,8 +100,25 @@ class Heartbeat(_Msg):
     type: Literal["heartbeat"] = "heartbeat"
 
 
+class Sysid(_Msg):
+    """Run an identification manoeuvre of section 5.1 in MANUAL (a manual command aborts it)."""
+
+    type: Literal["sysid"] = "sysid"
+    manoeuvre: Literal["throttle-steps", "steering-steps"]
+
+
 CommandBody = Annotated[
-    Arm | Disarm | EStop | Reset | SetMode | Drive | Manual | Adapt | PathUpload | Heartbeat,
+    Arm
+    | Disarm
+    | EStop
+    | Reset
+    | SetMode
+    | Drive
+    | Manual
+    | Adapt
+    | PathUpload
+    | Heartbeat
+    | Sysid,
     Field(discriminator="type"),
 ]
 

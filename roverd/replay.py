@@ -155,7 +155,10 @@ def replay_rover(log: LoadedLog, cfg: RoverConfig | None = None) -> ReplayResult
 def replay_controller(log: LoadedLog, cfg: ControllerConfig | None = None) -> ReplayResult:
     """Re-run a roverd-sim log through the controller on the logged states."""
     cfg = cfg or logged_config(log).controller
-    kind = ControllerKind(log.meta.get("controller", "adaptive"))
+    name = log.meta.get("controller", "adaptive")
+    if name == "open-loop":
+        raise ValueError("an open-loop (identification) run has no controller to replay")
+    kind = ControllerKind(name)
     controller = make_controller(kind, cfg)
     logged, replayed, times = [], [], []
     for r in log.ticks:

@@ -42,10 +42,12 @@ from roverd.messages import (
     Reset,
     SetMode,
     Status,
+    Sysid,
     Telemetry,
 )
 from roverd.modes import DRIVING, Event, ModeMachine
 from roverd.ports import GroundLink, NavSource, ServoSink
+from roverd.sysid import manoeuvre_setpoint
 from roverd.timing import RollingStats, Scheduler
 
 log = structlog.get_logger("roverd")
@@ -128,6 +130,8 @@ class Rover:
         self._last_operator_s = -math.inf
         self._drive = Command(0.0, 0.0)
         self._manual = (0.0, 0.0)
+        self.manoeuvre: str | None = None
+        self._manoeuvre_start_s = 0.0
         self._hold_heading = 0.0
         self._hold_slow_since_s: float | None = None
         self.hold_stopped = True
@@ -292,7 +296,12 @@ class Rover:
         if isinstance(cmd, Drive):
             return self._setpoint(Mode.AUTO, now_s, drive=Command(cmd.speed_m_s, cmd.heading_rad))
         if isinstance(cmd, Manual):
+            if self.manoeuvre is not None:
+                log.info("sysid manoeuvre aborted by a manual command", manoeuvre=self.manoeuvre)
+                self.manoeuvre = None
             return self._setpoint(Mode.MANUAL, now_s, manual=(cmd.throttle, cmd.steer))
+        if isinstance(cmd, Sysid):
+            return self._start_manoeuvre(cmd.manoeuvre, now_s)
         if isinstance(cmd, Adapt):
             return self._adapt(cmd.action)
         if isinstance(cmd, PathUpload):
@@ -323,6 +332,14 @@ class Rover:
             self._drive = drive
         if manual is not None:
             self._manual = manual
+        return True, ""
+
+    def _start_manoeuvre(self, name: str, now_s: float) -> tuple[bool, str]:
+        if self.mode is not Mode.MANUAL:
+            return False, f"sysid needs mode MANUAL; mode is {self.mode}"
+        self.manoeuvre, self._manoeuvre_start_s = name, now_s
+        self._last_operator_s = now_s
+        log.info("sysid manoeuvre started", manoeuvre=name)
         return True, ""
 
     def _adapt(self, action: str) -> tuple[bool, str]:
@@ -374,6 +391,7 @@ class Rover:
         return outcome.accepted, "" if outcome.accepted else outcome.reason
 
     def _enter(self, mode: Mode, now_s: float) -> None:
+        self.manoeuvre = None  # any mode change ends an identification manoeuvre
         state = self.state
         heading = state.heading_rad if state else 0.0
         self._last_operator_s = now_s
@@ -432,7 +450,7 @@ class Rover:
         if state is None:
             return NEUTRAL  # no trusted navigation: throttle neutral, steering centred
         if mode is Mode.MANUAL:
-            return self._manual_outputs(dt)
+            return self._manual_outputs(now_s, dt)
         if mode is Mode.HOLD:
             return self._hold(state, now_s, dt)
         if mode is Mode.AUTO:
@@ -445,8 +463,17 @@ class Rover:
         self.diagnostics = result.diagnostics
         return result.outputs
 
-    def _manual_outputs(self, dt: float) -> ActuatorOutputs:
+    def _manual_outputs(self, now_s: float, dt: float) -> ActuatorOutputs:
         throttle, steer = self._manual
+        if self.manoeuvre is not None:
+            scripted = manoeuvre_setpoint(self.manoeuvre, now_s - self._manoeuvre_start_s)
+            if scripted is None:
+                log.info("sysid manoeuvre done", manoeuvre=self.manoeuvre)
+                self.manoeuvre = None
+                self._manual = (0.0, 0.0)
+                throttle, steer = self._manual
+            else:
+                throttle, steer = scripted
         act = self.cfg.controller.actuators
         alloc = self.manual_allocator.allocate(
             throttle * act.throttle_limit, steer * act.steer_limit_rad, max(dt, 1e-3)

@@ -96,3 +96,68 @@ def windows(n: int, count: int, min_len: int) -> list[slice]:
         end = n - ((count - 1 - i) * (n - min_len)) // max(1, 2 * count)
         out.append(slice(start, max(end, start + min_len)))
     return out
+
+
+def _simulate(
+    a: float, b: float, x0: float, w: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Response and its sensitivities to a and b."""
+    n = len(w)
+    sim = np.empty(n)
+    da = np.empty(n)
+    db = np.empty(n)
+    sim[0], da[0], db[0] = x0, 0.0, 0.0
+    for k in range(n - 1):
+        sim[k + 1] = a * sim[k] + b * w[k]
+        da[k + 1] = a * da[k] + sim[k]
+        db[k + 1] = a * db[k] + w[k]
+    return sim, da, db
+
+
+def fit_output_error(x: FloatArray, w: FloatArray, dt_s: float, iterations: int = 12) -> ChannelFit:
+    """As :func:`fit_first_order`, refined by Gauss-Newton on the simulated response.
+
+    The equation-error fit is biased when ``x`` is noisy (the regressor is
+    noisy too: with 0.02 m/s of noise at 100 Hz, Kdv comes out 15% high);
+    minimising the error of the simulated response is not.
+    """
+    start = fit_first_order(x, w, dt_s)
+    a = math.exp(-start.damping * dt_s)
+    b = start.gain * (1.0 - a) / start.damping
+    x0 = float(np.mean(x[: min(10, len(x))]))
+    for _ in range(iterations):
+        sim, da, db = _simulate(a, b, x0, w)
+        jac = np.column_stack([da, db])
+        step, *_ = np.linalg.lstsq(jac, x - sim, rcond=None)
+        a = min(max(a + float(step[0]), 1e-9), 1.0 - 1e-12)
+        b += float(step[1])
+        if abs(step[0]) < 1e-12 and abs(step[1]) < 1e-12:
+            break
+    sim, _, _ = _simulate(a, b, x0, w)
+    ss_tot = float(np.sum((x - np.mean(x)) ** 2))
+    r2 = 1.0 - float(np.sum((x - sim) ** 2)) / ss_tot if ss_tot > 0 else float("nan")
+    damping = -math.log(a) / dt_s
+    return ChannelFit(damping, b * damping / (1.0 - a), r2, len(x))
+
+
+# Manoeuvres of section 5.1: (seconds, throttle, steering normalised to the steering limit).
+MANOEUVRES: dict[str, list[tuple[float, float, float]]] = {
+    "throttle-steps": [(8.0, th, 0.0) for th in (0.2, 0.5, 0.3, 0.7, 0.1, 0.4)] + [(4.0, 0.0, 0.0)],
+    "steering-steps": [(5.0, 0.35, 0.0)]
+    + [(10.0, 0.35, st) for st in (0.22, -0.22, 0.33, -0.11, 0.0, 0.27)]
+    + [(4.0, 0.0, 0.0)],
+}
+
+
+def manoeuvre_setpoint(name: str, elapsed_s: float) -> tuple[float, float] | None:
+    """(throttle, steer) of the manoeuvre ``elapsed_s`` after its start; None when done."""
+    t = 0.0
+    for seconds, throttle, steer in MANOEUVRES[name]:
+        t += seconds
+        if elapsed_s < t:
+            return throttle, steer
+    return None
+
+
+def manoeuvre_duration(name: str) -> float:
+    return sum(seconds for seconds, _, _ in MANOEUVRES[name])

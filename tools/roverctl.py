@@ -6,6 +6,7 @@
     mode HOLD|MANUAL|AUTO|PATH
     drive --speed M_S --heading DEG [--seconds N]   (AUTO; keeps a heartbeat; HOLD on exit)
     manual --throttle X --steer Y [--seconds N]     (MANUAL, normalised -1..1)
+    sysid throttle-steps|steering-steps             (MANUAL identification manoeuvre, section 5.1)
     adapt on|off|reset
     path upload FILE                                (CSV or JSON rows: north_m, east_m, speed_m_s)
     status [--json]
@@ -29,6 +30,7 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
+from roverd.sysid import manoeuvre_duration
 from roverd.tools.ground import Answer, GroundError, GroundStation
 
 SETPOINT_PERIOD_S = 0.1  # 10 Hz: well inside the rover's 0.5 s command timeout
@@ -72,6 +74,8 @@ def _parser() -> argparse.ArgumentParser:
     status = sub.add_parser("status")
     status.add_argument("--json", action="store_true")
     sub.add_parser("watch")
+    sysid = sub.add_parser("sysid", help="run an identification manoeuvre (MANUAL)")
+    sysid.add_argument("manoeuvre", choices=["throttle-steps", "steering-steps"])
     record = sub.add_parser("record")
     record.add_argument("file", type=Path)
     record.add_argument("--seconds", type=float)
@@ -118,12 +122,18 @@ class _Stop:
 
 
 def stream_setpoints(
-    gs: GroundStation, mode: str, command: dict[str, Any], seconds: float | None
+    gs: GroundStation,
+    mode: str,
+    command: dict[str, Any],
+    seconds: float | None,
+    *,
+    enter: bool = True,
 ) -> int:
     """Enter ``mode``, stream ``command`` (a heartbeat too) until done, then HOLD."""
-    entered = gs.send({"type": "mode", "mode": mode})
-    if not entered.accepted:
-        return _answer(entered, f"mode {mode}")
+    if enter:
+        entered = gs.send({"type": "mode", "mode": mode})
+        if not entered.accepted:
+            return _answer(entered, f"mode {mode}")
     stop = _Stop()
     end = None if seconds is None else time.monotonic() + seconds
     code = 0
@@ -140,6 +150,19 @@ def stream_setpoints(
             f"stopped streaming; HOLD {'accepted' if held.accepted else 'refused: ' + held.reason}"
         )
     return code
+
+
+def run_manoeuvre(gs: GroundStation, name: str) -> int:
+    """MANUAL, start the manoeuvre, keep the heartbeat for its length, then HOLD."""
+    entered = gs.send({"type": "mode", "mode": "MANUAL"})
+    if not entered.accepted:
+        return _answer(entered, "mode MANUAL")
+    started = gs.send({"type": "sysid", "manoeuvre": name})
+    if not started.accepted:
+        return _answer(started, f"sysid {name}")
+    seconds = manoeuvre_duration(name)
+    print(f"sysid {name}: running for {seconds:.0f} s (Ctrl-C stops it)", flush=True)
+    return stream_setpoints(gs, "MANUAL", {"type": "heartbeat"}, seconds, enter=False)
 
 
 def format_status(status: dict[str, Any]) -> str:
@@ -241,6 +264,8 @@ def run(args: argparse.Namespace, gs: GroundStation) -> int:
         points = load_path_file(args.file)
         answer = gs.send({"type": "path", "points": points, "lookahead_m": args.lookahead})
         return _answer(answer, f"path upload ({len(points)} points)")
+    if cmd == "sysid":
+        return run_manoeuvre(gs, args.manoeuvre)
     if cmd == "status":
         if not gs.rover_alive():
             raise GroundError(f"no such rover: nothing answers as rover/{args.rover}")

@@ -12,11 +12,12 @@ import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from roverd.config import RoverConfig, load_rover_config
 from roverd.errors import ConfigError
 from roverd.flightlog import FlightRecorder
-from roverd.sim.runner import ControllerKind, RunResult, run_scenario
+from roverd.sim.runner import ControllerKind, RunResult, build_path, run_scenario
 from roverd.sim.scenario import Scenario, load_scenario
 from roverd.tomlwrite import dumps
 
@@ -107,12 +108,14 @@ def _recorder(
         path = path.with_name(f"{path.stem}-{kind.value}{path.suffix}")
     base = rover or RoverConfig()
     cfg = base.model_copy(update={"controller": scenario.controller_config(rover)})
-    meta = {
+    meta: dict[str, Any] = {
         "source": "roverd-sim",
         "rate_hz": scenario.rate_hz,
-        "controller": kind.value,
+        "controller": "open-loop" if scenario.manual else kind.value,
         "scenario": scenario.name,
     }
+    if scenario.path is not None:
+        meta["path"] = build_path(scenario.path).points.tolist()
     # a lockstep run writes far faster than real time: let the queue hold all of it
     n = round(scenario.duration_s * scenario.rate_hz) + 16
     return FlightRecorder(path, meta, dumps(cfg.model_dump(mode="json")), queue_size=n)

@@ -18,10 +18,11 @@ from numpy.typing import NDArray
 
 from roverd.config import ControllerConfig, RoverConfig
 from roverd.control.adaptive import AdaptiveController
+from roverd.control.allocation import Allocator
 from roverd.control.baseline import BaselineController
 from roverd.control.mathutil import FloatArray, wrap_angle
 from roverd.control.reference import HeadingReference, SpeedReference
-from roverd.control.types import Command, StepResult, VehicleState
+from roverd.control.types import Command, Diagnostics, StepResult, VehicleState
 from roverd.flightlog import FlightRecorder
 from roverd.guidance import Path, PathFollower, rounded_rectangle
 from roverd.sim.scenario import PathSpec, Scenario
@@ -79,6 +80,27 @@ class CommandSchedule:
         if t_s < step.at_s:
             return Command(0.0, math.radians(step.heading_deg))
         return Command(step.speed_m_s, math.radians(step.heading_deg))
+
+
+class OpenLoop:
+    """The daemon's MANUAL mapping driven by the scenario's ``[[manual]]`` steps.
+
+    It ignores state and command (identification manoeuvres are open loop)
+    and keeps its own time from the ``dt`` it is given.
+    """
+
+    def __init__(self, scenario: Scenario, cfg: ControllerConfig) -> None:
+        self._steps = scenario.manual
+        self._allocator = Allocator(cfg.actuators)
+        self._limits = (cfg.actuators.throttle_limit, cfg.actuators.steer_limit_rad)
+        self._t = 0.0
+
+    def step(self, state: VehicleState, command: Command, dt_s: float) -> StepResult:
+        current = [s for s in self._steps if s.at_s <= self._t + 1e-9]
+        throttle, steer = (current[-1].throttle, current[-1].steer) if current else (0.0, 0.0)
+        self._t += dt_s
+        alloc = self._allocator.allocate(throttle * self._limits[0], steer * self._limits[1], dt_s)
+        return StepResult(alloc.outputs, Diagnostics(throttle_cmd=throttle, steer_cmd_rad=steer))
 
 
 @dataclass
@@ -187,7 +209,9 @@ def run_scenario(
     do (mode "SIM"), with the exact state the controller saw, for replay.
     """
     cfg = scenario.controller_config(rover)
-    ctrl = controller or make_controller(kind, cfg)
+    ctrl = controller or (
+        OpenLoop(scenario, cfg) if scenario.manual else make_controller(kind, cfg)
+    )
     plant = make_plant(scenario.plant, scenario.initial)
     faults = FaultSchedule(scenario.faults)
     sensor = NavSensor(
@@ -215,9 +239,10 @@ def run_scenario(
         if follower is not None:
             cmd = follower.update(meas.north_m, meas.east_m)
             tr.cross_track_m[k] = follower.cross_track_m
-        else:
-            assert schedule is not None
+        elif schedule is not None:
             cmd = schedule.at(t)
+        else:
+            cmd = Command(0.0, meas.heading_rad)
         result = ctrl.step(meas, cmd, dt)
         u = np.array(result.outputs.as_tuple())
         _record(tr, k, t, x, cmd, yard_speed, yard_heading, result)

@@ -86,6 +86,14 @@ class CommandStep(_Strict):
     heading_deg: float
 
 
+class ManualStep(_Strict):
+    """Open-loop MANUAL setpoint from ``at_s`` on (normalised, as the daemon's MANUAL)."""
+
+    at_s: Annotated[float, Field(ge=0.0)]
+    throttle: Annotated[float, Field(ge=-1.0, le=1.0)]
+    steer: Annotated[float, Field(ge=-1.0, le=1.0)]
+
+
 class PathSpec(_Strict):
     kind: Literal["rounded-rectangle", "points"] = "rounded-rectangle"
     length_m: Annotated[float, Field(gt=0.0)] = 30.0
@@ -117,14 +125,17 @@ class Scenario(_Strict):
     faults: list[FaultSpec] = Field(default_factory=list)
     commands: list[CommandStep] = Field(default_factory=list)
     path: PathSpec | None = None
+    manual: list[ManualStep] = Field(default_factory=list)
 
     @model_validator(mode="after")
     def _one_command_source(self) -> Self:
-        if (self.path is None) == (not self.commands):
-            raise ValueError("give either [[commands]] or a [path], not both and not neither")
-        times = [c.at_s for c in self.commands]
-        if times != sorted(times):
-            raise ValueError("[[commands]] must be in order of at_s")
+        sources = [bool(self.commands), self.path is not None, bool(self.manual)]
+        if sum(sources) != 1:
+            raise ValueError("give exactly one of [[commands]], [path] or [[manual]]")
+        for name, steps in (("commands", self.commands), ("manual", self.manual)):
+            times = [c.at_s for c in steps]
+            if times != sorted(times):
+                raise ValueError(f"[[{name}]] must be in order of at_s")
         if any(not math.isfinite(c.heading_deg) for c in self.commands):
             raise ValueError("heading_deg must be finite")
         return self
