@@ -31,6 +31,7 @@ from mcap.reader import make_reader
 from mcap.writer import Writer
 
 LOG_SCHEMA_VERSION = 1
+CHUNK_BYTES = 32 * 1024
 _NUMBER = {"type": "number"}
 _STRING = {"type": "string"}
 _BOOL = {"type": "boolean"}
@@ -143,7 +144,9 @@ class _McapFile:
     def __init__(self, path: Path, header: list[tuple[str, dict[str, Any]]]) -> None:
         self.path = path
         self._fh: IO[bytes] = path.open("wb")
-        self._writer = Writer(self._fh)
+        # small chunks: a process killed outright loses at most the chunk being built
+        self._writer = Writer(self._fh, chunk_size=CHUNK_BYTES)
+        self.data_bytes = 0
         self._writer.start(profile="", library="roverd")
         self._channels: dict[str, int] = {}
         for topic, schema in SCHEMAS.items():
@@ -159,10 +162,8 @@ class _McapFile:
     def write(self, topic: str, t_ns: int, record: dict[str, Any]) -> int:
         data = to_json(record)
         self._writer.add_message(self._channels[topic], log_time=t_ns, data=data, publish_time=t_ns)
+        self.data_bytes += len(data)
         return len(data)
-
-    def size(self) -> int:
-        return self._fh.tell()
 
     def close(self) -> None:
         self._writer.finish()
@@ -220,7 +221,7 @@ class FlightRecorder:
                 self.stats.dropped += 1  # a record that cannot be written must not stop the log
                 continue
             self.stats.written += 1
-            if self._file.size() > self.max_bytes:
+            if self._file.data_bytes > self.max_bytes:
                 self._rotate()
         self._file.close()
 

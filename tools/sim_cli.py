@@ -12,14 +12,13 @@ import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
 
 from roverd.config import RoverConfig, load_rover_config
 from roverd.errors import ConfigError
 from roverd.flightlog import FlightRecorder
-from roverd.sim.runner import ControllerKind, RunResult, build_path, run_scenario
+from roverd.sim.runner import ControllerKind, RunResult, run_scenario
 from roverd.sim.scenario import Scenario, load_scenario
-from roverd.tomlwrite import dumps
+from roverd.tools.flightlog_fixtures import sim_recorder
 
 SUMMARY_KEYS = (
     ("rms_speed_error_m_s", "speed err m/s"),
@@ -106,19 +105,7 @@ def _recorder(
         return None
     if several:
         path = path.with_name(f"{path.stem}-{kind.value}{path.suffix}")
-    base = rover or RoverConfig()
-    cfg = base.model_copy(update={"controller": scenario.controller_config(rover)})
-    meta: dict[str, Any] = {
-        "source": "roverd-sim",
-        "rate_hz": scenario.rate_hz,
-        "controller": "open-loop" if scenario.manual else kind.value,
-        "scenario": scenario.name,
-    }
-    if scenario.path is not None:
-        meta["path"] = build_path(scenario.path).points.tolist()
-    # a lockstep run writes far faster than real time: let the queue hold all of it
-    n = round(scenario.duration_s * scenario.rate_hz) + 16
-    return FlightRecorder(path, meta, dumps(cfg.model_dump(mode="json")), queue_size=n)
+    return sim_recorder(path, scenario, kind.value, rover)
 
 
 def _run(args: argparse.Namespace) -> int:

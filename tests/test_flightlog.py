@@ -1,0 +1,177 @@
+"""Flight recorder round trip, drop-not-block, rotation; sysid; replay; report."""
+
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from roverd.config import RoverConfig, deep_merge, parse_rover_config
+from roverd.flightlog import TICK_FIELDS, FlightRecorder, load_log, read_log
+from roverd.replay import replay, summary
+from roverd.sim.runner import ControllerKind, run_scenario
+from roverd.sim.scenario import load_scenario
+from roverd.sysid import fit_first_order, fit_output_error
+from roverd.tomlwrite import dumps
+from roverd.tools import flightlog_fixtures
+from roverd.tools.report import write_report
+from roverd.tools.sysid_cli import fit_logs
+
+SCENARIOS = Path(__file__).resolve().parent.parent / "config/scenarios"
+
+
+def _recorder(path: Path, **kw: Any) -> FlightRecorder:
+    return FlightRecorder(
+        path,
+        {"source": "test", "rate_hz": 100.0},
+        dumps(RoverConfig().model_dump(mode="json")),
+        **kw,
+    )
+
+
+def test_round_trip_reads_back_equal(tmp_path: Path) -> None:
+    rec = _recorder(tmp_path / "a.mcap")
+    records: list[dict[str, Any]] = [
+        {"t_s": i * 0.01, "tick": i, "x": [i, 0.5, None], "nested": {"ok": True}}
+        for i in range(500)
+    ]
+    for i, r in enumerate(records):
+        assert rec.log("/tick", i * 10_000_000, r)
+    rec.log("/tick", 10**9 * 6, {"t_s": 6.0, "tick": 600, "bad": math.nan})  # NaN -> null
+    rec.close()
+    got = [r for topic, _t, r in read_log(tmp_path / "a.mcap") if topic == "/tick"]
+    assert got[:500] == records
+    assert got[500]["bad"] is None
+    meta = next(r for topic, _t, r in read_log(tmp_path / "a.mcap") if topic == "/meta")
+    assert meta["source"] == "test" and meta["log_schema"] == 1
+    assert rec.stats.dropped == 0 and rec.stats.written == 501
+
+
+def test_full_queue_drops_and_counts_instead_of_blocking(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from roverd import flightlog  # noqa: PLC0415
+
+    original = flightlog._McapFile.write
+
+    def slow_write(self: Any, topic: str, t_ns: int, record: dict[str, Any]) -> int:
+        time.sleep(0.01)  # a disk that cannot keep up
+        return original(self, topic, t_ns, record)
+
+    monkeypatch.setattr(flightlog._McapFile, "write", slow_write)
+    rec = _recorder(tmp_path / "slow.mcap", queue_size=32)
+    worst = 0.0
+    accepted = 0
+    for i in range(2000):
+        t0 = time.perf_counter()
+        accepted += rec.log("/tick", i, {"t_s": i * 0.01, "tick": i})
+        worst = max(worst, time.perf_counter() - t0)
+    rec.close(timeout_s=30)
+    assert rec.stats.dropped == 2000 - accepted > 1500
+    assert worst < 0.05  # never waited for the writer
+    assert rec.stats.written >= accepted
+
+
+def test_rotation_makes_self_contained_files(tmp_path: Path) -> None:
+    rec = _recorder(tmp_path / "r.mcap", max_bytes=20_000)
+    for i in range(3000):
+        rec.log("/tick", i * 10_000_000, {"t_s": i / 100, "tick": i, "pad": "x" * 40})
+    rec.close()
+    assert len(rec.paths) >= 2
+    total = 0
+    for path in rec.paths:
+        log = load_log(path)
+        assert log.meta["source"] == "test" and "name" in log.config_toml
+        total += len(log.ticks)
+    assert total == 3000
+
+
+def test_tick_records_match_the_published_schema() -> None:
+    result = run_scenario(
+        load_scenario(SCENARIOS / "nominal.toml").model_copy(update={"duration_s": 0.1})
+    )
+    assert result.trace.t_s[-1] > 0
+    from roverd.control.types import ActuatorOutputs, Command, Diagnostics, StepResult, VehicleState  # noqa: PLC0415
+    from roverd.sim.runner import sim_tick_record  # noqa: PLC0415
+
+    record = sim_tick_record(
+        0,
+        0.0,
+        0.01,
+        VehicleState(1, 0, 0),
+        Command(1, 0),
+        StepResult(ActuatorOutputs(), Diagnostics()),
+    )
+    assert set(record) == set(TICK_FIELDS)
+
+
+def test_sysid_recovers_eq27_from_the_simulated_manoeuvres(tmp_path: Path) -> None:
+    scenario = load_scenario(SCENARIOS / "sysid.toml")
+    rec = flightlog_fixtures.sim_recorder(tmp_path / "sysid.mcap", scenario)
+    run_scenario(scenario, recorder=rec)
+    rec.close()
+    speed, yaw = fit_logs([tmp_path / "sysid.mcap"], 5)
+    assert speed is not None and yaw is not None
+    assert speed.damping == pytest.approx(0.8, rel=0.05)
+    assert speed.gain == pytest.approx(2.4, rel=0.05)
+    assert yaw.damping == pytest.approx(0.35, rel=0.05)
+    assert yaw.gain == pytest.approx(1.6, rel=0.05)
+    assert len(speed.windows) == 5 and speed.r_squared_min > 0.99
+
+
+def test_output_error_fit_removes_the_noise_bias() -> None:
+    rng = np.random.default_rng(0)
+    dt, n = 0.01, 6000
+    u = np.repeat(rng.uniform(0.1, 0.7, n // 800 + 1), 800)[:n]
+    x = np.zeros(n)
+    a, b = math.exp(-0.8 * dt), 2.4 / 0.8 * (1 - math.exp(-0.8 * dt))
+    for k in range(n - 1):
+        x[k + 1] = a * x[k] + b * u[k]
+    noisy = x + rng.normal(0, 0.02, n)
+    biased = fit_first_order(noisy, u, dt)
+    fixed = fit_output_error(noisy, u, dt)
+    assert abs(biased.damping - 0.8) > 0.05  # the equation-error fit is off
+    assert fixed.damping == pytest.approx(0.8, rel=0.02)
+    assert fixed.gain == pytest.approx(2.4, rel=0.02)
+
+
+def test_replay_of_a_sim_log_is_bit_exact_and_other_gains_differ(tmp_path: Path) -> None:
+    scenario = load_scenario(SCENARIOS / "rear-steer-stuck.toml").model_copy(
+        update={"duration_s": 60.0}
+    )
+    rec = flightlog_fixtures.sim_recorder(tmp_path / "rss.mcap", scenario, "adaptive")
+    run_scenario(scenario, ControllerKind.ADAPTIVE, recorder=rec)
+    rec.close()
+    log = load_log(tmp_path / "rss.mcap")
+    same = replay(log)
+    assert same.ticks == 6000 and same.identical
+    cfg = parse_rover_config(
+        deep_merge(
+            RoverConfig().model_dump(mode="json"),
+            {"controller": {"adaptation": {"gamma_yaw": 2.0}}},
+        )
+    )
+    other = replay(log, cfg)
+    assert not other.identical
+    assert summary(other, True)["rms_difference"]["steer_front_rad"] > 0
+
+
+def test_report_writes_its_figures_from_a_short_log(tmp_path: Path) -> None:
+    scenario = load_scenario(SCENARIOS / "nominal.toml").model_copy(update={"duration_s": 30.0})
+    rec = flightlog_fixtures.sim_recorder(tmp_path / "n.mcap", scenario, "adaptive")
+    run_scenario(scenario, recorder=rec)
+    rec.close()
+    written = write_report([tmp_path / "n.mcap", tmp_path / "n.mcap"], tmp_path / "report")
+    names = {p.name for p in written}
+    assert {
+        "fig4-path.png",
+        "fig5-speed.png",
+        "fig6-heading.png",
+        "fig7-inputs.png",
+        "fig11-12-first-last.png",
+    } <= names
+    assert all(p.stat().st_size > 10_000 for p in written)

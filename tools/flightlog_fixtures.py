@@ -1,0 +1,30 @@
+"""Recorders for lockstep runs, as ``roverd-sim --log`` makes them (shared with tests)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from roverd.config import RoverConfig
+from roverd.flightlog import FlightRecorder
+from roverd.sim.runner import build_path
+from roverd.sim.scenario import Scenario
+from roverd.tomlwrite import dumps
+
+
+def sim_recorder(
+    path: Path, scenario: Scenario, controller: str = "adaptive", rover: RoverConfig | None = None
+) -> FlightRecorder:
+    base = rover or RoverConfig()
+    cfg = base.model_copy(update={"controller": scenario.controller_config(rover)})
+    meta: dict[str, Any] = {
+        "source": "roverd-sim",
+        "rate_hz": scenario.rate_hz,
+        "controller": "open-loop" if scenario.manual else controller,
+        "scenario": scenario.name,
+    }
+    if scenario.path is not None:
+        meta["path"] = build_path(scenario.path).points.tolist()
+    # a lockstep run writes far faster than real time: let the queue hold all of it
+    n = round(scenario.duration_s * scenario.rate_hz) + 16
+    return FlightRecorder(path, meta, dumps(cfg.model_dump(mode="json")), queue_size=n)
