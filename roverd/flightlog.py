@@ -17,11 +17,10 @@ TOML), ``/tick`` (one record a tick: see ``TICK_SCHEMA``), ``/nav420/raw``
 from __future__ import annotations
 
 import base64
-import contextlib
 import json
 import math
-import queue
 import threading
+from collections import deque
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -105,8 +104,6 @@ SCHEMAS: dict[str, dict[str, Any]] = {
     ),
 }
 
-_STOP = object()
-
 
 def _finite(value: Any) -> Any:
     if isinstance(value, float):
@@ -171,7 +168,14 @@ class _McapFile:
 
 
 class FlightRecorder:
-    """Non-blocking for the caller; ``close()`` flushes and joins the writer thread."""
+    """Non-blocking for the caller; ``close()`` flushes and joins the writer thread.
+
+    Records wait in a bounded deque that the writer drains in batches every
+    ``WRITER_PERIOD_S``: waking a thread per record would cost the loop more
+    than writing it (a context switch and the GIL hand-over, 100 times a second).
+    """
+
+    WRITER_PERIOD_S = 0.05
 
     def __init__(
         self,
@@ -189,11 +193,13 @@ class FlightRecorder:
             ("/meta", {"log_schema": LOG_SCHEMA_VERSION, **meta}),
             ("/config", {"toml": config_toml}),
         ]
-        self._queue: queue.Queue[Any] = queue.Queue(maxsize=queue_size)
+        self._queue: deque[tuple[str, int, dict[str, Any]]] = deque()
+        self._queue_size = queue_size
+        self._stop = threading.Event()
         self._file = self._open(path)
+        self.paths = [path]
         self._thread = threading.Thread(target=self._run, name="flight-recorder", daemon=True)
         self._thread.start()
-        self.paths = [path]
 
     def _open(self, path: Path) -> _McapFile:
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -202,19 +208,22 @@ class FlightRecorder:
 
     def log(self, topic: str, t_ns: int, record: dict[str, Any]) -> bool:
         """Queue a record; False (and counted) when the queue is full."""
-        try:
-            self._queue.put_nowait((topic, t_ns, record))
-        except queue.Full:
+        if len(self._queue) >= self._queue_size:
             self.stats.dropped += 1
             return False
+        self._queue.append((topic, t_ns, record))
         return True
 
     def _run(self) -> None:
-        while True:
-            item = self._queue.get()
-            if item is _STOP:
-                break
-            topic, t_ns, record = item
+        while not self._stop.wait(self.WRITER_PERIOD_S):
+            self._drain()
+        self._drain()
+        self._file.close()
+
+    def _drain(self) -> None:
+        queue_ = self._queue
+        while queue_:
+            topic, t_ns, record = queue_.popleft()
             try:
                 self.stats.bytes_written += self._file.write(topic, t_ns, record)
             except (TypeError, ValueError, KeyError):
@@ -223,7 +232,6 @@ class FlightRecorder:
             self.stats.written += 1
             if self._file.data_bytes > self.max_bytes:
                 self._rotate()
-        self._file.close()
 
     def _rotate(self) -> None:
         self._file.close()
@@ -234,8 +242,7 @@ class FlightRecorder:
         self._file = self._open(path)
 
     def close(self, timeout_s: float = 10.0) -> None:
-        with contextlib.suppress(queue.Full):
-            self._queue.put(_STOP, timeout=timeout_s)
+        self._stop.set()
         self._thread.join(timeout=timeout_s)
 
 

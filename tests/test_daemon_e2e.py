@@ -209,3 +209,26 @@ def test_check_config_names_the_bad_key(tmp_path: Path) -> None:
         check=False,
     )
     assert run_bad.returncode == 2 and "Kp_speed" in run_bad.stderr
+
+
+def test_the_daemons_flight_log_replays_bit_exact(running: Running) -> None:
+    from roverd.flightlog import load_log  # noqa: PLC0415
+    from roverd.replay import replay_rover  # noqa: PLC0415
+
+    gs = running.gs
+    assert gs.send({"type": "arm"}).accepted
+    assert gs.send({"type": "mode", "mode": "AUTO"}).accepted
+    _stream(gs, {"type": "drive", "speed_m_s": 0.8, "heading_rad": 0.4}, 3.0)
+    assert not gs.send_raw(b'{"schema": 1, "station": "x", "command": {"type": "warp"}}').accepted
+    _stream(gs, {"type": "drive", "speed_m_s": 0.8, "heading_rad": -0.3}, 2.0)
+    running.daemon.send_signal(signal.SIGTERM)
+    assert running.daemon.wait(timeout=10) == 0
+    (path,) = (running.rig.directory / "logs").glob("*.mcap")
+    log = load_log(path)
+    assert log.meta["source"] == "roverd" and len(log.ticks) > 400
+    assert log.nav_raw and sum(len(c) for c in log.commands.values()) > 40
+    modes = {t["mode"] for t in log.ticks}
+    assert {"DISARMED", "HOLD", "AUTO"} <= modes
+    result = replay_rover(log)
+    assert result.ticks == len(log.ticks)
+    assert result.identical, f"max difference {result.max_abs_difference}"

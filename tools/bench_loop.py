@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import gc
+import os
 import shutil
 import statistics
 import subprocess
@@ -31,7 +32,14 @@ from roverd.tools.demo import free_port, start_hil, stop, wait_for_rover, write_
 from roverd.tools.ground import GroundStation, client_config
 
 
-def loop_figures(seconds: float) -> dict[str, Any]:
+def process_cpu_s(pid: int) -> float:
+    """User plus system CPU time of a process so far (Linux /proc)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def loop_figures(seconds: float, log_enabled: bool = False) -> dict[str, Any]:
+    """Drive PATH on the HIL for ``seconds``; the daemon's loop stats and CPU use."""
     directory = Path(tempfile.mkdtemp(prefix="roverd-bench-"))
     procs: list[subprocess.Popen[Any]] = []
     try:
@@ -58,15 +66,19 @@ def loop_figures(seconds: float) -> dict[str, Any]:
                 {"type": "mode", "mode": "PATH"},
             ):
                 assert gs.send(cmd).accepted
-            end = time.monotonic() + seconds
+            time.sleep(2.0)  # past start-up
+            cpu0, wall0 = process_cpu_s(daemon.pid), time.monotonic()
+            end = wall0 + seconds
             while time.monotonic() < end:
                 gs.send({"type": "heartbeat"})
                 time.sleep(0.5)
+            cpu = process_cpu_s(daemon.pid) - cpu0
+            wall = time.monotonic() - wall0
             status = gs.latest("status", 3.0)
         finally:
             gs.close()
         assert status is not None
-        return dict(status["loop"])
+        return {**status["loop"], "cpu_fraction": cpu / wall}
     finally:
         for proc in reversed(procs):
             stop(proc)
