@@ -79,7 +79,7 @@ def test_scenario_errors_name_the_key() -> None:
         parse_scenario(_scenario(faults=[{"kind": "stuck", "channel": "steer_middle", "value": 0}]))
     with pytest.raises(ScenarioError, match=r"controller.*model\.Kv"):
         parse_scenario(_scenario(controller={"model": {"Kv": -1}}))
-    with pytest.raises(ScenarioError, match="either"):
+    with pytest.raises(ScenarioError, match="exactly one of"):
         parse_scenario(_scenario(path={"kind": "rounded-rectangle"}))
     with pytest.raises(ScenarioError, match="plnt"):
         parse_scenario(_scenario(plnt={}))
