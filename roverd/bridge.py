@@ -12,24 +12,143 @@ from __future__ import annotations
 
 import contextlib
 import json
+from pathlib import Path
 from typing import Any
 
 import zenoh
 
-from roverd.config import ZenohConfig
+from roverd.config import SecurityConfig, ZenohConfig
+from roverd.errors import ConfigError
 from roverd.ports import Incoming
 
 QUERY_QUEUE = 256
 PRESENCE_QUEUE = 64
 
 
-def session_config(cfg: ZenohConfig) -> zenoh.Config:
+def access_control(rover: str, security: SecurityConfig) -> dict[str, Any]:
+    """Default deny; operators command and read; observers only read."""
+    prefix = f"rover/{rover}"
+    rules = [
+        {
+            "id": "command",
+            "messages": ["query", "reply", "declare_queryable"],
+            "flows": ["ingress", "egress"],
+            "permission": "allow",
+            "key_exprs": [f"{prefix}/cmd"],
+        },
+        {
+            "id": "read",
+            "messages": ["put", "declare_subscriber"],
+            "flows": ["ingress", "egress"],
+            "permission": "allow",
+            "key_exprs": [f"{prefix}/telemetry", f"{prefix}/status"],
+        },
+        {
+            "id": "see-rover",
+            "messages": ["liveliness_token", "liveliness_query", "declare_liveliness_subscriber"],
+            "flows": ["ingress", "egress"],
+            "permission": "allow",
+            "key_exprs": [f"{prefix}/alive"],
+        },
+        # only an operator's presence keeps a driving rover from its station-lost failsafe
+        {
+            "id": "be-station",
+            "messages": ["liveliness_token", "declare_liveliness_subscriber", "liveliness_query"],
+            "flows": ["ingress", "egress"],
+            "permission": "allow",
+            "key_exprs": ["station/*/alive"],
+        },
+    ]
+    field = "cert_common_names" if security.mode == "mtls" else "usernames"
+    subjects, policies = [], []
+    if security.operators:
+        subjects.append({"id": "operators", field: list(security.operators)})
+        policies.append(
+            {
+                "id": "operators",
+                "subjects": ["operators"],
+                "rules": ["command", "read", "see-rover", "be-station"],
+            }
+        )
+    if security.observers:
+        subjects.append({"id": "observers", field: list(security.observers)})
+        policies.append(
+            {"id": "observers", "subjects": ["observers"], "rules": ["read", "see-rover"]}
+        )
+    return {
+        "enabled": True,
+        "default_permission": "deny",
+        "rules": rules,
+        "subjects": subjects,
+        "policies": policies,
+    }
+
+
+def _require_file(key: str, path: str) -> str:
+    if not Path(path).is_file():
+        raise ConfigError(f"security.{key}: {path}: no such file")
+    return path
+
+
+def check_security(cfg: ZenohConfig, security: SecurityConfig) -> None:
+    """Start-up checks that name the config key at fault."""
+    if security.mode == "none":
+        return
+    if security.mode == "mtls":
+        plain = [e for e in cfg.listen + cfg.connect if not e.startswith("tls/")]
+        if plain:
+            raise ConfigError(
+                f"zenoh.listen/connect: {plain} with security.mode = mtls: "
+                "use tls/HOST:PORT endpoints"
+            )
+        for key in ("ca_certificate", "certificate", "private_key"):
+            _require_file(key, getattr(security, key))
+    else:
+        _require_file("password_file", security.password_file)
+        _require_file("credentials_file", security.credentials_file)
+    if not security.operators:
+        raise ConfigError("security.operators: empty: nobody could drive this rover")
+
+
+def session_config(
+    cfg: ZenohConfig, security: SecurityConfig | None = None, rover: str = ""
+) -> zenoh.Config:
     conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps(cfg.mode))
     conf.insert_json5("listen/endpoints", json.dumps(cfg.listen))
     conf.insert_json5("connect/endpoints", json.dumps(cfg.connect))
     conf.insert_json5("scouting/multicast/enabled", json.dumps(cfg.multicast_scouting))
     conf.insert_json5("transport/link/tx/lease", json.dumps(round(cfg.lease_s * 1000)))
+    if security is not None and security.mode != "none":
+        check_security(cfg, security)
+        if security.mode == "mtls":
+            conf.insert_json5(
+                "transport/link/tls",
+                json.dumps(
+                    {
+                        "root_ca_certificate": security.ca_certificate,
+                        "listen_private_key": security.private_key,
+                        "listen_certificate": security.certificate,
+                        "connect_private_key": security.private_key,
+                        "connect_certificate": security.certificate,
+                        "enable_mtls": True,
+                        "verify_name_on_connect": False,
+                    }
+                ),
+            )
+        else:
+            password = Path(security.password_file).read_text().strip()
+            conf.insert_json5(
+                "transport/auth/usrpwd",
+                json.dumps(
+                    {
+                        "user": security.user,
+                        "password": password,
+                        "dictionary_file": security.credentials_file,
+                    }
+                ),
+            )
+        conf.insert_json5("access_control", json.dumps(access_control(rover, security)))
     for path, value in cfg.json5.items():
         conf.insert_json5(path, json.dumps(value))
     return conf
@@ -43,9 +162,11 @@ def station_from_key(key: str) -> str:
 class ZenohLink:
     """Implements :class:`roverd.ports.GroundLink` on a Zenoh session."""
 
-    def __init__(self, rover_name: str, cfg: ZenohConfig) -> None:
+    def __init__(
+        self, rover_name: str, cfg: ZenohConfig, security: SecurityConfig | None = None
+    ) -> None:
         self.prefix = f"rover/{rover_name}"
-        self.session = zenoh.open(session_config(cfg))
+        self.session = zenoh.open(session_config(cfg, security, rover_name))
         try:
             self._cmd_key = f"{self.prefix}/cmd"
             self._queryable = self.session.declare_queryable(

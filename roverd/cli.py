@@ -22,6 +22,13 @@ def _check(path: Path) -> int:
     except ConfigError as err:
         print(f"{err}", file=sys.stderr)
         return 2
+    from roverd.bridge import check_security  # noqa: PLC0415
+
+    try:
+        check_security(cfg.zenoh, cfg.security)
+    except ConfigError as err:
+        print(f"{err}", file=sys.stderr)
+        return 2
     print(summary(cfg))
     return 0
 
@@ -38,6 +45,8 @@ def summary(cfg: RoverConfig) -> str:
             f"  zenoh    {z.mode}, listen {z.listen}, connect {z.connect}, "
             f"multicast scouting {'on' if z.multicast_scouting else 'off'}",
             f"  keys     rover/{cfg.name}/{{cmd,telemetry,status,alive}}",
+            f"  security {cfg.security.mode}: operators {cfg.security.operators}, "
+            f"observers {cfg.security.observers}",
             f"  adaptation {'on' if cfg.controller.adaptation.enabled else 'off'}",
         ]
     )
@@ -56,6 +65,9 @@ def _run(path: Path) -> int:
 
     try:
         daemon = Daemon(cfg)
+    except ConfigError as err:
+        print(f"roverd: {err}", file=sys.stderr)
+        return 2
     except Exception as err:
         print(f"roverd: start-up failed: {err}", file=sys.stderr)
         return 1

@@ -228,6 +228,37 @@ class ZenohConfig(_Frozen):
     json5: dict[str, Any] = Field(default_factory=dict)  # expert: extra session settings
 
 
+class SecurityConfig(_Frozen):
+    """Who may talk to the rover. ``mtls``: mutual TLS, roles by certificate common name;
+    ``usrpwd``: user names and passwords, roles by user name; ``none``: anyone (demo only).
+
+    The rover's own Zenoh session enforces access control with default deny:
+    operators may command, observers may only read telemetry and status,
+    nobody else gets anything.
+    """
+
+    mode: Literal["mtls", "usrpwd", "none"] = "mtls"
+    ca_certificate: str = "/etc/roverd/tls/ca.pem"
+    certificate: str = "/etc/roverd/tls/rover.pem"
+    private_key: str = "/etc/roverd/tls/rover.key"
+    user: str = "rover"
+    password_file: str = "/etc/roverd/rover.password"
+    credentials_file: str = "/etc/roverd/credentials"  # "user:password" lines of the stations
+    operators: list[Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")]] = Field(
+        default_factory=list
+    )
+    observers: list[Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")]] = Field(
+        default_factory=list
+    )
+
+    @model_validator(mode="after")
+    def _roles_disjoint(self) -> Self:
+        both = sorted(set(self.operators) & set(self.observers))
+        if both:
+            raise ValueError(f"{both} are listed as both operators and observers")
+        return self
+
+
 class FailsafeConfig(_Frozen):
     """Timeouts that send a driving rover to HOLD, each with a logged reason."""
 
@@ -264,6 +295,7 @@ class RoverConfig(_Frozen):
     nav420: Nav420Config = Nav420Config()
     maestro: MaestroConfig = MaestroConfig()
     zenoh: ZenohConfig = ZenohConfig()
+    security: SecurityConfig = SecurityConfig()
     failsafe: FailsafeConfig = FailsafeConfig()
     loop: LoopConfig = LoopConfig()
     log: LogConfig = LogConfig()

@@ -81,7 +81,12 @@ class Daemon:
         self.cfg = cfg
         self.stop_requested = False
         self.nav, self.servo = make_devices(cfg)
-        self.link = ZenohLink(cfg.name, cfg.zenoh)
+        self.link = ZenohLink(cfg.name, cfg.zenoh, cfg.security)
+        if cfg.security.mode == "none":
+            log.warning(
+                "security off: anyone who reaches the listen endpoints can drive this rover",
+                listen=cfg.zenoh.listen,
+            )
         self.scheduler = Scheduler(round(1e9 / cfg.rate_hz), time.monotonic_ns, time.sleep)
         self.recorder = open_recorder(cfg)
         self.rover = Rover(cfg, self.nav, self.servo, self.link, self.scheduler, self.recorder)

@@ -187,7 +187,7 @@ def test_check_config_names_the_bad_key(tmp_path: Path) -> None:
     assert result.returncode == 2
     assert "controller.feedback.Kp_speed" in result.stderr
     assert "zenoh.lisen" in result.stderr
-    good = subprocess.run(
+    shipped = subprocess.run(
         [
             sys.executable,
             "-m",
@@ -195,6 +195,17 @@ def test_check_config_names_the_bad_key(tmp_path: Path) -> None:
             "check-config",
             str(Path(__file__).parent.parent / "config/rover.toml"),
         ],
+        capture_output=True,
+        text=True,
+        timeout=30,
+        check=False,
+    )
+    # the shipped config asks for mutual TLS with certificates this machine does not have
+    assert shipped.returncode == 2 and "security.ca_certificate" in shipped.stderr
+    demo = tmp_path / "demo.toml"
+    demo.write_text('[security]\nmode = "none"\n')
+    good = subprocess.run(
+        [sys.executable, "-m", "roverd.cli", "check-config", str(demo)],
         capture_output=True,
         text=True,
         timeout=30,

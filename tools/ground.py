@@ -35,8 +35,22 @@ def default_station_name() -> str:
     return (host or "station")[:48]
 
 
+@dataclass(frozen=True)
+class Credentials:
+    """How this ground station proves who it is (none, mutual TLS, or user/password)."""
+
+    ca_certificate: str | None = None
+    certificate: str | None = None
+    private_key: str | None = None
+    user: str | None = None
+    password: str | None = None
+
+
 def client_config(
-    connect: list[str], listen: list[str] | None = None, mode: str = "peer"
+    connect: list[str],
+    listen: list[str] | None = None,
+    mode: str = "peer",
+    credentials: Credentials | None = None,
 ) -> zenoh.Config:
     conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps(mode))
@@ -44,6 +58,24 @@ def client_config(
     conf.insert_json5("listen/endpoints", json.dumps(listen or []))
     conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("transport/link/tx/lease", "2500")
+    c = credentials or Credentials()
+    if c.certificate and c.private_key and c.ca_certificate:
+        conf.insert_json5(
+            "transport/link/tls",
+            json.dumps(
+                {
+                    "root_ca_certificate": c.ca_certificate,
+                    "connect_certificate": c.certificate,
+                    "connect_private_key": c.private_key,
+                    "enable_mtls": True,
+                    "verify_name_on_connect": False,
+                }
+            ),
+        )
+    if c.user and c.password is not None:
+        conf.insert_json5(
+            "transport/auth/usrpwd", json.dumps({"user": c.user, "password": c.password})
+        )
     return conf
 
 

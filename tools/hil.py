@@ -80,6 +80,9 @@ class HilRig:
                 ),
                 "maestro": base.maestro.model_copy(update={"port": str(self.maestro_device.link)}),
                 "log": base.log.model_copy(update={"directory": str(directory / "logs")}),
+                # the fake rover is for loopback use: no certificates needed
+                "security": base.security.model_copy(update={"mode": "none"}),
+                "zenoh": base.zenoh.model_copy(update={"listen": ["tcp/127.0.0.1:7447"]}),
             }
         )
         self.cals = calibrations(self.rover.maestro)

@@ -31,7 +31,15 @@ from types import FrameType
 from typing import Any
 
 from roverd.sysid import manoeuvre_duration
-from roverd.tools.ground import Answer, GroundError, GroundStation
+from roverd.tools.certs import make_all
+from roverd.tools.ground import (
+    Answer,
+    Credentials,
+    GroundError,
+    GroundStation,
+    client_config,
+    default_station_name,
+)
 
 SETPOINT_PERIOD_S = 0.1  # 10 Hz: well inside the rover's 0.5 s command timeout
 
@@ -52,7 +60,20 @@ def _parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--station", help="this ground station's name (default: host name)")
     p.add_argument("--timeout", type=float, default=2.0, help="answer timeout [s]")
+    p.add_argument(
+        "--tls-dir",
+        type=Path,
+        help="mutual TLS: ca.pem and <station>.pem/.key in this folder (roverctl certs)",
+    )
+    p.add_argument("--user", help="user/password authentication: the user name")
+    p.add_argument("--password-file", type=Path, help="... and a file holding the password")
     sub = p.add_subparsers(dest="command", required=True)
+    certs = sub.add_parser("certs", help="make a CA and certificates for a rover and stations")
+    certs.add_argument("directory", type=Path)
+    certs.add_argument("--rover", dest="cert_rover", required=True)
+    certs.add_argument("--station", dest="cert_stations", action="append", required=True)
+    certs.add_argument("--host", action="append", default=[], help="rover host name or address")
+    certs.add_argument("--days", type=int, default=825)
     for name in ("arm", "disarm", "estop", "reset"):
         sub.add_parser(name)
     mode = sub.add_parser("mode")
@@ -279,11 +300,29 @@ def run(args: argparse.Namespace, gs: GroundStation) -> int:
     return record(gs, args.file, args.seconds)
 
 
+def credentials(args: argparse.Namespace, station: str) -> Credentials:
+    if args.tls_dir is not None:
+        d = args.tls_dir
+        return Credentials(str(d / "ca.pem"), str(d / f"{station}.pem"), str(d / f"{station}.key"))
+    if args.user:
+        password = args.password_file.read_text().strip() if args.password_file else ""
+        return Credentials(user=args.user, password=password)
+    return Credentials()
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    connect = args.connect or ["tcp/127.0.0.1:7447"]
+    if args.command == "certs":
+        stations = args.cert_stations
+        for path in make_all(args.directory, args.cert_rover, stations, args.host, args.days):
+            print(path)
+        return 0
+    station = args.station or default_station_name()
+    default = "tls/127.0.0.1:7447" if args.tls_dir else "tcp/127.0.0.1:7447"
+    connect = args.connect or [default]
     try:
-        with GroundStation(args.rover, connect, args.station, args.timeout) as gs:
+        config = client_config(connect, credentials=credentials(args, station))
+        with GroundStation(args.rover, connect, station, args.timeout, config=config) as gs:
             return run(args, gs)
     except GroundError as err:
         print(f"roverctl: {err}", file=sys.stderr)
