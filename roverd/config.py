@@ -219,7 +219,7 @@ class ZenohConfig(_Frozen):
     """The rover's Zenoh session. Multicast scouting is off unless asked for."""
 
     mode: Literal["peer", "client", "router"] = "peer"
-    listen: list[str] = Field(default_factory=lambda: ["tcp/0.0.0.0:7447"])
+    listen: list[str] = Field(default_factory=lambda: ["tls/0.0.0.0:7447"])
     connect: list[str] = Field(default_factory=list)
     multicast_scouting: bool = False
     lease_s: Annotated[float, Field(ge=0.5, le=60.0)] = 2.5
