@@ -1,0 +1,180 @@
+"""Who may drive: mutual TLS and user/password, roles enforced by the rover's own session."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import threading
+import time
+import tomllib
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from roverd.config import deep_merge
+from roverd.tomlwrite import dumps
+from roverd.tools.certs import make_all
+from roverd.tools.demo import free_port
+from roverd.tools.ground import Credentials, GroundError, GroundStation, client_config
+from roverd.tools.hil import HilRig
+
+pytestmark = pytest.mark.slow
+
+
+def start_daemon(
+    tmp_path: Path, security: dict[str, Any], scheme: str
+) -> Iterator[tuple[int, subprocess.Popen[bytes], HilRig]]:
+    rig = HilRig(tmp_path)
+    stop = [False]
+    thread = threading.Thread(target=rig.run, args=(None, stop), daemon=True)
+    thread.start()
+    port = free_port()
+    data = deep_merge(
+        tomllib.loads(rig.config_path.read_text()),
+        {
+            "zenoh": {"listen": [f"{scheme}/127.0.0.1:{port}"], "connect": []},
+            "loop": {"realtime_priority": 0, "lock_memory": False},
+            "security": security,
+        },
+    )
+    config = tmp_path / "daemon.toml"
+    config.write_text(dumps(data))
+    log = (tmp_path / "roverd.log").open("wb")
+    daemon = subprocess.Popen(
+        [sys.executable, "-m", "roverd.cli", "--config", str(config)], stdout=log, stderr=log
+    )
+    try:
+        yield port, daemon, rig
+    finally:
+        daemon.terminate()
+        daemon.wait(timeout=10)
+        log.close()
+        stop[0] = True
+        thread.join(timeout=5)
+        rig.close()
+
+
+def station(port: int, scheme: str, name: str, creds: Credentials) -> GroundStation:
+    config = client_config([f"{scheme}/127.0.0.1:{port}"], credentials=creds)
+    return GroundStation("max1", [], name, timeout_s=1.0, config=config)
+
+
+def wait_healthy(gs: GroundStation, daemon: subprocess.Popen[bytes], log: Path) -> None:
+    end = time.monotonic() + 20
+    while time.monotonic() < end:
+        assert daemon.poll() is None, log.read_text()
+        status = gs.latest("status", 1.0)
+        if status and not any(f.startswith("nav420") for f in status["failsafes"]):
+            return
+    raise AssertionError("rover did not come up")
+
+
+def cannot_command(gs: GroundStation) -> bool:
+    for command in ({"type": "arm"}, {"type": "mode", "mode": "MANUAL"}):
+        try:
+            answer = gs.send(command)
+        except GroundError:
+            continue
+        if answer.accepted:
+            return False
+    return True
+
+
+@pytest.fixture
+def mtls(tmp_path: Path) -> Iterator[tuple[int, Path, Path, HilRig, subprocess.Popen[bytes]]]:
+    certs, rogue = tmp_path / "certs", tmp_path / "rogue"
+    make_all(certs, "max1", ["laptop-1", "laptop-2"], [])
+    make_all(rogue, "max1", ["laptop-1"], [])
+    security = {
+        "mode": "mtls",
+        "ca_certificate": str(certs / "ca.pem"),
+        "certificate": str(certs / "max1.pem"),
+        "private_key": str(certs / "max1.key"),
+        "operators": ["laptop-1"],
+        "observers": ["laptop-2"],
+    }
+    for port, daemon, rig in start_daemon(tmp_path, security, "tls"):
+        yield port, certs, rogue, rig, daemon
+
+
+def tls_creds(directory: Path, name: str) -> Credentials:
+    return Credentials(
+        str(directory / "ca.pem"), str(directory / f"{name}.pem"), str(directory / f"{name}.key")
+    )
+
+
+def test_only_the_operator_can_arm_and_drive_over_mtls(mtls: Any) -> None:
+    port, certs, rogue, rig, daemon = mtls
+    operator = station(port, "tls", "laptop-1", tls_creds(certs, "laptop-1"))
+    observer = station(port, "tls", "laptop-2", tls_creds(certs, "laptop-2"))
+    impostor = station(port, "tls", "laptop-1", tls_creds(rogue, "laptop-1"))
+    anonymous = GroundStation("max1", [f"tcp/127.0.0.1:{port}"], "anon", timeout_s=1.0)
+    try:
+        wait_healthy(operator, daemon, rig.directory / "roverd.log")
+        # the observer reads telemetry and status ...
+        assert observer.latest("telemetry", 3.0) is not None
+        assert observer.latest("status", 3.0) is not None
+        # ... but neither it, nor a rogue certificate, nor a client without one can command
+        for outsider in (observer, impostor, anonymous):
+            assert cannot_command(outsider)
+        assert impostor.latest("telemetry", 1.0) is None
+        assert anonymous.latest("status", 1.0) is None
+        status = operator.latest("status", 3.0)
+        assert status is not None and status["mode"] == "DISARMED"
+        # the operator can
+        assert operator.send({"type": "arm"}).accepted
+        assert operator.send({"type": "mode", "mode": "MANUAL"}).accepted
+        assert operator.send({"type": "manual", "throttle": 0.3, "steer": 0.0}).accepted
+        time.sleep(0.3)
+        assert rig.fake_maestro.pulse_us(0) > 1500.0
+    finally:
+        for gs in (operator, observer, impostor, anonymous):
+            gs.close()
+
+
+def test_user_password_roles(tmp_path: Path) -> None:
+    (tmp_path / "rover.password").write_text("rover-secret\n")
+    (tmp_path / "credentials").write_text("op:op-secret\nwatcher:watch-secret\n")
+    security = {
+        "mode": "usrpwd",
+        "user": "rover",
+        "password_file": str(tmp_path / "rover.password"),
+        "credentials_file": str(tmp_path / "credentials"),
+        "operators": ["op"],
+        "observers": ["watcher"],
+    }
+    for port, daemon, rig in start_daemon(tmp_path, security, "tcp"):
+        operator = station(port, "tcp", "op", Credentials(user="op", password="op-secret"))
+        watcher = station(
+            port, "tcp", "watcher", Credentials(user="watcher", password="watch-secret")
+        )
+        guesser = station(port, "tcp", "op", Credentials(user="op", password="wrong"))
+        try:
+            wait_healthy(operator, daemon, rig.directory / "roverd.log")
+            assert watcher.latest("telemetry", 3.0) is not None
+            assert cannot_command(watcher)
+            assert cannot_command(guesser)
+            assert guesser.latest("telemetry", 1.0) is None
+            assert operator.send({"type": "arm"}).accepted
+        finally:
+            for gs in (operator, watcher, guesser):
+                gs.close()
+
+
+def test_missing_certificate_is_a_startup_error_naming_the_key(tmp_path: Path) -> None:
+    config = tmp_path / "bad.toml"
+    config.write_text(
+        '[security]\nmode = "mtls"\nca_certificate = "/nonexistent/ca.pem"\n'
+        'operators = ["laptop-1"]\n'
+    )
+    result = subprocess.run(
+        [sys.executable, "-m", "roverd.cli", "--config", str(config)],
+        capture_output=True,
+        text=True,
+        timeout=30,
+        check=False,
+    )
+    assert result.returncode == 2
+    assert "security.ca_certificate" in result.stderr
