@@ -27,10 +27,9 @@ from pathlib import Path
 from typing import IO, Any
 
 from mcap.reader import make_reader
-from mcap.writer import Writer
+from mcap.writer import CompressionType, Writer
 
 LOG_SCHEMA_VERSION = 1
-CHUNK_BYTES = 32 * 1024
 _NUMBER = {"type": "number"}
 _STRING = {"type": "string"}
 _BOOL = {"type": "boolean"}
@@ -141,8 +140,12 @@ class _McapFile:
     def __init__(self, path: Path, header: list[tuple[str, dict[str, Any]]]) -> None:
         self.path = path
         self._fh: IO[bytes] = path.open("wb")
-        # small chunks: a process killed outright loses at most the chunk being built
-        self._writer = Writer(self._fh, chunk_size=CHUNK_BYTES)
+        # No chunks: each record goes to the file as it is written and the file is
+        # flushed after every batch, so a process killed outright (kill -9, a
+        # crash) loses at most the last batch. Chunked, compressed MCAP would lose
+        # the whole chunk being built; the files are larger this way (about
+        # 1 kB a tick), which rotation bounds.
+        self._writer = Writer(self._fh, use_chunking=False, compression=CompressionType.NONE)
         self.data_bytes = 0
         self._writer.start(profile="", library="roverd")
         self._channels: dict[str, int] = {}
@@ -162,6 +165,9 @@ class _McapFile:
         self.data_bytes += len(data)
         return len(data)
 
+    def flush(self) -> None:
+        self._fh.flush()
+
     def close(self) -> None:
         self._writer.finish()
         self._fh.close()
@@ -175,7 +181,7 @@ class FlightRecorder:
     than writing it (a context switch and the GIL hand-over, 100 times a second).
     """
 
-    WRITER_PERIOD_S = 0.05
+    WRITER_PERIOD_S = 0.02
 
     def __init__(
         self,
@@ -222,6 +228,8 @@ class FlightRecorder:
 
     def _drain(self) -> None:
         queue_ = self._queue
+        if not queue_:
+            return
         while queue_:
             topic, t_ns, record = queue_.popleft()
             try:
@@ -232,6 +240,7 @@ class FlightRecorder:
             self.stats.written += 1
             if self._file.data_bytes > self.max_bytes:
                 self._rotate()
+        self._file.flush()
 
     def _rotate(self) -> None:
         self._file.close()
