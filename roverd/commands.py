@@ -24,12 +24,20 @@ def parse_command(payload: bytes) -> Parsed:
     except ValidationError as err:
         first = err.errors()[0]
         where = ".".join(str(p) for p in first["loc"]) or "<payload>"
-        return Parsed(None, f"invalid command: {where}: {first['msg']}")
+        return Parsed(None, _short(f"invalid command: {where}: {first['msg']}"))
     if request.schema_ != SCHEMA_VERSION:
         return Parsed(
             None, f"schema {request.schema_} not spoken here (rover speaks {SCHEMA_VERSION})"
         )
     return Parsed(request)
+
+
+MAX_REASON = 200
+
+
+def _short(text: str) -> str:
+    """Reasons can quote the input back: keep them short in replies and logs."""
+    return text if len(text) <= MAX_REASON else text[: MAX_REASON - 3] + "..."
 
 
 class TokenBucket:

@@ -146,6 +146,7 @@ class Rover:
         self._servo_connected = False
         self._telemetry_seq = 0
         self._last_logged: dict[str, float] = {}
+        self._suppressed: dict[str, int] = {}
 
     # -- the tick ------------------------------------------------------------------------
 
@@ -648,12 +649,15 @@ class Rover:
         self.recorder.log("/tick", _ns(now_s), self.tick_record(now_s, dt))
 
     def _log_throttled(self, event: str, now_s: float, **fields: Any) -> None:
-        key = f"{event}:{fields.get('reason', '')}"
+        """At most one line a second per event and station, with what it held back."""
+        key = f"{event}:{fields.get('station', '')}"
         if now_s - self._last_logged.get(key, -math.inf) >= LOG_REPEAT_S:
             self._last_logged[key] = now_s
             if len(self._last_logged) > 256:
                 self._last_logged.clear()
-            log.warning(event, **fields)
+            log.warning(event, suppressed=self._suppressed.pop(key, 0), **fields)
+        else:
+            self._suppressed[key] = self._suppressed.get(key, 0) + 1
 
 
 def _ns(t_s: float) -> int:
