@@ -89,3 +89,9 @@ def test_unknown_plant_parameter_is_named() -> None:
     scenario = parse_scenario(_scenario(plant={"kind": "nonlinear", "params": {"mass": 3.0}}))
     with pytest.raises(ScenarioError, match="mass"):
         run_scenario(scenario)
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "config/examples").glob("*.toml")))
+def test_example_configs_validate(path: Path) -> None:
+    cfg = load_rover_config(path)
+    assert cfg.security.operators and cfg.security.observers
