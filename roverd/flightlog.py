@@ -29,6 +29,8 @@ from typing import IO, Any
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
+from roverd.messages import Status, Telemetry
+
 LOG_SCHEMA_VERSION = 1
 _NUMBER = {"type": "number"}
 _STRING = {"type": "string"}
@@ -101,6 +103,9 @@ SCHEMAS: dict[str, dict[str, Any]] = {
     "/presence": _object(
         {"t_s": _NUMBER, "tick": _INT, "station": _STRING, "alive": _BOOL}, "roverd.Presence"
     ),
+    # what a ground station receives (roverctl record): the wire schemas of roverd.messages
+    "/telemetry": {"title": "roverd.Telemetry", **Telemetry.model_json_schema(by_alias=True)},
+    "/status": {"title": "roverd.Status", **Status.model_json_schema(by_alias=True)},
 }
 
 

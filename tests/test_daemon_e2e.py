@@ -243,3 +243,29 @@ def test_the_daemons_flight_log_replays_bit_exact(running: Running) -> None:
     result = replay_rover(log)
     assert result.ticks == len(log.ticks)
     assert result.identical, f"max difference {result.max_abs_difference}"
+
+
+def test_roverctl_record_writes_an_mcap_of_what_it_receives(
+    running: Running, tmp_path: Path
+) -> None:
+    from roverd.flightlog import read_log  # noqa: PLC0415
+
+    out = tmp_path / "ground.mcap"
+    cmd = [
+        sys.executable,
+        "-m",
+        "roverd.tools.roverctl",
+        "--connect",
+        f"tcp/127.0.0.1:{running.port}",
+        "--station",
+        "recorder",
+        "record",
+        str(out),
+        "--seconds",
+        "2.5",
+    ]
+    result = subprocess.run(cmd, capture_output=True, text=True, timeout=60, check=False)
+    assert result.returncode == 0, result.stderr
+    topics = [topic for topic, _t, _r in read_log(out)]
+    assert topics.count("/telemetry") > 50  # 50 Hz for 2.5 s, with margin
+    assert topics.count("/status") >= 1

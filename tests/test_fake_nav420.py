@@ -71,3 +71,13 @@ def test_faults_silence_status_and_corruption() -> None:
     dec2 = Nav420Decoder()
     assert dec2.decode(run(fake, 0.2, start_s=0.4)) == []
     assert dec2.checksum_errors > 10
+
+
+def test_dropped_bytes_cost_packets_not_the_stream() -> None:
+    fake = FakeNav420(rate_hz=100.0, seed=5)
+    fake.set_sample(sample())
+    fake.faults.drop_byte_probability = 0.005
+    dec = Nav420Decoder()
+    events = dec.decode(run(fake, 2.0))
+    assert 100 < len(events) < 200  # some packets lost a byte, most did not
+    assert dec.bytes_discarded > 0

@@ -9,7 +9,8 @@ import pytest
 
 from roverd.sim.ackermann import wheel_angles
 from roverd.sim.mujoco_plant import MujocoParams, MujocoPlant, mjcf
-from roverd.sim.scenario import InitialState
+from roverd.sim.scenario import FaultSpec, InitialState, PlantSpec
+from roverd.sim.simplant import FaultSchedule, make_plant
 from roverd.sysid import fit_speed, fit_yaw
 
 DT = 0.01
@@ -105,3 +106,12 @@ def drive_log(plant: MujocoPlant, inputs: list[list[float]]) -> np.ndarray:
         states.append(plant.state.copy())
         plant.step(np.array(u, dtype=float), DT)
     return np.array(states)
+
+
+def test_a_friction_fault_changes_the_contact() -> None:
+    plant = make_plant(PlantSpec(kind="mujoco"), InitialState())
+    faults = FaultSchedule([FaultSpec(at_s=0.0, kind="param", param="mu", value=0.2)])
+    faults.apply(0.0, np.zeros(4), plant)
+    assert isinstance(plant, MujocoPlant)
+    assert plant.params.mu == 0.2
+    assert plant.model.geom_friction[plant.model.geom("ground").id][0] == pytest.approx(0.2)

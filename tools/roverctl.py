@@ -30,6 +30,7 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
+from roverd.flightlog import FlightRecorder
 from roverd.sysid import manoeuvre_duration
 from roverd.tools.certs import make_all
 from roverd.tools.ground import (
@@ -238,23 +239,26 @@ def watch(gs: GroundStation) -> int:
 
 
 def record(gs: GroundStation, path: Path, seconds: float | None) -> int:
-    lock = threading.Lock()
-    count = [0]
-    with path.open("w") as out:
+    """Telemetry and status as received, into an MCAP flight log (Foxglove opens it)."""
+    recorder = FlightRecorder(
+        path, {"source": "roverctl", "rover": gs.rover, "station": gs.station}, ""
+    )
 
-        def writer(topic: str) -> Any:
-            def write(message: dict[str, Any]) -> None:
-                with lock:
-                    out.write(json.dumps({"topic": topic, **message}) + "\n")
-                    count[0] += 1
+    def writer(topic: str) -> Any:
+        def write(message: dict[str, Any]) -> None:
+            recorder.log(topic, time.time_ns(), message)
 
-            return write
+        return write
 
-        gs.subscribe("telemetry", writer("telemetry"))
-        gs.subscribe("status", writer("status"))
-        stop = _Stop()
-        stop.flag.wait(seconds)
-    print(f"recorded {count[0]} messages to {path}", file=sys.stderr)
+    gs.subscribe("telemetry", writer("/telemetry"))
+    gs.subscribe("status", writer("/status"))
+    stop = _Stop()
+    stop.flag.wait(seconds)
+    recorder.close()
+    print(
+        f"recorded {recorder.stats.written} messages to {path} ({recorder.stats.dropped} dropped)",
+        file=sys.stderr,
+    )
     return 0
 
 
