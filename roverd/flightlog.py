@@ -29,6 +29,7 @@ from typing import IO, Any
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
+from roverd.control.types import Diagnostics, VehicleState
 from roverd.messages import Status, Telemetry
 
 LOG_SCHEMA_VERSION = 1
@@ -258,6 +259,42 @@ class FlightRecorder:
     def close(self, timeout_s: float = 10.0) -> None:
         self._stop.set()
         self._thread.join(timeout=timeout_s)
+
+
+def state_fields(state: VehicleState | None) -> dict[str, Any]:
+    """The state part of a tick record (nulls when there was no trusted state)."""
+    return {
+        "state_valid": state is not None,
+        "speed_m_s": state.speed_m_s if state else None,
+        "heading_rad": state.heading_rad if state else None,
+        "yaw_rate_rad_s": state.yaw_rate_rad_s if state else None,
+        "north_m": state.north_m if state else None,
+        "east_m": state.east_m if state else None,
+    }
+
+
+def diagnostics_fields(d: Diagnostics) -> dict[str, Any]:
+    """The controller part of a tick record: references, errors, network, hedge."""
+    return {
+        "speed_ref_m_s": d.speed_ref_m_s,
+        "speed_ref_accel_m_s2": d.speed_ref_accel_m_s2,
+        "heading_ref_rad": d.heading_ref_rad,
+        "yaw_rate_ref_rad_s": d.yaw_rate_ref_rad_s,
+        "yaw_accel_ref_rad_s2": d.yaw_accel_ref_rad_s2,
+        "speed_error_m_s": d.speed_error_m_s,
+        "heading_error_rad": d.heading_error_rad,
+        "yaw_rate_error_rad_s": d.yaw_rate_error_rad_s,
+        "pseudo_control_speed_m_s2": d.pseudo_control_speed_m_s2,
+        "pseudo_control_yaw_rad_s2": d.pseudo_control_yaw_rad_s2,
+        "nn_speed_m_s2": d.nn_speed_m_s2,
+        "nn_yaw_rad_s2": d.nn_yaw_rad_s2,
+        "weight_norm_speed": d.weight_norm_speed,
+        "weight_norm_yaw": d.weight_norm_yaw,
+        "hedge_speed_m_s2": d.hedge_speed_m_s2,
+        "hedge_yaw_rad_s2": d.hedge_yaw_rad_s2,
+        "throttle_saturated": d.throttle_saturated,
+        "steer_saturated": d.steer_saturated,
+    }
 
 
 def nav_raw_record(t_s: float, tick: int, data: bytes) -> dict[str, Any]:

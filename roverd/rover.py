@@ -23,7 +23,7 @@ from roverd.control.mathutil import all_finite
 from roverd.control.types import NEUTRAL, ActuatorOutputs, Command, Diagnostics, VehicleState
 from roverd.devices import calibrations, pulse_targets
 from roverd.drivers.nav420 import NavSample
-from roverd.flightlog import FlightRecorder, nav_raw_record
+from roverd.flightlog import FlightRecorder, diagnostics_fields, nav_raw_record, state_fields
 from roverd.geodesy import to_local
 from roverd.guidance import Path, PathFollower
 from roverd.messages import (
@@ -601,7 +601,6 @@ class Rover:
 
     def tick_record(self, now_s: float, dt: float) -> dict[str, Any]:
         """Everything the tick did, flat, for the flight log (``roverd.flightlog.TICK_FIELDS``)."""
-        s, d = self.state, self.diagnostics
         sched = self.scheduler
         return {
             "t_s": now_s,
@@ -610,33 +609,11 @@ class Rover:
             "mode": str(self.mode),
             "hold_stopped": self.hold_stopped,
             "failsafes": self.failsafes,
-            "state_valid": s is not None,
-            "speed_m_s": s.speed_m_s if s else None,
-            "heading_rad": s.heading_rad if s else None,
-            "yaw_rate_rad_s": s.yaw_rate_rad_s if s else None,
-            "north_m": s.north_m if s else math.nan,
-            "east_m": s.east_m if s else math.nan,
+            **state_fields(self.state),
             "speed_cmd_m_s": self.command.speed_m_s,
             "heading_cmd_rad": self.command.heading_rad,
-            "speed_ref_m_s": d.speed_ref_m_s,
-            "speed_ref_accel_m_s2": d.speed_ref_accel_m_s2,
-            "heading_ref_rad": d.heading_ref_rad,
-            "yaw_rate_ref_rad_s": d.yaw_rate_ref_rad_s,
-            "yaw_accel_ref_rad_s2": d.yaw_accel_ref_rad_s2,
-            "speed_error_m_s": d.speed_error_m_s,
-            "heading_error_rad": d.heading_error_rad,
-            "yaw_rate_error_rad_s": d.yaw_rate_error_rad_s,
-            "pseudo_control_speed_m_s2": d.pseudo_control_speed_m_s2,
-            "pseudo_control_yaw_rad_s2": d.pseudo_control_yaw_rad_s2,
-            "nn_speed_m_s2": d.nn_speed_m_s2,
-            "nn_yaw_rad_s2": d.nn_yaw_rad_s2,
-            "weight_norm_speed": d.weight_norm_speed,
-            "weight_norm_yaw": d.weight_norm_yaw,
+            **diagnostics_fields(self.diagnostics),
             "adapting": self.controller.adapting,
-            "hedge_speed_m_s2": d.hedge_speed_m_s2,
-            "hedge_yaw_rad_s2": d.hedge_yaw_rad_s2,
-            "throttle_saturated": d.throttle_saturated,
-            "steer_saturated": d.steer_saturated,
             "outputs": list(self.outputs.as_tuple()),
             "pulses_us": list(self._pulses_us()),
             "servo_connected": self._servo_connected,

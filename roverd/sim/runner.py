@@ -23,7 +23,7 @@ from roverd.control.baseline import BaselineController
 from roverd.control.mathutil import FloatArray, wrap_angle
 from roverd.control.reference import HeadingReference, SpeedReference
 from roverd.control.types import Command, Diagnostics, StepResult, VehicleState
-from roverd.flightlog import FlightRecorder
+from roverd.flightlog import FlightRecorder, diagnostics_fields, state_fields
 from roverd.guidance import Path, PathFollower, rounded_rectangle
 from roverd.sim.scenario import PathSpec, Scenario
 from roverd.sim.sensors import NavSensor, SensorParams
@@ -262,6 +262,7 @@ def run_scenario(
 def sim_tick_record(
     k: int, t: float, dt: float, meas: VehicleState, cmd: Command, result: StepResult
 ) -> dict[str, Any]:
+    """A lockstep tick in the daemon's record layout (mode "SIM"), the exact state included."""
     d = result.diagnostics
     return {
         "t_s": t,
@@ -270,33 +271,11 @@ def sim_tick_record(
         "mode": "SIM",
         "hold_stopped": False,
         "failsafes": [],
-        "state_valid": True,
-        "speed_m_s": meas.speed_m_s,
-        "heading_rad": meas.heading_rad,
-        "yaw_rate_rad_s": meas.yaw_rate_rad_s,
-        "north_m": meas.north_m,
-        "east_m": meas.east_m,
+        **state_fields(meas),
         "speed_cmd_m_s": cmd.speed_m_s,
         "heading_cmd_rad": cmd.heading_rad,
-        "speed_ref_m_s": d.speed_ref_m_s,
-        "speed_ref_accel_m_s2": d.speed_ref_accel_m_s2,
-        "heading_ref_rad": d.heading_ref_rad,
-        "yaw_rate_ref_rad_s": d.yaw_rate_ref_rad_s,
-        "yaw_accel_ref_rad_s2": d.yaw_accel_ref_rad_s2,
-        "speed_error_m_s": d.speed_error_m_s,
-        "heading_error_rad": d.heading_error_rad,
-        "yaw_rate_error_rad_s": d.yaw_rate_error_rad_s,
-        "pseudo_control_speed_m_s2": d.pseudo_control_speed_m_s2,
-        "pseudo_control_yaw_rad_s2": d.pseudo_control_yaw_rad_s2,
-        "nn_speed_m_s2": d.nn_speed_m_s2,
-        "nn_yaw_rad_s2": d.nn_yaw_rad_s2,
-        "weight_norm_speed": d.weight_norm_speed,
-        "weight_norm_yaw": d.weight_norm_yaw,
+        **diagnostics_fields(d),
         "adapting": d.adapting_speed or d.adapting_yaw,
-        "hedge_speed_m_s2": d.hedge_speed_m_s2,
-        "hedge_yaw_rad_s2": d.hedge_yaw_rad_s2,
-        "throttle_saturated": d.throttle_saturated,
-        "steer_saturated": d.steer_saturated,
         "outputs": list(result.outputs.as_tuple()),
         "pulses_us": [],
         "servo_connected": True,
