@@ -19,17 +19,13 @@ from __future__ import annotations
 import argparse
 import gc
 import os
-import shutil
 import statistics
-import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 from typing import Any
 
-from roverd.tools.demo import free_port, start_hil, stop, wait_for_rover, write_daemon_config
-from roverd.tools.ground import GroundStation, client_config
+from roverd.tools.demo import fake_rover, wait_for_rover
 
 
 def process_cpu_s(pid: int) -> float:
@@ -40,49 +36,29 @@ def process_cpu_s(pid: int) -> float:
 
 def loop_figures(seconds: float, log_enabled: bool = False) -> dict[str, Any]:
     """Drive PATH on the HIL for ``seconds``; the daemon's loop stats and CPU use."""
-    directory = Path(tempfile.mkdtemp(prefix="roverd-bench-"))
-    procs: list[subprocess.Popen[Any]] = []
-    try:
-        hil, info = start_hil(directory, None)
-        procs.append(hil)
-        port = free_port()
-        config = write_daemon_config(
-            Path(info["config"]),
-            port,
-            directory / "d.toml",
-            {"loop": {"realtime_priority": 0, "lock_memory": False}},
-        )
-        daemon = subprocess.Popen(
-            [sys.executable, "-m", "roverd.cli", "--config", str(config)], stderr=subprocess.DEVNULL
-        )
-        procs.append(daemon)
-        gs = GroundStation("max1", [], "bench", config=client_config([f"tcp/127.0.0.1:{port}"]))
-        try:
-            wait_for_rover(gs, 20.0)
-            pts = [[0.0, 0.0, 1.0], [200.0, 0.0, 1.0]]
-            for cmd in (
-                {"type": "arm"},
-                {"type": "path", "points": pts},
-                {"type": "mode", "mode": "PATH"},
-            ):
-                assert gs.send(cmd).accepted
-            time.sleep(2.0)  # past start-up
-            cpu0, wall0 = process_cpu_s(daemon.pid), time.monotonic()
-            end = wall0 + seconds
-            while time.monotonic() < end:
-                gs.send({"type": "heartbeat"})
-                time.sleep(0.5)
-            cpu = process_cpu_s(daemon.pid) - cpu0
-            wall = time.monotonic() - wall0
-            status = gs.latest("status", 3.0)
-        finally:
-            gs.close()
-        assert status is not None
-        return {**status["loop"], "cpu_fraction": cpu / wall}
-    finally:
-        for proc in reversed(procs):
-            stop(proc)
-        shutil.rmtree(directory, ignore_errors=True)
+    with fake_rover({"log": {"enabled": log_enabled}}, "bench") as rover:
+        gs = rover.gs
+        wait_for_rover(gs, 20.0)
+        pts = [[0.0, 0.0, 1.0], [200.0, 0.0, 1.0]]
+        for cmd in (
+            {"type": "arm"},
+            {"type": "path", "points": pts},
+            {"type": "mode", "mode": "PATH"},
+        ):
+            assert gs.send(cmd).accepted
+        time.sleep(2.0)  # past start-up
+        cpu0, wall0 = process_cpu_s(rover.daemon.pid), time.monotonic()
+        end = wall0 + seconds
+        while time.monotonic() < end:
+            gs.send({"type": "heartbeat"})
+            time.sleep(0.5)
+        cpu = process_cpu_s(rover.daemon.pid) - cpu0
+        wall = time.monotonic() - wall0
+        status = gs.latest("status", 3.0)
+        logs = list((rover.directory / "logs").glob("*.mcap"))
+    assert status is not None
+    assert bool(logs) == log_enabled, "the recorder setting did not take"
+    return {**status["loop"], "cpu_fraction": cpu / wall}
 
 
 def gc_figures() -> tuple[float, float]:

@@ -20,6 +20,9 @@ import sys
 import tempfile
 import time
 import tomllib
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -125,48 +128,74 @@ def drive_mission(gs: GroundStation, seconds: float) -> None:
         time.sleep(1.0 if step == "mode HOLD" else 0.0)
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="roverd demo", description=__doc__.split("\n")[0])
-    parser.add_argument("--seconds", type=float, default=90.0, help="how long to drive at most")
-    parser.add_argument("--scenario", type=Path, help="plant and faults for the fake rover")
-    args = parser.parse_args(argv)
-    directory = Path(tempfile.mkdtemp(prefix="roverd-demo-"))
+@dataclass
+class FakeRover:
+    """A roverd process on the HIL rig, and a ground station connected to it."""
+
+    directory: Path
+    info: dict[str, str]
+    port: int
+    daemon: subprocess.Popen[Any]
+    gs: GroundStation
+
+
+NO_PRIVILEGES = {"loop": {"realtime_priority": 0, "lock_memory": False}}
+
+
+@contextmanager
+def fake_rover(
+    overrides: dict[str, Any] | None = None,
+    station: str = "demo",
+    scenario: Path | None = None,
+    daemon_output: Any = subprocess.DEVNULL,
+) -> Iterator[FakeRover]:
+    """roverd-hil and roverd as child processes, Zenoh on a free loopback port; all cleaned up."""
+    directory = Path(tempfile.mkdtemp(prefix="roverd-fake-"))
     procs: list[subprocess.Popen[Any]] = []
     try:
-        hil, info = start_hil(directory, args.scenario)
+        hil, info = start_hil(directory, scenario)
         procs.append(hil)
         port = free_port()
         config = write_daemon_config(
             Path(info["config"]),
             port,
             directory / "daemon.toml",
-            {"loop": {"realtime_priority": 0, "lock_memory": False}},
+            deep_merge(NO_PRIVILEGES, overrides or {}),
         )
-        print(f"fake rover: NAV420 at {info['nav420']}, Maestro at {info['maestro']}")
-        print(f"roverd: --config {config}, Zenoh on tcp/127.0.0.1:{port}", flush=True)
-        log_file = (directory / "roverd.log").open("w")
         daemon = subprocess.Popen(
             [sys.executable, "-m", "roverd.cli", "--config", str(config)],
-            stderr=log_file,
-            stdout=log_file,
+            stdout=daemon_output,
+            stderr=daemon_output,
         )
         procs.append(daemon)
-        gs = GroundStation("max1", [], "demo", config=client_config([f"tcp/127.0.0.1:{port}"]))
+        gs = GroundStation("max1", [], station, config=client_config([f"tcp/127.0.0.1:{port}"]))
         try:
-            wait_for_rover(gs, 20.0)
-            drive_mission(gs, args.seconds)
-            status = gs.latest("status", 3.0)
-            if status:
-                print(format_status(status))
+            yield FakeRover(directory, info, port, daemon, gs)
         finally:
             gs.close()
-        code = stop(daemon)
-        print(f"roverd exited with {code}; its log: last lines")
-        log_file.close()
-        for line in (directory / "roverd.log").read_text().splitlines()[-5:]:
-            print("  " + line)
-        return 0 if code == 0 else 1
     finally:
         for proc in reversed(procs):
             stop(proc)
         shutil.rmtree(directory, ignore_errors=True)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="roverd demo", description=__doc__.split("\n")[0])
+    parser.add_argument("--seconds", type=float, default=90.0, help="how long to drive at most")
+    parser.add_argument("--scenario", type=Path, help="plant and faults for the fake rover")
+    args = parser.parse_args(argv)
+    log_path = Path(tempfile.mkstemp(prefix="roverd-demo-", suffix=".log")[1])
+    with log_path.open("w") as log_file, fake_rover(None, "demo", args.scenario, log_file) as rover:
+        print(f"fake rover: NAV420 at {rover.info['nav420']}, Maestro at {rover.info['maestro']}")
+        print(f"roverd: Zenoh on tcp/127.0.0.1:{rover.port}", flush=True)
+        wait_for_rover(rover.gs, 20.0)
+        drive_mission(rover.gs, args.seconds)
+        status = rover.gs.latest("status", 3.0)
+        if status:
+            print(format_status(status))
+        code = stop(rover.daemon)
+    print(f"roverd exited with {code}; the last lines of its log:")
+    for line in log_path.read_text().splitlines()[-5:]:
+        print("  " + line)
+    log_path.unlink()
+    return 0 if code == 0 else 1

@@ -13,17 +13,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import shutil
-import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
-from typing import Any
 
 from roverd.guidance import rounded_rectangle
-from roverd.tools.demo import free_port, start_hil, stop, wait_for_rover, write_daemon_config
-from roverd.tools.ground import GroundStation, client_config
+from roverd.tools.demo import fake_rover, wait_for_rover
 
 
 def rss_mb(pid: int) -> float:
@@ -38,82 +33,57 @@ def main() -> int:
     parser.add_argument("--seconds", type=float, default=300.0)
     parser.add_argument("--out", type=Path, help="also write the result as JSON here")
     args = parser.parse_args()
-    directory = Path(tempfile.mkdtemp(prefix="roverd-soak-"))
-    procs: list[subprocess.Popen[Any]] = []
-    try:
-        hil, info = start_hil(directory, None)
-        procs.append(hil)
-        port = free_port()
-        config = write_daemon_config(
-            Path(info["config"]),
-            port,
-            directory / "d.toml",
-            {"loop": {"realtime_priority": 0, "lock_memory": False}},
-        )
-        daemon = subprocess.Popen(
-            [sys.executable, "-m", "roverd.cli", "--config", str(config)], stderr=subprocess.DEVNULL
-        )
-        procs.append(daemon)
-        gs = GroundStation("max1", [], "soak", config=client_config([f"tcp/127.0.0.1:{port}"]))
+    path = rounded_rectangle(
+        length_m=20.0,
+        width_m=10.0,
+        corner_radius_m=3.0,
+        straight_speed_m_s=1.2,
+        corner_speed_m_s=0.7,
+    )
+    points = [
+        [float(n), float(e), float(v)]
+        for (n, e), v in zip(path.points, [*path.speeds_m_s, 0.0], strict=True)
+    ]
+    with fake_rover(None, "soak") as rover:
+        gs, daemon = rover.gs, rover.daemon
         telemetry_count = [0]
         gs.subscribe("telemetry", lambda _m: telemetry_count.__setitem__(0, telemetry_count[0] + 1))
-        path = rounded_rectangle(
-            length_m=20.0,
-            width_m=10.0,
-            corner_radius_m=3.0,
-            straight_speed_m_s=1.2,
-            corner_speed_m_s=0.7,
-        )
-        points = [
-            [float(n), float(e), float(v)]
-            for (n, e), v in zip(path.points, [*path.speeds_m_s, 0.0], strict=True)
-        ]
-        try:
-            wait_for_rover(gs, 30.0)
-            start = time.monotonic()
-            rss_first_minute = None
-            laps = 0
-            gs.send({"type": "arm"})
-            gs.send({"type": "path", "points": points})
-            while time.monotonic() - start < args.seconds:
-                if gs.latest("telemetry", 1.0) is not None:
-                    pass
-                status = gs.latest("status", 2.0) or {}
-                if status.get("mode") == "HOLD":
-                    gs.send({"type": "path", "points": points})
-                    if gs.send({"type": "mode", "mode": "PATH"}).accepted:
-                        laps += 1
-                for _ in range(10):
-                    gs.send({"type": "heartbeat"})
-                    time.sleep(0.1)
-                if rss_first_minute is None and time.monotonic() - start >= 60.0:
-                    rss_first_minute = rss_mb(daemon.pid)
-            rss_end = rss_mb(daemon.pid)
-            final = gs.latest("status", 3.0) or {}
-        finally:
-            gs.close()
-        loop = final.get("loop", {})
-        result = {
-            "seconds": args.seconds,
-            "laps": laps,
-            "ticks": loop.get("ticks"),
-            "period_error_us_p50_p99_max": loop.get("period_error_us"),
-            "exec_time_us_p50_p99_max": loop.get("exec_time_us"),
-            "overruns": loop.get("overruns"),
-            "missed_periods": loop.get("missed_periods"),
-            "rss_mb_first_minute": rss_first_minute,
-            "rss_mb_end": rss_end,
-            "telemetry_received": telemetry_count[0],
-            "counters": final.get("counters"),
-        }
-        print(json.dumps(result, indent=2))
-        if args.out:
-            args.out.write_text(json.dumps(result, indent=2))
-        return 0
-    finally:
-        for proc in reversed(procs):
-            stop(proc)
-        shutil.rmtree(directory, ignore_errors=True)
+        wait_for_rover(gs, 30.0)
+        start = time.monotonic()
+        rss_first_minute = None
+        laps = 0
+        gs.send({"type": "arm"})
+        while time.monotonic() - start < args.seconds:
+            status = gs.latest("status", 2.0) or {}
+            if status.get("mode") == "HOLD":
+                gs.send({"type": "path", "points": points})
+                if gs.send({"type": "mode", "mode": "PATH"}).accepted:
+                    laps += 1
+            for _ in range(10):
+                gs.send({"type": "heartbeat"})
+                time.sleep(0.1)
+            if rss_first_minute is None and time.monotonic() - start >= 60.0:
+                rss_first_minute = rss_mb(daemon.pid)
+        rss_end = rss_mb(daemon.pid)
+        final = gs.latest("status", 3.0) or {}
+    loop = final.get("loop", {})
+    result = {
+        "seconds": args.seconds,
+        "laps": laps,
+        "ticks": loop.get("ticks"),
+        "period_error_us_p50_p99_max": loop.get("period_error_us"),
+        "exec_time_us_p50_p99_max": loop.get("exec_time_us"),
+        "overruns": loop.get("overruns"),
+        "missed_periods": loop.get("missed_periods"),
+        "rss_mb_first_minute": rss_first_minute,
+        "rss_mb_end": rss_end,
+        "telemetry_received": telemetry_count[0],
+        "counters": final.get("counters"),
+    }
+    print(json.dumps(result, indent=2))
+    if args.out:
+        args.out.write_text(json.dumps(result, indent=2))
+    return 0
 
 
 if __name__ == "__main__":
