@@ -9,8 +9,8 @@ self-contained (schemas, config and metadata are written again).
 
 Topics:
 ``/meta`` (source, schema version, rate), ``/config`` (the rover config as
-TOML), ``/tick`` (one record a tick: see ``TICK_SCHEMA``), ``/nav420/raw``
-(bytes as received, base64), ``/command`` (payload and reply),
+TOML), ``/tick`` (one record a tick, the NAV420 bytes read in it included, as
+received, base64: see ``TICK_FIELDS``), ``/command`` (payload and reply),
 ``/presence`` (ground stations coming and going).
 """
 
@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import base64
 import json
-import math
 import threading
 from collections import deque
 from collections.abc import Iterator
@@ -26,6 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
+import orjson
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
@@ -77,6 +77,7 @@ TICK_FIELDS: dict[str, dict[str, Any]] = {
     "servo_connected": _BOOL,
     "period_error_us": _NUMBER,
     "exec_time_us": _NUMBER,
+    "nav420_raw_b64": _STRING,  # the NAV420 bytes read this tick, as received
 }
 
 
@@ -97,7 +98,6 @@ SCHEMAS: dict[str, dict[str, Any]] = {
     ),
     "/config": _object({"toml": _STRING}, "roverd.Config"),
     "/tick": _object(TICK_FIELDS, "roverd.Tick"),
-    "/nav420/raw": _object({"t_s": _NUMBER, "tick": _INT, "data_b64": _STRING}, "roverd.Nav420Raw"),
     "/command": _object(
         {"t_s": _NUMBER, "tick": _INT, "payload": _STRING, "reply": _STRING}, "roverd.Command"
     ),
@@ -110,28 +110,13 @@ SCHEMAS: dict[str, dict[str, Any]] = {
 }
 
 
-def _finite(value: Any) -> Any:
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: _finite(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_finite(v) for v in value]
-    return value
-
-
-def _plain(value: Any) -> Any:
-    """numpy scalars and anything else with ``item()`` become Python values."""
-    item = getattr(value, "item", None)
-    return item() if callable(item) else str(value)
-
-
 def to_json(record: dict[str, Any]) -> bytes:
-    """JSON bytes; non-finite numbers become null (JSON has none, Foxglove reads JSON)."""
-    try:
-        return json.dumps(record, allow_nan=False, default=_plain).encode()
-    except ValueError:
-        return json.dumps(_finite(record), allow_nan=False, default=_plain).encode()
+    """JSON bytes; non-finite numbers become null (JSON has none; Foxglove reads JSON).
+
+    orjson, not the standard library: at 1.2 us a tick record instead of 10 us,
+    it is what keeps the recorder inside its CPU budget at 100 Hz.
+    """
+    return orjson.dumps(record, option=orjson.OPT_SERIALIZE_NUMPY | orjson.OPT_NON_STR_KEYS)
 
 
 @dataclass
@@ -187,7 +172,7 @@ class FlightRecorder:
     than writing it (a context switch and the GIL hand-over, 100 times a second).
     """
 
-    WRITER_PERIOD_S = 0.02
+    WRITER_PERIOD_S = 0.05
 
     def __init__(
         self,
@@ -240,7 +225,7 @@ class FlightRecorder:
             topic, t_ns, record = queue_.popleft()
             try:
                 self.stats.bytes_written += self._file.write(topic, t_ns, record)
-            except (TypeError, ValueError, KeyError):
+            except (TypeError, ValueError, KeyError, orjson.JSONEncodeError):
                 self.stats.dropped += 1  # a record that cannot be written must not stop the log
                 continue
             self.stats.written += 1
@@ -297,10 +282,6 @@ def diagnostics_fields(d: Diagnostics) -> dict[str, Any]:
     }
 
 
-def nav_raw_record(t_s: float, tick: int, data: bytes) -> dict[str, Any]:
-    return {"t_s": t_s, "tick": tick, "data_b64": base64.b64encode(data).decode()}
-
-
 def read_log(
     path: Path, topics: list[str] | None = None
 ) -> Iterator[tuple[str, int, dict[str, Any]]]:
@@ -335,8 +316,10 @@ def load_log(path: Path) -> LoadedLog:
             config = rec["toml"]
         elif topic == "/tick":
             ticks.append(rec)
-        elif topic == "/nav420/raw":
-            nav[rec["tick"]] = nav.get(rec["tick"], b"") + base64.b64decode(rec["data_b64"])
+            if rec.get("nav420_raw_b64"):
+                nav[rec["tick"]] = nav.get(rec["tick"], b"") + base64.b64decode(
+                    rec["nav420_raw_b64"]
+                )
         elif topic == "/command":
             commands.setdefault(rec["tick"], []).append(rec)
         elif topic == "/presence":

@@ -8,6 +8,7 @@ run the same code against fakes.
 
 from __future__ import annotations
 
+import base64
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -23,7 +24,7 @@ from roverd.control.mathutil import all_finite
 from roverd.control.types import NEUTRAL, ActuatorOutputs, Command, Diagnostics, VehicleState
 from roverd.devices import calibrations, pulse_targets
 from roverd.drivers.nav420 import NavSample
-from roverd.flightlog import FlightRecorder, diagnostics_fields, nav_raw_record, state_fields
+from roverd.flightlog import FlightRecorder, diagnostics_fields, state_fields
 from roverd.geodesy import to_local
 from roverd.guidance import Path, PathFollower
 from roverd.messages import (
@@ -173,10 +174,6 @@ class Rover:
 
     def _read_nav(self, now_s: float) -> None:
         samples = self.nav.poll(now_s)
-        if self.recorder is not None and self.nav.last_raw:
-            self.recorder.log(
-                "/nav420/raw", _ns(now_s), nav_raw_record(now_s, self._ticks, self.nav.last_raw)
-            )
         if samples:
             self._sample = samples[-1]
             self._sample_s = now_s
@@ -619,6 +616,9 @@ class Rover:
             "servo_connected": self._servo_connected,
             "period_error_us": sched.last_period_error_us if sched else 0.0,
             "exec_time_us": sched.last_exec_time_us if sched else 0.0,
+            "nav420_raw_b64": base64.b64encode(self.nav.last_raw).decode()
+            if self.nav.last_raw
+            else "",
         }
 
     def _record(self, now_s: float, dt: float) -> None:

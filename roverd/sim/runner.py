@@ -281,6 +281,7 @@ def sim_tick_record(
         "servo_connected": True,
         "period_error_us": 0.0,
         "exec_time_us": 0.0,
+        "nav420_raw_b64": "",
     }
 
 
