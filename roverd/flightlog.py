@@ -127,49 +127,75 @@ class RecorderStats:
     bytes_written: int = 0
 
 
-class _McapFile:
+class _Pending:
+    """An in-memory stream the MCAP writer writes into; the writer thread takes it."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._data = bytearray()
+        self._offset = 0  # bytes written since the start of the file (MCAP needs it)
+
+    def write(self, data: bytes) -> int:
+        with self._lock:
+            self._data += data
+        self._offset += len(data)
+        return len(data)
+
+    def tell(self) -> int:
+        return self._offset
+
+    def take(self) -> bytes:
+        with self._lock:
+            data, self._data = self._data, bytearray()
+        return bytes(data)
+
+    def __len__(self) -> int:
+        return len(self._data)
+
+
+class _Segment:
+    """One output file: its MCAP writer (fed by the loop) and its pending bytes."""
+
     def __init__(self, path: Path, header: list[tuple[str, dict[str, Any]]]) -> None:
         self.path = path
-        self._fh: IO[bytes] = path.open("wb")
-        # No chunks: each record goes to the file as it is written and the file is
-        # flushed after every batch, so a process killed outright (kill -9, a
-        # crash) loses at most the last batch. Chunked, compressed MCAP would lose
-        # the whole chunk being built; the files are larger this way (about
-        # 1 kB a tick), which rotation bounds.
-        self._writer = Writer(self._fh, use_chunking=False, compression=CompressionType.NONE)
+        self.pending = _Pending()
+        # No chunks: records reach the file in the order written, flushed every
+        # batch, so a process killed outright loses at most the last batch (a
+        # chunked file loses the chunk being built). Files are larger this way
+        # (about 1 kB a tick); rotation bounds them.
+        stream: Any = self.pending  # file-like enough: write() and tell()
+        self.writer = Writer(stream, use_chunking=False, compression=CompressionType.NONE)
+        self.writer.start(profile="", library="roverd")
         self.data_bytes = 0
-        self._writer.start(profile="", library="roverd")
-        self._channels: dict[str, int] = {}
+        self.finished = False
+        self.channels: dict[str, int] = {}
         for topic, schema in SCHEMAS.items():
-            schema_id = self._writer.register_schema(
+            schema_id = self.writer.register_schema(
                 name=schema["title"], encoding="jsonschema", data=json.dumps(schema).encode()
             )
-            self._channels[topic] = self._writer.register_channel(
+            self.channels[topic] = self.writer.register_channel(
                 topic=topic, message_encoding="json", schema_id=schema_id
             )
         for topic, record in header:
-            self.write(topic, 0, record)
+            self.add(topic, 0, to_json(record))
 
-    def write(self, topic: str, t_ns: int, record: dict[str, Any]) -> int:
-        data = to_json(record)
-        self._writer.add_message(self._channels[topic], log_time=t_ns, data=data, publish_time=t_ns)
+    def add(self, topic: str, t_ns: int, data: bytes) -> None:
+        self.writer.add_message(self.channels[topic], log_time=t_ns, data=data, publish_time=t_ns)
         self.data_bytes += len(data)
-        return len(data)
 
-    def flush(self) -> None:
-        self._fh.flush()
-
-    def close(self) -> None:
-        self._writer.finish()
-        self._fh.close()
+    def finish(self) -> None:
+        self.writer.finish()
+        self.finished = True
 
 
 class FlightRecorder:
-    """Non-blocking for the caller; ``close()`` flushes and joins the writer thread.
+    """Never blocks the caller; ``close()`` finishes the files and joins the writer thread.
 
-    Records wait in a bounded deque that the writer drains in batches every
-    ``WRITER_PERIOD_S``: waking a thread per record would cost the loop more
-    than writing it (a context switch and the GIL hand-over, 100 times a second).
+    The caller's thread encodes each record (orjson and the MCAP framing, about
+    10 us) into memory; a writer thread wakes every ``WRITER_PERIOD_S`` and only
+    writes the accumulated bytes to the file and flushes it, which releases the
+    GIL. When more than ``queue_size`` kB wait (a disk that cannot keep up),
+    records are dropped and counted instead.
     """
 
     WRITER_PERIOD_S = 0.05
@@ -190,58 +216,68 @@ class FlightRecorder:
             ("/meta", {"log_schema": LOG_SCHEMA_VERSION, **meta}),
             ("/config", {"toml": config_toml}),
         ]
-        self._queue: deque[tuple[str, int, dict[str, Any]]] = deque()
-        self._queue_size = queue_size
-        self._stop = threading.Event()
-        self._file = self._open(path)
+        self._limit_bytes = queue_size * 1024
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self._segments: deque[_Segment] = deque([_Segment(path, self._header)])
+        self.stats.files = 1
         self.paths = [path]
+        self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="flight-recorder", daemon=True)
         self._thread.start()
 
-    def _open(self, path: Path) -> _McapFile:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        self.stats.files += 1
-        return _McapFile(path, self._header)
-
     def log(self, topic: str, t_ns: int, record: dict[str, Any]) -> bool:
-        """Queue a record; False (and counted) when the queue is full."""
-        if len(self._queue) >= self._queue_size:
+        """Encode a record into memory; False (and counted) when too much is waiting."""
+        segment = self._segments[-1]
+        if segment.finished or len(segment.pending) >= self._limit_bytes:
             self.stats.dropped += 1
             return False
-        self._queue.append((topic, t_ns, record))
+        try:
+            data = to_json(record)
+        except (TypeError, ValueError, orjson.JSONEncodeError):
+            self.stats.dropped += 1  # a record that cannot be written must not stop the log
+            return False
+        segment.add(topic, t_ns, data)
+        self.stats.written += 1
+        self.stats.bytes_written += len(data)
+        if segment.data_bytes > self.max_bytes:
+            self._rotate()
         return True
 
-    def _run(self) -> None:
-        while not self._stop.wait(self.WRITER_PERIOD_S):
-            self._drain()
-        self._drain()
-        self._file.close()
-
-    def _drain(self) -> None:
-        queue_ = self._queue
-        if not queue_:
-            return
-        while queue_:
-            topic, t_ns, record = queue_.popleft()
-            try:
-                self.stats.bytes_written += self._file.write(topic, t_ns, record)
-            except (TypeError, ValueError, KeyError, orjson.JSONEncodeError):
-                self.stats.dropped += 1  # a record that cannot be written must not stop the log
-                continue
-            self.stats.written += 1
-            if self._file.data_bytes > self.max_bytes:
-                self._rotate()
-        self._file.flush()
-
     def _rotate(self) -> None:
-        self._file.close()
+        self._segments[-1].finish()
         path = self.base_path.with_name(
             f"{self.base_path.stem}-{len(self.paths):04d}{self.base_path.suffix}"
         )
         self.paths.append(path)
-        self._file = self._open(path)
+        self.stats.files += 1
+        self._segments.append(_Segment(path, self._header))
+
+    def _run(self) -> None:
+        files: dict[Path, IO[bytes]] = {}
+        while True:
+            stopping = self._stop.wait(self.WRITER_PERIOD_S)
+            while True:
+                segment = self._segments[0]
+                fh = files.get(segment.path)
+                if fh is None:
+                    fh = files[segment.path] = segment.path.open("wb")
+                fh.write(segment.pending.take())
+                fh.flush()
+                if segment.finished and len(self._segments) > 1:
+                    fh.close()
+                    del files[segment.path]
+                    self._segments.popleft()
+                    continue
+                break
+            if stopping:
+                break
+        for fh in files.values():
+            fh.write(self._segments[0].pending.take())
+            fh.close()
 
     def close(self, timeout_s: float = 10.0) -> None:
+        if not self._segments[-1].finished:
+            self._segments[-1].finish()
         self._stop.set()
         self._thread.join(timeout=timeout_s)
 

@@ -56,24 +56,25 @@ def test_full_queue_drops_and_counts_instead_of_blocking(
 ) -> None:
     from roverd import flightlog  # noqa: PLC0415
 
-    original = flightlog._McapFile.write
+    original = flightlog._Pending.take
 
-    def slow_write(self: Any, topic: str, t_ns: int, record: dict[str, Any]) -> int:
-        time.sleep(0.01)  # a disk that cannot keep up
-        return original(self, topic, t_ns, record)
+    def stuck_take(self: Any) -> bytes:
+        time.sleep(0.5)  # a disk that cannot keep up
+        return bytes(original(self))
 
-    monkeypatch.setattr(flightlog._McapFile, "write", slow_write)
-    rec = _recorder(tmp_path / "slow.mcap", queue_size=32)
+    monkeypatch.setattr(flightlog._Pending, "take", stuck_take)
+    rec = _recorder(tmp_path / "slow.mcap", queue_size=32)  # 32 kB may wait
     worst = 0.0
     accepted = 0
-    for i in range(2000):
+    for i in range(5000):
         t0 = time.perf_counter()
-        accepted += rec.log("/tick", i, {"t_s": i * 0.01, "tick": i})
+        accepted += rec.log("/tick", i, {"t_s": i * 0.01, "tick": i, "pad": "x" * 40})
         worst = max(worst, time.perf_counter() - t0)
     rec.close(timeout_s=30)
-    assert rec.stats.dropped == 2000 - accepted > 1500
+    assert rec.stats.dropped == 5000 - accepted > 3000
     assert worst < 0.05  # never waited for the writer
-    assert rec.stats.written >= accepted
+    ticks = [r for topic, _t, r in read_log(tmp_path / "slow.mcap") if topic == "/tick"]
+    assert len(ticks) == accepted
 
 
 def test_rotation_makes_self_contained_files(tmp_path: Path) -> None:
