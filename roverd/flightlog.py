@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import base64
 import json
+import struct
 import threading
 from collections import deque
 from collections.abc import Iterator
@@ -26,13 +27,17 @@ from pathlib import Path
 from typing import IO, Any
 
 import orjson
-from mcap.reader import make_reader
+from mcap.exceptions import EndOfFile, McapError
+from mcap.reader import NonSeekingReader
 from mcap.writer import CompressionType, Writer
 
 from roverd.control.types import Diagnostics, VehicleState
 from roverd.messages import Status, Telemetry
 
 LOG_SCHEMA_VERSION = 1
+MESSAGE_OPCODE = 0x05
+MESSAGE_HEADER = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequence, times
+MESSAGE_FIXED = 2 + 4 + 8 + 8  # record bytes before the data
 _NUMBER = {"type": "number"}
 _STRING = {"type": "string"}
 _BOOL = {"type": "boolean"}
@@ -164,7 +169,10 @@ class _Segment:
         # chunked file loses the chunk being built). Files are larger this way
         # (about 1 kB a tick); rotation bounds them.
         stream: Any = self.pending  # file-like enough: write() and tell()
-        self.writer = Writer(stream, use_chunking=False, compression=CompressionType.NONE)
+        # no statistics record: messages bypass the writer (see add), so it could not count them
+        self.writer = Writer(
+            stream, use_chunking=False, compression=CompressionType.NONE, use_statistics=False
+        )
         self.writer.start(profile="", library="roverd")
         self.data_bytes = 0
         self.finished = False
@@ -177,10 +185,19 @@ class _Segment:
                 topic=topic, message_encoding="json", schema_id=schema_id
             )
         for topic, record in header:
-            self.add(topic, 0, to_json(record))
+            # through the writer: it also flushes the schema and channel records it
+            # holds, which must precede any message framed directly (see add)
+            data = to_json(record)
+            self.writer.add_message(self.channels[topic], log_time=0, data=data, publish_time=0)
 
     def add(self, topic: str, t_ns: int, data: bytes) -> None:
-        self.writer.add_message(self.channels[topic], log_time=t_ns, data=data, publish_time=t_ns)
+        # An MCAP Message record framed here rather than by mcap's add_message, whose
+        # Python record builder costs several times the JSON encoding (the CPU budget
+        # of the recorder at 100 Hz is tens of microseconds a tick). Same bytes.
+        header = MESSAGE_HEADER.pack(
+            MESSAGE_OPCODE, MESSAGE_FIXED + len(data), self.channels[topic], 0, t_ns, t_ns
+        )
+        self.pending.write(header + data)
         self.data_bytes += len(data)
 
     def finish(self) -> None:
@@ -321,11 +338,18 @@ def diagnostics_fields(d: Diagnostics) -> dict[str, Any]:
 def read_log(
     path: Path, topics: list[str] | None = None
 ) -> Iterator[tuple[str, int, dict[str, Any]]]:
-    """(topic, log time ns, decoded record) for every message, in log-time order."""
+    """(topic, log time ns, decoded record) for every message, in file order.
+
+    Reads the data section as a stream, so a file cut short (roverd killed
+    outright) reads up to its last complete record.
+    """
     with path.open("rb") as fh:
-        reader = make_reader(fh)
-        for _schema, channel, message in reader.iter_messages(topics=topics, log_time_order=True):
-            yield channel.topic, message.log_time, json.loads(message.data)
+        reader = NonSeekingReader(fh, validate_crcs=False)
+        try:
+            for _schema, channel, message in reader.iter_messages(topics=topics):
+                yield channel.topic, message.log_time, json.loads(message.data)
+        except (McapError, EndOfFile, ValueError, struct.error):
+            return  # a truncated tail
 
 
 @dataclass
