@@ -215,7 +215,7 @@ class FlightRecorder:
     records are dropped and counted instead.
     """
 
-    WRITER_PERIOD_S = 0.05
+    WRITER_PERIOD_S = 0.01
 
     def __init__(
         self,
