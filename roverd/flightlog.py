@@ -20,6 +20,7 @@ import base64
 import json
 import struct
 import threading
+import time
 from collections import deque
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -272,7 +273,10 @@ class FlightRecorder:
     def _run(self) -> None:
         files: dict[Path, IO[bytes]] = {}
         while True:
-            stopping = self._stop.wait(self.WRITER_PERIOD_S)
+            # a plain sleep: Event.wait(timeout) allocates a lock and does Python-level
+            # bookkeeping on each of its 100 wake-ups a second
+            time.sleep(self.WRITER_PERIOD_S)
+            stopping = self._stop.is_set()
             while True:
                 segment = self._segments[0]
                 fh = files.get(segment.path)
