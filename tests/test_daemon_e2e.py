@@ -7,6 +7,7 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 import tomllib
@@ -269,3 +270,19 @@ def test_roverctl_record_writes_an_mcap_of_what_it_receives(
     topics = [topic for topic, _t, _r in read_log(out)]
     assert topics.count("/telemetry") > 50  # 50 Hz for 2.5 s, with margin
     assert topics.count("/status") >= 1
+
+
+def test_the_readme_demo_runs_and_leaves_nothing_behind() -> None:
+    before = set(Path(tempfile.gettempdir()).glob("roverd-fake-*"))
+    result = subprocess.run(
+        [sys.executable, "-m", "roverd.cli", "demo", "--seconds", "12"],
+        capture_output=True,
+        text=True,
+        timeout=180,
+        check=False,
+    )
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert "> arm: accepted" in result.stdout and "> mode PATH: accepted" in result.stdout
+    assert "PATH " in result.stdout  # telemetry lines while following the path
+    assert "roverd exited with 0" in result.stdout
+    assert set(Path(tempfile.gettempdir()).glob("roverd-fake-*")) == before
