@@ -20,13 +20,15 @@ from roverd.drivers.nav420 import (
     FIELD_PACKET_TYPE,
     FIELD_RATE_DIVIDER,
     RATE_DIVIDERS,
-    Nav420CommandParser,
     Nav420Status,
     NavSample,
+    encode_nav_packet,
+)
+from roverd.drivers.nav420_device import (
+    Nav420CommandParser,
     PingCommand,
     PollCommand,
     SetFieldsCommand,
-    encode_nav_packet,
 )
 from roverd.drivers.nav440 import encode_n0_packet, encode_ping440
 
