@@ -350,7 +350,9 @@ def read_log(
     with path.open("rb") as fh:
         reader = NonSeekingReader(fh, validate_crcs=False)
         try:
-            for _schema, channel, message in reader.iter_messages(topics=topics):
+            for _schema, channel, message in reader.iter_messages(
+                topics=topics, log_time_order=False
+            ):
                 yield channel.topic, message.log_time, json.loads(message.data)
         except (McapError, EndOfFile, ValueError, struct.error):
             return  # a truncated tail

@@ -125,6 +125,15 @@ class _ReplayLink:
         pass
 
 
+def _result(logged: list[Any], replayed: list[Any], times: list[float]) -> ReplayResult:
+    return ReplayResult(
+        len(times),
+        np.array(logged, dtype=float).reshape(-1, 4),
+        np.array(replayed, dtype=float).reshape(-1, 4),
+        np.array(times),
+    )
+
+
 def logged_config(log: LoadedLog) -> RoverConfig:
     return parse_rover_config(tomllib.loads(log.config_toml), "<logged config>")
 
@@ -144,12 +153,7 @@ def replay_rover(log: LoadedLog, cfg: RoverConfig | None = None) -> ReplayResult
         logged.append(record["outputs"])
         replayed.append(rover.outputs.as_tuple())
         times.append(record["t_s"])
-    return ReplayResult(
-        len(times),
-        np.array(logged, dtype=float).reshape(-1, 4),
-        np.array(replayed, dtype=float).reshape(-1, 4),
-        np.array(times),
-    )
+    return _result(logged, replayed, times)
 
 
 def replay_controller(log: LoadedLog, cfg: ControllerConfig | None = None) -> ReplayResult:
@@ -171,12 +175,7 @@ def replay_controller(log: LoadedLog, cfg: ControllerConfig | None = None) -> Re
         logged.append(r["outputs"])
         replayed.append(result.outputs.as_tuple())
         times.append(r["t_s"])
-    return ReplayResult(
-        len(times),
-        np.array(logged, dtype=float).reshape(-1, 4),
-        np.array(replayed, dtype=float).reshape(-1, 4),
-        np.array(times),
-    )
+    return _result(logged, replayed, times)
 
 
 def replay(log: LoadedLog, cfg: RoverConfig | None = None) -> ReplayResult:

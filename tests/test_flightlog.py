@@ -176,3 +176,15 @@ def test_report_writes_its_figures_from_a_short_log(tmp_path: Path) -> None:
         "fig11-12-first-last.png",
     } <= names
     assert all(p.stat().st_size > 10_000 for p in written)
+
+
+def test_a_file_cut_short_reads_to_its_last_complete_record(tmp_path: Path) -> None:
+    rec = _recorder(tmp_path / "cut.mcap")
+    for i in range(50):
+        rec.log("/tick", i, {"t_s": i / 100, "tick": i})
+    rec.close()
+    data = (tmp_path / "cut.mcap").read_bytes()
+    cut = tmp_path / "killed.mcap"
+    cut.write_bytes(data[:-60])  # as kill -9 leaves it: no footer, no summary
+    ticks = [r["tick"] for topic, _t, r in read_log(cut) if topic == "/tick"]
+    assert ticks == list(range(len(ticks))) and len(ticks) >= 45

@@ -84,7 +84,8 @@ def wait_for_rover(gs: GroundStation, timeout_s: float) -> None:
     raise RuntimeError("the rover did not come up healthy in time")
 
 
-def drive_mission(gs: GroundStation, seconds: float) -> None:
+def demo_path_points() -> list[list[float]]:
+    """A small rounded rectangle as ``path`` command rows ``[north_m, east_m, speed_m_s]``."""
     path = rounded_rectangle(
         length_m=20.0,
         width_m=10.0,
@@ -92,10 +93,14 @@ def drive_mission(gs: GroundStation, seconds: float) -> None:
         straight_speed_m_s=1.2,
         corner_speed_m_s=0.7,
     )
-    points = [
+    return [
         [float(n), float(e), float(v)]
         for (n, e), v in zip(path.points, [*path.speeds_m_s, 0.0], strict=True)
     ]
+
+
+def drive_mission(gs: GroundStation, seconds: float) -> None:
+    points = demo_path_points()
     for step, command in (
         ("arm", {"type": "arm"}),
         ("path upload", {"type": "path", "points": points}),

@@ -28,10 +28,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from mcap.reader import make_reader
-from mcap.stream_reader import StreamReader
-
 from roverd.config import deep_merge
+from roverd.flightlog import read_log
 from roverd.tomlwrite import dumps
 from roverd.tools.demo import free_port
 from roverd.tools.ground import GroundError, GroundStation, client_config
@@ -163,32 +161,8 @@ class Harness:
 
 
 def read_ticks(path: Path) -> list[tuple[int, float]]:
-    """(tick, t_s) of every tick record; tolerates a file cut short by kill -9."""
-    import json  # noqa: PLC0415
-
-    out: list[tuple[int, float]] = []
-    with path.open("rb") as fh:
-        try:
-            reader = make_reader(fh)
-            for _s, _channel, message in reader.iter_messages(topics=["/tick"]):
-                rec = json.loads(message.data)
-                out.append((rec["tick"], rec["t_s"]))
-            return out
-        except Exception:
-            pass
-    with path.open("rb") as fh:
-        channels: dict[int, str] = {}
-        try:
-            for record in StreamReader(fh, skip_magic=False).records:
-                kind = type(record).__name__
-                if kind == "Channel":
-                    channels[record.id] = record.topic  # type: ignore[attr-defined]
-                elif kind == "Message" and channels.get(record.channel_id) == "/tick":  # type: ignore[attr-defined]
-                    rec = json.loads(record.data)  # type: ignore[attr-defined]
-                    out.append((rec["tick"], rec["t_s"]))
-        except Exception:
-            pass
-    return out
+    """(tick, t_s) of every tick record; a file cut short by kill -9 reads to its last one."""
+    return [(rec["tick"], rec["t_s"]) for _topic, _t, rec in read_log(path, topics=["/tick"])]
 
 
 # -- the cases ------------------------------------------------------------------------------

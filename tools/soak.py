@@ -17,8 +17,7 @@ import sys
 import time
 from pathlib import Path
 
-from roverd.guidance import rounded_rectangle
-from roverd.tools.demo import fake_rover, wait_for_rover
+from roverd.tools.demo import demo_path_points, fake_rover, wait_for_rover
 
 
 def rss_mb(pid: int) -> float:
@@ -33,17 +32,7 @@ def main() -> int:
     parser.add_argument("--seconds", type=float, default=300.0)
     parser.add_argument("--out", type=Path, help="also write the result as JSON here")
     args = parser.parse_args()
-    path = rounded_rectangle(
-        length_m=20.0,
-        width_m=10.0,
-        corner_radius_m=3.0,
-        straight_speed_m_s=1.2,
-        corner_speed_m_s=0.7,
-    )
-    points = [
-        [float(n), float(e), float(v)]
-        for (n, e), v in zip(path.points, [*path.speeds_m_s, 0.0], strict=True)
-    ]
+    points = demo_path_points()
     with fake_rover(None, "soak") as rover:
         gs, daemon = rover.gs, rover.daemon
         telemetry_count = [0]
