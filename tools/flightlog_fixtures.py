@@ -25,6 +25,7 @@ def sim_recorder(
     }
     if scenario.path is not None:
         meta["path"] = build_path(scenario.path).points.tolist()
-    # a lockstep run writes far faster than real time: let the queue hold all of it
-    n = round(scenario.duration_s * scenario.rate_hz) + 16
+    # a lockstep run writes far faster than real time: let the queue (in kB, a tick
+    # record is about 1 kB) hold all of it
+    n = 2 * round(scenario.duration_s * scenario.rate_hz) + 64
     return FlightRecorder(path, meta, dumps(cfg.model_dump(mode="json")), queue_size=n)
