@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import math
 
-from roverd.config import ControllerConfig
 from roverd.control.allocation import Allocator
 from roverd.control.inversion import (
     effective_speed,
@@ -28,6 +27,7 @@ from roverd.control.inversion import (
     invert_yaw,
 )
 from roverd.control.mathutil import FloatArray, all_finite, clamp, wrap_angle
+from roverd.control.params import ControllerConfig
 from roverd.control.rbf import AdaptiveChannel, RbfBasis
 from roverd.control.reference import HeadingReference, SpeedReference
 from roverd.control.types import (

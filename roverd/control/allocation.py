@@ -12,8 +12,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from roverd.config import ActuatorConfig, ChannelConfig, ChannelStatus
 from roverd.control.mathutil import clamp
+from roverd.control.params import ActuatorConfig, ChannelConfig, ChannelStatus
 from roverd.control.types import ActuatorOutputs
 
 

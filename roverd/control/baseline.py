@@ -13,11 +13,11 @@ from __future__ import annotations
 
 import math
 
-from roverd.config import BaselineConfig, ControllerConfig
 from roverd.control.adaptive import valid_inputs
 from roverd.control.allocation import Allocator
 from roverd.control.inversion import effective_speed
 from roverd.control.mathutil import clamp, wrap_angle
+from roverd.control.params import BaselineConfig, ControllerConfig
 from roverd.control.reference import HeadingReference, SpeedReference
 from roverd.control.types import NEUTRAL, Command, Diagnostics, StepResult, VehicleState
 

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 
-from roverd.config import ModelConfig
+from roverd.control.params import ModelConfig
 
 
 def effective_speed(speed_m_s: float, speed_ref_m_s: float, min_speed_m_s: float) -> float:

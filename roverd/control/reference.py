@@ -19,8 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from roverd.config import ReferenceConfig
 from roverd.control.mathutil import clamp, expm, wrap_angle
+from roverd.control.params import ReferenceConfig
 
 
 @dataclass(frozen=True, slots=True)

@@ -10,16 +10,14 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
-from enum import StrEnum
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from roverd.config import ControllerConfig, RoverConfig
-from roverd.control.adaptive import AdaptiveController
 from roverd.control.allocation import Allocator
-from roverd.control.baseline import BaselineController
+from roverd.control.factory import Controller, ControllerKind, make_controller
 from roverd.control.mathutil import FloatArray, wrap_angle
 from roverd.control.reference import HeadingReference, SpeedReference
 from roverd.control.types import Command, Diagnostics, StepResult, VehicleState
@@ -31,25 +29,23 @@ from roverd.sim.simplant import FaultSchedule, make_plant
 
 REVERSAL_THRESHOLD_M_S = 0.05
 
-
-class ControllerKind(StrEnum):
-    ADAPTIVE = "adaptive"
-    FIXED = "fixed"
-    BASELINE = "baseline"
-
-
-class Controller(Protocol):
-    def step(self, state: VehicleState, command: Command, dt_s: float) -> StepResult: ...
-
-
-def make_controller(kind: ControllerKind, cfg: ControllerConfig) -> Controller:
-    if kind is ControllerKind.BASELINE:
-        return BaselineController(cfg)
-    if kind is ControllerKind.FIXED:
-        cfg = cfg.model_copy(
-            update={"adaptation": cfg.adaptation.model_copy(update={"enabled": False})}
-        )
-    return AdaptiveController(cfg)
+# Controller, ControllerKind and make_controller live in roverd.control.factory
+# now; they stay importable from here.
+__all__ = [
+    "REVERSAL_THRESHOLD_M_S",
+    "CommandSchedule",
+    "Controller",
+    "ControllerKind",
+    "OpenLoop",
+    "RunResult",
+    "Trace",
+    "build_path",
+    "compute_metrics",
+    "count_sign_reversals",
+    "make_controller",
+    "run_scenario",
+    "sim_tick_record",
+]
 
 
 def build_path(spec: PathSpec) -> Path:

@@ -1,0 +1,148 @@
+"""The controller's own parameter models (frozen pydantic, validated once at start-up).
+
+``roverd/control`` owns its parameters as a PX4 module owns its params: the
+rover configuration (:mod:`roverd.config`) embeds :class:`ControllerConfig` as
+its ``[controller]`` table and re-exports these names. Units are in the key
+names or the docstrings; ``config/rover.toml`` documents every key.
+"""
+
+from __future__ import annotations
+
+from enum import StrEnum
+from typing import Annotated, Self
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+Positive = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
+NonNegative = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+
+
+class _Frozen(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+
+class ReferenceConfig(_Frozen):
+    """Reference models of eq. 1 (speed) and eq. 2 (heading), with user limits."""
+
+    speed_tau_s: Positive = 1.0
+    speed_accel_limit_m_s2: Positive = 1.0
+    heading_wn_rad_s: Positive = 0.8
+    heading_zeta: Annotated[float, Field(gt=0.0, le=5.0)] = 1.0
+    turn_rate_limit_rad_s: Positive = 0.6
+    turn_accel_limit_rad_s2: Positive = 0.8
+
+
+class FeedbackConfig(_Frozen):
+    """PI gains of eq. 3 and eq. 4 (the yaw integral is the wrapped heading error)."""
+
+    Kp_speed: Positive = 1.0
+    Ki_speed: NonNegative = 0.3
+    Kp_yaw_rate: Positive = 2.0
+    Ki_heading: NonNegative = 1.0
+    speed_integral_limit_m: Positive = 2.0
+
+
+class ModelConfig(_Frozen):
+    """Low-fidelity model inverted by the controller (eq. 22, 24; eq. 27 defaults).
+
+    ``Kdv`` speed damping [1/s], ``Kv`` = Kvf + Kvr throttle gain [m/s^2 per unit
+    throttle], ``Kdr`` yaw damping [1/s], ``Kw`` = Kwf + Kwr steering gain
+    [1/(m s) per rad]. The paper reuses ``K_dr`` for a rear throttle gain; here
+    it is only the yaw damping.
+    """
+
+    Kdv: NonNegative = 0.8
+    Kv: Positive = 2.4
+    Kdr: NonNegative = 0.35
+    Kw: Positive = 1.6
+    min_steer_speed_m_s: Positive = 0.3
+
+
+class AdaptationConfig(_Frozen):
+    """RBF network of eq. 17 and the Lyapunov update of eq. 18, with its safeguards."""
+
+    enabled: bool = True
+    gamma_speed: NonNegative = 2.0
+    gamma_yaw: NonNegative = 20.0
+    q_integral_speed: Positive = 0.05
+    q_integral_yaw: Positive = 0.05
+    centers_per_input: Annotated[int, Field(ge=1, le=7)] = 3
+    rbf_width: Positive = 1.0
+    speed_range_m_s: tuple[Finite, Finite] = (-0.5, 2.5)
+    yaw_rate_range_rad_s: tuple[Finite, Finite] = (-1.0, 1.0)
+    speed_pseudo_control_range_m_s2: tuple[Finite, Finite] = (-2.0, 2.0)
+    yaw_pseudo_control_range_rad_s2: tuple[Finite, Finite] = (-1.5, 1.5)
+    weight_bound: Positive = 5.0
+    dead_zone_speed: NonNegative = 0.005
+    dead_zone_yaw: NonNegative = 0.002
+    min_yaw_adapt_speed_m_s: NonNegative = 0.3
+    output_limit_speed_m_s2: Positive = 4.0
+    output_limit_yaw_rad_s2: Positive = 4.0
+    hedging: bool = True
+
+    @model_validator(mode="after")
+    def _ranges_are_ordered(self) -> Self:
+        for name in (
+            "speed_range_m_s",
+            "yaw_rate_range_rad_s",
+            "speed_pseudo_control_range_m_s2",
+            "yaw_pseudo_control_range_rad_s2",
+        ):
+            lo, hi = getattr(self, name)
+            if not lo < hi:
+                raise ValueError(f"{name}: lower bound {lo} must be below upper bound {hi}")
+        return self
+
+
+class ChannelStatus(StrEnum):
+    OK = "ok"
+    FAILED = "failed"  # no output at all: commanded to neutral, others compensate
+    FIXED = "fixed"  # held at ``fixed_value``, others compensate
+
+
+class ChannelConfig(_Frozen):
+    status: ChannelStatus = ChannelStatus.OK
+    fixed_value: Finite = 0.0
+
+
+class ActuatorConfig(_Frozen):
+    """Position and rate limits of the four channels, and their health.
+
+    Throttle is normalised to [-1, 1]; steering is the road-wheel angle in
+    radians, positive turning right (positive yaw rate) for both axles.
+    """
+
+    throttle_limit: Annotated[float, Field(gt=0.0, le=1.0)] = 1.0
+    throttle_rate_limit_per_s: Positive = 4.0
+    steer_limit_rad: Annotated[float, Field(gt=0.0, le=1.2)] = 0.45
+    steer_rate_limit_rad_s: Positive = 3.0
+    front_throttle: ChannelConfig = ChannelConfig()
+    rear_throttle: ChannelConfig = ChannelConfig()
+    front_steer: ChannelConfig = ChannelConfig()
+    rear_steer: ChannelConfig = ChannelConfig()
+
+
+class BaselineConfig(_Frozen):
+    """ArduPilot-Rover-style controller used as the comparison baseline."""
+
+    throttle_ff_per_m_s: NonNegative = 0.333
+    speed_p: NonNegative = 0.3
+    speed_i: NonNegative = 1.0
+    speed_d: NonNegative = 0.0
+    speed_i_limit: Positive = 0.5
+    heading_p: NonNegative = 6.0
+    turn_rate_ff: NonNegative = 0.22
+    turn_rate_p: NonNegative = 0.6
+    turn_rate_i: NonNegative = 0.3
+    turn_rate_d: NonNegative = 0.0
+    turn_rate_i_limit: Positive = 0.3
+
+
+class ControllerConfig(_Frozen):
+    reference: ReferenceConfig = ReferenceConfig()
+    feedback: FeedbackConfig = FeedbackConfig()
+    model: ModelConfig = ModelConfig()
+    adaptation: AdaptationConfig = AdaptationConfig()
+    actuators: ActuatorConfig = ActuatorConfig()
+    baseline: BaselineConfig = BaselineConfig()

@@ -1,0 +1,282 @@
+"""Identify, then tune: a complete ``[controller]`` table from an identified plant.
+
+The controller inverts ``dV/dt = -kdv V + kv d_th`` and ``dr/dt = -kdr r +
+kw V d_wh`` (eq. 22, 24), so with an exact model its feedback is, per channel,
+a PD on the integrated error: for the yaw channel, with ``e_psi`` the heading
+error and the damping the inversion cancels taken out,
+
+    d_wh = -((Kp - kdr) e_r + Ki e_psi) / (kw V)       (plus feed-forward)
+
+and the loop broken at the actuator input is
+
+    L(s) = ((Kp - kdr) s + Ki) / (s (s + kdr)) * A(s),
+    A(s) = exp(-s T_d) / (lag s + 1),
+
+the same with ``kdv`` and the speed error for the speed channel. ``A`` is what
+the inversion cannot cancel: the identified actuator lag and the loop's own
+delay ``T_d = 1.5 / rate_hz`` (half a sample of zero-order hold plus one
+sample from sensing to actuating). The ``1/V`` of the yaw inverse is the gain
+schedule on speed: the plant's yaw gain is proportional to ``V`` and the
+inverse divides it out, so ``L`` is the same at every speed above
+``min_steer_speed_m_s``; the margins are still computed, and reported, at
+each speed from 0.5 m/s to the maximum, with ``V_eff`` as the controller
+forms it.
+
+Design, per channel (loop shaping, the classical PI recipe):
+- a crossover ``w_c``, the PI zero ``Ki / (Kp - k_d)`` at ``w_c / ZERO_RATIO``;
+  ``Kp - k_d`` is then set so that ``|L(j w_c)| = 1``;
+- ``w_c`` is the largest on a log grid that keeps phase margin >= 45 deg and
+  gain margin >= 6 dB (python-control's ``stability_margins`` with a 3rd-order
+  Pade delay), stays at most a third of the actuator's bandwidth ``1/lag``,
+  and keeps the feedback within the actuator's authority: a speed error of
+  0.5 m/s or a yaw-rate error of 0.3 rad/s (at 1 m/s) alone does not ask for
+  more than full throttle or full steering;
+- reference models at most as fast as the defaults (a rover does not need a
+  faster heading reference than 0.8 rad/s), and slower when the loop is:
+  heading ``w_n <= w_c / 3``, speed ``tau >= 3 / w_c``.
+
+The baseline (ArduPilot style) gets the same loops: its speed PI is the
+fixed controller's feedback divided by ``kv``; its heading P and turn-rate P
+reproduce the fixed controller's yaw feedback exactly, with a small turn-rate
+integral on top (zero a decade below the crossover), whose margins are
+computed on their own.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import control as ct
+import numpy as np
+
+from roverd.control.params import ControllerConfig
+
+PHASE_MARGIN_MIN_DEG = 45.0
+GAIN_MARGIN_MIN_DB = 6.0
+ZERO_RATIO = 3.0  # PI zero this many times below the crossover
+ACTUATOR_BANDWIDTH_FRACTION = 1.0 / 3.0
+PADE_ORDER = 3
+DESIGN_SPEED_ERROR_M_S = 0.5
+DESIGN_YAW_RATE_ERROR_RAD_S = 0.3
+DESIGN_MIN_SPEED_M_S = 1.0
+MAX_SPEED_CROSSOVER_RAD_S = 3.0  # speed sensing is noisy (INS rated for flight speeds)
+MAX_YAW_CROSSOVER_RAD_S = 8.0
+DEFAULT_HEADING_WN_RAD_S = 0.8
+DEFAULT_SPEED_TAU_S = 1.0
+BASELINE_RATE_I_ZERO_RATIO = 10.0
+
+
+@dataclass(frozen=True)
+class PlantEstimate:
+    """What identification gives: ``dV/dt = -kdv V + kv th``, ``dr/dt = -kdr r + kw V st``."""
+
+    kdv: float
+    kv: float
+    kdr: float
+    kw: float
+    throttle_lag_s: float  # first-order actuator lag (or equivalent delay) not inverted
+    steer_lag_s: float
+
+
+@dataclass(frozen=True)
+class Margin:
+    channel: str
+    speed_m_s: float
+    gain_margin_db: float
+    phase_margin_deg: float
+    crossover_rad_s: float
+
+
+@dataclass(frozen=True)
+class Tuning:
+    controller: dict[str, Any]  # the complete [controller] table, TOML-ready
+    margins: list[Margin]
+
+
+@dataclass(frozen=True)
+class _Loop:
+    crossover_rad_s: float
+    kd: float  # Kp minus the damping the inversion cancels
+    ki: float
+
+
+def _actuator(lag_s: float, delay_s: float) -> ct.TransferFunction:
+    num, den = ct.pade(delay_s, PADE_ORDER)
+    delay = ct.tf(num, den)
+    if lag_s <= 0.0:
+        return delay
+    return delay * ct.tf([1.0], [lag_s, 1.0])
+
+
+def _plant_loop(damping: float, actuator: ct.TransferFunction) -> ct.TransferFunction:
+    """``1 / (s (s + a))`` times the actuator: what the PD-on-integral feedback sees."""
+    return ct.tf([1.0], [1.0, damping, 0.0]) * actuator
+
+
+def _margins(loop: ct.TransferFunction) -> tuple[float, float, float]:
+    """(gain margin dB, phase margin deg, gain-crossover rad/s); inf where none."""
+    gm, pm, _, _, wgc, _ = ct.stability_margins(loop)
+    gm_db = 20.0 * math.log10(gm) if np.isfinite(gm) and gm > 0 else math.inf
+    return gm_db, float(pm), float(wgc)
+
+
+def _closed_loop_stable(loop: ct.TransferFunction) -> bool:
+    poles = ct.poles(ct.feedback(loop, 1))
+    return bool(np.all(np.real(poles) < 0.0))
+
+
+def _meets(loop: ct.TransferFunction) -> bool:
+    gm_db, pm, _ = _margins(loop)
+    return (
+        _closed_loop_stable(loop)
+        and pm >= PHASE_MARGIN_MIN_DEG
+        and (gm_db >= GAIN_MARGIN_MIN_DB or math.isinf(gm_db))
+    )
+
+
+def _pd_loop(wc: float, plant: ct.TransferFunction) -> tuple[float, float, ct.TransferFunction]:
+    zero = wc / ZERO_RATIO
+    shape = ct.tf([1.0, zero], [1.0]) * plant
+    k = 1.0 / float(abs(shape(1j * wc)))
+    return k, k * zero, k * shape
+
+
+def _design_channel(damping: float, lag_s: float, delay_s: float, wc_max: float) -> _Loop:
+    """Largest crossover on a log grid below ``wc_max`` whose loop meets the margins."""
+    plant = _plant_loop(damping, _actuator(lag_s, delay_s))
+    if lag_s > 0.0:
+        wc_max = min(wc_max, ACTUATOR_BANDWIDTH_FRACTION / lag_s)
+    best: _Loop | None = None
+    for wc in np.geomspace(0.05, max(wc_max, 0.05), 60):
+        kd, ki, loop = _pd_loop(float(wc), plant)
+        if _meets(loop):
+            best = _Loop(float(wc), kd, ki)
+    if best is None:  # nothing met the margins: the slowest loop, reported as it is
+        kd, ki, _ = _pd_loop(0.05, plant)
+        best = _Loop(0.05, kd, ki)
+    return best
+
+
+def _round(value: float, digits: int = 3) -> float:
+    """Round to ``digits`` significant digits (a TOML table a person reads)."""
+    if value == 0.0 or not math.isfinite(value):
+        return value
+    return round(value, digits - 1 - math.floor(math.log10(abs(value))))
+
+
+def _speed_margins(
+    name: str, kd: float, ki: float, plant: PlantEstimate, delay_s: float, speeds: list[float]
+) -> list[Margin]:
+    loop = ct.tf([kd, ki], [1.0]) * _plant_loop(plant.kdv, _actuator(plant.throttle_lag_s, delay_s))
+    gm, pm, wc = _margins(loop)
+    return [Margin(name, v, gm, pm, wc) for v in speeds]
+
+
+def _yaw_margins(
+    name: str,
+    numerator: list[float],
+    denominator: list[float],
+    plant: PlantEstimate,
+    delay_s: float,
+    speeds: list[float],
+    min_steer_speed: float,
+) -> list[Margin]:
+    """Yaw loop at each speed: the plant's ``kw V`` against the controller's ``1/(kw V_eff)``."""
+    out = []
+    actuator = _actuator(plant.steer_lag_s, delay_s)
+    for v in speeds:
+        schedule = v / max(v, min_steer_speed)
+        loop = (
+            schedule
+            * ct.tf(numerator, denominator)
+            * ct.tf([1.0], [1.0, plant.kdr, 0.0])
+            * actuator
+        )
+        gm, pm, wc = _margins(loop)
+        out.append(Margin(name, v, gm, pm, wc))
+    return out
+
+
+def design_controller(plant: PlantEstimate, max_speed_m_s: float, rate_hz: float = 100.0) -> Tuning:
+    """Model, feedback gains, reference bandwidths and baseline gains for ``plant``."""
+    if not (plant.kv > 0.0 and plant.kw > 0.0 and max_speed_m_s > 0.0 and rate_hz > 0.0):
+        raise ValueError("kv, kw, max_speed_m_s and rate_hz must be positive")
+    delay_s = 1.5 / rate_hz
+    defaults = ControllerConfig()
+    act = defaults.actuators
+    # authority: the feedback alone does not saturate the actuator for a design-sized error
+    speed_cap = min(
+        MAX_SPEED_CROSSOVER_RAD_S, plant.kv * act.throttle_limit / DESIGN_SPEED_ERROR_M_S
+    )
+    yaw_cap = min(
+        MAX_YAW_CROSSOVER_RAD_S,
+        plant.kw * DESIGN_MIN_SPEED_M_S * act.steer_limit_rad / DESIGN_YAW_RATE_ERROR_RAD_S,
+    )
+    speed = _design_channel(max(plant.kdv, 0.0), plant.throttle_lag_s, delay_s, speed_cap)
+    yaw = _design_channel(max(plant.kdr, 0.0), plant.steer_lag_s, delay_s, yaw_cap)
+
+    kp_speed = speed.kd + plant.kdv
+    kp_yaw = yaw.kd + plant.kdr
+    # the integral must be able to hold off a disturbance as large as full throttle
+    speed_integral_limit = plant.kv * act.throttle_limit / speed.ki
+    heading_wn = min(DEFAULT_HEADING_WN_RAD_S, yaw.crossover_rad_s / 3.0)
+    speed_tau = max(DEFAULT_SPEED_TAU_S, 3.0 / speed.crossover_rad_s)
+
+    # baseline: speed PI = fixed feedback / kv; heading P and rate P reproduce kd, ki
+    b_speed_p = speed.kd / plant.kv
+    b_speed_i = speed.ki / plant.kv
+    b_rate_ff = plant.kdr / plant.kw
+    b_rate_p = yaw.kd / plant.kw
+    b_heading_p = yaw.ki / (plant.kdr + yaw.kd)
+    b_rate_i = b_heading_p * (plant.kdr + yaw.kd) / (plant.kw * BASELINE_RATE_I_ZERO_RATIO)
+
+    controller: dict[str, Any] = {
+        "reference": {
+            "speed_tau_s": _round(speed_tau),
+            "heading_wn_rad_s": _round(heading_wn),
+        },
+        "feedback": {
+            "Kp_speed": _round(kp_speed),
+            "Ki_speed": _round(speed.ki),
+            "Kp_yaw_rate": _round(kp_yaw),
+            "Ki_heading": _round(yaw.ki),
+            "speed_integral_limit_m": _round(speed_integral_limit),
+        },
+        "model": {
+            "Kdv": _round(max(plant.kdv, 0.0)),
+            "Kv": _round(plant.kv),
+            "Kdr": _round(max(plant.kdr, 0.0)),
+            "Kw": _round(plant.kw),
+        },
+        "baseline": {
+            "throttle_ff_per_m_s": _round(max(plant.kdv, 0.0) / plant.kv),
+            "speed_p": _round(b_speed_p),
+            "speed_i": _round(b_speed_i),
+            "speed_i_limit": _round(act.throttle_limit / 2.0),
+            "heading_p": _round(b_heading_p),
+            "turn_rate_ff": _round(b_rate_ff),
+            "turn_rate_p": _round(b_rate_p),
+            "turn_rate_i": _round(b_rate_i),
+        },
+    }
+    ControllerConfig.model_validate(controller)  # what we print must load
+
+    steps = max(2, math.ceil((max_speed_m_s - 0.5) / 0.5) + 1)
+    speeds = [float(v) for v in np.linspace(0.5, max(max_speed_m_s, 0.5), steps)]
+    min_steer = defaults.model.min_steer_speed_m_s
+    kw = plant.kw
+    margins = _speed_margins("speed", speed.kd, speed.ki, plant, delay_s, speeds)
+    margins += _yaw_margins("yaw", [yaw.kd, yaw.ki], [1.0], plant, delay_s, speeds, min_steer)
+    margins += _speed_margins(
+        "baseline-speed", b_speed_p * plant.kv, b_speed_i * plant.kv, plant, delay_s, speeds
+    )
+    # baseline yaw: kw * [tp s^2 + ((ff + tp) hp + ti) s + ti hp] / s on the heading
+    b_num = [
+        kw * b_rate_p,
+        kw * ((b_rate_ff + b_rate_p) * b_heading_p + b_rate_i),
+        kw * b_rate_i * b_heading_p,
+    ]
+    margins += _yaw_margins("baseline-yaw", b_num, [1.0, 0.0], plant, delay_s, speeds, min_steer)
+    return Tuning(controller=controller, margins=margins)
