@@ -14,19 +14,38 @@ Pseudo-controls (eq. 10-11), with ``e = x - x_ref``:
 hedge only slows the references' own propagation. That way the error dynamics
 are free of actuator saturation exactly, and there is no one-step hedge loop
 in the feed-forward.
+
+Design (issue 10): adaptive augmentation of a margin-designed fixed controller
+(Lavretsky and Wise's architecture). With adaptation off, or after a fall-back,
+what runs is the fixed controller whose gains :mod:`roverd.control.tuning`
+chose for phase and gain margins; the network only adds what that loop
+misses. Robustness of the adaptive part (see :mod:`roverd.control.rbf`): a
+training signal whose equilibrium under a sensor bias is the fixed
+controller's, a low-pass filter and a dead-zone sized online from the
+measured noise, projection, hedging, and learning frozen while the channel's
+actuators saturate or the rover stands still.
+
+Fall-back: a network output that is not finite or beyond its bound switches
+to ``adaptation.fallback`` (the fixed controller, or the baseline), says why
+in ``fallback_reason`` and ``controller_active``, and after
+``fallback_retry_s`` on the fall-back starts the adaptation again from zero
+weights, at most ``fallback_max_retries`` times; ``adapt reset`` or ``adapt
+on`` starts it again at once.
 """
 
 from __future__ import annotations
 
-import math
+from dataclasses import replace
+from enum import StrEnum
 
 from roverd.control.allocation import Allocator
+from roverd.control.baseline import BaselineController
 from roverd.control.inversion import (
     effective_speed,
     invert_speed,
     invert_yaw,
 )
-from roverd.control.mathutil import FloatArray, all_finite, clamp, wrap_angle
+from roverd.control.mathutil import all_finite, clamp, wrap_angle
 from roverd.control.params import ControllerConfig
 from roverd.control.rbf import AdaptiveChannel, RbfBasis
 from roverd.control.reference import HeadingReference, SpeedReference
@@ -36,24 +55,18 @@ from roverd.control.types import (
     Diagnostics,
     StepResult,
     VehicleState,
+    valid_inputs,
 )
 
+__all__ = ["MAX_DT_S", "ActiveController", "AdaptiveController", "valid_inputs"]
+
 MAX_DT_S = 0.2  # a controller not called for longer than this starts afresh
-# beyond these a sample is not a rover's, whatever the sensor says
-PLAUSIBLE_SPEED_M_S = 50.0
-PLAUSIBLE_YAW_RATE_RAD_S = 20.0
 
 
-def valid_inputs(state: VehicleState, command: Command, dt_s: float) -> bool:
-    """Finite, physically plausible state and command, and a positive finite dt."""
-    return (
-        math.isfinite(dt_s)
-        and dt_s > 0.0
-        and all_finite(state.heading_rad, command.heading_rad)
-        and abs(state.speed_m_s) < PLAUSIBLE_SPEED_M_S
-        and abs(state.yaw_rate_rad_s) < PLAUSIBLE_YAW_RATE_RAD_S
-        and abs(command.speed_m_s) < PLAUSIBLE_SPEED_M_S
-    )
+class ActiveController(StrEnum):
+    ADAPTIVE = "adaptive"
+    FIXED = "fixed"
+    BASELINE = "baseline"
 
 
 class AdaptiveController:
@@ -80,24 +93,32 @@ class AdaptiveController:
             speed_basis,
             kp=fb.Kp_speed,
             ki=fb.Ki_speed,
-            q_integral=ad.q_integral_speed,
+            damping=cfg.model.Kdv,
             gamma=ad.gamma_speed,
             weight_bound=ad.weight_bound,
             dead_zone=ad.dead_zone_speed,
+            noise_sigmas=ad.noise_dead_zone_sigmas,
+            filter_tau_s=ad.training_filter_s,
             sign=adaptation_sign,
         )
         self.nn_yaw = AdaptiveChannel(
             yaw_basis,
             kp=fb.Kp_yaw_rate,
             ki=fb.Ki_heading,
-            q_integral=ad.q_integral_yaw,
+            damping=cfg.model.Kdr,
             gamma=ad.gamma_yaw,
             weight_bound=ad.weight_bound,
             dead_zone=ad.dead_zone_yaw,
+            noise_sigmas=ad.noise_dead_zone_sigmas,
+            filter_tau_s=ad.training_filter_s,
             sign=adaptation_sign,
         )
         self.adaptation_enabled = ad.enabled
-        self.adaptation_fault = ""
+        self.fallback_reason = ""
+        self.fallbacks = 0  # since the last adapt reset / adapt on
+        self._fallback_since_s = 0.0
+        self._t_s = 0.0
+        self._baseline: BaselineController | None = None
         self._speed_integral_m = 0.0
         self._initialised = False
 
@@ -117,17 +138,56 @@ class AdaptiveController:
         self.allocator.reset(NEUTRAL)
 
     def reset_adaptation(self) -> None:
-        """Zero the weights and clear a latched adaptation fault."""
+        """Zero the weights and leave any fall-back: adapting again from now on."""
         self.nn_speed.reset()
         self.nn_yaw.reset()
-        self.adaptation_fault = ""
+        self.fallbacks = 0
+        self._leave_fallback()
 
     def set_adaptation(self, enabled: bool) -> None:
+        """``adapt on`` also ends a fall-back (from zero weights); ``off``: the fixed law."""
+        if enabled and self.fallback_reason:
+            self.reset_adaptation()
         self.adaptation_enabled = enabled
 
     @property
+    def adaptation_fault(self) -> str:
+        """Why the adaptive controller is not running (empty when it is, or is off by choice)."""
+        return self.fallback_reason
+
+    @property
     def adapting(self) -> bool:
-        return self.adaptation_enabled and not self.adaptation_fault
+        return self.adaptation_enabled and not self.fallback_reason
+
+    @property
+    def active(self) -> ActiveController:
+        if self.fallback_reason:
+            return ActiveController(self.cfg.adaptation.fallback)
+        return ActiveController.ADAPTIVE if self.adaptation_enabled else ActiveController.FIXED
+
+    def _fall_back(self, reason: str) -> None:
+        self.fallback_reason = reason
+        self.fallbacks += 1
+        self._fallback_since_s = self._t_s
+
+    def _leave_fallback(self) -> None:
+        was_baseline = self.active is ActiveController.BASELINE
+        self.fallback_reason = ""
+        if was_baseline:
+            self._initialised = False  # references start again from the rover's state
+
+    def _supervise(self, dt_s: float) -> None:
+        """The way back: after ``fallback_retry_s`` on the fall-back, adapt again from zero."""
+        self._t_s += dt_s
+        ad = self.cfg.adaptation
+        if (
+            self.fallback_reason
+            and self.fallbacks <= ad.fallback_max_retries
+            and self._t_s - self._fallback_since_s >= ad.fallback_retry_s
+        ):
+            self.nn_speed.reset()
+            self.nn_yaw.reset()
+            self._leave_fallback()
 
     # -- the step ---------------------------------------------------------------------
 
@@ -135,10 +195,30 @@ class AdaptiveController:
         if not valid_inputs(state, command, dt_s):
             # nothing is trusted: neutral out, no internal state touched
             return StepResult(NEUTRAL, Diagnostics(input_fault="non-finite input or bad dt"))
-        if not self._initialised or dt_s > MAX_DT_S:
-            self.reset(state)
         dt_s = min(dt_s, MAX_DT_S)
+        self._supervise(dt_s)
+        if self.active is ActiveController.BASELINE:
+            return self._baseline_step(state, command, dt_s)
+        if not self._initialised or dt_s >= MAX_DT_S:
+            self.reset(state)
         return self._step(state, command, dt_s)
+
+    def _baseline_step(self, state: VehicleState, command: Command, dt_s: float) -> StepResult:
+        if self._baseline is None:
+            self._baseline = BaselineController(self.cfg)
+        if not self._initialised:
+            self._baseline.reset(state)
+            self._initialised = True
+        result = self._baseline.step(state, command, dt_s)
+        d = replace(
+            result.diagnostics,
+            controller_active=ActiveController.BASELINE.value,
+            fallback_reason=self.fallback_reason,
+            adaptation_fault=self.fallback_reason,
+            weight_norm_speed=self.nn_speed.weight_norm,
+            weight_norm_yaw=self.nn_yaw.weight_norm,
+        )
+        return StepResult(result.outputs, d)
 
     def _step(self, state: VehicleState, command: Command, dt_s: float) -> StepResult:
         cfg = self.cfg
@@ -155,9 +235,15 @@ class AdaptiveController:
         nu0_r = href.yaw_accel_rad_s2 - fb.Kp_yaw_rate * e_r - fb.Ki_heading * e_psi
         v_eff = effective_speed(v, sref.speed_m_s, model.min_steer_speed_m_s)
 
-        phi_v = self.nn_speed.basis((v, nu0_v))
-        phi_r = self.nn_yaw.basis((v, r, nu0_r))
-        nn_v, nn_r = self._network_outputs(phi_v, phi_r)
+        adapting = self.adapting
+        nn_v = nn_r = 0.0
+        phi_v: list[float] = []
+        phi_r: list[float] = []
+        if adapting:
+            phi_v = self.nn_speed.basis((v, nu0_v))
+            phi_r = self.nn_yaw.basis((v, r, nu0_r))
+            nn_v, nn_r = self._network_outputs(phi_v, phi_r)
+            adapting = self.adapting
 
         nu_v = nu0_v - nn_v
         nu_r = nu0_r - nn_r
@@ -172,10 +258,20 @@ class AdaptiveController:
         hedge_r = model.Kw * v_eff * (steer_cmd - alloc.steer_effective_rad)
 
         adapting_v = adapting_r = False
-        if self.adapting:
-            adapting_v = self.nn_speed.update(phi_v, self._speed_integral_m, e_v, dt_s)
-            if abs(v) >= ad.min_yaw_adapt_speed_m_s:
-                adapting_r = self.nn_yaw.update(phi_r, e_psi, e_r, dt_s)
+        if self.adaptation_enabled:
+            # the filters and noise estimates run whenever adaptation may run
+            s_v = self.nn_speed.observe(self._speed_integral_m, e_v, dt_s)
+            s_r = self.nn_yaw.observe(e_psi, e_r, dt_s)
+            if adapting:
+                standstill = (
+                    abs(v) < ad.standstill_speed_m_s
+                    and abs(sref.speed_m_s) < ad.standstill_speed_m_s
+                )
+                # frozen while the channel saturates: the error then says nothing of the model
+                if not (alloc.throttle_saturated or standstill):
+                    adapting_v = self.nn_speed.learn(phi_v, s_v, dt_s)
+                if abs(v) >= ad.min_yaw_adapt_speed_m_s and not alloc.steer_saturated:
+                    adapting_r = self.nn_yaw.learn(phi_r, s_r, dt_s)
 
         self._integrate_speed_error(e_v, dt_s, throttle_cmd, alloc.throttle_effective)
         if not ad.hedging:
@@ -207,24 +303,24 @@ class AdaptiveController:
             steer_saturated=alloc.steer_saturated,
             adapting_speed=adapting_v,
             adapting_yaw=adapting_r,
-            adaptation_fault=self.adaptation_fault,
+            adaptation_fault=self.fallback_reason,
+            controller_active=self.active.value,
+            fallback_reason=self.fallback_reason,
         )
         return StepResult(alloc.outputs, diagnostics)
 
-    def _network_outputs(self, phi_v: FloatArray, phi_r: FloatArray) -> tuple[float, float]:
-        """Network outputs, or zeros; a non-finite or out-of-bound output latches a fault."""
-        if not self.adapting:
-            return 0.0, 0.0
+    def _network_outputs(self, phi_v: list[float], phi_r: list[float]) -> tuple[float, float]:
+        """Network outputs, or zeros; a non-finite or out-of-bound output falls back."""
         ad = self.cfg.adaptation
         nn_v = self.nn_speed.output(phi_v)
         nn_r = self.nn_yaw.output(phi_r)
         if not all_finite(nn_v, nn_r):
-            self.adaptation_fault = "network output not finite"
+            self._fall_back("network output not finite")
         elif abs(nn_v) > ad.output_limit_speed_m_s2:
-            self.adaptation_fault = f"speed network output {nn_v:.3g} m/s^2 beyond its bound"
+            self._fall_back(f"speed network output {nn_v:.3g} m/s^2 beyond its bound")
         elif abs(nn_r) > ad.output_limit_yaw_rad_s2:
-            self.adaptation_fault = f"yaw network output {nn_r:.3g} rad/s^2 beyond its bound"
-        if self.adaptation_fault:
+            self._fall_back(f"yaw network output {nn_r:.3g} rad/s^2 beyond its bound")
+        if self.fallback_reason:
             return 0.0, 0.0
         return nn_v, nn_r
 

@@ -13,13 +13,19 @@ from __future__ import annotations
 
 import math
 
-from roverd.control.adaptive import valid_inputs
 from roverd.control.allocation import Allocator
 from roverd.control.inversion import effective_speed
 from roverd.control.mathutil import clamp, wrap_angle
 from roverd.control.params import BaselineConfig, ControllerConfig
 from roverd.control.reference import HeadingReference, SpeedReference
-from roverd.control.types import NEUTRAL, Command, Diagnostics, StepResult, VehicleState
+from roverd.control.types import (
+    NEUTRAL,
+    Command,
+    Diagnostics,
+    StepResult,
+    VehicleState,
+    valid_inputs,
+)
 
 
 class _Pid:
@@ -108,5 +114,6 @@ class BaselineController:
             steer_cmd_rad=steer,
             throttle_saturated=alloc.throttle_saturated,
             steer_saturated=alloc.steer_saturated,
+            controller_active="baseline",
         )
         return StepResult(alloc.outputs, diagnostics)

@@ -9,7 +9,7 @@ names or the docstrings; ``config/rover.toml`` documents every key.
 from __future__ import annotations
 
 from enum import StrEnum
-from typing import Annotated, Self
+from typing import Annotated, Literal, Self
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -36,11 +36,11 @@ class ReferenceConfig(_Frozen):
 class FeedbackConfig(_Frozen):
     """PI gains of eq. 3 and eq. 4 (the yaw integral is the wrapped heading error)."""
 
-    Kp_speed: Positive = 1.0
-    Ki_speed: NonNegative = 0.3
-    Kp_yaw_rate: Positive = 2.0
-    Ki_heading: NonNegative = 1.0
-    speed_integral_limit_m: Positive = 2.0
+    Kp_speed: Positive = 2.43
+    Ki_speed: NonNegative = 0.815
+    Kp_yaw_rate: Positive = 2.67
+    Ki_heading: NonNegative = 1.85
+    speed_integral_limit_m: Positive = 2.94
 
 
 class ModelConfig(_Frozen):
@@ -63,10 +63,8 @@ class AdaptationConfig(_Frozen):
     """RBF network of eq. 17 and the Lyapunov update of eq. 18, with its safeguards."""
 
     enabled: bool = True
-    gamma_speed: NonNegative = 2.0
-    gamma_yaw: NonNegative = 20.0
-    q_integral_speed: Positive = 0.05
-    q_integral_yaw: Positive = 0.05
+    gamma_speed: NonNegative = 0.61
+    gamma_yaw: NonNegative = 0.893
     centers_per_input: Annotated[int, Field(ge=1, le=7)] = 3
     rbf_width: Positive = 1.0
     speed_range_m_s: tuple[Finite, Finite] = (-0.5, 2.5)
@@ -76,10 +74,16 @@ class AdaptationConfig(_Frozen):
     weight_bound: Positive = 5.0
     dead_zone_speed: NonNegative = 0.005
     dead_zone_yaw: NonNegative = 0.002
+    noise_dead_zone_sigmas: NonNegative = 3.0
+    training_filter_s: Positive = 0.05
     min_yaw_adapt_speed_m_s: NonNegative = 0.3
+    standstill_speed_m_s: NonNegative = 0.05
     output_limit_speed_m_s2: Positive = 4.0
     output_limit_yaw_rad_s2: Positive = 4.0
     hedging: bool = True
+    fallback: Literal["fixed", "baseline"] = "fixed"
+    fallback_retry_s: Positive = 30.0
+    fallback_max_retries: Annotated[int, Field(ge=0, le=1000)] = 3
 
     @model_validator(mode="after")
     def _ranges_are_ordered(self) -> Self:

@@ -1,66 +1,104 @@
 """The adaptive element: an RBF network (eq. 17) and its Lyapunov update (eq. 18).
 
-Sign, derived (see design.md): with the channel error ``e = x - x_ref``, the
-tracking state ``z = [integral of e, e]`` obeys ``z' = A z + b (Delta - nn)``
-with ``A = [[0, 1], [-Ki, -Kp]]`` and ``b = [0, 1]``. The Lyapunov function
-``V = z^T P z + w~^T Gamma^-1 w~`` with ``A^T P + P A = -Q`` gives
-``V' = -z^T Q z`` when ``dW/dt = +Gamma * Phi * (z^T P b)``. The opposite sign
-(which a literal reading of eq. 18 with ``e = x - x_ref`` gives) diverges;
-``tests/test_adaptation.py`` keeps that as a regression test.
+Sign and training signal, derived. With the channel error ``e = x - x_ref``
+the tracking state ``z = [integral of e, e]`` obeys ``z' = A z + b (Delta -
+nn)`` with ``A = [[0, 1], [-Ki, -Kp]]`` and ``b = [0, 1]``. The update is
+
+    dW/dt = +Gamma * Phi * s,        s = e + rho * integral(e) = c^T z,  c = [rho, 1],
+
+and ``V = z^T P z + w~^T Gamma^-1 w~`` is a Lyapunov function with ``V' = -z^T
+Q z`` for ``P = [[Kp rho + Ki, rho], [rho, 1]]`` (so ``P b = c``) and ``Q =
+diag(2 Ki rho, 2 (Kp - rho))``: ``P > 0`` and ``Q > 0`` exactly when ``0 <
+rho < Kp``, which is the condition for ``c^T (sI - A)^-1 b = (s + rho) / (s^2 +
+Kp s + Ki)`` to be strictly positive real (Kalman-Yakubovich-Popov). The
+opposite sign diverges; ``tests/test_adaptation.py`` keeps that as a
+regression test.
+
+Which ``rho``: ``rho = Ki / (Kp - k_damp)``, ``k_damp`` the damping the
+inversion cancels (Kdv or Kdr). That is the ratio in which the fixed
+controller itself weighs the integrated and the plain error, so that a
+constant sensor bias (a gyro bias shifts ``e_r`` by ``b``) leaves the
+adaptation's equilibrium where the fixed controller's is: ``s = 0`` at the
+same heading offset, with a zero network output. Any other ``rho`` makes the
+network learn the bias into a heading offset of its own (with the old ``Q =
+diag(0.05, 1)`` ten times the fixed controller's). ``rho`` is kept inside
+``(0, 0.9 Kp]`` so the Lyapunov argument holds whatever the gains.
 
 What the paper leaves out and this design adds:
 - basis = [bias, the inputs themselves (normalised), Gaussian RBFs]: the bias
-  and linear terms let the network represent a constant offset or a wrong
-  control gain exactly, which a ring of Gaussians only approximates;
+  and linear terms represent a constant offset or a wrong control gain exactly;
 - the channel's pseudo-control among the inputs (a state-only network cannot
   represent a wrong control gain, which is what a stuck steering wheel is);
-- a dead-zone on the adaptation signal, so that sensor noise does not drift
-  the weights when tracking is already good;
-- discrete projection onto a ball ``|W| <= weight_bound``. Chosen over
-  e-modification because e-modification leaks the weights toward zero all
-  the time and so never fully learns a persistent fault (a stuck wheel is
-  persistent), while projection leaves the gradient untouched inside the bound
-  and still guarantees boundedness whatever the error does.
+- the training signal low-pass filtered (``filter_tau_s``) and a dead-zone on
+  it sized online from the signal's own measured noise (``noise_sigmas`` times
+  the standard deviation of the filtered noise, never below ``dead_zone``):
+  three times the sensor noise gives a dead-zone three times as wide, with
+  nothing to retune;
+- discrete projection onto a ball ``|W| <= weight_bound``: the gradient is
+  untouched inside the bound (a persistent fault is fully learned, which
+  e-modification's leak never allows) and the weights stay bounded whatever
+  the error does.
+
+Plain floats and lists: the arrays are 10-31 long, where numpy's per-call cost
+is larger than the arithmetic (issue 11's step budget).
 """
 
 from __future__ import annotations
 
 import itertools
 import math
+import operator
 from collections.abc import Sequence
 
-import numpy as np
-
-from roverd.control.mathutil import FloatArray, solve_continuous_lyapunov
+SPR_MARGIN = 0.9  # rho at most this fraction of Kp
+NOISE_TIME_CONSTANT_S = 2.0  # of the running noise variance estimate
 
 
 class RbfBasis:
     """``Phi(x) = [1, x_n, exp(-|x_n - c|^2 / (2 sigma^2)) for c in grid]``.
 
     Inputs are normalised to [-1, 1] over their configured range (and clipped
-    at +-2) so one width serves all of them.
+    at +-2) so one width serves all of them. The Gaussians on a grid are
+    separable, so ``n`` exponentials per input make all ``n^inputs`` of them.
     """
 
     def __init__(
         self, ranges: Sequence[tuple[float, float]], centers_per_input: int, width: float
     ) -> None:
-        self._lo = np.array([r[0] for r in ranges])
-        self._half = np.array([(r[1] - r[0]) / 2.0 for r in ranges])
-        self._mid = self._lo + self._half
-        axis = np.linspace(-1.0, 1.0, centers_per_input) if centers_per_input > 1 else np.zeros(1)
-        self._centers = np.array(list(itertools.product(axis, repeat=len(ranges))))
-        self._inv_two_sigma2 = 1.0 / (2.0 * width * width)
+        self._lo = [r[0] for r in ranges]
+        self._half = [(r[1] - r[0]) / 2.0 for r in ranges]
+        self._mid = [lo + h for lo, h in zip(self._lo, self._half, strict=True)]
+        n = centers_per_input
+        self._axis = [-1.0 + 2.0 * j / (n - 1) for j in range(n)] if n > 1 else [0.0]
+        self._k = 1.0 / (2.0 * width * width)
         self._n_inputs = len(ranges)
-        self.size = 1 + self._n_inputs + len(self._centers)
+        self.size = 1 + self._n_inputs + len(self._axis) ** self._n_inputs
 
-    def __call__(self, inputs: Sequence[float]) -> FloatArray:
-        x = np.clip((np.asarray(inputs, dtype=float) - self._mid) / self._half, -2.0, 2.0)
-        d2 = ((self._centers - x) ** 2).sum(axis=1)
-        phi = np.empty(self.size)
-        phi[0] = 1.0
-        phi[1 : 1 + self._n_inputs] = x
-        phi[1 + self._n_inputs :] = np.exp(-d2 * self._inv_two_sigma2)
-        return phi
+    def __call__(self, inputs: Sequence[float]) -> list[float]:
+        xs = []
+        factors = []
+        k, axis = self._k, self._axis
+        for value, mid, half in zip(inputs, self._mid, self._half, strict=True):
+            x = (value - mid) / half
+            x = -2.0 if x < -2.0 else 2.0 if x > 2.0 else x
+            xs.append(x)
+            factors.append([math.exp(-k * (x - a) * (x - a)) for a in axis])
+        if len(factors) == 1:
+            grid = factors[0]
+        elif len(factors) == 2:
+            grid = [a * b for a, b in itertools.product(*factors)]
+        else:
+            grid = [math.prod(f) for f in itertools.product(*factors)]
+        return [1.0, *xs, *grid]
+
+
+def training_ratio(kp: float, ki: float, damping: float) -> float:
+    """``rho`` of ``s = e + rho * integral(e)``: the fixed controller's own ratio, SPR-safe."""
+    if ki <= 0.0 or kp <= 0.0:
+        return 0.0
+    feedback = kp - damping
+    rho = ki / feedback if feedback > 0.0 else ki / kp
+    return min(rho, SPR_MARGIN * kp)
 
 
 class AdaptiveChannel:
@@ -72,56 +110,82 @@ class AdaptiveChannel:
         *,
         kp: float,
         ki: float,
-        q_integral: float,
         gamma: float,
         weight_bound: float,
         dead_zone: float,
+        damping: float = 0.0,
+        noise_sigmas: float = 3.0,
+        filter_tau_s: float = 0.05,
         sign: float = 1.0,
     ) -> None:
         self.basis = basis
-        a = np.array([[0.0, 1.0], [-ki, -kp]])
-        if ki == 0.0:
-            # no integral action: z reduces to e alone, P = q/(2 kp)
-            p = np.array([[0.0, 0.0], [0.0, 1.0 / (2.0 * kp)]])
-        else:
-            p = solve_continuous_lyapunov(a, np.diag([q_integral, 1.0]))
-        self.p_b = (float(p[0, 1]), float(p[1, 1]))  # P b with b = [0, 1]
+        self.rho = training_ratio(kp, ki, damping)
         self._gamma = gamma
         self._bound = weight_bound
-        self._dead_zone = dead_zone
+        self._dead_zone_min = dead_zone
+        self._noise_sigmas = noise_sigmas
+        self._filter_tau_s = filter_tau_s
         self._sign = sign
-        self.weights = np.zeros(basis.size)
+        self.weights = [0.0] * basis.size
+        self.filtered = 0.0  # the low-passed training signal
+        self.noise_var = 0.0  # running variance of what the filter took out
+        self.dead_zone = dead_zone
+        self.at_bound = False
 
-    def output(self, phi: FloatArray) -> float:
-        return float(self.weights @ phi)
+    def output(self, phi: Sequence[float]) -> float:
+        return float(sum(map(operator.mul, self.weights, phi)))
 
     def training_signal(self, z_integral: float, z_error: float) -> float:
-        """``z^T P b`` with the dead-zone applied (zero inside it)."""
-        s = self.p_b[0] * z_integral + self.p_b[1] * z_error
-        if abs(s) <= self._dead_zone:
-            return 0.0
-        return s - math.copysign(self._dead_zone, s)
+        """``s = c^T z = e + rho * integral(e)``, unfiltered."""
+        return z_error + self.rho * z_integral
 
-    def update(self, phi: FloatArray, z_integral: float, z_error: float, dt_s: float) -> bool:
-        """One Euler step of ``dW/dt = sign * Gamma * Phi * (z^T P b)``, then projection.
+    def observe(self, z_integral: float, z_error: float, dt_s: float) -> float:
+        """Filter ``s``, update the noise estimate and the dead-zone; return ``s`` past it."""
+        s = self.training_signal(z_integral, z_error)
+        if not math.isfinite(s):
+            return 0.0
+        alpha = min(1.0, dt_s / self._filter_tau_s)
+        self.filtered += alpha * (s - self.filtered)
+        residual = s - self.filtered
+        self.noise_var += min(1.0, dt_s / NOISE_TIME_CONSTANT_S) * (
+            residual * residual - self.noise_var
+        )
+        # a white noise of variance v leaves v * alpha / (2 - alpha) after the filter
+        filtered_sigma = math.sqrt(self.noise_var * alpha / (2.0 - alpha))
+        self.dead_zone = max(self._dead_zone_min, self._noise_sigmas * filtered_sigma)
+        f = self.filtered
+        if abs(f) <= self.dead_zone:
+            return 0.0
+        return f - math.copysign(self.dead_zone, f)
+
+    def update(self, phi: Sequence[float], z_integral: float, z_error: float, dt_s: float) -> bool:
+        """Observe, then one Euler step of ``dW/dt = sign Gamma Phi s`` and projection.
 
         Returns whether the weights moved.
         """
-        s = self.training_signal(z_integral, z_error)
+        return self.learn(phi, self.observe(z_integral, z_error, dt_s), dt_s)
+
+    def learn(self, phi: Sequence[float], s: float, dt_s: float) -> bool:
+        """The gradient step with the already observed signal ``s`` (0: no step)."""
         if s == 0.0:
             return False
-        step = (self._sign * self._gamma * dt_s * s) * phi
-        norm = math.hypot(*(self.weights + step)) if np.all(np.isfinite(step)) else math.inf
+        gain = self._sign * self._gamma * dt_s * s
+        new = [w + gain * p for w, p in zip(self.weights, phi, strict=True)]
+        norm = math.sqrt(sum(w * w for w in new))
         if not math.isfinite(norm):
             return False  # an absurd error must not poison the weights
-        self.weights += step
-        if norm > self._bound:
-            self.weights *= self._bound / norm
+        self.at_bound = norm > self._bound
+        if self.at_bound:
+            scale = self._bound / norm
+            new = [w * scale for w in new]
+        self.weights = new
         return True
 
     @property
     def weight_norm(self) -> float:
-        return float(np.linalg.norm(self.weights))
+        return math.sqrt(sum(w * w for w in self.weights))
 
     def reset(self) -> None:
-        self.weights[:] = 0.0
+        self.weights = [0.0] * self.basis.size
+        self.filtered = 0.0
+        self.at_bound = False

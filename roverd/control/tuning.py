@@ -33,7 +33,7 @@ Design, per channel (loop shaping, the classical PI recipe):
   more than full throttle or full steering;
 - reference models at most as fast as the defaults (a rover does not need a
   faster heading reference than 0.8 rad/s), and slower when the loop is:
-  heading ``w_n <= w_c / 3``, speed ``tau >= 3 / w_c``.
+  heading ``w_n <= w_c / 3``, speed ``tau >= 1.5 / w_c``.
 
 The baseline (ArduPilot style) gets the same loops: its speed PI is the
 fixed controller's feedback divided by ``kv``; its heading P and turn-rate P
@@ -51,7 +51,8 @@ from typing import Any
 import control as ct
 import numpy as np
 
-from roverd.control.params import ControllerConfig
+from roverd.control.params import AdaptationConfig, ControllerConfig
+from roverd.control.rbf import RbfBasis
 
 PHASE_MARGIN_MIN_DEG = 45.0
 GAIN_MARGIN_MIN_DB = 6.0
@@ -61,11 +62,12 @@ PADE_ORDER = 3
 DESIGN_SPEED_ERROR_M_S = 0.5
 DESIGN_YAW_RATE_ERROR_RAD_S = 0.3
 DESIGN_MIN_SPEED_M_S = 1.0
-MAX_SPEED_CROSSOVER_RAD_S = 3.0  # speed sensing is noisy (INS rated for flight speeds)
+MAX_SPEED_CROSSOVER_RAD_S = 1.5  # speed sensing is noisy (INS rated for flight speeds)
 MAX_YAW_CROSSOVER_RAD_S = 8.0
 DEFAULT_HEADING_WN_RAD_S = 0.8
 DEFAULT_SPEED_TAU_S = 1.0
 BASELINE_RATE_I_ZERO_RATIO = 10.0
+ADAPTATION_BANDWIDTH_RATIO = 1.0  # the network's learning loop this many times below w_c
 
 
 @dataclass(frozen=True)
@@ -199,6 +201,25 @@ def _yaw_margins(
     return out
 
 
+def _basis_energy(ad: AdaptationConfig, n_inputs: int) -> float:
+    """``|Phi|^2`` at the middle of the input ranges (the learning loop's gain)."""
+    ranges = [ad.speed_range_m_s, ad.yaw_rate_range_rad_s, ad.yaw_pseudo_control_range_rad_s2]
+    basis = RbfBasis(ranges[:n_inputs], ad.centers_per_input, ad.rbf_width)
+    phi = basis([0.5 * (lo + hi) for lo, hi in ranges[:n_inputs]])
+    return sum(p * p for p in phi)
+
+
+def adaptation_gain(loop_kd: float, crossover_rad_s: float, basis_energy: float) -> float:
+    """``Gamma`` that puts the learning loop ``ADAPTATION_BANDWIDTH_RATIO`` below ``w_c``.
+
+    With the network output ``nn = W^T Phi`` and ``dW/dt = Gamma Phi s``, ``s = (s + rho) /
+    (s^2 + Kp s + Ki) (Delta - nn)`` has the DC gain ``rho / Ki = 1 / kd``, so at low
+    frequency ``d nn/dt = (Gamma |Phi|^2 / kd) (Delta - nn)``: a first-order loop of
+    bandwidth ``Gamma |Phi|^2 / kd``.
+    """
+    return loop_kd * crossover_rad_s / (ADAPTATION_BANDWIDTH_RATIO * basis_energy)
+
+
 def design_controller(plant: PlantEstimate, max_speed_m_s: float, rate_hz: float = 100.0) -> Tuning:
     """Model, feedback gains, reference bandwidths and baseline gains for ``plant``."""
     if not (plant.kv > 0.0 and plant.kw > 0.0 and max_speed_m_s > 0.0 and rate_hz > 0.0):
@@ -222,7 +243,7 @@ def design_controller(plant: PlantEstimate, max_speed_m_s: float, rate_hz: float
     # the integral must be able to hold off a disturbance as large as full throttle
     speed_integral_limit = plant.kv * act.throttle_limit / speed.ki
     heading_wn = min(DEFAULT_HEADING_WN_RAD_S, yaw.crossover_rad_s / 3.0)
-    speed_tau = max(DEFAULT_SPEED_TAU_S, 3.0 / speed.crossover_rad_s)
+    speed_tau = max(DEFAULT_SPEED_TAU_S, 1.5 / speed.crossover_rad_s)
 
     # baseline: speed PI = fixed feedback / kv; heading P and rate P reproduce kd, ki
     b_speed_p = speed.kd / plant.kv
@@ -243,6 +264,16 @@ def design_controller(plant: PlantEstimate, max_speed_m_s: float, rate_hz: float
             "Kp_yaw_rate": _round(kp_yaw),
             "Ki_heading": _round(yaw.ki),
             "speed_integral_limit_m": _round(speed_integral_limit),
+        },
+        "adaptation": {
+            "gamma_speed": _round(
+                adaptation_gain(
+                    speed.kd, speed.crossover_rad_s, _basis_energy(defaults.adaptation, 2)
+                )
+            ),
+            "gamma_yaw": _round(
+                adaptation_gain(yaw.kd, yaw.crossover_rad_s, _basis_energy(defaults.adaptation, 3))
+            ),
         },
         "model": {
             "Kdv": _round(max(plant.kdv, 0.0)),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 
@@ -72,8 +73,10 @@ class Diagnostics:
     steer_saturated: bool = False
     adapting_speed: bool = False
     adapting_yaw: bool = False
-    adaptation_fault: str = ""
+    adaptation_fault: str = ""  # the fall-back reason (older name, kept for the flight log)
     input_fault: str = ""
+    controller_active: str = "adaptive"  # "adaptive" | "fixed" | "baseline"
+    fallback_reason: str = ""  # why the adaptive controller is not the one running
     flags: tuple[str, ...] = field(default_factory=tuple)
 
 
@@ -81,3 +84,21 @@ class Diagnostics:
 class StepResult:
     outputs: ActuatorOutputs
     diagnostics: Diagnostics
+
+
+# beyond these a sample is not a rover's, whatever the sensor says
+PLAUSIBLE_SPEED_M_S = 50.0
+PLAUSIBLE_YAW_RATE_RAD_S = 20.0
+
+
+def valid_inputs(state: VehicleState, command: Command, dt_s: float) -> bool:
+    """Finite, physically plausible state and command, and a positive finite dt."""
+    return (
+        math.isfinite(dt_s)
+        and dt_s > 0.0
+        and math.isfinite(state.heading_rad)
+        and math.isfinite(command.heading_rad)
+        and abs(state.speed_m_s) < PLAUSIBLE_SPEED_M_S
+        and abs(state.yaw_rate_rad_s) < PLAUSIBLE_YAW_RATE_RAD_S
+        and abs(command.speed_m_s) < PLAUSIBLE_SPEED_M_S
+    )
