@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from roverd.config import ControllerConfig, RoverConfig, parse_rover_config
-from roverd.control.types import Command, VehicleState
+from roverd.control.types import NEUTRAL, Command, VehicleState
 from roverd.drivers.maestro_link import MaestroHealth
 from roverd.drivers.nav420 import Nav420Decoder, NavSample
 from roverd.drivers.nav420_link import Nav420Health
@@ -169,11 +169,13 @@ def replay_controller(log: LoadedLog, cfg: ControllerConfig | None = None) -> Re
         state = VehicleState(
             r["speed_m_s"], r["heading_rad"], r["yaw_rate_rad_s"], r["north_m"], r["east_m"]
         )
-        result = controller.step(
-            state, Command(r["speed_cmd_m_s"], r["heading_cmd_rad"]), r["dt_s"]
-        )
+        if r.get("hold_stopped"):
+            outputs = NEUTRAL  # HOLD once stopped: neutral, the controller not stepped
+        else:
+            command = Command(r["speed_cmd_m_s"], r["heading_cmd_rad"])
+            outputs = controller.step(state, command, r["dt_s"]).outputs
         logged.append(r["outputs"])
-        replayed.append(result.outputs.as_tuple())
+        replayed.append(outputs.as_tuple())
         times.append(r["t_s"])
     return _result(logged, replayed, times)
 

@@ -27,6 +27,7 @@ from roverd.drivers.nav420 import NavSample
 from roverd.flightlog import FlightRecorder, diagnostics_fields, state_fields
 from roverd.geodesy import to_local
 from roverd.guidance import Path, PathFollower
+from roverd.hold import HoldLatch, path_complete
 from roverd.messages import (
     Adapt,
     Arm,
@@ -55,7 +56,6 @@ log = structlog.get_logger("roverd")
 
 MAX_COMMANDS_PER_TICK = 64
 LOG_REPEAT_S = 1.0
-PATH_DONE_SPEED_M_S = 0.1
 
 
 @dataclass
@@ -133,9 +133,7 @@ class Rover:
         self._manual = (0.0, 0.0)
         self.manoeuvre: str | None = None
         self._manoeuvre_start_s = 0.0
-        self._hold_heading = 0.0
-        self._hold_slow_since_s: float | None = None
-        self.hold_stopped = True
+        self.hold = HoldLatch(cfg.failsafe.hold_stop_speed_m_s, cfg.failsafe.hold_settle_s)
         self.path: Path | None = None
         self._lookahead_m = 2.0
         self.follower: PathFollower | None = None
@@ -394,9 +392,7 @@ class Rover:
         heading = state.heading_rad if state else 0.0
         self._last_operator_s = now_s
         if mode is Mode.HOLD:
-            self._hold_heading = heading
-            self._hold_slow_since_s = None
-            self.hold_stopped = False
+            self.hold.enter(heading)
         elif mode is Mode.AUTO:
             self._drive = Command(0.0, heading)
         elif mode is Mode.MANUAL:
@@ -479,18 +475,12 @@ class Rover:
         return alloc.outputs
 
     def _hold(self, state: VehicleState, now_s: float, dt: float) -> ActuatorOutputs:
-        if self.hold_stopped:
-            return NEUTRAL
-        if abs(state.speed_m_s) < self.cfg.failsafe.hold_stop_speed_m_s:
-            if self._hold_slow_since_s is None:
-                self._hold_slow_since_s = now_s
-            if now_s - self._hold_slow_since_s >= self.cfg.failsafe.hold_settle_s:
-                self.hold_stopped = True
+        was_stopped = self.hold.stopped
+        if self.hold.update(state.speed_m_s, now_s):
+            if not was_stopped:
                 log.info("hold: stopped")
-                return NEUTRAL
-        else:
-            self._hold_slow_since_s = None
-        return self._controlled(state, Command(0.0, self._hold_heading), dt)
+            return NEUTRAL
+        return self._controlled(state, Command(0.0, self.hold.heading_rad), dt)
 
     def _follow_path(self, state: VehicleState, now_s: float, dt: float) -> ActuatorOutputs:
         follower = self.follower
@@ -498,7 +488,7 @@ class Rover:
             self._transition(Event.HOLD, now_s, why="no path")
             return NEUTRAL
         command = follower.update(state.north_m, state.east_m)
-        if follower.finished and abs(state.speed_m_s) < PATH_DONE_SPEED_M_S:
+        if path_complete(follower.finished, state.speed_m_s):
             self._transition(Event.HOLD, now_s, why="path complete")
         return self._controlled(state, command, dt)
 
@@ -538,7 +528,7 @@ class Rover:
             t_s=now_s,
             seq=self._telemetry_seq,
             mode=self.mode,
-            hold_stopped=self.hold_stopped,
+            hold_stopped=self.hold.stopped,
             speed_m_s=num(s.speed_m_s),
             heading_rad=num(s.heading_rad),
             yaw_rate_rad_s=num(s.yaw_rate_rad_s),
@@ -604,7 +594,7 @@ class Rover:
             "tick": self._ticks,
             "dt_s": dt,
             "mode": str(self.mode),
-            "hold_stopped": self.hold_stopped,
+            "hold_stopped": self.hold.stopped,
             "failsafes": self.failsafes,
             **state_fields(self.state),
             "speed_cmd_m_s": self.command.speed_m_s,

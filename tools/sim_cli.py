@@ -59,7 +59,8 @@ def _parser() -> argparse.ArgumentParser:
         "--log",
         type=Path,
         metavar="FILE.mcap",
-        help="flight log of the run (one file per controller when several run)",
+        help="flight log: exactly this file when one run is made; with several "
+        "controllers one file each, FILE-<controller>.mcap",
     )
     return parser
 
@@ -108,10 +109,17 @@ def _recorder(
     return sim_recorder(path, scenario, kind.value, rover)
 
 
+def controllers_to_run(choice: str, scenario: Scenario) -> list[ControllerKind]:
+    """Every controller for "all", but an open-loop scenario once: no controller runs in it."""
+    if choice != "all":
+        return [ControllerKind(choice)]
+    return [ControllerKind.ADAPTIVE] if scenario.open_loop else list(ControllerKind)
+
+
 def _run(args: argparse.Namespace) -> int:
     rover: RoverConfig | None = load_rover_config(args.config) if args.config else None
     scenario = load_scenario(args.scenario)
-    kinds = list(ControllerKind) if args.controller == "all" else [ControllerKind(args.controller)]
+    kinds = controllers_to_run(args.controller, scenario)
     results = []
     for kind in kinds:
         recorder = _recorder(args.log, kind, len(kinds) > 1, scenario, rover)

@@ -3,6 +3,12 @@
 Every error is measured against one yardstick for every controller: the
 un-hedged reference models (the rover config's reference parameters) driven by
 the commands the scenario issued, compared with the plant's true state.
+
+A path ends as the daemon's does (roverd/hold.py): PATH hands over to HOLD
+once the follower is past the end and the rover is nearly stopped; HOLD
+brakes to zero speed at the heading it entered with, then writes neutral
+and no longer steps the controller. Tracking errors count the ticks before
+HOLD only; what the rover does in HOLD is the standstill drift.
 """
 
 from __future__ import annotations
@@ -20,16 +26,28 @@ from roverd.config import ControllerConfig, RoverConfig
 from roverd.control.adaptive import AdaptiveController
 from roverd.control.allocation import Allocator
 from roverd.control.baseline import BaselineController
-from roverd.control.mathutil import FloatArray, wrap_angle
+from roverd.control.mathutil import FloatArray
 from roverd.control.reference import HeadingReference, SpeedReference
-from roverd.control.types import Command, Diagnostics, StepResult, VehicleState
+from roverd.control.types import NEUTRAL, Command, Diagnostics, StepResult, VehicleState
 from roverd.flightlog import FlightRecorder, diagnostics_fields, state_fields
 from roverd.guidance import Path, PathFollower, rounded_rectangle
+from roverd.hold import HoldLatch, path_complete
 from roverd.sim.scenario import PathSpec, Scenario
 from roverd.sim.sensors import NavSensor, SensorParams
 from roverd.sim.simplant import FaultSchedule, make_plant
 
-REVERSAL_THRESHOLD_M_S = 0.05
+# A reversal is a swing from faster than +0.15 m/s forward to faster than
+# 0.15 m/s backwards (or back): 7.5 sigma of the NAV420 speed noise and a tenth
+# of the cruise speed, so a dip of a few cm/s below zero (noise, a stop) is not
+# counted and a rover that really surges back and forth is.
+REVERSAL_THRESHOLD_M_S = 0.15
+# Recovery: the faulted run's error, in windows of RECOVERY_WINDOW_S stepped by
+# RECOVERY_STEP_S, within RECOVERY_FACTOR x the unfaulted run's in the same
+# window plus the channel's noise floor (the issue's 0.01 m/s, 0.002 rad).
+RECOVERY_WINDOW_S = 10.0
+RECOVERY_STEP_S = 1.0
+RECOVERY_FACTOR = 1.25
+NOISE_FLOOR = {"speed": 0.01, "heading": 0.002}
 
 
 class ControllerKind(StrEnum):
@@ -54,8 +72,11 @@ def make_controller(kind: ControllerKind, cfg: ControllerConfig) -> Controller:
 
 def build_path(spec: PathSpec) -> Path:
     if spec.kind == "points":
-        arr = np.array(spec.points, dtype=float)
-        return Path(points=arr[:, :2], speeds_m_s=arr[:-1, 2])
+        rows = np.array(spec.points, dtype=float)
+        # laps > 1 needs a closed path (validated): lap after lap, the closing vertex shared
+        arr = np.vstack([rows, *[rows[1:] for _ in range(spec.laps - 1)]])
+        speeds = np.concatenate([rows[:-1, 2]] * spec.laps)
+        return Path(points=arr[:, :2], speeds_m_s=speeds)
     return rounded_rectangle(
         length_m=spec.length_m,
         width_m=spec.width_m,
@@ -90,7 +111,7 @@ class OpenLoop:
     """
 
     def __init__(self, scenario: Scenario, cfg: ControllerConfig) -> None:
-        self._steps = scenario.manual
+        self._steps = scenario.manual_steps()
         self._allocator = Allocator(cfg.actuators)
         self._limits = (cfg.actuators.throttle_limit, cfg.actuators.steer_limit_rad)
         self._t = 0.0
@@ -125,13 +146,27 @@ class Trace:
     weight_norm_speed: FloatArray
     weight_norm_yaw: FloatArray
     cross_track_m: FloatArray
+    holding: NDArray[np.bool_]  # in HOLD after the path's end (standstill, not tracking)
     path_points: FloatArray | None = None
 
     @classmethod
     def empty(cls, n: int) -> Trace:
-        names = [f for f in cls.__dataclass_fields__ if f not in ("outputs", "path_points")]
+        special = ("outputs", "path_points", "holding")
+        names = [f for f in cls.__dataclass_fields__ if f not in special]
         arrays: dict[str, Any] = {name: np.zeros(n) for name in names}
-        return cls(outputs=np.zeros((n, 4)), **arrays)
+        return cls(outputs=np.zeros((n, 4)), holding=np.zeros(n, dtype=bool), **arrays)
+
+    @property
+    def tracking(self) -> NDArray[np.bool_]:
+        """Ticks that count for the tracking errors: all but standstill in HOLD."""
+        return ~self.holding
+
+    def speed_error_m_s(self) -> FloatArray:
+        err: FloatArray = self.speed_m_s - self.speed_ref_m_s
+        return err
+
+    def heading_error_rad(self) -> FloatArray:
+        return wrap_angles(self.heading_rad - self.heading_ref_rad)
 
 
 @dataclass
@@ -144,6 +179,12 @@ class RunResult:
 
 def _rms(values: FloatArray) -> float:
     return float(np.sqrt(np.mean(values**2))) if len(values) else float("nan")
+
+
+def wrap_angles(angles: FloatArray) -> FloatArray:
+    """:func:`wrap_angle` over an array (to [-pi, pi): the same for every rms)."""
+    wrapped: FloatArray = np.remainder(angles + math.pi, math.tau) - math.pi
+    return wrapped
 
 
 def count_sign_reversals(speed_m_s: FloatArray, threshold: float = REVERSAL_THRESHOLD_M_S) -> int:
@@ -161,25 +202,47 @@ def count_sign_reversals(speed_m_s: FloatArray, threshold: float = REVERSAL_THRE
 
 def _error_metrics(tr: Trace, mask: NDArray[np.bool_], has_path: bool) -> dict[str, float]:
     out = {
-        "rms_speed_error_m_s": _rms((tr.speed_m_s - tr.speed_ref_m_s)[mask]),
-        "rms_heading_error_rad": _rms(
-            np.array([wrap_angle(a) for a in (tr.heading_rad - tr.heading_ref_rad)[mask]])
-        ),
+        "rms_speed_error_m_s": _rms(tr.speed_error_m_s()[mask]),
+        "rms_heading_error_rad": _rms(tr.heading_error_rad()[mask]),
         "rms_yaw_rate_error_rad_s": _rms((tr.yaw_rate_rad_s - tr.yaw_rate_ref_rad_s)[mask]),
     }
     if has_path:
         out["rms_cross_track_m"] = _rms(tr.cross_track_m[mask])
-        out["max_cross_track_m"] = float(np.max(np.abs(tr.cross_track_m[mask])))
+        out["max_cross_track_m"] = (
+            float(np.max(np.abs(tr.cross_track_m[mask]))) if mask.any() else float("nan")
+        )
     return out
 
 
+def standstill_metrics(tr: Trace) -> dict[str, float]:
+    """How far the rover moves and turns in HOLD, from where it entered HOLD (0 if never)."""
+    held = np.flatnonzero(tr.holding)
+    if not len(held):
+        return {
+            "standstill_s": 0.0,
+            "standstill_drift_m": 0.0,
+            "standstill_heading_change_rad": 0.0,
+        }
+    k0 = held[0]
+    moved = np.hypot(tr.north_m[held] - tr.north_m[k0], tr.east_m[held] - tr.east_m[k0])
+    turned = wrap_angles(tr.heading_rad[held] - tr.heading_rad[k0])
+    dt = float(tr.t_s[1] - tr.t_s[0]) if len(tr.t_s) > 1 else 0.0
+    return {
+        "standstill_s": len(held) * dt,
+        "standstill_drift_m": float(np.max(moved)),
+        "standstill_heading_change_rad": float(np.max(np.abs(turned))),
+    }
+
+
 def compute_metrics(tr: Trace, has_path: bool, window_s: float) -> dict[str, Any]:
-    everything = np.ones(len(tr.t_s), dtype=bool)
-    metrics: dict[str, Any] = _error_metrics(tr, everything, has_path)
-    metrics["speed_sign_reversals"] = count_sign_reversals(tr.speed_m_s)
-    metrics["saturation_fraction"] = float(np.mean(tr.saturated))
-    metrics["throttle_activity"] = _rms(np.diff(tr.throttle))
-    metrics["steering_activity"] = _rms(np.diff(tr.steer_rad))
+    tracking = tr.tracking
+    metrics: dict[str, Any] = _error_metrics(tr, tracking, has_path)
+    metrics.update(standstill_metrics(tr))
+    metrics["speed_sign_reversals"] = count_sign_reversals(tr.speed_m_s[tracking])
+    metrics["min_speed_m_s"] = float(np.min(tr.speed_m_s[tracking])) if tracking.any() else 0.0
+    metrics["saturation_fraction"] = float(np.mean(tr.saturated[tracking]))
+    metrics["throttle_activity"] = _rms(np.diff(tr.throttle[tracking]))
+    metrics["steering_activity"] = _rms(np.diff(tr.steer_rad[tracking]))
     metrics["max_weight_norm"] = float(
         max(np.max(tr.weight_norm_speed), np.max(tr.weight_norm_yaw))
     )
@@ -188,11 +251,59 @@ def compute_metrics(tr: Trace, has_path: bool, window_s: float) -> dict[str, Any
     t0 = 0.0
     while t0 < t_end - 1e-9:
         t1 = min(t0 + window_s, t_end)
-        mask = (tr.t_s >= t0) & (tr.t_s < t1)
+        mask = (tr.t_s >= t0) & (tr.t_s < t1) & tracking
         windows.append({"t0_s": t0, "t1_s": t1, **_error_metrics(tr, mask, has_path)})
         t0 = t1
     metrics["windows"] = windows
     return metrics
+
+
+def recovery_time_s(faulted: Trace, unfaulted: Trace, onset_s: float, channel: str) -> float | None:
+    """Seconds after ``onset_s`` from which the faulted error stays near the unfaulted one.
+
+    Both runs are the same scenario, controller and seed, one without its
+    faults. Windows ``[t0, t0 + RECOVERY_WINDOW_S)`` for ``t0 = onset_s,
+    onset_s + RECOVERY_STEP_S, ...`` (while inside the run); a window passes
+    when the faulted run's rms error on ``channel`` ("speed" or "heading")
+    is at most ``RECOVERY_FACTOR`` x the unfaulted run's in the same window
+    plus the channel's noise floor. The recovery time is ``t0 - onset_s`` of
+    the first window from which every later window passes (0: the fault
+    never showed); None when the last window fails (not recovered). Only
+    ticks where both runs are tracking count (standstill in HOLD does not);
+    a window with fewer than half its ticks tracking passes.
+    """
+    if len(faulted.t_s) != len(unfaulted.t_s):
+        raise ValueError("faulted and unfaulted runs must have the same time grid")
+    err_f, err_u = (
+        (tr.speed_error_m_s() if channel == "speed" else tr.heading_error_rad())
+        for tr in (faulted, unfaulted)
+    )
+    use = faulted.tracking & unfaulted.tracking
+    sq_f = np.concatenate([[0.0], np.cumsum(np.where(use, err_f**2, 0.0))])
+    sq_u = np.concatenate([[0.0], np.cumsum(np.where(use, err_u**2, 0.0))])
+    count = np.concatenate([[0], np.cumsum(use)])
+    dt = float(faulted.t_s[1] - faulted.t_s[0])
+    width = round(RECOVERY_WINDOW_S / dt)
+    stride = max(1, round(RECOVERY_STEP_S / dt))
+    first = math.ceil(onset_s / dt - 1e-9)
+    starts = range(first, len(faulted.t_s) - width + 1, stride)
+    if not starts:
+        return None
+    passes = []
+    for k in starts:
+        n = count[k + width] - count[k]
+        if n < width / 2:
+            passes.append(True)
+            continue
+        rms_f = math.sqrt((sq_f[k + width] - sq_f[k]) / n)
+        rms_u = math.sqrt((sq_u[k + width] - sq_u[k]) / n)
+        passes.append(rms_f <= RECOVERY_FACTOR * rms_u + NOISE_FLOOR[channel])
+    if not passes[-1]:
+        return None
+    i = len(passes)
+    while i > 0 and passes[i - 1]:
+        i -= 1
+    return max(0.0, starts[i] * dt - onset_s)
 
 
 def run_scenario(
@@ -205,13 +316,18 @@ def run_scenario(
 ) -> RunResult:
     """Run ``scenario`` in lockstep with the controller ``kind`` and measure it.
 
-    With a ``recorder``, every tick goes to the flight log as the daemon's
-    do (mode "SIM"), with the exact state the controller saw, for replay.
+    An open-loop scenario (``[[manual]]`` or ``manoeuvres``) runs the
+    daemon's MANUAL mapping whatever ``kind`` says, and is labelled
+    "open-loop". With a ``recorder``, every tick goes to the flight log as
+    the daemon's do (mode "SIM", or "HOLD" after a path's end), with the
+    exact state the controller saw, for replay.
     """
     cfg = scenario.controller_config(rover)
+    failsafe = (rover or RoverConfig()).failsafe
     ctrl = controller or (
-        OpenLoop(scenario, cfg) if scenario.manual else make_controller(kind, cfg)
+        OpenLoop(scenario, cfg) if scenario.open_loop else make_controller(kind, cfg)
     )
+    label = "open-loop" if scenario.open_loop and controller is None else str(kind)
     plant = make_plant(scenario.plant, scenario.initial)
     faults = FaultSchedule(scenario.faults)
     sensor = NavSensor(
@@ -223,6 +339,9 @@ def run_scenario(
         else None
     )
     schedule = CommandSchedule(scenario) if scenario.commands else None
+    hold = HoldLatch(failsafe.hold_stop_speed_m_s, failsafe.hold_settle_s)
+    holding = False
+    neutral = StepResult(NEUTRAL, Diagnostics())
     yard_speed = SpeedReference(cfg.reference)
     yard_heading = HeadingReference(cfg.reference)
     yard_speed.reset(float(plant.state[2]))
@@ -236,18 +355,28 @@ def run_scenario(
         t = k * dt
         x = plant.state
         meas = sensor.measure(x)
-        if follower is not None:
-            cmd = follower.update(meas.north_m, meas.east_m)
-            tr.cross_track_m[k] = follower.cross_track_m
-        elif schedule is not None:
-            cmd = schedule.at(t)
+        if holding:
+            cmd = Command(0.0, hold.heading_rad)
+            tr.holding[k] = True
+            result = neutral if hold.update(meas.speed_m_s, t) else ctrl.step(meas, cmd, dt)
         else:
-            cmd = Command(0.0, meas.heading_rad)
-        result = ctrl.step(meas, cmd, dt)
+            if follower is not None:
+                cmd = follower.update(meas.north_m, meas.east_m)
+                tr.cross_track_m[k] = follower.cross_track_m
+                if path_complete(follower.finished, meas.speed_m_s):
+                    holding = True  # as the daemon: this tick still PATH, HOLD from the next
+                    hold.enter(meas.heading_rad)
+            elif schedule is not None:
+                cmd = schedule.at(t)
+            else:
+                cmd = Command(0.0, meas.heading_rad)
+            result = ctrl.step(meas, cmd, dt)
         u = np.array(result.outputs.as_tuple())
         _record(tr, k, t, x, cmd, yard_speed, yard_heading, result)
         if recorder is not None:
-            recorder.log("/tick", round(t * 1e9), sim_tick_record(k, t, dt, meas, cmd, result))
+            mode = "HOLD" if tr.holding[k] else "SIM"
+            record = sim_tick_record(k, t, dt, meas, cmd, result, mode, hold.stopped and holding)
+            recorder.log("/tick", round(t * 1e9), record)
         yard_speed.advance(cmd.speed_m_s, dt)
         yard_heading.advance(cmd.heading_rad, dt)
         plant.step(faults.apply(t, u, plant), dt)
@@ -256,20 +385,31 @@ def run_scenario(
         tr.path_points = follower.path.points
     metrics = compute_metrics(tr, follower is not None, window_s)
     metrics["realtime_factor"] = scenario.duration_s / wall if wall > 0 else math.inf
-    return RunResult(scenario.name, str(kind), tr, metrics)
+    return RunResult(scenario.name, label, tr, metrics)
 
 
 def sim_tick_record(
-    k: int, t: float, dt: float, meas: VehicleState, cmd: Command, result: StepResult
+    k: int,
+    t: float,
+    dt: float,
+    meas: VehicleState,
+    cmd: Command,
+    result: StepResult,
+    mode: str = "SIM",
+    hold_stopped: bool = False,
 ) -> dict[str, Any]:
-    """A lockstep tick in the daemon's record layout (mode "SIM"), the exact state included."""
+    """A lockstep tick in the daemon's record layout, the exact state included.
+
+    ``mode`` is "SIM" while driving and "HOLD" after a path's end;
+    ``hold_stopped`` says the outputs are neutral and the controller idle.
+    """
     d = result.diagnostics
     return {
         "t_s": t,
         "tick": k,
         "dt_s": dt,
-        "mode": "SIM",
-        "hold_stopped": False,
+        "mode": mode,
+        "hold_stopped": hold_stopped,
         "failsafes": [],
         **state_fields(meas),
         "speed_cmd_m_s": cmd.speed_m_s,

@@ -21,8 +21,9 @@ from roverd.config import (
     format_validation_error,
     read_toml,
 )
-from roverd.errors import ScenarioError
+from roverd.errors import ConfigError, ScenarioError
 from roverd.sim.plants import CHANNEL_NAMES
+from roverd.sysid import MANOEUVRES
 
 
 class _Strict(BaseModel):
@@ -107,9 +108,21 @@ class PathSpec(_Strict):
 
     @model_validator(mode="after")
     def _points_when_needed(self) -> Self:
-        if self.kind == "points" and len(self.points) < 2:
+        if self.kind != "points":
+            return self
+        if len(self.points) < 2:
             raise ValueError("a 'points' path needs at least two [north_m, east_m, speed] rows")
+        if self.laps > 1 and not self.closed:
+            raise ValueError(
+                "laps > 1 on a 'points' path needs a closed path "
+                "(its last [north_m, east_m] equal to its first)"
+            )
         return self
+
+    @property
+    def closed(self) -> bool:
+        first, last = self.points[0], self.points[-1]
+        return math.hypot(first[0] - last[0], first[1] - last[1]) < 1e-6
 
 
 class Scenario(_Strict):
@@ -126,12 +139,28 @@ class Scenario(_Strict):
     commands: list[CommandStep] = Field(default_factory=list)
     path: PathSpec | None = None
     manual: list[ManualStep] = Field(default_factory=list)
+    # the daemon's identification manoeuvres (roverd/sysid.py MANOEUVRES), one after the other
+    manoeuvres: list[str] = Field(default_factory=list)
+    # what the faults are about, for the suite's ratios and recovery time
+    fault_channel: Literal["speed", "heading"] | None = None
+    # a TOML file (relative to the scenario) whose [controller] table is merged
+    # under this scenario's own [controller] overrides, e.g. roverd-sysid --out
+    controller_file: str | None = None
 
     @model_validator(mode="after")
     def _one_command_source(self) -> Self:
-        sources = [bool(self.commands), self.path is not None, bool(self.manual)]
+        sources = [
+            bool(self.commands),
+            self.path is not None,
+            bool(self.manual) or bool(self.manoeuvres),
+        ]
         if sum(sources) != 1:
-            raise ValueError("give exactly one of [[commands]], [path] or [[manual]]")
+            raise ValueError("give exactly one of [[commands]], [path] or [[manual]] / manoeuvres")
+        if self.manual and self.manoeuvres:
+            raise ValueError("give [[manual]] or manoeuvres, not both")
+        unknown = sorted(set(self.manoeuvres) - set(MANOEUVRES))
+        if unknown:
+            raise ValueError(f"manoeuvres: unknown {unknown}; known: {sorted(MANOEUVRES)}")
         for name, steps in (("commands", self.commands), ("manual", self.manual)):
             times = [c.at_s for c in steps]
             if times != sorted(times):
@@ -139,6 +168,34 @@ class Scenario(_Strict):
         if any(not math.isfinite(c.heading_deg) for c in self.commands):
             raise ValueError("heading_deg must be finite")
         return self
+
+    @property
+    def open_loop(self) -> bool:
+        """Identification manoeuvres: no controller runs, so one run says everything."""
+        return bool(self.manual) or bool(self.manoeuvres)
+
+    def manual_steps(self) -> list[ManualStep]:
+        """The open-loop setpoints: ``[[manual]]`` as given, or the manoeuvres expanded."""
+        if self.manual:
+            return list(self.manual)
+        steps, t = [], 0.0
+        for name in self.manoeuvres:
+            for seconds, throttle, steer in MANOEUVRES[name]:
+                steps.append(ManualStep(at_s=t, throttle=throttle, steer=steer))
+                t += seconds
+        return steps
+
+    @property
+    def fault_onset_s(self) -> float | None:
+        """When the first fault strikes (None without faults)."""
+        return min((f.at_s for f in self.faults), default=None)
+
+    def without_faults(self) -> Scenario:
+        """The same run with nothing broken: the yardstick of recovery."""
+        return self.model_copy(update={"faults": []})
+
+    def with_seed(self, seed: int) -> Scenario:
+        return self.model_copy(update={"seed": seed})
 
     def controller_config(self, base: RoverConfig | None = None) -> ControllerConfig:
         """The rover's controller config with this scenario's ``[controller]`` overrides."""
@@ -161,4 +218,18 @@ def parse_scenario(data: dict[str, Any], source: str = "<scenario>") -> Scenario
 
 
 def load_scenario(path: Path) -> Scenario:
-    return parse_scenario(read_toml(path), str(path))
+    data = read_toml(path)
+    ref = data.get("controller_file")
+    if isinstance(ref, str):
+        data = _with_controller_file(data, path.parent / ref, str(path))
+    return parse_scenario(data, str(path))
+
+
+def _with_controller_file(data: dict[str, Any], file: Path, source: str) -> dict[str, Any]:
+    try:
+        table = read_toml(file).get("controller", {})
+    except ConfigError as err:
+        raise ScenarioError(f"{source}: controller_file {file}: {err}") from err
+    if not isinstance(table, dict):
+        raise ScenarioError(f"{source}: controller_file {file}: no [controller] table")
+    return {**data, "controller": deep_merge(table, data.get("controller", {}))}
