@@ -3,6 +3,7 @@
 roverd-sim run config/scenarios/friction-mismatch.toml
 roverd-sim run SCENARIO --controller adaptive --json
 roverd-sim run SCENARIO --controller all --plot out/
+roverd-sim suite config/scenarios/suite/ [--seeds 5] [--jobs N] [--json]
 """
 
 from __future__ import annotations
@@ -10,8 +11,10 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from roverd.config import RoverConfig, load_rover_config
 from roverd.errors import ConfigError
@@ -62,7 +65,59 @@ def _parser() -> argparse.ArgumentParser:
         help="flight log: exactly this file when one run is made; with several "
         "controllers one file each, FILE-<controller>.mcap",
     )
+    suite = sub.add_parser(
+        "suite",
+        help="every scenario of a folder with every controller over several seeds: "
+        "one table of ratios with their spread",
+    )
+    suite.add_argument("folder", type=Path, help="folder of scenario TOMLs")
+    suite.add_argument("--seeds", type=int, default=5, help="seeds per scenario (default 5)")
+    suite.add_argument(
+        "--jobs", type=int, default=None, help="parallel processes (default: os.cpu_count())"
+    )
+    suite.add_argument(
+        "--duration", type=float, default=None, help="cut every scenario to this many seconds"
+    )
+    suite.add_argument(
+        "--config", type=Path, help="rover config whose controller table to start from"
+    )
+    suite.add_argument(
+        "--json", action="store_true", help="print the summary and every run as one JSON object"
+    )
     return parser
+
+
+def _suite(args: argparse.Namespace) -> int:
+    from roverd.sim import suite  # noqa: PLC0415
+
+    if args.seeds < 1:
+        print("roverd-sim: --seeds must be at least 1", file=sys.stderr)
+        return 2
+    paths = suite.discover(args.folder)
+    if not paths:
+        print(f"roverd-sim: no closed-loop scenarios in {args.folder}", file=sys.stderr)
+        return 2
+    all_cases = suite.cases(paths, args.seeds, args.duration, args.config)
+    wall0 = time.perf_counter()
+    done = [0]
+
+    def progress(result: dict[str, Any]) -> None:
+        done[0] += 1
+        print(
+            f"[{done[0]}/{len(all_cases)}] {result['scenario']} {result['controller']} "
+            f"seed {result['seed']}",
+            file=sys.stderr,
+        )
+
+    results = suite.run_suite(all_cases, args.jobs, progress)
+    summary = suite.summarise(results)
+    wall = time.perf_counter() - wall0
+    if args.json:
+        print(json.dumps({"summary": summary, "runs": results, "wall_s": wall}, default=str))
+    else:
+        print(suite.table(summary))
+        print(f"{len(all_cases)} runs in {wall:.0f} s", file=sys.stderr)
+    return 0
 
 
 def _format_value(value: object) -> str:
@@ -149,7 +204,7 @@ def _run(args: argparse.Namespace) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
-        return _run(args)
+        return _suite(args) if args.command == "suite" else _run(args)
     except ConfigError as err:
         print(f"roverd-sim: {err}", file=sys.stderr)
         return 2

@@ -69,12 +69,45 @@ class MujocoParams:
     mu: float = 0.9
     elliptic_cone: float = 0.0  # 1: elliptic friction cone instead of the pyramid
     timestep_s: float = 0.002
+    # terrain and faults (all may change mid-run with a "param" fault)
+    rolling_resistance: float = 0.0  # terrain drag coefficient: force = c m g against V
+    drive_scale_front: float = 1.0  # fraction of the front motors' torque (0: drive lost)
+    drive_scale_rear: float = 1.0
+    steer_efficiency: float = 1.0  # fraction of the commanded angle the linkage delivers
 
     def validate(self) -> None:
         for f in fields(self):
             value = getattr(self, f.name)
-            if not math.isfinite(value) or (value <= 0.0 and f.name != "elliptic_cone"):
+            if not math.isfinite(value) or (
+                value < 0.0 or (value == 0.0 and f.name not in _MAY_BE_ZERO)
+            ):
                 raise ScenarioError(f"plant.params.{f.name}: must be positive and finite")
+
+
+_MAY_BE_ZERO = frozenset(
+    {
+        "elliptic_cone",
+        "rolling_resistance",
+        "drive_scale_front",
+        "drive_scale_rear",
+        "steer_efficiency",
+    }
+)
+# what a "param" fault may change during a run (the MJCF is built once)
+_RUNTIME_PARAMS = frozenset(
+    {
+        "steer_servo_lag_s",
+        "steer_rate_limit_rad_s",
+        "esc_lag_s",
+        "stall_torque_n_m",
+        "free_speed_rad_s",
+        "rolling_resistance",
+        "drive_scale_front",
+        "drive_scale_rear",
+        "steer_efficiency",
+    }
+)
+ROLLING_SMOOTHING_M_S = 0.05
 
 
 def mjcf(p: MujocoParams) -> str:
@@ -143,6 +176,8 @@ class MujocoPlant:
         self._friction_geoms = [self.model.geom("ground").id] + [
             self.model.geom(f"tyre_{n}").id for n in WHEELS
         ]
+        self._chassis = self.model.body("chassis").id
+        self._total_mass_kg = float(np.sum(self.model.body_mass))
         self._esc = np.zeros(2)  # front, rear axle throttle after the ESC lag
         self._servo_target = np.zeros(4)  # rate-limited targets
         self._servo_out = np.zeros(4)  # after the servo's lag
@@ -180,9 +215,10 @@ class MujocoPlant:
         p = self.params
         h = p.timestep_s
         th_f, th_r, st_f, st_r = (float(x) for x in u)
+        eff = p.steer_efficiency
         targets = wheel_angles(
-            clamp(st_f, -p.steer_max_rad, p.steer_max_rad),
-            clamp(st_r, -p.steer_max_rad, p.steer_max_rad),
+            eff * clamp(st_f, -p.steer_max_rad, p.steer_max_rad),
+            eff * clamp(st_r, -p.steer_max_rad, p.steer_max_rad),
             p.wheelbase_m,
             p.track_m,
         )
@@ -190,7 +226,9 @@ class MujocoPlant:
         esc_decay = math.exp(-h / p.esc_lag_s)
         servo_decay = math.exp(-h / p.steer_servo_lag_s)
         max_step = p.steer_rate_limit_rad_s * h
+        drive_scale = (p.drive_scale_front, p.drive_scale_rear)
         for _ in range(max(1, round(dt_s / h))):
+            self._apply_rolling_resistance()
             self._esc = throttle + (self._esc - throttle) * esc_decay
             for i in range(4):
                 goal = clamp(targets[i], -p.steer_max_rad, p.steer_max_rad)
@@ -202,31 +240,46 @@ class MujocoPlant:
                 # right-positive road-wheel angle = negative rotation about MuJoCo's z
                 self.data.ctrl[self._servo[i]] = -self._servo_out[i]
                 omega = self.data.qvel[self._spin_dof[i]]
-                drive = self._esc[0] if i < 2 else self._esc[1]
-                torque = p.stall_torque_n_m * (drive - omega / p.free_speed_rad_s)
-                self.data.ctrl[self._motor[i]] = clamp(
+                axle = 0 if i < 2 else 1
+                torque = p.stall_torque_n_m * (self._esc[axle] - omega / p.free_speed_rad_s)
+                self.data.ctrl[self._motor[i]] = drive_scale[axle] * clamp(
                     torque, -p.stall_torque_n_m, p.stall_torque_n_m
                 )
             mujoco.mj_step(self.model, self.data)
             self.t_s += h
+
+    def _apply_rolling_resistance(self) -> None:
+        """Terrain drag on the chassis against its horizontal velocity (smoothed at 0)."""
+        c = self.params.rolling_resistance
+        if c == 0.0:
+            return
+        vx, vy = float(self.data.qvel[0]), float(self.data.qvel[1])
+        speed = math.hypot(vx, vy)
+        if speed < 1e-9:
+            self.data.xfrc_applied[self._chassis, :2] = 0.0
+            return
+        force = c * self._total_mass_kg * GRAVITY * math.tanh(speed / ROLLING_SMOOTHING_M_S)
+        self.data.xfrc_applied[self._chassis, 0] = -force * vx / speed
+        self.data.xfrc_applied[self._chassis, 1] = -force * vy / speed
 
     def set_param(self, name: str, value: float) -> None:
         if name == "mu":
             for geom in self._friction_geoms:
                 self.model.geom_friction[geom][0] = value
             self.params = replace(self.params, mu=value)
-        elif name in (
-            "steer_servo_lag_s",
-            "steer_rate_limit_rad_s",
-            "esc_lag_s",
-            "stall_torque_n_m",
-            "free_speed_rad_s",
-        ):
+        elif name == "chassis_mass_kg":
+            # mass and inertia scale together (same box, denser): a payload
+            scale = value / float(self.model.body_mass[self._chassis])
+            self.model.body_mass[self._chassis] = value
+            self.model.body_inertia[self._chassis] *= scale
+            self._total_mass_kg = float(np.sum(self.model.body_mass))
+            self.params = replace(self.params, chassis_mass_kg=value)
+        elif name in _RUNTIME_PARAMS:
             self.params = replace(self.params, **{name: value})
         else:
             raise ScenarioError(
                 f"fault: plant parameter '{name}' cannot change during a MuJoCo run "
-                "(mu and the actuator parameters can)"
+                f"(these can: {sorted(_RUNTIME_PARAMS | {'mu', 'chassis_mass_kg'})})"
             )
 
     # -- for tests and plots ----------------------------------------------------------------

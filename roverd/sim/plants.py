@@ -55,6 +55,7 @@ class NonlinearParams:
     steer_servo_lag_s: float = 0.05
     steer_rate_limit_rad_s: float = 3.0
     steer_max_rad: float = 0.5
+    steer_efficiency: float = 1.0  # fraction of the commanded angle the linkage delivers
 
 
 class Dynamics(Protocol):
@@ -101,7 +102,7 @@ def nonlinear_dynamics(
 
 
 def _servo_rate(command_rad: float, angle_rad: float, p: NonlinearParams) -> float:
-    target = clamp(command_rad, -p.steer_max_rad, p.steer_max_rad)
+    target = p.steer_efficiency * clamp(command_rad, -p.steer_max_rad, p.steer_max_rad)
     rate = (target - angle_rad) / p.steer_servo_lag_s
     return clamp(rate, -p.steer_rate_limit_rad_s, p.steer_rate_limit_rad_s)
 

@@ -66,7 +66,25 @@ __all__ = [
 ]
 
 
+def figure_eight(radius_m: float, speed_m_s: float, laps: int, spacing_m: float = 0.25) -> Path:
+    """Two tangent circles from the origin, heading north: the right one clockwise, then
+    the left one anticlockwise, so the rover turns both ways at ``speed_m_s``."""
+    steps = max(8, math.ceil(2.0 * math.pi * radius_m / spacing_m))
+    pts: list[tuple[float, float]] = []
+    for _ in range(laps):
+        for i in range(steps):  # right circle, centre (0, R): turning right (clockwise)
+            a = 2.0 * math.pi * i / steps
+            pts.append((radius_m * math.sin(a), radius_m - radius_m * math.cos(a)))
+        for i in range(steps):  # left circle, centre (0, -R): turning left
+            a = 2.0 * math.pi * i / steps
+            pts.append((radius_m * math.sin(a), -radius_m + radius_m * math.cos(a)))
+    pts.append((0.0, 0.0))
+    return Path(points=np.array(pts), speeds_m_s=np.full(len(pts) - 1, speed_m_s))
+
+
 def build_path(spec: PathSpec) -> Path:
+    if spec.kind == "figure-eight":
+        return figure_eight(spec.radius_m, spec.straight_speed_m_s, spec.laps)
     if spec.kind == "points":
         rows = np.array(spec.points, dtype=float)
         # laps > 1 needs a closed path (validated): lap after lap, the closing vertex shared

@@ -96,7 +96,7 @@ class ManualStep(_Strict):
 
 
 class PathSpec(_Strict):
-    kind: Literal["rounded-rectangle", "points"] = "rounded-rectangle"
+    kind: Literal["rounded-rectangle", "points", "figure-eight"] = "rounded-rectangle"
     length_m: Annotated[float, Field(gt=0.0)] = 30.0
     width_m: Annotated[float, Field(gt=0.0)] = 15.0
     corner_radius_m: Annotated[float, Field(gt=0.0)] = 4.0
@@ -105,6 +105,7 @@ class PathSpec(_Strict):
     laps: Annotated[int, Field(ge=1, le=100)] = 1
     points: list[tuple[float, float, float]] = Field(default_factory=list)
     lookahead_m: Annotated[float, Field(gt=0.0)] = 2.0
+    radius_m: Annotated[float, Field(gt=0.0)] = 8.0  # figure-eight: radius of each loop
 
     @model_validator(mode="after")
     def _points_when_needed(self) -> Self:
