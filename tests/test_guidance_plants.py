@@ -111,3 +111,9 @@ def test_a_dip_of_a_few_cm_s_below_zero_is_no_reversal() -> None:
     """The review's case: a surge that dipped to -0.054 m/s once is not a reversal."""
     assert count_sign_reversals(np.array([1.0, 0.2, -0.054, 0.5, 1.2])) == 0
     assert count_sign_reversals(np.array([1.0, -0.2, 0.5])) == 2
+
+
+def test_nonlinear_steering_efficiency_scales_the_road_wheel_angle() -> None:
+    p = NonlinearParams(steer_efficiency=0.55)
+    x = _simulate(nonlinear_dynamics, p, [0, 0, 1.0, 0, 0, 0, 0, 0, 0], [0.4, 0.4, 0.1, 0.1], 5.0)
+    assert x[7] == pytest.approx(0.055, rel=1e-3)

@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from roverd.errors import ScenarioError
 from roverd.sim.ackermann import wheel_angles
 from roverd.sim.mujoco_plant import MujocoParams, MujocoPlant, mjcf
 from roverd.sim.scenario import FaultSpec, InitialState, PlantSpec
@@ -115,3 +116,38 @@ def test_a_friction_fault_changes_the_contact() -> None:
     assert isinstance(plant, MujocoPlant)
     assert plant.params.mu == 0.2
     assert plant.model.geom_friction[plant.model.geom("ground").id][0] == pytest.approx(0.2)
+
+
+def _steady_speed(params: MujocoParams, changes: dict[str, float], throttle: float = 0.4) -> float:
+    plant = MujocoPlant(params, InitialState())
+    drive(plant, [throttle, throttle, 0, 0], 4.0)
+    for name, value in changes.items():
+        plant.set_param(name, value)
+    return float(drive(plant, [throttle, throttle, 0, 0], 8.0)[-200:, 2].mean())
+
+
+def test_terrain_drag_drive_loss_and_payload_change_mid_run() -> None:
+    p = MujocoParams()
+    nominal = _steady_speed(p, {})
+    # rolling resistance 0.1 m g = 19.6 N against about 4 x 1.2 N m / 0.08 m at stall
+    assert _steady_speed(p, {"rolling_resistance": 0.1}) < nominal - 0.2
+    # rear drive lost: front motors alone, the rear wheels spin freely (no back-EMF drag)
+    lost = _steady_speed(p, {"drive_scale_rear": 0.0})
+    assert 0.5 * nominal < lost < 1.01 * nominal
+    # a payload: the chassis mass doubles, the steady speed barely changes (drag is the motors')
+    plant = MujocoPlant(p, InitialState())
+    plant.set_param("chassis_mass_kg", 36.0)
+    assert float(np.sum(plant.model.body_mass)) == pytest.approx(40.0, abs=0.01)  # 36 + four 1 kg wheels
+    heavy = drive(plant, [0.4, 0.4, 0, 0], 2.0)[:, 2]
+    light = drive(MujocoPlant(p, InitialState()), [0.4, 0.4, 0, 0], 2.0)[:, 2]
+    assert heavy[50] < 0.8 * light[50]  # it accelerates more slowly
+    with pytest.raises(ScenarioError, match="cannot change"):
+        plant.set_param("wheelbase_m", 0.5)
+
+
+def test_steering_efficiency_scales_the_delivered_angle() -> None:
+    full = MujocoPlant(MujocoParams(steer_servo_lag_s=0.1), InitialState())
+    weak = MujocoPlant(MujocoParams(steer_servo_lag_s=0.1, steer_efficiency=0.55), InitialState())
+    r_full = drive(full, [0.35, 0.35, 0.08, 0.08], 10.0)[-300:, 4].mean()
+    r_weak = drive(weak, [0.35, 0.35, 0.08, 0.08], 10.0)[-300:, 4].mean()
+    assert r_weak / r_full == pytest.approx(0.55, abs=0.05)
