@@ -137,7 +137,7 @@ def test_terrain_drag_drive_loss_and_payload_change_mid_run() -> None:
     # a payload: the chassis mass doubles, the steady speed barely changes (drag is the motors')
     plant = MujocoPlant(p, InitialState())
     plant.set_param("chassis_mass_kg", 36.0)
-    assert float(np.sum(plant.model.body_mass)) == pytest.approx(40.0, abs=0.01)  # 36 + four 1 kg wheels
+    assert float(np.sum(plant.model.body_mass)) == pytest.approx(40.0, abs=0.01)
     heavy = drive(plant, [0.4, 0.4, 0, 0], 2.0)[:, 2]
     light = drive(MujocoPlant(p, InitialState()), [0.4, 0.4, 0, 0], 2.0)[:, 2]
     assert heavy[50] < 0.8 * light[50]  # it accelerates more slowly
