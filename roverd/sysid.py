@@ -8,6 +8,16 @@ quality is the R^2 of the *simulated* response of the fitted model against
 the measurement (an output-error R^2; a one-step-ahead R^2 is near 1 for any
 smooth signal and says little). As the paper does, windows are fitted
 separately and the coefficients averaged; their spread is reported.
+
+What the inversion cannot cancel is the actuator's own lag (ESC and motor on
+throttle, servo and linkage on steering). :func:`fit_lagged` fits, by
+output-error least squares, the cascade of a first-order actuator lag and
+eq. 22 or 24, ``lag dw_a/dt = w - w_a``, ``dx/dt = -Kd x + K w_a``,
+discretised exactly for the zero-order-held input. The two poles of that
+cascade can be swapped without changing the response (input-output data do
+not say which pole is the actuator's): by convention the slower one is the
+rover's damping ``Kd`` (what the controller inverts) and the faster one the
+actuator lag.
 """
 
 from __future__ import annotations
@@ -17,8 +27,12 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.optimize import least_squares
+from scipy.signal import lfilter
 
 from roverd.control.mathutil import FloatArray
+
+MIN_LAG_S = 1e-3  # a lag below a tenth of a sample at 100 Hz is no lag
 
 
 @dataclass(frozen=True)
@@ -140,11 +154,142 @@ def fit_output_error(x: FloatArray, w: FloatArray, dt_s: float, iterations: int 
     return ChannelFit(damping, b * damping / (1.0 - a), r2, len(x))
 
 
-# Manoeuvres of section 5.1: (seconds, throttle, steering normalised to the steering limit).
+@dataclass(frozen=True)
+class LaggedFit:
+    damping: float  # Kdv or Kdr [1/s]: the slower pole
+    gain: float  # Kv or Kw
+    lag_s: float  # the actuator's first-order lag: the faster pole
+    r_squared: float
+    samples: int
+
+
+def _cascade(
+    damping: float, gain: float, lag_s: float, dt_s: float
+) -> tuple[FloatArray, FloatArray]:
+    """Exact ZOH discretisation of ``K / ((s + Kd)(lag s + 1))``: (A, B) of state (w_a, x)."""
+    p = 1.0 / lag_s
+    a_w = math.exp(-p * dt_s)
+    a_x = math.exp(-damping * dt_s)
+    # A[1, 0]: x after one sample from w_a = 1; B[1]: from rest, w = 1 held for one sample
+    if abs(p - damping) > 1e-9:
+        coupling = gain * (a_w - a_x) / (damping - p)
+        step = gain * (
+            (1.0 - a_x) / damping - (a_w - a_x) / (damping - p)
+            if damping > 1e-12
+            else dt_s - (1.0 - a_w) / p
+        )
+    else:  # a double pole
+        coupling = gain * dt_s * a_x
+        step = gain * ((1.0 - a_x) / damping - dt_s * a_x)
+    a_mat = np.array([[a_w, 0.0], [coupling, a_x]])
+    b_vec = np.array([1.0 - a_w, step])
+    return a_mat, b_vec
+
+
+def simulate_lagged(
+    damping: float, gain: float, lag_s: float, x0: float, w: FloatArray, dt_s: float
+) -> FloatArray:
+    """Response of the lagged model to ``w``, the actuator settled at ``w[0]`` at the start."""
+    a_mat, b_vec = _cascade(damping, gain, lag_s, dt_s)
+    # transfer function of the 2-state system from w to x (C = [0, 1], D = 0)
+    den = np.array([1.0, -(a_mat[0, 0] + a_mat[1, 1]), a_mat[0, 0] * a_mat[1, 1]])
+    b1 = b_vec[1]
+    b2 = a_mat[1, 0] * b_vec[0] - a_mat[0, 0] * b_vec[1]
+    num = np.array([0.0, b1, b2])
+    s0 = np.array([w[0], x0])
+    y0 = s0[1]
+    y1 = (a_mat @ s0 + b_vec * w[0])[1]
+    # lfilter's transposed direct form II state that reproduces the physical initial state
+    zi = np.array([y0, y1 - b1 * w[0] + den[1] * y0])
+    out, _ = lfilter(num, den, w, zi=zi)
+    result: FloatArray = np.asarray(out, dtype=float)
+    return result
+
+
+def fit_lagged(x: FloatArray, w: FloatArray, dt_s: float) -> LaggedFit:
+    """Output-error fit of ``Kd``, ``K`` and the actuator lag to ``x`` driven by ``w``."""
+    start = fit_output_error(x, w, dt_s)
+    x0_guess = float(x[0])
+    ss_tot = float(np.sum((x - np.mean(x)) ** 2))
+    best: tuple[float, FloatArray] | None = None
+    # the static gain K / Kd as a parameter: it is well determined whatever the poles do
+    static = start.gain / start.damping
+    for lag0 in (0.02, 0.1, 0.4):
+        theta0 = np.array([math.log(start.damping), static, math.log(lag0), x0_guess])
+
+        def residual(theta: FloatArray) -> FloatArray:
+            kd, lag = math.exp(theta[0]), math.exp(theta[2])
+            sim = simulate_lagged(kd, theta[1] * kd, lag, float(theta[3]), w, dt_s)
+            res: FloatArray = x - sim
+            return res
+
+        lower = [math.log(1e-3), -np.inf, math.log(MIN_LAG_S), -np.inf]
+        upper = [math.log(1e3), np.inf, math.log(10.0), np.inf]
+        sol = least_squares(residual, theta0, bounds=(lower, upper), x_scale="jac")
+        cost = float(np.sum(sol.fun**2))
+        if best is None or cost < best[0]:
+            best = (cost, sol.x)
+    assert best is not None
+    cost, theta = best
+    kd, static_gain, lag = math.exp(theta[0]), float(theta[1]), math.exp(theta[2])
+    if 1.0 / lag < kd:  # the convention: the slower pole is the rover's, the faster the lag
+        kd, lag = 1.0 / lag, 1.0 / kd
+    r2 = 1.0 - cost / ss_tot if ss_tot > 0 else float("nan")
+    return LaggedFit(kd, static_gain * kd, lag, r2, len(x))
+
+
+@dataclass(frozen=True)
+class AveragedLaggedFit:
+    damping: float
+    gain: float
+    lag_s: float
+    damping_spread: float
+    gain_spread: float
+    lag_spread: float
+    r_squared_min: float
+    windows: tuple[LaggedFit, ...]
+
+
+def average_lagged(fits: Sequence[LaggedFit]) -> AveragedLaggedFit:
+    if not fits:
+        raise ValueError("no windows to average")
+    cols = np.array([[f.damping, f.gain, f.lag_s] for f in fits])
+    mean, std = cols.mean(axis=0), cols.std(axis=0)
+    return AveragedLaggedFit(
+        float(mean[0]),
+        float(mean[1]),
+        float(mean[2]),
+        float(std[0]),
+        float(std[1]),
+        float(std[2]),
+        float(min(f.r_squared for f in fits)),
+        tuple(fits),
+    )
+
+
+def _doublets(
+    level: float, amplitude: float, half_periods_s: Sequence[float], rest_s: float
+) -> list[tuple[float, float]]:
+    """(seconds, value): +amplitude then -amplitude about ``level`` for each half-period."""
+    out = []
+    for half in half_periods_s:
+        out += [(half, level + amplitude), (half, level - amplitude), (rest_s, level)]
+    return out
+
+
+# Manoeuvres: (seconds, throttle, steering normalised to the steering limit). Section
+# 5.1's steps (the gains and the dominant damping), then doublets of 0.25 to 2 s
+# half-period: a step holds little about a 0.1 s actuator lag at 100 Hz (a few
+# samples after each edge), a doublet of a half-period near the lag puts energy
+# where the lag shows, and returns the rover to where it was.
 MANOEUVRES: dict[str, list[tuple[float, float, float]]] = {
-    "throttle-steps": [(8.0, th, 0.0) for th in (0.2, 0.5, 0.3, 0.7, 0.1, 0.4)] + [(4.0, 0.0, 0.0)],
+    "throttle-steps": [(8.0, th, 0.0) for th in (0.2, 0.5, 0.3, 0.7, 0.1, 0.4)]
+    + [(s, th, 0.0) for s, th in _doublets(0.4, 0.2, (0.25, 0.5, 1.0, 2.0), 3.0)]
+    + [(4.0, 0.0, 0.0)],
     "steering-steps": [(5.0, 0.35, 0.0)]
     + [(10.0, 0.35, st) for st in (0.22, -0.22, 0.33, -0.11, 0.0, 0.27)]
+    + [(5.0, 0.35, 0.0)]
+    + [(s, 0.35, st) for s, st in _doublets(0.0, 0.25, (0.25, 0.5, 1.0, 2.0), 3.0)]
     + [(4.0, 0.0, 0.0)],
 }
 

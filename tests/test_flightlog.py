@@ -115,12 +115,14 @@ def test_sysid_recovers_eq27_from_the_simulated_manoeuvres(tmp_path: Path) -> No
     rec = flightlog_fixtures.sim_recorder(tmp_path / "sysid.mcap", scenario)
     run_scenario(scenario, recorder=rec)
     rec.close()
-    speed, yaw = fit_logs([tmp_path / "sysid.mcap"], 5)
+    speed, yaw, rate = fit_logs([tmp_path / "sysid.mcap"], 5)
     assert speed is not None and yaw is not None
+    assert rate == pytest.approx(100.0)
     assert speed.damping == pytest.approx(0.8, rel=0.05)
     assert speed.gain == pytest.approx(2.4, rel=0.05)
     assert yaw.damping == pytest.approx(0.35, rel=0.05)
     assert yaw.gain == pytest.approx(1.6, rel=0.05)
+    assert speed.lag_s < 0.01 and yaw.lag_s < 0.01  # the low-fidelity plant has none
     assert len(speed.windows) == 5 and speed.r_squared_min > 0.99
 
 

@@ -1,14 +1,20 @@
-"""``roverd-sysid``: fit eq. 22 and eq. 24 to the identification manoeuvres in flight logs.
+"""``roverd-sysid``: identify the rover from flight logs, then tune the controller for it.
 
-    roverd-sysid LOG.mcap [LOG2.mcap ...] [--windows 5] [--json]
+    roverd-sysid LOG.mcap [LOG2.mcap ...] [--out controller.toml] [--max-speed 2.5] [--json]
 
-Throttle-step data are the contiguous stretches of MANUAL (or simulated)
-driving with the steering at zero and the throttle changing; steering-step
-data the stretches at a constant throttle with the steering changing. Each
-stretch is fitted over several windows with different start and end points
-(paper section 5.1), by output-error least squares; the coefficients are
-averaged, their spread and the worst R^2 reported, and the TOML for the
-rover's ``[controller.model]`` printed.
+Throttle data are the contiguous stretches of MANUAL (or simulated) driving
+with the steering at zero and the throttle changing (``roverctl sysid
+throttle-steps``); steering data the stretches at throttle 0.35 with the
+steering changing (``roverctl sysid steering-steps``). Each stretch is fitted
+over several windows with different start and end points (paper section
+5.1) by output-error least squares of eq. 22 / eq. 24 behind a first-order
+actuator lag (:func:`roverd.sysid.fit_lagged`); the coefficients are
+averaged and their spread and the worst R^2 reported. The averaged plant
+goes to :func:`roverd.control.tuning.design_controller`, and the complete
+``[controller]`` table it returns (model, feedback gains, reference
+bandwidths, baseline gains) is printed, with the stability margins at the
+speeds the rover drives, from 0.5 m/s to ``--max-speed`` (default: the top
+of the adaptation's speed range in the rover config).
 """
 
 from __future__ import annotations
@@ -16,16 +22,29 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Sequence
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from roverd.config import RoverConfig, load_rover_config
+from roverd.control.tuning import PlantEstimate, Tuning, design_controller
+from roverd.errors import ConfigError
 from roverd.flightlog import load_log
-from roverd.sysid import AveragedFit, ChannelFit, average, fit_output_error, windows
+from roverd.sysid import (
+    AveragedLaggedFit,
+    LaggedFit,
+    average_lagged,
+    fit_lagged,
+    windows,
+)
+from roverd.tomlwrite import dumps
 
 MIN_WINDOW_S = 15.0
 DRIVING_MODES = ("MANUAL", "SIM")
+STEERING_THROTTLE = 0.35
 
 
 def _runs(mask: np.ndarray, min_len: int) -> list[slice]:
@@ -57,85 +76,155 @@ def _series(ticks: list[dict[str, Any]]) -> dict[str, np.ndarray]:
     }
 
 
-def fit_logs(paths: list[Path], n_windows: int) -> tuple[AveragedFit | None, AveragedFit | None]:
-    speed_fits: list[ChannelFit] = []
-    yaw_fits: list[ChannelFit] = []
+def _fit_windows(
+    run: slice, n_windows: int, min_len: int, x: np.ndarray, w: np.ndarray, dt: float
+) -> list[LaggedFit]:
+    fits = []
+    for win in windows(run.stop - run.start, n_windows, min_len):
+        seg = slice(run.start + win.start, run.start + win.stop)
+        fits.append(fit_lagged(x[seg], w[seg], dt))
+    return fits
+
+
+def fit_logs(
+    paths: Sequence[Path], n_windows: int
+) -> tuple[AveragedLaggedFit | None, AveragedLaggedFit | None, float]:
+    """(speed fit, yaw fit, control rate in Hz) from the identification stretches."""
+    speed_fits: list[LaggedFit] = []
+    yaw_fits: list[LaggedFit] = []
+    rates = []
     for path in paths:
         log = load_log(path)
         if not log.ticks:
             continue
         s = _series(log.ticks)
         dt = float(np.median(np.diff(s["t"])))
+        rates.append(1.0 / dt)
         min_len = round(MIN_WINDOW_S / dt)
         straight = s["valid"] & (np.abs(s["steer"]) < 1e-6)
         for run in _runs(straight, min_len):
             if np.ptp(s["throttle"][run]) > 0.05:
-                for w in windows(run.stop - run.start, n_windows, min_len):
-                    seg = slice(run.start + w.start, run.start + w.stop)
-                    speed_fits.append(fit_output_error(s["v"][seg], s["throttle"][seg], dt))
-        steady = s["valid"] & (np.abs(s["throttle"] - 0.35) < 0.01) & (np.abs(s["v"]) > 0.3)
+                speed_fits += _fit_windows(run, n_windows, min_len, s["v"], s["throttle"], dt)
+        steady = (
+            s["valid"] & (np.abs(s["throttle"] - STEERING_THROTTLE) < 0.01) & (np.abs(s["v"]) > 0.3)
+        )
         for run in _runs(steady, min_len):
             if np.ptp(s["steer"][run]) > 0.02:
-                for w in windows(run.stop - run.start, n_windows, min_len):
-                    seg = slice(run.start + w.start, run.start + w.stop)
-                    yaw_fits.append(
-                        fit_output_error(s["r"][seg], s["v"][seg] * s["steer"][seg], dt)
-                    )
-    return (average(speed_fits) if speed_fits else None, average(yaw_fits) if yaw_fits else None)
+                yaw_fits += _fit_windows(run, n_windows, min_len, s["r"], s["v"] * s["steer"], dt)
+    rate = float(np.median(rates)) if rates else 100.0
+    return (
+        average_lagged(speed_fits) if speed_fits else None,
+        average_lagged(yaw_fits) if yaw_fits else None,
+        rate,
+    )
+
+
+def _fit_json(fit: AveragedLaggedFit, names: tuple[str, str, str]) -> dict[str, Any]:
+    d, k, lag = names
+    return {
+        d: fit.damping,
+        k: fit.gain,
+        lag: fit.lag_s,
+        f"{d}_spread": fit.damping_spread,
+        f"{k}_spread": fit.gain_spread,
+        f"{lag}_spread": fit.lag_spread,
+        "r_squared_min": fit.r_squared_min,
+        "windows": len(fit.windows),
+    }
+
+
+def identify_and_tune(
+    paths: Sequence[Path], n_windows: int, max_speed_m_s: float
+) -> tuple[dict[str, Any], Tuning | None]:
+    """What was identified (a JSON-ready dict) and, when both channels were, the tuning."""
+    speed, yaw, rate = fit_logs(paths, n_windows)
+    result: dict[str, Any] = {"rate_hz": rate, "max_speed_m_s": max_speed_m_s}
+    if speed:
+        result["speed"] = _fit_json(speed, ("Kdv", "Kv", "throttle_lag_s"))
+    if yaw:
+        result["yaw"] = _fit_json(yaw, ("Kdr", "Kw", "steer_lag_s"))
+    if speed is None or yaw is None:
+        return result, None
+    plant = PlantEstimate(
+        kdv=speed.damping,
+        kv=speed.gain,
+        kdr=yaw.damping,
+        kw=yaw.gain,
+        throttle_lag_s=speed.lag_s,
+        steer_lag_s=yaw.lag_s,
+    )
+    tuning = design_controller(plant, max_speed_m_s, rate)
+    result["plant"] = asdict(plant)
+    result["controller"] = tuning.controller
+    result["margins"] = [asdict(m) for m in tuning.margins]
+    return result, tuning
+
+
+def render_toml(result: dict[str, Any], tuning: Tuning, sources: Sequence[Path]) -> str:
+    """The [controller] table, headed by comments that say where it came from."""
+    lines = [f"# roverd-sysid {' '.join(str(p) for p in sources)}"]
+    for channel, keys in (
+        ("speed", ("Kdv", "Kv", "throttle_lag_s")),
+        ("yaw", ("Kdr", "Kw", "steer_lag_s")),
+    ):
+        fit = result[channel]
+        cells = ", ".join(f"{k} {fit[k]:.4g} +- {fit[k + '_spread']:.2g}" for k in keys)
+        lines.append(
+            f"# {channel}: {fit['windows']} windows, {cells}, R^2 >= {fit['r_squared_min']:.4f}"
+        )
+    lines.append(
+        f"# stability margins at {result['rate_hz']:.0f} Hz (gain dB, phase deg, crossover rad/s):"
+    )
+    for m in tuning.margins:
+        lines.append(
+            f"#   {m.channel:<14} {m.speed_m_s:4.2f} m/s: GM {m.gain_margin_db:6.1f} dB, "
+            f"PM {m.phase_margin_deg:5.1f} deg, wc {m.crossover_rad_s:5.2f}"
+        )
+    return "\n".join(lines) + "\n" + dumps({"controller": tuning.controller})
+
+
+def _max_speed(args: argparse.Namespace) -> float:
+    if args.max_speed is not None:
+        return float(args.max_speed)
+    rover = load_rover_config(args.config) if args.config else RoverConfig()
+    return float(rover.controller.adaptation.speed_range_m_s[1])
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="roverd-sysid", description=__doc__.split("\n")[0])
     parser.add_argument("logs", type=Path, nargs="+")
-    parser.add_argument("--windows", type=int, default=5)
-    parser.add_argument("--json", action="store_true")
+    parser.add_argument("--windows", type=int, default=5, help="fit windows per stretch")
+    parser.add_argument("--out", type=Path, help="write the [controller] TOML to this file")
+    parser.add_argument(
+        "--max-speed",
+        type=float,
+        help="top speed for the margins [m/s] (default: the config's adaptation speed range)",
+    )
+    parser.add_argument("--config", type=Path, help="rover config (for the default top speed)")
+    parser.add_argument("--json", action="store_true", help="print everything as JSON")
     args = parser.parse_args(argv)
-    speed, yaw = fit_logs(args.logs, args.windows)
-    if speed is None and yaw is None:
+    try:
+        max_speed = _max_speed(args)
+    except ConfigError as err:
+        print(f"roverd-sysid: {err}", file=sys.stderr)
+        return 2
+    result, tuning = identify_and_tune(args.logs, args.windows, max_speed)
+    if args.json:
+        print(json.dumps(result))
+    if tuning is None:
+        missing = [c for c in ("speed", "yaw") if c not in result]
         print(
-            "roverd-sysid: no throttle-step or steering-step data in these logs "
-            "(run roverctl sysid throttle-steps / steering-steps in MANUAL)",
+            f"roverd-sysid: no {' or '.join(missing)} identification data in these logs "
+            "(run roverctl sysid throttle-steps and steering-steps in MANUAL)",
             file=sys.stderr,
         )
         return 1
-    result: dict[str, Any] = {}
-    if speed:
-        result.update(
-            Kdv=speed.damping,
-            Kv=speed.gain,
-            Kdv_spread=speed.damping_spread,
-            Kv_spread=speed.gain_spread,
-            speed_r_squared_min=speed.r_squared_min,
-            speed_windows=len(speed.windows),
-        )
-    if yaw:
-        result.update(
-            Kdr=yaw.damping,
-            Kw=yaw.gain,
-            Kdr_spread=yaw.damping_spread,
-            Kw_spread=yaw.gain_spread,
-            yaw_r_squared_min=yaw.r_squared_min,
-            yaw_windows=len(yaw.windows),
-        )
-    if args.json:
-        print(json.dumps(result))
-        return 0
-    for name, fit, keys in (
-        ("speed (eq. 22)", speed, ("Kdv", "Kv")),
-        ("yaw (eq. 24)", yaw, ("Kdr", "Kw")),
-    ):
-        if fit is None:
-            print(f"# {name}: no data")
-            continue
-        print(
-            f"# {name}: {len(fit.windows)} windows, {keys[0]} {fit.damping:.4f} +- "
-            f"{fit.damping_spread:.4f}, {keys[1]} {fit.gain:.4f} +- {fit.gain_spread:.4f}, "
-            f"R^2 >= {fit.r_squared_min:.4f}"
-        )
-    print("[controller.model]")
-    for key in ("Kdv", "Kv", "Kdr", "Kw"):
-        if key in result:
-            print(f"{key} = {result[key]:.4f}")
+    text = render_toml(result, tuning, args.logs)
+    if args.out:
+        args.out.write_text(text)
+        print(f"wrote {args.out}", file=sys.stderr)
+    if not args.json:
+        print(text, end="")
     return 0
 
 

@@ -1,0 +1,163 @@
+"""Identification with the actuator lag, then tuning: known plants are recovered.
+
+Tolerances: 5% on gains, dampings and lags of plants whose structure is the
+model's (a first-order lag ahead of eq. 22 / 24); on the MuJoCo rover, whose
+yaw is a rigid body on tyres behind the servo, the static gain within 5% of
+the kinematic 2 / L, one pole within 15% of the servo's 0.1 s, and the sum of
+the two time constants within 10% of the first-order fit's 1 / Kdr.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from roverd.config import ControllerConfig
+from roverd.sim.runner import run_scenario
+from roverd.sim.scenario import Scenario, load_scenario, parse_scenario
+from roverd.sysid import (
+    MANOEUVRES,
+    AveragedLaggedFit,
+    fit_lagged,
+    manoeuvre_duration,
+    simulate_lagged,
+)
+from roverd.tools import flightlog_fixtures
+from roverd.tools.sim_cli import main as sim_main
+from roverd.tools.sysid_cli import fit_logs
+from roverd.tools.sysid_cli import main as sysid_main
+
+SCENARIOS = Path(__file__).resolve().parent.parent / "config/scenarios"
+DT = 0.01
+
+
+def _continuous(kd: float, k: float, lag: float, w: np.ndarray, sub: int = 200) -> np.ndarray:
+    """The cascade integrated by RK4 with fine substeps, the input held over each sample."""
+    x, wa = 0.0, float(w[0])
+    out = []
+    h = DT / sub
+
+    def f(s: np.ndarray, u: float) -> np.ndarray:
+        return np.array([(u - s[0]) / lag, -kd * s[1] + k * s[0]])
+
+    s = np.array([wa, x])
+    for u in w:
+        out.append(s[1])
+        for _ in range(sub):
+            k1 = f(s, u)
+            k2 = f(s + h / 2 * k1, u)
+            k3 = f(s + h / 2 * k2, u)
+            k4 = f(s + h * k3, u)
+            s = s + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return np.array(out)
+
+
+@pytest.mark.parametrize(("kd", "k", "lag"), [(0.8, 2.4, 0.1), (10.0, 40.0, 0.1), (0.0, 2.0, 0.05)])
+def test_the_discretisation_is_exact_for_a_held_input(kd: float, k: float, lag: float) -> None:
+    rng = np.random.default_rng(2)
+    w = np.repeat(rng.uniform(-0.5, 0.5, 20), 25)
+    exact = _continuous(kd, k, lag, w)
+    assert np.max(np.abs(simulate_lagged(kd, k, lag, 0.0, w, DT) - exact)) < 1e-9
+
+
+@pytest.mark.parametrize(("kd", "k", "lag"), [(0.8, 2.4, 0.1), (7.6, 33.9, 0.1), (0.35, 1.6, 0.3)])
+def test_fit_lagged_recovers_the_plant_through_noise(kd: float, k: float, lag: float) -> None:
+    rng = np.random.default_rng(3)
+    w = np.repeat(rng.uniform(0.1, 0.7, 60), 100)
+    x = simulate_lagged(kd, k, lag, 0.0, w, DT) + rng.normal(0.0, 0.01, len(w))
+    fit = fit_lagged(x, w, DT)
+    assert fit.damping == pytest.approx(kd, rel=0.05)
+    assert fit.gain == pytest.approx(k, rel=0.05)
+    assert fit.lag_s == pytest.approx(lag, rel=0.05)
+    assert fit.r_squared > 0.99
+
+
+def _identify(
+    tmp_path: Path, plant: dict[str, object]
+) -> tuple[AveragedLaggedFit, AveragedLaggedFit]:
+    scenario: Scenario = parse_scenario(
+        {
+            "name": "sysid-test",
+            "seed": 4,
+            "duration_s": sum(manoeuvre_duration(m) for m in MANOEUVRES),
+            "manoeuvres": list(MANOEUVRES),
+            "plant": plant,
+        }
+    )
+    rec = flightlog_fixtures.sim_recorder(tmp_path / "id.mcap", scenario)
+    run_scenario(scenario, recorder=rec)
+    rec.close()
+    speed, yaw, _ = fit_logs([tmp_path / "id.mcap"], 3)
+    assert speed is not None and yaw is not None
+    return speed, yaw
+
+
+@pytest.mark.slow
+def test_the_nonlinear_plant_is_identified_with_its_lags(tmp_path: Path) -> None:
+    """No Coulomb friction and no servo rate limit: the plant is then the model's structure."""
+    yaw_lag, servo_lag, wheelbase = 0.5, 0.1, 0.44
+    speed, yaw = _identify(
+        tmp_path,
+        {
+            "kind": "nonlinear",
+            "params": {
+                "mu": 0.0,
+                "yaw_lag_s": yaw_lag,
+                "steer_servo_lag_s": servo_lag,
+                "steer_rate_limit_rad_s": 10.0,
+            },
+        },
+    )
+    assert speed.damping == pytest.approx(14.0 / 20.0, rel=0.05)
+    assert speed.gain == pytest.approx(48.0 / 20.0, rel=0.05)
+    assert speed.lag_s == pytest.approx(0.1, rel=0.05)
+    assert yaw.damping == pytest.approx(1.0 / yaw_lag, rel=0.05)
+    assert yaw.gain == pytest.approx(2.0 / (wheelbase * yaw_lag), rel=0.05)
+    assert yaw.lag_s == pytest.approx(servo_lag, rel=0.05)
+
+
+@pytest.mark.slow
+def test_the_crisp_mujoco_rover_is_identified(tmp_path: Path) -> None:
+    speed, yaw = _identify(tmp_path, {"kind": "mujoco", "params": {"steer_servo_lag_s": 0.1}})
+    kdr, kw, lag = yaw.damping, yaw.gain, yaw.lag_s
+    assert kw / kdr == pytest.approx(2.0 / 0.44, rel=0.05)  # kinematic yaw rate per V d
+    poles = sorted([1.0 / kdr, lag])
+    assert poles[1] == pytest.approx(0.1, rel=0.15)  # the servo
+    assert poles[0] + poles[1] == pytest.approx(1.0 / 7.6, rel=0.10)  # the issue's 1st-order fit
+    assert speed.lag_s == pytest.approx(0.1, rel=0.15)  # the ESC
+
+
+def test_the_readme_sysid_commands_run_and_print_a_loadable_controller(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    log, out = tmp_path / "sysid.mcap", tmp_path / "controller.toml"
+    assert sim_main(["run", str(SCENARIOS / "sysid.toml"), "--log", str(log)]) == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["sysid.mcap"]
+    assert sysid_main([str(log), "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "PM" in printed and "[controller.model]" in printed
+    table = tomllib.loads(out.read_text())["controller"]
+    cfg = ControllerConfig.model_validate(table)  # a complete, valid [controller] table
+    assert cfg.model.Kdv == pytest.approx(0.8, rel=0.05)
+    assert cfg.model.Kw == pytest.approx(1.6, rel=0.05)
+    # margins at every 0.5 m/s from 0.5 to the default top speed, on both channels
+    speeds = {
+        float(line.split()[2]) for line in printed.splitlines() if line.startswith("#   yaw ")
+    }
+    assert speeds == {0.5, 1.0, 1.5, 2.0, 2.5}
+    assert not math.isnan(cfg.feedback.Kp_yaw_rate)
+
+
+def test_sysid_says_what_is_missing(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    scenario = load_scenario(SCENARIOS / "sysid.toml").model_copy(
+        update={"manoeuvres": ["throttle-steps"], "duration_s": 72.0}
+    )
+    rec = flightlog_fixtures.sim_recorder(tmp_path / "t.mcap", scenario)
+    run_scenario(scenario, recorder=rec)
+    rec.close()
+    assert sysid_main([str(tmp_path / "t.mcap")]) == 1
+    assert "no yaw identification data" in capsys.readouterr().err
