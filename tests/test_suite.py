@@ -83,9 +83,14 @@ def test_the_shipped_suite_covers_every_class_on_both_plants() -> None:
     for cls in classes:
         for plant in ("nonlinear", "mujoco"):
             assert f"{cls}-{plant}" in names
+    # the crisp rover through the identify-then-tune workflow
+    assert {"crisp-tuned-nominal-mujoco", "crisp-tuned-rear-steer-stuck-mujoco"} <= names
     for path in SUITE.glob("*.toml"):
         scenario = load_scenario(path)  # every file validates
         assert scenario.fault_channel in ("speed", "heading")
+        if scenario.name.startswith("crisp-tuned"):
+            assert scenario.controller_file is not None
+            assert scenario.controller_config().model.Kdr > 5.0  # identified, not eq. 27's
         if scenario.faults:
             # a fault strikes mid-run, so that recovery can be measured
             assert scenario.fault_onset_s is not None and scenario.fault_onset_s > 0.0

@@ -161,3 +161,15 @@ def test_sysid_says_what_is_missing(tmp_path: Path, capsys: pytest.CaptureFixtur
     rec.close()
     assert sysid_main([str(tmp_path / "t.mcap")]) == 1
     assert "no yaw identification data" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_the_committed_crisp_controller_is_what_the_workflow_generates(tmp_path: Path) -> None:
+    """The two commands in config/scenarios/crisp-sysid-mujoco.toml, run again."""
+    log, out = tmp_path / "crisp-sysid.mcap", tmp_path / "crisp-mujoco.toml"
+    scenario = SCENARIOS / "crisp-sysid-mujoco.toml"
+    assert sim_main(["run", str(scenario), "--log", str(log)]) == 0
+    assert sysid_main([str(log), "--out", str(out)]) == 0
+    committed = SCENARIOS.parent / "controllers/crisp-mujoco.toml"
+    regenerated = tomllib.loads(out.read_text())["controller"]
+    assert regenerated == tomllib.loads(committed.read_text())["controller"]
