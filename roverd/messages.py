@@ -180,6 +180,8 @@ class Telemetry(_Msg):
     pulses_us: tuple[float, float, float, float]
     failsafes: list[str]
     adapting: bool
+    controller_active: Literal["adaptive", "fixed", "baseline"] = "adaptive"
+    fallback_reason: str = ""  # why the adaptive controller is not the one running
 
     model_config = ConfigDict(frozen=True, extra="forbid", populate_by_name=True)
 

@@ -548,6 +548,8 @@ class Rover:
             pulses_us=self._pulses_us(),
             failsafes=self.failsafes,
             adapting=self.controller.adapting,
+            controller_active=self.controller.active.value,
+            fallback_reason=self.controller.fallback_reason,
         )
 
     def _pulses_us(self) -> tuple[float, float, float, float]:
@@ -568,6 +570,9 @@ class Rover:
             adaptation={
                 "enabled": self.controller.adaptation_enabled,
                 "fault": self.controller.adaptation_fault,
+                "controller_active": self.controller.active.value,
+                "fallback_reason": self.controller.fallback_reason,
+                "fallbacks": self.controller.fallbacks,
                 "weight_norm_speed": self.controller.nn_speed.weight_norm,
                 "weight_norm_yaw": self.controller.nn_yaw.weight_norm,
             },

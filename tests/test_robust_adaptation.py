@@ -1,0 +1,161 @@
+"""Issue 10: projection binds, the fall-back says why and comes back, bias does not drift,
+and identify-then-tune gives the margins it claims."""
+
+from __future__ import annotations
+
+import pytest
+
+from roverd.control.adaptive import AdaptiveController
+from roverd.control.rbf import AdaptiveChannel, RbfBasis, training_ratio
+from roverd.control.tuning import (
+    GAIN_MARGIN_MIN_DB,
+    PHASE_MARGIN_MIN_DEG,
+    PlantEstimate,
+    design_controller,
+)
+from roverd.control.types import Command, VehicleState
+from roverd.sim.runner import ControllerKind, run_scenario
+
+from .helpers import NOISELESS, controller_config, heading_steps_scenario
+
+HALF_STEERING = [
+    {"kind": "scale", "channel": "steer_front", "value": 0.5},
+    {"kind": "scale", "channel": "steer_rear", "value": 0.5},
+]
+
+
+def test_projection_binds_in_closed_loop_and_holds_the_bound() -> None:
+    """A bound small enough to be reached: the yaw weights ride on it, never past it."""
+    bound = 0.15
+    scenario = heading_steps_scenario(
+        duration_s=90.0, faults=HALF_STEERING, controller={"adaptation": {"weight_bound": bound}}
+    )
+    ctrl = AdaptiveController(scenario.controller_config())
+    result = run_scenario(scenario, controller=ctrl)
+    yaw_norms = result.trace.weight_norm_yaw
+    assert float(yaw_norms.max()) <= bound + 1e-9
+    assert float(yaw_norms.max()) >= 0.999 * bound  # projection really acted
+    assert not ctrl.fallback_reason
+    fixed = run_scenario(scenario, ControllerKind.FIXED).metrics
+    # bounded learning still helps, it does not destabilise
+    assert result.metrics["rms_heading_error_rad"] < fixed["rms_heading_error_rad"]
+
+
+def _tripped_controller(**adaptation: object) -> AdaptiveController:
+    cfg = controller_config(
+        {"adaptation": {"output_limit_yaw_rad_s2": 0.01, "fallback_retry_s": 1.0, **adaptation}}
+    )
+    ctrl = AdaptiveController(cfg)
+    ctrl.nn_yaw.weights[0] = 1.0  # bias weight alone gives output 1.0 > 0.01
+    return ctrl
+
+
+def _drive(ctrl: AdaptiveController, seconds: float) -> list[str]:
+    active = []
+    for _ in range(round(seconds / 0.01)):
+        d = ctrl.step(VehicleState(1.0, 0.0, 0.0), Command(1.0, 0.0), 0.01).diagnostics
+        active.append(d.controller_active)
+    return active
+
+
+def test_fall_back_says_why_and_comes_back_after_the_retry_interval() -> None:
+    ctrl = _tripped_controller()
+    first = ctrl.step(VehicleState(1.0, 0.0, 0.0), Command(1.0, 0.0), 0.01).diagnostics
+    assert first.controller_active == "fixed"
+    assert "yaw network output" in first.fallback_reason
+    active = _drive(ctrl, 1.5)
+    assert active[0] == "fixed"
+    assert active[-1] == "adaptive"  # back, from zero weights
+    assert not ctrl.fallback_reason
+    assert ctrl.nn_yaw.weight_norm < 0.5
+
+
+def test_fall_back_stops_retrying_after_max_retries_until_adapt_on() -> None:
+    ctrl = _tripped_controller(fallback_max_retries=0)
+    _drive(ctrl, 2.0)
+    assert ctrl.active.value == "fixed"
+    assert ctrl.fallback_reason  # still says why
+    ctrl.set_adaptation(True)  # the operator's way back
+    assert ctrl.active.value == "adaptive"
+    assert not ctrl.fallback_reason
+
+
+def test_fall_back_to_the_baseline_runs_the_baseline() -> None:
+    ctrl = _tripped_controller(fallback="baseline", fallback_retry_s=100.0)
+    active = _drive(ctrl, 0.5)
+    assert set(active[1:]) == {"baseline"}
+    d = ctrl.step(VehicleState(1.0, 0.0, 0.0), Command(1.0, 0.0), 0.01).diagnostics
+    assert "yaw network output" in d.fallback_reason
+
+
+def test_training_ratio_keeps_the_lyapunov_matrices_positive() -> None:
+    """P = [[Kp rho + Ki, rho], [rho, 1]] and Q = diag(2 Ki rho, 2 (Kp - rho)) are > 0."""
+    for kp, ki, damping in [
+        (2.67, 1.85, 0.35),
+        (24.2, 35.5, 10.9),
+        (2.0, 1.0, 7.6),
+        (1.0, 0.3, 0.8),
+    ]:
+        rho = training_ratio(kp, ki, damping)
+        assert 0.0 < rho < kp
+        p11, p12, p22 = kp * rho + ki, rho, 1.0
+        assert p11 > 0.0 and p11 * p22 - p12 * p12 > 0.0
+        assert 2.0 * ki * rho > 0.0 and 2.0 * (kp - rho) > 0.0
+
+
+def test_dead_zone_grows_with_the_measured_noise() -> None:
+    basis = RbfBasis([(-1.0, 1.0)], 3, 1.0)
+    zones = []
+    for sigma in (0.005, 0.015):
+        channel = AdaptiveChannel(basis, kp=2.0, ki=1.0, gamma=1.0, weight_bound=5.0, dead_zone=0.0)
+        rng = __import__("random").Random(3)
+        for _ in range(2000):
+            channel.observe(0.0, rng.gauss(0.0, sigma), 0.01)
+        zones.append(channel.dead_zone)
+    assert zones[1] == pytest.approx(3.0 * zones[0], rel=0.2)
+
+
+GYRO_BIAS = {**NOISELESS, "yaw_rate_bias_rad_s": 0.01}
+
+
+def test_gyro_bias_does_not_drift_the_adaptation() -> None:
+    """Under a gyro bias the adaptive equilibrium is the fixed controller's own."""
+    scenario = heading_steps_scenario(duration_s=120.0).model_copy(
+        update={"sensor": heading_steps_scenario().sensor.model_copy(update=GYRO_BIAS)}
+    )
+    adaptive = run_scenario(scenario, ControllerKind.ADAPTIVE).metrics
+    fixed = run_scenario(scenario, ControllerKind.FIXED).metrics
+    key = "rms_heading_error_rad"
+    assert adaptive[key] <= 1.1 * fixed[key] + 0.002
+    # and the old training signal (rho from Q = diag(0.05, 1)) did drift: the check can fail
+    cfg = scenario.controller_config()
+    old = AdaptiveController(cfg)
+    fb = cfg.feedback
+    old.nn_yaw.rho = 0.05 / (2.0 * fb.Ki_heading) * 2.0 * fb.Kp_yaw_rate  # ~p12/p22 of the old P
+    drifted = run_scenario(scenario, controller=old).metrics
+    assert drifted[key] > 1.1 * fixed[key] + 0.002
+
+
+PLANTS = [
+    PlantEstimate(0.8, 2.4, 0.35, 1.6, 0.1, 0.05),  # the paper's rover (nonlinear plant)
+    PlantEstimate(0.97, 2.73, 10.9, 48.6, 0.1, 0.036),  # the crisp MuJoCo rover, identified
+    PlantEstimate(0.5, 1.5, 0.0, 3.0, 0.3, 0.2),  # slow actuators, no yaw damping
+]
+
+
+@pytest.mark.parametrize("plant", PLANTS)
+def test_design_meets_its_margins_below_the_actuator_bandwidth(plant: PlantEstimate) -> None:
+    tuning = design_controller(plant, max_speed_m_s=2.5)
+    cfg = controller_config(tuning.controller)  # the printed table loads
+    assert cfg.model.Kdr == pytest.approx(plant.kdr, rel=0.01)
+    speeds = sorted({m.speed_m_s for m in tuning.margins})
+    assert speeds[0] == 0.5 and speeds[-1] == 2.5
+    for m in tuning.margins:
+        assert m.phase_margin_deg >= PHASE_MARGIN_MIN_DEG - 1.0, m
+        # a negative figure is a lower gain margin (a type-3 loop: the baseline's heading
+        # integral on a rover without yaw damping): the gain may fall that far
+        assert abs(m.gain_margin_db) >= GAIN_MARGIN_MIN_DB, m
+        lag = plant.throttle_lag_s if m.channel.endswith("speed") else plant.steer_lag_s
+        assert m.crossover_rad_s <= 1.05 / (3.0 * lag), m
+    # the yaw feedback never fights the damping it cancels (the crisp rover's old failure)
+    assert cfg.feedback.Kp_yaw_rate > cfg.model.Kdr
