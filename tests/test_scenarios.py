@@ -49,19 +49,51 @@ def test_friction_mismatch_adaptive_halves_the_speed_error_without_reversing(nam
     assert adaptive["speed_sign_reversals"] == 0
 
 
-@pytest.mark.parametrize(
-    ("key", "floor"),
-    [
-        ("rms_speed_error_m_s", SPEED_NOISE_FLOOR_M_S),
-        ("rms_heading_error_rad", HEADING_NOISE_FLOOR_RAD),
-        ("rms_yaw_rate_error_rad_s", YAW_RATE_NOISE_FLOOR_RAD_S),
-        ("rms_cross_track_m", 0.0),
-    ],
-)
+NO_HARM_KEYS = [
+    ("rms_speed_error_m_s", SPEED_NOISE_FLOOR_M_S),
+    ("rms_heading_error_rad", HEADING_NOISE_FLOOR_RAD),
+    ("rms_yaw_rate_error_rad_s", YAW_RATE_NOISE_FLOOR_RAD_S),
+    ("rms_cross_track_m", 0.0),
+]
+
+
+def no_harm_floor(fixed_error: float, noise_floor: float) -> float:
+    """The issue's noise floor, but never more than a quarter of the fixed controller's error.
+
+    A floor above the fixed controller's own error would let a controller twice as bad
+    pass (the review found 0.002 rad against a fixed error of 0.0018).
+    """
+    return min(noise_floor, 0.25 * fixed_error)
+
+
+def does_no_harm(candidate: float, fixed_error: float, noise_floor: float) -> bool:
+    return candidate <= 1.1 * fixed_error + no_harm_floor(fixed_error, noise_floor)
+
+
+@pytest.mark.parametrize(("key", "floor"), NO_HARM_KEYS)
 def test_nominal_adaptation_does_no_harm(key: str, floor: float) -> None:
     adaptive = metrics("nominal", "adaptive")
     fixed = metrics("nominal", "fixed")
-    assert adaptive[key] <= 1.1 * fixed[key] + floor
+    assert no_harm_floor(fixed[key], floor) < fixed[key]
+    assert does_no_harm(adaptive[key], fixed[key], floor)
+
+
+# deliberately worse controllers: the same check must reject each of them
+WORSE = {
+    "rms_speed_error_m_s": {"feedback": {"Kp_speed": 1.0, "Ki_speed": 0.3}},  # the old gains
+    "rms_heading_error_rad": {"model": {"Kw": 3.2}},  # steering gain believed twice too large
+    "rms_yaw_rate_error_rad_s": {"model": {"Kw": 3.2}},
+    "rms_cross_track_m": {"model": {"Kw": 3.2}},
+}
+
+
+@pytest.mark.parametrize(("key", "floor"), NO_HARM_KEYS)
+def test_the_no_harm_check_rejects_a_worse_controller(key: str, floor: float) -> None:
+    scenario = load_scenario(SCENARIOS / "nominal.toml")
+    worse_scenario = scenario.model_copy(update={"controller": WORSE[key]})
+    worse = run_scenario(worse_scenario, ControllerKind.FIXED).metrics
+    fixed = metrics("nominal", "fixed")
+    assert not does_no_harm(worse[key], fixed[key], floor)
 
 
 @pytest.mark.parametrize(

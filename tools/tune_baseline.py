@@ -39,16 +39,15 @@ EXTEND = 1.6
 Grid = dict[str, list[float]]
 Gains = dict[str, float]
 
+# D terms stay 0 (ArduPilot Rover's defaults; a derivative of a noisy INS speed is noise)
 SPEED_GRID: Grid = {
-    "speed_p": [0.2, 0.4, 0.7, 1.2, 2.0],
-    "speed_i": [0.1, 0.3, 0.6, 1.2, 2.5],
-    "speed_d": [0.0, 0.02],
+    "speed_p": [0.3, 0.6, 1.2, 2.0],
+    "speed_i": [0.3, 0.8, 1.6, 3.0],
 }
 STEER_GRID: Grid = {
-    "heading_p": [0.7, 1.5, 3.0, 6.0, 10.0],
-    "turn_rate_p": [0.3, 0.7, 1.5, 2.5],
-    "turn_rate_i": [0.0, 0.1, 0.3, 0.6],
-    "turn_rate_d": [0.0, 0.05],
+    "heading_p": [1.5, 3.0, 6.0, 10.0],
+    "turn_rate_p": [0.3, 0.8, 1.6],
+    "turn_rate_i": [0.0, 0.15, 0.4],
 }
 
 
