@@ -40,14 +40,16 @@ Grid = dict[str, list[float]]
 Gains = dict[str, float]
 
 # D terms stay 0 (ArduPilot Rover's defaults; a derivative of a noisy INS speed is noise)
+# the grids the 2026-12-16 search ended on (README "Baseline tuning"), so that a rerun
+# starts where that one found every optimum interior
 SPEED_GRID: Grid = {
     "speed_p": [0.3, 0.6, 1.2, 2.0],
-    "speed_i": [0.3, 0.8, 1.6, 3.0],
+    "speed_i": [0.8, 1.6, 3.0, 4.8, 7.68, 12.288],
 }
 STEER_GRID: Grid = {
-    "heading_p": [1.5, 3.0, 6.0, 10.0],
-    "turn_rate_p": [0.3, 0.8, 1.6],
-    "turn_rate_i": [0.0, 0.15, 0.4],
+    "heading_p": [1.5, 2.0, 3.0, 4.5, 6.0],
+    "turn_rate_p": [0.8, 1.6, 2.56, 4.1],
+    "turn_rate_i": [0.4, 1.64, 4.16, 6.656, 10.65],
 }
 
 

@@ -131,14 +131,14 @@ class BaselineConfig(_Frozen):
     """ArduPilot-Rover-style controller used as the comparison baseline."""
 
     throttle_ff_per_m_s: NonNegative = 0.333
-    speed_p: NonNegative = 0.3
-    speed_i: NonNegative = 1.0
+    speed_p: NonNegative = 1.2
+    speed_i: NonNegative = 7.68
     speed_d: NonNegative = 0.0
     speed_i_limit: Positive = 0.5
-    heading_p: NonNegative = 6.0
+    heading_p: NonNegative = 3.0
     turn_rate_ff: NonNegative = 0.22
-    turn_rate_p: NonNegative = 0.6
-    turn_rate_i: NonNegative = 0.3
+    turn_rate_p: NonNegative = 1.6
+    turn_rate_i: NonNegative = 6.656
     turn_rate_d: NonNegative = 0.0
     turn_rate_i_limit: Positive = 0.3
 
