@@ -6,7 +6,9 @@ Method:
   the network sees realistic inputs and adapts), after 2,000 warm-up steps;
   every step is timed alone with ``time.perf_counter_ns``; the median, p90 and
   p99 over ``--steps`` steps are printed. Garbage collection is left on, as
-  in the daemon.
+  in the daemon. The adaptive controller adapts on both channels during the
+  timed steps (the trajectory keeps it above the yaw adaptation's minimum
+  speed); ``adapting`` is the fraction of timed steps in which a weight moved.
 - scenario speed: each 300 s+ scenario is run ``--repeats`` times with the
   adaptive controller; the realtime factor (simulated seconds per wall
   second, whole run including plant, sensor and guidance) is the median.
@@ -49,34 +51,40 @@ def _trajectory(n: int) -> list[tuple[VehicleState, Command]]:
 
 def time_steps(
     ctrl: Controller, samples: list[tuple[VehicleState, Command]], warmup: int
-) -> list[int]:
+) -> tuple[list[int], float]:
+    """Per-step cost [ns] of the timed steps, and the fraction in which a weight moved."""
     dt = 0.01
     for state, cmd in samples[:warmup]:
         ctrl.step(state, cmd, dt)
     clock = time.perf_counter_ns
     costs = []
+    adapting = 0
     for state, cmd in samples[warmup:]:
         t0 = clock()
-        ctrl.step(state, cmd, dt)
+        d = ctrl.step(state, cmd, dt).diagnostics
         costs.append(clock() - t0)
-    return costs
+        adapting += d.adapting_speed or d.adapting_yaw
+    return costs, adapting / max(1, len(costs))
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--steps", type=int, default=20000)
-    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--repeats", type=int, default=3, help="0: skip the scenario speeds")
     args = parser.parse_args()
     print(f"python {platform.python_version()} on {platform.machine()}, numpy {np.__version__}")
     warmup = 2000
     samples = _trajectory(args.steps + warmup)
     cfg = load_scenario(SCENARIOS / "rear-steer-stuck.toml").controller_config()
-    print("controller step cost [us]      median      p90      p99")
+    print("controller step cost [us]      median      p90      p99   adapting")
     for kind in ControllerKind:
         ctrl = make_controller(kind, cfg)
-        costs = np.array(time_steps(ctrl, samples, warmup)) / 1000.0
+        raw, adapting = time_steps(ctrl, samples, warmup)
+        costs = np.array(raw) / 1000.0
         p50, p90, p99 = np.percentile(costs, [50, 90, 99])
-        print(f"  {kind.value:28} {p50:8.1f} {p90:8.1f} {p99:8.1f}")
+        print(f"  {kind.value:28} {p50:8.1f} {p90:8.1f} {p99:8.1f}   {adapting:8.2f}")
+    if args.repeats < 1:
+        return 0
     print("scenario realtime factor (adaptive, median of repeats)")
     for name in ("friction-mismatch", "rear-steer-stuck"):
         scenario = load_scenario(SCENARIOS / f"{name}.toml")

@@ -87,6 +87,8 @@ class RbfBasis:
             grid = factors[0]
         elif len(factors) == 2:
             grid = [a * b for a, b in itertools.product(*factors)]
+        elif len(factors) == 3:
+            grid = [a * b * c for a, b, c in itertools.product(*factors)]
         else:
             grid = [math.prod(f) for f in itertools.product(*factors)]
         return [1.0, *xs, *grid]
@@ -171,7 +173,7 @@ class AdaptiveChannel:
             return False
         gain = self._sign * self._gamma * dt_s * s
         new = [w + gain * p for w, p in zip(self.weights, phi, strict=True)]
-        norm = math.sqrt(sum(w * w for w in new))
+        norm = math.sqrt(sum(map(operator.mul, new, new)))
         if not math.isfinite(norm):
             return False  # an absurd error must not poison the weights
         self.at_bound = norm > self._bound
@@ -183,7 +185,8 @@ class AdaptiveChannel:
 
     @property
     def weight_norm(self) -> float:
-        return math.sqrt(sum(w * w for w in self.weights))
+        w = self.weights
+        return math.sqrt(sum(map(operator.mul, w, w)))
 
     def reset(self) -> None:
         self.weights = [0.0] * self.basis.size
