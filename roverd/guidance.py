@@ -11,6 +11,7 @@ last ``stop_distance_m`` of the path.
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass
 
@@ -131,42 +132,66 @@ class PathFollower:
         self._search = search_segments
         self._seg = 0
         self._cum = np.concatenate([[0.0], np.cumsum(path.segment_lengths_m)])
+        # per-tick work on precomputed arrays and Python floats: numpy's call overhead on
+        # a 40-segment window is most of the cost of a tick (the simulator's and the daemon's)
+        ab = np.diff(path.points, axis=0)
+        self._start_n, self._start_e = path.points[:-1, 0].copy(), path.points[:-1, 1].copy()
+        self._ab_n, self._ab_e = ab[:, 0].copy(), ab[:, 1].copy()
+        length2 = self._ab_n**2 + self._ab_e**2
+        self._inv_length2 = np.where(
+            length2 > 0.0, 1.0 / np.where(length2 > 0.0, length2, 1.0), 0.0
+        )
+        self._cum_list = [float(c) for c in self._cum]
+        self._pts_list = [(float(a), float(b)) for a, b in path.points]
         self.cross_track_m = 0.0
         self.progress_m = 0.0
 
     @property
     def finished(self) -> bool:
-        return bool(self.progress_m >= self._cum[-1] - 1e-6)
+        return self.progress_m >= self._cum_list[-1] - 1e-6
 
-    def _point_at(self, distance_m: float) -> FloatArray:
+    def _point_at(self, distance_m: float) -> tuple[float, float]:
         """The point ``distance_m`` along the path; past its end, along the last segment."""
-        pts = self.path.points
-        total = float(self._cum[-1])
+        pts, cum = self._pts_list, self._cum_list
+        total = cum[-1]
         if distance_m >= total:
-            last = pts[-1] - pts[-2]
-            beyond: FloatArray = pts[-1] + (distance_m - total) * last / np.linalg.norm(last)
-            return beyond
+            (n0, e0), (n1, e1) = pts[-2], pts[-1]
+            norm = math.hypot(n1 - n0, e1 - e0)
+            extra = distance_m - total
+            return (n1 + extra * (n1 - n0) / norm, e1 + extra * (e1 - e0) / norm)
         d = max(distance_m, 0.0)
-        i = min(int(np.searchsorted(self._cum, d, side="right")) - 1, len(pts) - 2)
-        seg_len = self._cum[i + 1] - self._cum[i]
-        frac = 0.0 if seg_len == 0.0 else (d - self._cum[i]) / seg_len
-        point: FloatArray = pts[i] + frac * (pts[i + 1] - pts[i])
-        return point
+        i = min(bisect.bisect_right(cum, d) - 1, len(pts) - 2)
+        seg_len = cum[i + 1] - cum[i]
+        frac = 0.0 if seg_len == 0.0 else (d - cum[i]) / seg_len
+        (n0, e0), (n1, e1) = pts[i], pts[i + 1]
+        return (n0 + frac * (n1 - n0), e0 + frac * (e1 - e0))
+
+    def _closest(self, north_m: float, east_m: float) -> tuple[int, float, float]:
+        """:func:`closest_on_segments` over the search window, on the precomputed arrays."""
+        lo = self._seg
+        hi = min(len(self._ab_n), lo + self._search)
+        ab_n, ab_e = self._ab_n[lo:hi], self._ab_e[lo:hi]
+        ap_n = north_m - self._start_n[lo:hi]
+        ap_e = east_m - self._start_e[lo:hi]
+        frac = (ap_n * ab_n + ap_e * ab_e) * self._inv_length2[lo:hi]
+        np.minimum(np.maximum(frac, 0.0, out=frac), 1.0, out=frac)
+        off_n = ap_n - frac * ab_n
+        off_e = ap_e - frac * ab_e
+        i = int((off_n * off_n + off_e * off_e).argmin())
+        on, oe = float(off_n[i]), float(off_e[i])
+        # NED: a point to the right of the direction of travel has a positive cross product
+        cross = float(ab_n[i]) * oe - float(ab_e[i]) * on
+        return lo + i, float(frac[i]), math.copysign(math.hypot(on, oe), cross)
 
     def update(self, north_m: float, east_m: float) -> Command:
-        p = np.array([north_m, east_m])
-        pts = self.path.points
-        end = min(len(pts) - 1, self._seg + self._search)
-        starts, ends = pts[self._seg : end], pts[self._seg + 1 : end + 1]
-        i, frac, offset = closest_on_segments(p, starts, ends)
-        seg = self._seg + i
+        seg, frac, offset = self._closest(north_m, east_m)
         self._seg = seg
         self.cross_track_m = offset
-        self.progress_m = float(self._cum[seg] + frac * (self._cum[seg + 1] - self._cum[seg]))
-        target = self._point_at(self.progress_m + self.lookahead_m)
-        delta = target - p
-        heading = math.atan2(float(delta[1]), float(delta[0]))
-        remaining = float(self._cum[-1]) - self.progress_m
+        cum = self._cum_list
+        self.progress_m = cum[seg] + frac * (cum[seg + 1] - cum[seg])
+        target_n, target_e = self._point_at(self.progress_m + self.lookahead_m)
+        heading = math.atan2(target_e - east_m, target_n - north_m)
+        remaining = cum[-1] - self.progress_m
         speed = float(self.path.speeds_m_s[seg])
         if remaining < self.stop_distance_m:
             speed *= max(0.0, remaining / self.stop_distance_m)

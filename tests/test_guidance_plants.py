@@ -117,3 +117,20 @@ def test_nonlinear_steering_efficiency_scales_the_road_wheel_angle() -> None:
     p = NonlinearParams(steer_efficiency=0.55)
     x = _simulate(nonlinear_dynamics, p, [0, 0, 1.0, 0, 0, 0, 0, 0, 0], [0.4, 0.4, 0.1, 0.1], 5.0)
     assert x[7] == pytest.approx(0.055, rel=1e-3)
+
+
+def test_the_scalar_nonlinear_plant_is_the_ode_plant() -> None:
+    """NonlinearPlant (the simulator's fast path) against nonlinear_dynamics + rk4_step."""
+    from roverd.sim.simplant import NonlinearPlant, OdePlant  # noqa: PLC0415
+
+    p = NonlinearParams(mu=0.05, steer_efficiency=0.8)
+    x0 = np.array([1.0, -2.0, 0.5, 3.1, 0.1, 0.2, 0.1, 0.05, -0.02])
+    fast, ode = NonlinearPlant(p, x0, 2), OdePlant(nonlinear_dynamics, p, x0, 2)
+    rng = np.random.default_rng(4)
+    for _ in range(500):
+        u = rng.uniform([-1.2, -1.2, -0.7, -0.7], [1.2, 1.2, 0.7, 0.7])
+        fast.step(u, 0.01)
+        ode.step(u, 0.01)
+    assert np.max(np.abs(fast.state - ode.state)) < 1e-10
+    fast.set_param("mass_kg", 40.0)
+    assert fast.params.mass_kg == 40.0

@@ -35,15 +35,28 @@ def _quantise(value: float, lsb: float) -> float:
     return round(value / lsb) * lsb
 
 
+NOISE_BLOCK = 1024  # measurements' worth of noise drawn at once (the same stream, cheaper)
+
+
 class NavSensor:
     def __init__(self, params: SensorParams, rng: np.random.Generator) -> None:
         self.params = params
         self._rng = rng
+        self._noise: list[list[float]] = []
+        self._next = 0
+
+    def _draw(self) -> list[float]:
+        """Six standard normals: the values ``rng.standard_normal(6)`` would give, in turn."""
+        if self._next == len(self._noise):
+            self._noise = self._rng.standard_normal((NOISE_BLOCK, 6)).tolist()
+            self._next = 0
+        self._next += 1
+        return self._noise[self._next - 1]
 
     def measure(self, x: FloatArray) -> VehicleState:
         p = self.params
-        north, east, v, psi, r = (float(s) for s in x[:5])
-        noise = [float(n) for n in self._rng.standard_normal(6)]
+        north, east, v, psi, r = x[:5].tolist()
+        noise = self._draw()
         v_north = v * math.cos(psi) + p.velocity_noise_m_s * noise[0]
         v_east = v * math.sin(psi) + p.velocity_noise_m_s * noise[1]
         heading = wrap_angle(psi + p.heading_noise_rad * noise[2])

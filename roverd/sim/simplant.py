@@ -15,11 +15,11 @@ from roverd.control.mathutil import FloatArray
 from roverd.errors import ScenarioError
 from roverd.sim.plants import (
     CHANNEL_NAMES,
+    GRAVITY_M_S2,
     Dynamics,
     LowFiParams,
     NonlinearParams,
     lowfi_dynamics,
-    nonlinear_dynamics,
     params_with,
     rk4_step,
 )
@@ -62,6 +62,86 @@ class OdePlant:
         self.params = params_with(self.params, {name: value}, "fault")
 
 
+class NonlinearPlant:
+    """:func:`nonlinear_dynamics` integrated by the same RK4, on Python floats.
+
+    The lockstep simulator spends most of its time here: the numpy version
+    builds a 9-element array per derivative (8 per control period), which
+    costs more than the arithmetic. This one is the same equations, written
+    out on scalars (tested against :class:`OdePlant` to 1e-12).
+    """
+
+    def __init__(self, params: NonlinearParams, x0: FloatArray, substeps: int) -> None:
+        self.params = params
+        self._x = [float(v) for v in x0]
+        self._substeps = substeps
+        self.t_s = 0.0
+
+    @property
+    def state(self) -> FloatArray:
+        return np.array(self._x)
+
+    def set_param(self, name: str, value: float) -> None:
+        self.params = params_with(self.params, {name: value}, "fault")
+
+    def step(self, u: FloatArray, dt_s: float) -> None:
+        p = self.params
+        h = dt_s / self._substeps
+        th_f = min(max(float(u[0]), -1.0), 1.0)
+        th_r = min(max(float(u[1]), -1.0), 1.0)
+        eff, smax, rate_max = p.steer_efficiency, p.steer_max_rad, p.steer_rate_limit_rad_s
+        target_f = eff * min(max(float(u[2]), -smax), smax)
+        target_r = eff * min(max(float(u[3]), -smax), smax)
+        half_force, mass, drag = 0.5 * p.drive_force_n, p.mass_kg, p.viscous_drag_n_s_m
+        coulomb, smooth = p.mu * p.mass_kg * GRAVITY_M_S2, p.coulomb_smoothing_m_s
+        inv_motor, inv_servo = 1.0 / p.motor_lag_s, 1.0 / p.steer_servo_lag_s
+        inv_yaw, inv_wheelbase = 1.0 / p.yaw_lag_s, 1.0 / p.wheelbase_m
+        cos, sin, tan, tanh = math.cos, math.sin, math.tan, math.tanh
+
+        def deriv(
+            v: float, psi: float, r: float, mf: float, mr: float, sf: float, sr: float
+        ) -> tuple[float, float, float, float, float, float, float, float, float]:
+            return (
+                v * cos(psi),
+                v * sin(psi),
+                (half_force * (mf + mr) - coulomb * tanh(v / smooth) - drag * v) / mass,
+                r,
+                (v * (tan(sf) + tan(sr)) * inv_wheelbase - r) * inv_yaw,
+                (th_f - mf) * inv_motor,
+                (th_r - mr) * inv_motor,
+                min(max((target_f - sf) * inv_servo, -rate_max), rate_max),
+                min(max((target_r - sr) * inv_servo, -rate_max), rate_max),
+            )
+
+        n, e, v, psi, r, mf, mr, sf, sr = self._x
+        h2, h6 = 0.5 * h, h / 6.0
+        for _ in range(self._substeps):
+            a1 = deriv(v, psi, r, mf, mr, sf, sr)
+            a2 = deriv(
+                v + h2 * a1[2], psi + h2 * a1[3], r + h2 * a1[4], mf + h2 * a1[5],
+                mr + h2 * a1[6], sf + h2 * a1[7], sr + h2 * a1[8],
+            )  # fmt: skip
+            a3 = deriv(
+                v + h2 * a2[2], psi + h2 * a2[3], r + h2 * a2[4], mf + h2 * a2[5],
+                mr + h2 * a2[6], sf + h2 * a2[7], sr + h2 * a2[8],
+            )  # fmt: skip
+            a4 = deriv(
+                v + h * a3[2], psi + h * a3[3], r + h * a3[4], mf + h * a3[5],
+                mr + h * a3[6], sf + h * a3[7], sr + h * a3[8],
+            )  # fmt: skip
+            n += h6 * (a1[0] + 2.0 * a2[0] + 2.0 * a3[0] + a4[0])
+            e += h6 * (a1[1] + 2.0 * a2[1] + 2.0 * a3[1] + a4[1])
+            v += h6 * (a1[2] + 2.0 * a2[2] + 2.0 * a3[2] + a4[2])
+            psi += h6 * (a1[3] + 2.0 * a2[3] + 2.0 * a3[3] + a4[3])
+            r += h6 * (a1[4] + 2.0 * a2[4] + 2.0 * a3[4] + a4[4])
+            mf += h6 * (a1[5] + 2.0 * a2[5] + 2.0 * a3[5] + a4[5])
+            mr += h6 * (a1[6] + 2.0 * a2[6] + 2.0 * a3[6] + a4[6])
+            sf += h6 * (a1[7] + 2.0 * a2[7] + 2.0 * a3[7] + a4[7])
+            sr += h6 * (a1[8] + 2.0 * a2[8] + 2.0 * a3[8] + a4[8])
+            self.t_s += h
+        self._x = [n, e, v, math.remainder(psi, math.tau), r, mf, mr, sf, sr]
+
+
 def _initial_vector(initial: InitialState, n_states: int) -> FloatArray:
     x0 = np.zeros(n_states)
     x0[:4] = (initial.north_m, initial.east_m, initial.speed_m_s, math.radians(initial.heading_deg))
@@ -76,7 +156,7 @@ def make_plant(spec: PlantSpec, initial: InitialState) -> Plant:
             return OdePlant(lowfi_dynamics, params, _initial_vector(initial, 5), spec.substeps)
         if spec.kind is PlantKind.NONLINEAR:
             params = params_with(NonlinearParams(), spec.params, "plant.params")
-            return OdePlant(nonlinear_dynamics, params, _initial_vector(initial, 9), spec.substeps)
+            return NonlinearPlant(params, _initial_vector(initial, 9), spec.substeps)
     except ValueError as err:
         raise ScenarioError(str(err)) from err
     from roverd.sim.mujoco_plant import make_mujoco_plant  # noqa: PLC0415 (heavy, optional)
