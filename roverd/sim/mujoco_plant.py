@@ -108,6 +108,7 @@ _RUNTIME_PARAMS = frozenset(
     }
 )
 ROLLING_SMOOTHING_M_S = 0.05
+AXLE = np.array([0, 0, 1, 1])  # fl, fr, rl, rr: front, front, rear, rear
 
 
 def mjcf(p: MujocoParams) -> str:
@@ -176,6 +177,9 @@ class MujocoPlant:
         self._friction_geoms = [self.model.geom("ground").id] + [
             self.model.geom(f"tyre_{n}").id for n in WHEELS
         ]
+        self._servo_ids = np.array(self._servo)
+        self._motor_ids = np.array(self._motor)
+        self._spin_ids = np.array(self._spin_dof)
         self._chassis = self.model.body("chassis").id
         self._total_mass_kg = float(np.sum(self.model.body_mass))
         self._esc = np.zeros(2)  # front, rear axle throttle after the ESC lag
@@ -226,25 +230,23 @@ class MujocoPlant:
         esc_decay = math.exp(-h / p.esc_lag_s)
         servo_decay = math.exp(-h / p.steer_servo_lag_s)
         max_step = p.steer_rate_limit_rad_s * h
-        drive_scale = (p.drive_scale_front, p.drive_scale_rear)
+        goal = np.clip(np.array(targets), -p.steer_max_rad, p.steer_max_rad)
+        # per wheel (fl, fr, rl, rr): its axle's drive scale; the four wheels at once in
+        # numpy (the same arithmetic as wheel by wheel, a third of the Python cost)
+        scale = np.array([p.drive_scale_front] * 2 + [p.drive_scale_rear] * 2)
+        stall, free = p.stall_torque_n_m, p.free_speed_rad_s
+        ctrl, qvel = self.data.ctrl, self.data.qvel
+        servo_ids, motor_ids, spin = self._servo_ids, self._motor_ids, self._spin_ids
+        target, out = self._servo_target, self._servo_out
         for _ in range(max(1, round(dt_s / h))):
             self._apply_rolling_resistance()
             self._esc = throttle + (self._esc - throttle) * esc_decay
-            for i in range(4):
-                goal = clamp(targets[i], -p.steer_max_rad, p.steer_max_rad)
-                self._servo_target[i] += clamp(goal - self._servo_target[i], -max_step, max_step)
-                self._servo_out[i] = (
-                    self._servo_target[i]
-                    + (self._servo_out[i] - self._servo_target[i]) * servo_decay
-                )
-                # right-positive road-wheel angle = negative rotation about MuJoCo's z
-                self.data.ctrl[self._servo[i]] = -self._servo_out[i]
-                omega = self.data.qvel[self._spin_dof[i]]
-                axle = 0 if i < 2 else 1
-                torque = p.stall_torque_n_m * (self._esc[axle] - omega / p.free_speed_rad_s)
-                self.data.ctrl[self._motor[i]] = drive_scale[axle] * clamp(
-                    torque, -p.stall_torque_n_m, p.stall_torque_n_m
-                )
+            target += np.clip(goal - target, -max_step, max_step)
+            out[:] = target + (out - target) * servo_decay
+            # right-positive road-wheel angle = negative rotation about MuJoCo's z
+            ctrl[servo_ids] = -out
+            torque = stall * (self._esc[AXLE] - qvel[spin] / free)
+            ctrl[motor_ids] = scale * np.clip(torque, -stall, stall)
             mujoco.mj_step(self.model, self.data)
             self.t_s += h
 
