@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 from roverd.config import ControllerConfig
+from roverd.flightlog import load_log
 from roverd.sim.runner import run_scenario
 from roverd.sim.scenario import Scenario, load_scenario, parse_scenario
 from roverd.sysid import (
@@ -137,6 +138,7 @@ def test_the_readme_sysid_commands_run_and_print_a_loadable_controller(
     log, out = tmp_path / "sysid.mcap", tmp_path / "controller.toml"
     assert sim_main(["run", str(SCENARIOS / "sysid.toml"), "--log", str(log)]) == 0
     assert sorted(p.name for p in tmp_path.iterdir()) == ["sysid.mcap"]
+    assert load_log(log).meta["controller"] == "open-loop"  # for replay and roverd-report
     assert sysid_main([str(log), "--out", str(out)]) == 0
     printed = capsys.readouterr().out
     assert "PM" in printed and "[controller.model]" in printed

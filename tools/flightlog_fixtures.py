@@ -20,7 +20,7 @@ def sim_recorder(
     meta: dict[str, Any] = {
         "source": "roverd-sim",
         "rate_hz": scenario.rate_hz,
-        "controller": "open-loop" if scenario.manual else controller,
+        "controller": "open-loop" if scenario.open_loop else controller,
         "scenario": scenario.name,
     }
     if scenario.path is not None:
