@@ -128,6 +128,12 @@ def test_recovery_time_is_where_the_faulted_error_comes_back_for_good() -> None:
     stays = unfaulted.copy()
     stays[2000:] += 0.5
     assert recovery_time_s(_synthetic(stays), _synthetic(unfaulted), 20.0, "speed") is None
+    # high until the path ends and the rover holds: not recovered (HOLD is not judged)
+    held_f, held_u = _synthetic(stays), _synthetic(unfaulted)
+    held_f.holding[6000:] = True
+    held_u.holding[6000:] = True
+    held_f.speed_m_s[6000:] = unfaulted[6000:]
+    assert recovery_time_s(held_f, held_u, 20.0, "speed") is None
 
 
 def test_open_loop_scenario_runs_once_and_log_writes_the_path_given(

@@ -52,6 +52,11 @@ class NonlinearParams:
     motor_lag_s: float = 0.1
     wheelbase_m: float = 0.44
     yaw_lag_s: float = 2.86  # 1 / 0.35: the paper's identified yaw damping
+    # Below this speed the yaw lag shortens in proportion to the speed, to
+    # STANDSTILL_YAW_LAG_S at rest: a lag from tyre compliance and slip cannot keep
+    # a stopped rover turning (without it, a rover that stopped while turning kept
+    # yawing for several 2.86 s time constants: degrees of heading at standstill).
+    yaw_lag_full_speed_m_s: float = 0.1
     steer_servo_lag_s: float = 0.05
     steer_rate_limit_rad_s: float = 3.0
     steer_max_rad: float = 0.5
@@ -76,6 +81,17 @@ def lowfi_dynamics(t: float, x: FloatArray, u: FloatArray, params: LowFiParams) 
     )
 
 
+STANDSTILL_YAW_LAG_S = 0.05
+
+
+def yaw_lag_at(speed_m_s: float, p: NonlinearParams) -> float:
+    """The yaw lag at this speed: ``yaw_lag_s`` from ``yaw_lag_full_speed_m_s`` up."""
+    fraction = abs(speed_m_s) / p.yaw_lag_full_speed_m_s
+    if fraction >= 1.0:
+        return p.yaw_lag_s
+    return max(p.yaw_lag_s * fraction, min(STANDSTILL_YAW_LAG_S, p.yaw_lag_s))
+
+
 def nonlinear_dynamics(
     t: float, x: FloatArray, u: FloatArray, params: NonlinearParams
 ) -> FloatArray:
@@ -92,7 +108,7 @@ def nonlinear_dynamics(
             v * math.sin(psi),
             accel,
             r,
-            (yaw_rate_kinematic - r) / p.yaw_lag_s,
+            (yaw_rate_kinematic - r) / yaw_lag_at(v, p),
             (clamp(th_f, -1.0, 1.0) - motor_f) / p.motor_lag_s,
             (clamp(th_r, -1.0, 1.0) - motor_r) / p.motor_lag_s,
             _servo_rate(st_f_cmd, steer_f, p),

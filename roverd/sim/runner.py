@@ -283,8 +283,9 @@ def recovery_time_s(faulted: Trace, unfaulted: Trace, onset_s: float, channel: s
     plus the channel's noise floor. The recovery time is ``t0 - onset_s`` of
     the first window from which every later window passes (0: the fault
     never showed); None when the last window fails (not recovered). Only
-    ticks where both runs are tracking count (standstill in HOLD does not);
-    a window with fewer than half its ticks tracking passes.
+    ticks where both runs are tracking count (standstill in HOLD does not),
+    and only windows with at least half their ticks tracking are judged: a
+    run whose error stays high until its path ends has not recovered.
     """
     if len(faulted.t_s) != len(unfaulted.t_s):
         raise ValueError("faulted and unfaulted runs must have the same time grid")
@@ -303,21 +304,20 @@ def recovery_time_s(faulted: Trace, unfaulted: Trace, onset_s: float, channel: s
     starts = range(first, len(faulted.t_s) - width + 1, stride)
     if not starts:
         return None
-    passes = []
+    judged: list[tuple[int, bool]] = []
     for k in starts:
         n = count[k + width] - count[k]
         if n < width / 2:
-            passes.append(True)
             continue
         rms_f = math.sqrt((sq_f[k + width] - sq_f[k]) / n)
         rms_u = math.sqrt((sq_u[k + width] - sq_u[k]) / n)
-        passes.append(rms_f <= RECOVERY_FACTOR * rms_u + NOISE_FLOOR[channel])
-    if not passes[-1]:
+        judged.append((k, rms_f <= RECOVERY_FACTOR * rms_u + NOISE_FLOOR[channel]))
+    if not judged or not judged[-1][1]:
         return None
-    i = len(passes)
-    while i > 0 and passes[i - 1]:
+    i = len(judged)
+    while i > 0 and judged[i - 1][1]:
         i -= 1
-    return max(0.0, starts[i] * dt - onset_s)
+    return max(0.0, judged[i][0] * dt - onset_s)
 
 
 def run_scenario(

@@ -16,6 +16,7 @@ from roverd.errors import ScenarioError
 from roverd.sim.plants import (
     CHANNEL_NAMES,
     GRAVITY_M_S2,
+    STANDSTILL_YAW_LAG_S,
     Dynamics,
     LowFiParams,
     NonlinearParams,
@@ -95,7 +96,9 @@ class NonlinearPlant:
         half_force, mass, drag = 0.5 * p.drive_force_n, p.mass_kg, p.viscous_drag_n_s_m
         coulomb, smooth = p.mu * p.mass_kg * GRAVITY_M_S2, p.coulomb_smoothing_m_s
         inv_motor, inv_servo = 1.0 / p.motor_lag_s, 1.0 / p.steer_servo_lag_s
-        inv_yaw, inv_wheelbase = 1.0 / p.yaw_lag_s, 1.0 / p.wheelbase_m
+        inv_wheelbase = 1.0 / p.wheelbase_m
+        yaw_lag, full_speed = p.yaw_lag_s, p.yaw_lag_full_speed_m_s
+        standstill_lag = min(STANDSTILL_YAW_LAG_S, yaw_lag)
         cos, sin, tan, tanh = math.cos, math.sin, math.tan, math.tanh
 
         def deriv(
@@ -106,7 +109,12 @@ class NonlinearPlant:
                 v * sin(psi),
                 (half_force * (mf + mr) - coulomb * tanh(v / smooth) - drag * v) / mass,
                 r,
-                (v * (tan(sf) + tan(sr)) * inv_wheelbase - r) * inv_yaw,
+                (v * (tan(sf) + tan(sr)) * inv_wheelbase - r)
+                / (
+                    yaw_lag
+                    if abs(v) >= full_speed
+                    else max(yaw_lag * (abs(v) / full_speed), standstill_lag)
+                ),
                 (th_f - mf) * inv_motor,
                 (th_r - mr) * inv_motor,
                 min(max((target_f - sf) * inv_servo, -rate_max), rate_max),
