@@ -8,7 +8,6 @@ run the same code against fakes.
 
 from __future__ import annotations
 
-import base64
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -24,7 +23,7 @@ from roverd.control.mathutil import all_finite
 from roverd.control.types import NEUTRAL, ActuatorOutputs, Command, Diagnostics, VehicleState
 from roverd.devices import calibrations, pulse_targets
 from roverd.drivers.nav420 import NavSample
-from roverd.flightlog import FlightRecorder, diagnostics_fields, state_fields
+from roverd.flightlog import FlightRecorder
 from roverd.geodesy import to_local
 from roverd.guidance import Path, PathFollower
 from roverd.messages import (
@@ -36,7 +35,6 @@ from roverd.messages import (
     Drive,
     EStop,
     Heartbeat,
-    LoopStats,
     Manual,
     Mode,
     PathUpload,
@@ -48,8 +46,9 @@ from roverd.messages import (
 )
 from roverd.modes import DRIVING, Event, ModeMachine
 from roverd.ports import GroundLink, NavSource, ServoSink
+from roverd.reporting import Reporter, ns
 from roverd.sysid import manoeuvre_setpoint
-from roverd.timing import RollingStats, Scheduler
+from roverd.timing import Scheduler
 
 log = structlog.get_logger("roverd")
 
@@ -115,7 +114,6 @@ class Rover:
         self.limiter = RateLimiter(cfg.failsafe.command_rate_limit_hz, cfg.failsafe.command_burst)
         self.stations = Stations()
         self.counters = Counters()
-        self.sample_age_ms = RollingStats()
         self._origin: tuple[float, float] | None = None
         if cfg.nav420.origin_lat_deg is not None and cfg.nav420.origin_lon_deg is not None:
             self._origin = (
@@ -145,7 +143,7 @@ class Rover:
         self.command = Command(0.0, 0.0)
         self._ticks = 0
         self._servo_connected = False
-        self._telemetry_seq = 0
+        self.reporter = Reporter(self)
         self._last_logged: dict[str, float] = {}
         self._suppressed: dict[str, int] = {}
 
@@ -161,14 +159,28 @@ class Rover:
         self._apply_failsafes(now_s)
         outputs = self._control(now_s, dt)
         self._write_servos(outputs, now_s)
-        self._publish(now_s)
-        if self.recorder is not None:
-            self._record(now_s, dt)
+        self.reporter.after_tick(now_s, dt)
         self._ticks += 1
 
     @property
     def mode(self) -> Mode:
         return self.modes.mode
+
+    @property
+    def ticks(self) -> int:
+        """Ticks completed so far."""
+        return self._ticks
+
+    @property
+    def servo_connected(self) -> bool:
+        """The servo link as this tick read it (once, at its start)."""
+        return self._servo_connected
+
+    def telemetry(self, now_s: float) -> Telemetry:
+        return self.reporter.telemetry(now_s)
+
+    def status(self, now_s: float) -> Status:
+        return self.reporter.status(now_s)
 
     # -- inputs --------------------------------------------------------------------------
 
@@ -180,7 +192,7 @@ class Rover:
         self.nav_fault = self._nav_fault(now_s)
         if self._sample is not None and not self.nav_fault:
             self.state = self._state_from(self._sample)
-            self.sample_age_ms.add((now_s - self._sample_s) * 1000.0)
+            self.reporter.sample_age_ms.add((now_s - self._sample_s) * 1000.0)
         elif self.nav_fault:
             self.state = None
 
@@ -228,7 +240,7 @@ class Rover:
             if self.recorder is not None:
                 self.recorder.log(
                     "/presence",
-                    _ns(now_s),
+                    ns(now_s),
                     {"t_s": now_s, "tick": self._ticks, "station": station, "alive": alive},
                 )
             if alive:
@@ -244,7 +256,7 @@ class Rover:
             if self.recorder is not None:
                 self.recorder.log(
                     "/command",
-                    _ns(now_s),
+                    ns(now_s),
                     {
                         "t_s": now_s,
                         "tick": self._ticks,
@@ -514,117 +526,6 @@ class Rover:
             self.counters.servo_write_failures += 1
         self.servo.service(now_s)
 
-    def _publish(self, now_s: float) -> None:
-        if self.link is None:
-            return
-        rate = self.cfg.rate_hz
-        if self._ticks % max(1, round(rate / self.cfg.zenoh.telemetry_hz)) == 0:
-            self.link.publish_telemetry(
-                self.telemetry(now_s).model_dump_json(by_alias=True).encode()
-            )
-            self.counters.telemetry_published += 1
-        if self._ticks % max(1, round(rate / self.cfg.zenoh.status_hz)) == 0:
-            self.link.publish_status(self.status(now_s).model_dump_json(by_alias=True).encode())
-
-    def telemetry(self, now_s: float) -> Telemetry:
-        s = self.state or VehicleState(math.nan, math.nan, math.nan, math.nan, math.nan)
-        d, out = self.diagnostics, self.outputs
-        self._telemetry_seq += 1
-
-        def num(x: float) -> float:
-            return x if math.isfinite(x) else 0.0
-
-        return Telemetry(
-            t_s=now_s,
-            seq=self._telemetry_seq,
-            mode=self.mode,
-            hold_stopped=self.hold_stopped,
-            speed_m_s=num(s.speed_m_s),
-            heading_rad=num(s.heading_rad),
-            yaw_rate_rad_s=num(s.yaw_rate_rad_s),
-            north_m=num(s.north_m),
-            east_m=num(s.east_m),
-            speed_cmd_m_s=self.command.speed_m_s,
-            heading_cmd_rad=self.command.heading_rad,
-            speed_ref_m_s=d.speed_ref_m_s,
-            heading_ref_rad=d.heading_ref_rad,
-            yaw_rate_ref_rad_s=d.yaw_rate_ref_rad_s,
-            nn_speed_m_s2=d.nn_speed_m_s2,
-            nn_yaw_rad_s2=d.nn_yaw_rad_s2,
-            weight_norm_speed=d.weight_norm_speed,
-            weight_norm_yaw=d.weight_norm_yaw,
-            throttle=(out.throttle_front, out.throttle_rear),
-            steer_rad=(out.steer_front_rad, out.steer_rear_rad),
-            pulses_us=self._pulses_us(),
-            failsafes=self.failsafes,
-            adapting=self.controller.adapting,
-        )
-
-    def _pulses_us(self) -> tuple[float, float, float, float]:
-        ft, rt, fs, rs = (self.targets.get(c.channel, 0) / 4.0 for c in self.cals)
-        return (ft, rt, fs, rs)
-
-    def status(self, now_s: float) -> Status:
-        nav = self.nav.health(now_s)
-        servo = self.servo.health()
-        loop = self.scheduler.stats(self.sample_age_ms) if self.scheduler else None
-        return Status(
-            rover=self.cfg.name,
-            t_s=now_s,
-            mode=self.mode,
-            estop_latched=self.mode is Mode.ESTOP,
-            failsafes=self.failsafes,
-            last_transition=self.modes.last_transition,
-            adaptation={
-                "enabled": self.controller.adaptation_enabled,
-                "fault": self.controller.adaptation_fault,
-                "weight_norm_speed": self.controller.nn_speed.weight_norm,
-                "weight_norm_yaw": self.controller.nn_yaw.weight_norm,
-            },
-            nav420=_finite_dict(_slots(nav)),
-            maestro=_finite_dict(_slots(servo)),
-            loop=loop
-            or LoopStats(
-                period_error_us=(0, 0, 0),
-                exec_time_us=(0, 0, 0),
-                sample_age_ms=self.sample_age_ms.summary(),
-                overruns=0,
-                missed_periods=0,
-                ticks=self._ticks,
-            ),
-            stations=self.stations.names(),
-            counters=self.counters.as_dict(),
-        )
-
-    def tick_record(self, now_s: float, dt: float) -> dict[str, Any]:
-        """Everything the tick did, flat, for the flight log (``roverd.flightlog.TICK_FIELDS``)."""
-        sched = self.scheduler
-        return {
-            "t_s": now_s,
-            "tick": self._ticks,
-            "dt_s": dt,
-            "mode": str(self.mode),
-            "hold_stopped": self.hold_stopped,
-            "failsafes": self.failsafes,
-            **state_fields(self.state),
-            "speed_cmd_m_s": self.command.speed_m_s,
-            "heading_cmd_rad": self.command.heading_rad,
-            **diagnostics_fields(self.diagnostics),
-            "adapting": self.controller.adapting,
-            "outputs": list(self.outputs.as_tuple()),
-            "pulses_us": list(self._pulses_us()),
-            "servo_connected": self._servo_connected,
-            "period_error_us": sched.last_period_error_us if sched else 0.0,
-            "exec_time_us": sched.last_exec_time_us if sched else 0.0,
-            "nav420_raw_b64": base64.b64encode(self.nav.last_raw).decode()
-            if self.nav.last_raw
-            else "",
-        }
-
-    def _record(self, now_s: float, dt: float) -> None:
-        assert self.recorder is not None
-        self.recorder.log("/tick", _ns(now_s), self.tick_record(now_s, dt))
-
     def _log_throttled(self, event: str, now_s: float, **fields: Any) -> None:
         """At most one line a second per event and station, with what it held back."""
         key = f"{event}:{fields.get('station', '')}"
@@ -635,18 +536,3 @@ class Rover:
             log.warning(event, suppressed=self._suppressed.pop(key, 0), **fields)
         else:
             self._suppressed[key] = self._suppressed.get(key, 0) + 1
-
-
-def _ns(t_s: float) -> int:
-    return max(0, round(t_s * 1e9))
-
-
-def _slots(obj: object) -> dict[str, Any]:
-    return {name: getattr(obj, name) for name in getattr(obj, "__slots__", ())}
-
-
-def _finite_dict(values: dict[str, Any]) -> dict[str, Any]:
-    """JSON has no inf/nan: such numbers go out as null."""
-    return {
-        k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in values.items()
-    }
