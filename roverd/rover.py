@@ -10,13 +10,13 @@ from __future__ import annotations
 
 import base64
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import structlog
 
-from roverd.commands import RateLimiter, parse_command
+from roverd.authority import Authority, Refusal
 from roverd.config import RoverConfig
 from roverd.control.adaptive import AdaptiveController
 from roverd.control.allocation import Allocator
@@ -73,25 +73,6 @@ class Counters:
         return dict(self.__dict__)
 
 
-@dataclass
-class Stations:
-    alive: set[str] = field(default_factory=set)
-    last_heard_s: dict[str, float] = field(default_factory=dict)
-
-    def heard(self, station: str, now_s: float) -> None:
-        self.last_heard_s[station] = now_s
-        if len(self.last_heard_s) > 64:
-            oldest = min(self.last_heard_s, key=self.last_heard_s.__getitem__)
-            del self.last_heard_s[oldest]
-
-    def any_present(self, now_s: float, timeout_s: float) -> bool:
-        recent = any(now_s - t <= timeout_s for t in self.last_heard_s.values())
-        return bool(self.alive) or recent
-
-    def names(self) -> list[str]:
-        return sorted(self.alive | set(self.last_heard_s))
-
-
 class Rover:
     def __init__(
         self,
@@ -112,8 +93,7 @@ class Rover:
         self.manual_allocator = Allocator(cfg.controller.actuators)
         self.modes = ModeMachine()
         self.cals = calibrations(cfg.maestro)
-        self.limiter = RateLimiter(cfg.failsafe.command_rate_limit_hz, cfg.failsafe.command_burst)
-        self.stations = Stations()
+        self.authority = Authority(cfg.failsafe)
         self.counters = Counters()
         self.sample_age_ms = RollingStats()
         self._origin: tuple[float, float] | None = None
@@ -231,11 +211,10 @@ class Rover:
                     _ns(now_s),
                     {"t_s": now_s, "tick": self._ticks, "station": station, "alive": alive},
                 )
+            self.authority.presence(station, alive)
             if alive:
-                self.stations.alive.add(station)
                 log.info("ground station present", station=station)
             else:
-                self.stations.alive.discard(station)
                 log.warning("ground station gone", station=station)
         for incoming in self.link.poll_commands(MAX_COMMANDS_PER_TICK):
             reply = self.handle_command(incoming.payload, now_s)
@@ -256,20 +235,19 @@ class Rover:
     # -- commands ------------------------------------------------------------------------
 
     def handle_command(self, payload: bytes, now_s: float) -> CommandReply:
-        parsed = parse_command(payload)
-        if parsed.request is None:
-            self.counters.commands_invalid += 1
-            self._log_throttled("command refused", now_s, reason=parsed.error)
-            return self._reply(False, parsed.error, 0)
-        request = parsed.request
-        if not self.limiter.allow(request.station, now_s):
-            self.counters.commands_rate_limited += 1
-            self._log_throttled(
-                "command refused", now_s, reason="rate limited", station=request.station
-            )
-            return self._reply(False, "rate limited", request.seq)
-        self.stations.heard(request.station, now_s)
-        accepted, reason = self._dispatch(request, now_s)
+        admission = self.authority.admit(payload, now_s)
+        request, station = admission.request, admission.station
+        if request is None:
+            if admission.refusal is Refusal.RATE_LIMITED:
+                self.counters.commands_rate_limited += 1
+                self._log_throttled(
+                    "command refused", now_s, reason=admission.reason, station=station
+                )
+            else:
+                self.counters.commands_invalid += 1
+                self._log_throttled("command refused", now_s, reason=admission.reason)
+            return self._reply(False, admission.reason, admission.seq)
+        accepted, reason = self._dispatch(request, station, now_s)
         if accepted:
             self.counters.commands_accepted += 1
         else:
@@ -278,7 +256,7 @@ class Rover:
                 "command refused",
                 now_s,
                 reason=reason,
-                station=request.station,
+                station=station,
                 command=request.command.type,
             )
         return self._reply(accepted, reason, request.seq)
@@ -286,7 +264,7 @@ class Rover:
     def _reply(self, accepted: bool, reason: str, seq: int) -> CommandReply:
         return CommandReply(accepted=accepted, reason=reason, mode=self.mode, seq=seq)
 
-    def _dispatch(self, request: CommandRequest, now_s: float) -> tuple[bool, str]:
+    def _dispatch(self, request: CommandRequest, station: str, now_s: float) -> tuple[bool, str]:
         cmd = request.command
         if isinstance(cmd, Heartbeat):
             self._last_operator_s = now_s
@@ -305,7 +283,7 @@ class Rover:
         if isinstance(cmd, PathUpload):
             return self._upload_path(cmd)
         event = self._event_for(cmd)
-        return self._transition(event, now_s, why=f"by {request.station}")
+        return self._transition(event, now_s, why=f"by {station}")
 
     @staticmethod
     def _event_for(cmd: Arm | Disarm | EStop | Reset | SetMode) -> Event:
@@ -421,7 +399,7 @@ class Rover:
                 reasons.append(
                     f"command stream stale: nothing from an operator for {silence:.2f} s"
                 )
-        if self.link is not None and not self.stations.any_present(
+        if self.link is not None and not self.authority.stations.any_present(
             now_s, self.cfg.failsafe.station_timeout_s
         ):
             reasons.append("ground station lost")
@@ -592,7 +570,7 @@ class Rover:
                 missed_periods=0,
                 ticks=self._ticks,
             ),
-            stations=self.stations.names(),
+            stations=self.authority.stations.names(),
             counters=self.counters.as_dict(),
         )
 
