@@ -122,7 +122,7 @@ class Reporter:
             nav420=finite_dict(slots(rover.nav.health(now_s))),
             maestro=finite_dict(slots(rover.servo.health())),
             loop=self.loop_stats(),
-            stations=rover.stations.names(),
+            stations=rover.authority.stations.names(),
             counters=rover.counters.as_dict(),
         )
 
