@@ -1,8 +1,16 @@
-"""Command intake: parse, validate, rate-limit per ground station (pure, clock injected)."""
+"""Command intake: parse, validate, rate-limit per ground station (pure, clock injected).
+
+Parsing matches the published JSON Schemas exactly: duplicate keys are refused
+(a JSON parser would take the last one, so ``{"command": heartbeat, "command":
+arm}`` armed the rover), types are not coerced (pydantic strict mode), and
+sizes are bounded per command type before any model is built.
+"""
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
+from typing import Any
 
 from pydantic import ValidationError
 
@@ -15,12 +23,62 @@ class Parsed:
     error: str = ""
 
 
+# A path of 2,000 waypoints in full double precision is about 130 kB; every
+# other command fits in a few dozen bytes. Both bounds sit far below what one
+# tick can parse (about 1.5 ms for 160 kB here) and below the session's
+# ``max_message_size`` (roverd.bridge), which drops anything bigger unread.
+MAX_PATH_BYTES = 160_000
+MAX_COMMAND_BYTES = 1024
+
+
+class DuplicateKeyError(ValueError):
+    pass
+
+
+def _refuse_duplicates(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    seen: dict[str, Any] = {}
+    for key, value in pairs:
+        if key in seen:
+            raise DuplicateKeyError(key)
+        seen[key] = value
+    return seen
+
+
+def _constant(name: str) -> Any:
+    raise ValueError(f"{name} is not JSON")
+
+
+def _command_type(document: Any) -> str:
+    if isinstance(document, dict):
+        body = document.get("command")
+        if isinstance(body, dict) and isinstance(body.get("type"), str):
+            return str(body["type"])
+    return ""
+
+
 def parse_command(payload: bytes) -> Parsed:
     """A request, or the reason it is not one (never raises)."""
-    if len(payload) > 256_000:
-        return Parsed(None, f"command too large: {len(payload)} bytes")
+    if len(payload) > MAX_PATH_BYTES:
+        return Parsed(None, f"command too large: {len(payload)} bytes (at most {MAX_PATH_BYTES})")
     try:
-        request = CommandRequest.model_validate_json(payload)
+        document = json.loads(
+            payload, object_pairs_hook=_refuse_duplicates, parse_constant=_constant
+        )
+    except DuplicateKeyError as err:
+        return Parsed(None, _short(f"invalid command: duplicate key {str(err)!r}"))
+    except (ValueError, RecursionError) as err:
+        return Parsed(None, _short(f"invalid command: not JSON: {err}"))
+    kind = _command_type(document)
+    if kind != "path" and len(payload) > MAX_COMMAND_BYTES:
+        return Parsed(
+            None,
+            _short(
+                f"command too large: {len(payload)} bytes for {kind or 'a command'} "
+                f"(at most {MAX_COMMAND_BYTES})"
+            ),
+        )
+    try:
+        request = CommandRequest.model_validate_json(payload, strict=True)
     except ValidationError as err:
         first = err.errors()[0]
         where = ".".join(str(p) for p in first["loc"]) or "<payload>"

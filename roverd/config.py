@@ -250,12 +250,25 @@ class SecurityConfig(_Frozen):
     observers: list[Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")]] = Field(
         default_factory=list
     )
+    # operators who may also reset an ESTOP latched while another station is in control
+    supervisors: list[Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")]] = Field(
+        default_factory=list
+    )
+
+    # Zenoh routers (certificate common names / user names) trusted to carry the stations'
+    # traffic: the router, not the rover, then enforces which station speaks on which key
+    routers: list[Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")]] = Field(
+        default_factory=list
+    )
 
     @model_validator(mode="after")
     def _roles_disjoint(self) -> Self:
         both = sorted(set(self.operators) & set(self.observers))
         if both:
             raise ValueError(f"{both} are listed as both operators and observers")
+        strangers = sorted(set(self.supervisors) - set(self.operators))
+        if strangers and self.mode != "none":
+            raise ValueError(f"supervisors {strangers} must be operators too")
         return self
 
 
@@ -268,6 +281,9 @@ class FailsafeConfig(_Frozen):
     hold_settle_s: Annotated[float, Field(ge=0.0, le=10.0)] = 0.5
     command_rate_limit_hz: Annotated[float, Field(gt=0.0, le=1000.0)] = 50.0
     command_burst: Annotated[int, Field(ge=1, le=1000)] = 20
+    # control is lost when the station in control has neither a liveliness token nor sent
+    # anything for this long (then another operator may take it)
+    control_lease_s: Annotated[float, Field(gt=0.0, le=60.0)] = 3.0
 
 
 class LoopConfig(_Frozen):

@@ -104,8 +104,19 @@ SCHEMAS: dict[str, dict[str, Any]] = {
     ),
     "/config": _object({"toml": _STRING}, "roverd.Config"),
     "/tick": _object(TICK_FIELDS, "roverd.Tick"),
+    # payload: as received, cut to 256 bytes when refused (payload_bytes: its full length);
+    # station: the authenticated sender; via: "query" (cmd key) or "put" (estop key)
     "/command": _object(
-        {"t_s": _NUMBER, "tick": _INT, "payload": _STRING, "reply": _STRING}, "roverd.Command"
+        {
+            "t_s": _NUMBER,
+            "tick": _INT,
+            "station": _STRING,
+            "via": _STRING,
+            "payload": _STRING,
+            "payload_bytes": _INT,
+            "reply": _STRING,
+        },
+        "roverd.Command",
     ),
     "/presence": _object(
         {"t_s": _NUMBER, "tick": _INT, "station": _STRING, "alive": _BOOL}, "roverd.Presence"

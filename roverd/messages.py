@@ -3,6 +3,12 @@
 Every message carries ``schema`` (this module's ``SCHEMA_VERSION``); a rover
 refuses a command whose schema it does not speak, with a reason. Key space
 and examples: ``docs/zenoh.md``.
+
+Parsing is strict: no type coercion (``"0.5"``, ``true`` and ``1.0`` are not
+integers; a string is not a number), unknown fields refused, and duplicate
+JSON keys refused before validation (``roverd.commands``). The published JSON
+Schemas (``docs/schemas/``) are generated from these models, with every
+field's description, unit and the order of array elements.
 """
 
 from __future__ import annotations
@@ -12,12 +18,15 @@ from enum import StrEnum
 from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic.json_schema import GenerateJsonSchema, JsonSchemaValue
+from pydantic_core import CoreSchema
 
 SCHEMA_VERSION = 1
 MAX_PATH_POINTS = 2000
 STATION_NAME = r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$"
 
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
+JSON_SCHEMA_DIALECT = "https://json-schema.org/draft/2020-12/schema"
 
 
 class Mode(StrEnum):
@@ -30,49 +39,121 @@ class Mode(StrEnum):
 
 
 class _Msg(BaseModel):
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    model_config = ConfigDict(frozen=True, extra="forbid", strict=True)
+
+
+class WireSchema(GenerateJsonSchema):
+    """Pydantic's JSON Schema with the ``$schema`` dialect named at the top."""
+
+    def generate(self, schema: CoreSchema, mode: Any = "validation") -> JsonSchemaValue:
+        out = super().generate(schema, mode=mode)
+        return {"$schema": JSON_SCHEMA_DIALECT, **out}
+
+
+def _field(description: str, **kwargs: Any) -> Any:
+    return Field(description=description, **kwargs)
+
+
+SchemaField = Annotated[
+    int,
+    Field(
+        alias="schema",
+        description="wire schema version; a rover refuses a command in a schema it does not speak",
+    ),
+]
 
 
 class Arm(_Msg):
+    """DISARMED -> HOLD, when the arming checks pass (NAV420 healthy, Maestro connected)."""
+
     type: Literal["arm"] = "arm"
 
 
 class Disarm(_Msg):
+    """Any mode but ESTOP -> DISARMED (neutral pulses)."""
+
     type: Literal["disarm"] = "disarm"
 
 
 class EStop(_Msg):
+    """Latch ESTOP: any operator, always, never rate-limited (also a put on its estop key)."""
+
     type: Literal["estop"] = "estop"
 
 
 class Reset(_Msg):
+    """ESTOP -> DISARMED; only by the station in control or a supervisor."""
+
     type: Literal["reset"] = "reset"
 
 
+class Take(_Msg):
+    """Take control of the rover: refused while another station holds it (its lease alive)."""
+
+    type: Literal["take"] = "take"
+
+
+class Release(_Msg):
+    """Give control back (a driving rover goes to HOLD first)."""
+
+    type: Literal["release"] = "release"
+
+
 class SetMode(_Msg):
+    """Change mode: HOLD, MANUAL, AUTO or PATH (armed; AUTO/PATH need navigation)."""
+
     type: Literal["mode"] = "mode"
-    mode: Literal["HOLD", "MANUAL", "AUTO", "PATH"]
+    mode: Annotated[Literal["HOLD", "MANUAL", "AUTO", "PATH"], _field("the mode asked for")]
 
 
 class Drive(_Msg):
     """AUTO setpoint: speed along the heading and the heading (NED, 0 = north, cw)."""
 
     type: Literal["drive"] = "drive"
-    speed_m_s: Annotated[float, Field(ge=-3.0, le=5.0, allow_inf_nan=False)]
-    heading_rad: Annotated[float, Field(ge=-2 * math.pi, le=2 * math.pi, allow_inf_nan=False)]
+    speed_m_s: Annotated[
+        float,
+        Field(ge=-3.0, le=5.0, allow_inf_nan=False, description="speed setpoint [m/s]"),
+    ]
+    heading_rad: Annotated[
+        float,
+        Field(
+            ge=-2 * math.pi,
+            le=2 * math.pi,
+            allow_inf_nan=False,
+            description="heading setpoint [rad], NED: 0 = north, positive clockwise",
+        ),
+    ]
 
 
 class Manual(_Msg):
     """MANUAL setpoint: normalised throttle and steering in [-1, 1]."""
 
     type: Literal["manual"] = "manual"
-    throttle: Annotated[float, Field(ge=-1.0, le=1.0, allow_inf_nan=False)]
-    steer: Annotated[float, Field(ge=-1.0, le=1.0, allow_inf_nan=False)]
+    throttle: Annotated[
+        float,
+        Field(ge=-1.0, le=1.0, allow_inf_nan=False, description="throttle [1], -1 .. 1"),
+    ]
+    steer: Annotated[
+        float,
+        Field(ge=-1.0, le=1.0, allow_inf_nan=False, description="steering [1], -1 .. 1, + = right"),
+    ]
 
 
 class Adapt(_Msg):
+    """Switch the adaptive element on or off, or zero its weights."""
+
     type: Literal["adapt"] = "adapt"
-    action: Literal["on", "off", "reset"]
+    action: Annotated[Literal["on", "off", "reset"], _field("what to do with the adaptation")]
+
+
+Waypoint = Annotated[
+    tuple[
+        Annotated[FiniteFloat, _field("north [m] in the rover's local frame")],
+        Annotated[FiniteFloat, _field("east [m] in the rover's local frame")],
+        Annotated[FiniteFloat, _field("speed to the next waypoint [m/s], 0 .. 5")],
+    ],
+    _field("one waypoint: [north_m, east_m, speed_m_s]"),
+]
 
 
 class PathUpload(_Msg):
@@ -80,10 +161,16 @@ class PathUpload(_Msg):
 
     type: Literal["path"] = "path"
     points: Annotated[
-        list[tuple[FiniteFloat, FiniteFloat, FiniteFloat]],
-        Field(min_length=2, max_length=MAX_PATH_POINTS),
+        list[Waypoint],
+        Field(
+            min_length=2,
+            max_length=MAX_PATH_POINTS,
+            description="waypoints in order, each [north_m, east_m, speed_m_s]",
+        ),
     ]
-    lookahead_m: Annotated[float, Field(gt=0.2, le=20.0)] = 2.0
+    lookahead_m: Annotated[
+        float, Field(gt=0.2, le=20.0, description="pure-pursuit look-ahead distance [m]")
+    ] = 2.0
 
     @field_validator("points")
     @classmethod
@@ -97,6 +184,8 @@ class PathUpload(_Msg):
 
 
 class Heartbeat(_Msg):
+    """Keeps the command stream (and the sender's lease on control) alive."""
+
     type: Literal["heartbeat"] = "heartbeat"
 
 
@@ -104,7 +193,9 @@ class Sysid(_Msg):
     """Run an identification manoeuvre of section 5.1 in MANUAL (a manual command aborts it)."""
 
     type: Literal["sysid"] = "sysid"
-    manoeuvre: Literal["throttle-steps", "steering-steps"]
+    manoeuvre: Annotated[
+        Literal["throttle-steps", "steering-steps"], _field("which scripted manoeuvre")
+    ]
 
 
 CommandBody = Annotated[
@@ -112,6 +203,8 @@ CommandBody = Annotated[
     | Disarm
     | EStop
     | Reset
+    | Take
+    | Release
     | SetMode
     | Drive
     | Manual
@@ -119,86 +212,140 @@ CommandBody = Annotated[
     | PathUpload
     | Heartbeat
     | Sysid,
-    Field(discriminator="type"),
+    Field(discriminator="type", description="the command, selected by its type"),
 ]
 
 
 class CommandRequest(_Msg):
-    """The payload of a query on ``rover/<name>/cmd``."""
+    """The payload of a query on ``rover/<name>/cmd/<station>``.
 
-    schema_: Annotated[int, Field(alias="schema")] = SCHEMA_VERSION
-    station: Annotated[str, Field(pattern=STATION_NAME)]
-    seq: Annotated[int, Field(ge=0)] = 0
+    Who sent it is the key it came on (bound to the station's certificate or
+    user name by the rover's access list), never this JSON: ``station``, if
+    given, must be that same name.
+    """
+
+    schema_: SchemaField = SCHEMA_VERSION
+    station: Annotated[
+        str | None,
+        Field(
+            pattern=STATION_NAME,
+            description="optional: the sender's station name; must match the key it came on",
+        ),
+    ] = None
+    seq: Annotated[
+        int, Field(ge=0, description="the sender's sequence number, echoed in the reply")
+    ] = 0
     command: CommandBody
 
-    model_config = ConfigDict(frozen=True, extra="forbid", populate_by_name=True)
+    model_config = ConfigDict(frozen=True, extra="forbid", populate_by_name=True, strict=True)
 
 
 class CommandReply(_Msg):
-    schema_: Annotated[int, Field(alias="schema")] = SCHEMA_VERSION
-    accepted: bool
-    reason: str = ""
-    mode: Mode
-    seq: int = 0
+    """The rover's one answer to a command, on the key the command came on."""
 
-    model_config = ConfigDict(frozen=True, extra="forbid", populate_by_name=True)
+    schema_: SchemaField = SCHEMA_VERSION
+    accepted: Annotated[bool, _field("whether the command was carried out")]
+    reason: Annotated[str, _field("why not, when refused (at most 200 characters)")] = ""
+    mode: Annotated[Mode, _field("the rover's mode after the command")]
+    seq: Annotated[int, _field("the request's seq")] = 0
+    controller: Annotated[
+        str | None, _field("the station in control after the command (null: nobody)")
+    ] = None
+
+    model_config = ConfigDict(frozen=True, extra="forbid", populate_by_name=True, strict=True)
+
+
+Triple = Annotated[
+    tuple[
+        Annotated[float, _field("median (p50)")],
+        Annotated[float, _field("99th percentile (p99)")],
+        Annotated[float, _field("maximum")],
+    ],
+    _field("[p50, p99, max] over the last 2,000 ticks"),
+]
 
 
 class LoopStats(_Msg):
-    period_error_us: tuple[float, float, float]  # p50, p99, max
-    exec_time_us: tuple[float, float, float]
-    sample_age_ms: tuple[float, float, float]
-    overruns: int
-    missed_periods: int
-    ticks: int
+    """Timing of the fixed-rate loop."""
+
+    period_error_us: Annotated[Triple, _field("tick start lateness [us]: [p50, p99, max]")]
+    exec_time_us: Annotated[Triple, _field("tick execution time [us]: [p50, p99, max]")]
+    sample_age_ms: Annotated[Triple, _field("NAV420 sample age when used [ms]: [p50, p99, max]")]
+    overruns: Annotated[int, _field("ticks that ran past their period")]
+    missed_periods: Annotated[int, _field("periods skipped because a tick ran late")]
+    ticks: Annotated[int, _field("ticks since start")]
+
+
+FrontRear = tuple[
+    Annotated[float, _field("front axle")],
+    Annotated[float, _field("rear axle")],
+]
+
+
+Pulses = Annotated[
+    tuple[
+        Annotated[float, _field("front throttle pulse [us]")],
+        Annotated[float, _field("rear throttle pulse [us]")],
+        Annotated[float, _field("front steering pulse [us]")],
+        Annotated[float, _field("rear steering pulse [us]")],
+    ],
+    _field("pulse widths written [us]: [front throttle, rear throttle, front steer, rear steer]"),
+]
+Failsafes = Annotated[
+    list[str], _field("why the rover is (or would be) held: one reason per active failsafe")
+]
 
 
 class Telemetry(_Msg):
     """Published on ``rover/<name>/telemetry`` at ``telemetry_hz`` (dropped on congestion)."""
 
-    schema_: Annotated[int, Field(alias="schema")] = SCHEMA_VERSION
-    t_s: float
-    seq: int
-    mode: Mode
-    hold_stopped: bool
-    speed_m_s: float
-    heading_rad: float
-    yaw_rate_rad_s: float
-    north_m: float
-    east_m: float
-    speed_cmd_m_s: float
-    heading_cmd_rad: float
-    speed_ref_m_s: float
-    heading_ref_rad: float
-    yaw_rate_ref_rad_s: float
-    nn_speed_m_s2: float
-    nn_yaw_rad_s2: float
-    weight_norm_speed: float
-    weight_norm_yaw: float
-    throttle: tuple[float, float]
-    steer_rad: tuple[float, float]
-    pulses_us: tuple[float, float, float, float]
-    failsafes: list[str]
-    adapting: bool
+    schema_: SchemaField = SCHEMA_VERSION
+    t_s: Annotated[float, _field("rover monotonic time [s]")]
+    seq: Annotated[int, _field("telemetry sequence number (gaps: samples dropped)")]
+    mode: Annotated[Mode, _field("current mode")]
+    hold_stopped: Annotated[bool, _field("in HOLD: the rover has come to rest")]
+    speed_m_s: Annotated[float, _field("measured speed [m/s] (0 when navigation is invalid)")]
+    heading_rad: Annotated[float, _field("measured heading [rad], NED: 0 north, clockwise")]
+    yaw_rate_rad_s: Annotated[float, _field("measured yaw rate [rad/s], + clockwise")]
+    north_m: Annotated[float, _field("position north of the origin [m]")]
+    east_m: Annotated[float, _field("position east of the origin [m]")]
+    speed_cmd_m_s: Annotated[float, _field("speed command [m/s]")]
+    heading_cmd_rad: Annotated[float, _field("heading command [rad]")]
+    speed_ref_m_s: Annotated[float, _field("speed reference model output [m/s]")]
+    heading_ref_rad: Annotated[float, _field("heading reference model output [rad]")]
+    yaw_rate_ref_rad_s: Annotated[float, _field("yaw-rate reference [rad/s]")]
+    nn_speed_m_s2: Annotated[float, _field("adaptive element, speed channel [m/s^2]")]
+    nn_yaw_rad_s2: Annotated[float, _field("adaptive element, yaw channel [rad/s^2]")]
+    weight_norm_speed: Annotated[float, _field("norm of the speed network's weights [1]")]
+    weight_norm_yaw: Annotated[float, _field("norm of the yaw network's weights [1]")]
+    throttle: Annotated[FrontRear, _field("throttle written [1], -1 .. 1: [front, rear]")]
+    steer_rad: Annotated[FrontRear, _field("road-wheel angle [rad], + right: [front, rear]")]
+    pulses_us: Pulses
+    failsafes: Failsafes
+    adapting: Annotated[bool, _field("the adaptive element is learning")]
+    controller: Annotated[str | None, _field("the station in control (null: nobody)")] = None
 
-    model_config = ConfigDict(frozen=True, extra="forbid", populate_by_name=True)
+    model_config = ConfigDict(frozen=True, extra="forbid", populate_by_name=True, strict=True)
 
 
 class Status(_Msg):
     """Published on ``rover/<name>/status`` at 1 Hz."""
 
-    schema_: Annotated[int, Field(alias="schema")] = SCHEMA_VERSION
-    rover: str
-    t_s: float
-    mode: Mode
-    estop_latched: bool
-    failsafes: list[str]
-    last_transition: str
-    adaptation: dict[str, Any]
-    nav420: dict[str, Any]
-    maestro: dict[str, Any]
-    loop: LoopStats
-    stations: list[str]
-    counters: dict[str, int]
+    schema_: SchemaField = SCHEMA_VERSION
+    rover: Annotated[str, _field("the rover's name")]
+    t_s: Annotated[float, _field("rover monotonic time [s]")]
+    mode: Annotated[Mode, _field("current mode")]
+    estop_latched: Annotated[bool, _field("ESTOP is latched (reset needed)")]
+    failsafes: Failsafes
+    last_transition: Annotated[str, _field("the last mode change and why")]
+    adaptation: Annotated[dict[str, Any], _field("adaptation state: enabled, fault, weight norms")]
+    nav420: Annotated[dict[str, Any], _field("NAV420 link health (null: no value yet)")]
+    maestro: Annotated[dict[str, Any], _field("Maestro link health")]
+    loop: Annotated[LoopStats, _field("loop timing")]
+    stations: Annotated[
+        list[str], _field("authenticated stations present or heard from recently, sorted")
+    ]
+    controller: Annotated[str | None, _field("the station in control (null: nobody)")] = None
+    counters: Annotated[dict[str, int], _field("event counters since start")]
 
-    model_config = ConfigDict(frozen=True, extra="forbid", populate_by_name=True)
+    model_config = ConfigDict(frozen=True, extra="forbid", populate_by_name=True, strict=True)

@@ -33,18 +33,32 @@ class ServoSink(Protocol):
 
 @dataclass(frozen=True, slots=True)
 class Incoming:
-    """A command from a ground station: its payload and how to answer it (once)."""
+    """A command from a ground station: its payload, who sent it, how to answer it (once).
+
+    ``station`` is the name the sender's session authenticated with, as the key
+    the command arrived on tells (``rover/<name>/cmd/<station>``), never a field
+    of the payload. ``reply`` never blocks: it hands the answer to another thread.
+    """
 
     payload: bytes
+    station: str
     reply: Callable[[bytes], None]
 
 
 class GroundLink(Protocol):
     """Inputs drained once per tick from bounded mailboxes; outputs that never block."""
 
-    def poll_commands(self, limit: int) -> list[Incoming]: ...
+    def poll_commands(self, limit: int, max_bytes: int) -> list[Incoming]:
+        """At most ``limit`` commands and about ``max_bytes`` of payload, fairly per station."""
+        ...
 
-    def poll_presence(self) -> list[tuple[str, bool]]: ...
+    def poll_presence(self, limit: int) -> list[tuple[str, bool]]:
+        """At most ``limit`` (station, alive) changes, the latest state of each."""
+        ...
+
+    def poll_estops(self) -> list[str]:
+        """Stations that put on their ESTOP key since the last poll (bounded)."""
+        ...
 
     def publish_telemetry(self, payload: bytes) -> None: ...
 

@@ -106,14 +106,22 @@ class _ReplayLink:
         self._presence = log.presence
         self.tick = 0
 
-    def poll_commands(self, limit: int) -> list[Incoming]:
+    def poll_commands(self, limit: int, max_bytes: int = 0) -> list[Incoming]:
         return [
-            Incoming(c["payload"].encode(), lambda _r: None)
+            Incoming(c["payload"].encode(), c.get("station", ""), lambda _r: None)
             for c in self._commands.get(self.tick, [])
+            if c.get("via", "query") == "query"
         ]
 
-    def poll_presence(self) -> list[tuple[str, bool]]:
+    def poll_presence(self, limit: int = 0) -> list[tuple[str, bool]]:
         return list(self._presence.get(self.tick, []))
+
+    def poll_estops(self) -> list[str]:
+        return [
+            c.get("station", "")
+            for c in self._commands.get(self.tick, [])
+            if c.get("via", "query") == "put"
+        ]
 
     def publish_telemetry(self, payload: bytes) -> None:
         pass

@@ -82,6 +82,7 @@ class Reporter:
             pulses_us=self.pulses_us(),
             failsafes=rover.failsafes,
             adapting=rover.controller.adapting,
+            controller=rover.authority.controller,
         )
 
     def pulses_us(self) -> tuple[float, float, float, float]:
@@ -123,6 +124,7 @@ class Reporter:
             maestro=finite_dict(slots(rover.servo.health())),
             loop=self.loop_stats(),
             stations=rover.authority.stations.names(),
+            controller=rover.authority.controller,
             counters=rover.counters.as_dict(),
         )
 

@@ -38,10 +38,12 @@ from roverd.messages import (
     Manual,
     Mode,
     PathUpload,
+    Release,
     Reset,
     SetMode,
     Status,
     Sysid,
+    Take,
     Telemetry,
 )
 from roverd.modes import DRIVING, Event, ModeMachine
@@ -52,7 +54,13 @@ from roverd.timing import Scheduler
 
 log = structlog.get_logger("roverd")
 
-MAX_COMMANDS_PER_TICK = 64
+# Per tick: the loop's share of what the network may bring. Beyond these the rest
+# waits in the link's bounded per-station queues (or is dropped there), never here.
+MAX_COMMANDS_PER_TICK = 16
+MAX_COMMAND_BYTES_PER_TICK = 200_000  # one full path upload, or many small commands
+MAX_PRESENCE_PER_TICK = 16
+LOGGED_REFUSAL_BYTES = 256  # refused payloads are cut to this in the flight log
+ESTOP_PUT_REPLY = b'{"accepted": true, "via": "estop key"}'
 LOG_REPEAT_S = 1.0
 PATH_DONE_SPEED_M_S = 0.1
 
@@ -92,7 +100,7 @@ class Rover:
         self.manual_allocator = Allocator(cfg.controller.actuators)
         self.modes = ModeMachine()
         self.cals = calibrations(cfg.maestro)
-        self.authority = Authority(cfg.failsafe)
+        self.authority = Authority(cfg.failsafe, cfg.security)
         self.counters = Counters()
         self._origin: tuple[float, float] | None = None
         if cfg.nav420.origin_lat_deg is not None and cfg.nav420.origin_lon_deg is not None:
@@ -105,6 +113,7 @@ class Rover:
         self.state: VehicleState | None = None
         self.nav_fault = "nav420: no sample yet"
         self.failsafes: list[str] = []
+        self._held_by: list[str] = []  # the failsafe reasons of the HOLD we are in
         self._last_tick_s: float | None = None
         self._last_operator_s = -math.inf
         self._drive = Command(0.0, 0.0)
@@ -216,7 +225,7 @@ class Rover:
     def _drain_ground_link(self, now_s: float) -> None:
         if self.link is None:
             return
-        for station, alive in self.link.poll_presence():
+        for station, alive in self.link.poll_presence(MAX_PRESENCE_PER_TICK):
             if self.recorder is not None:
                 self.recorder.log(
                     "/presence",
@@ -228,36 +237,67 @@ class Rover:
                 log.info("ground station present", station=station)
             else:
                 log.warning("ground station gone", station=station)
-        for incoming in self.link.poll_commands(MAX_COMMANDS_PER_TICK):
-            reply = self.handle_command(incoming.payload, now_s)
+        # the ESTOP key: a put, drained whole every tick, needs no reply and no parsing
+        for station in self.link.poll_estops():
+            self.emergency_stop(station, now_s)
+            self._log_command(now_s, station, b"", ESTOP_PUT_REPLY, via="put")
+        for incoming in self.link.poll_commands(MAX_COMMANDS_PER_TICK, MAX_COMMAND_BYTES_PER_TICK):
+            reply = self.handle_command(incoming.payload, now_s, incoming.station)
             encoded = reply.model_dump_json(by_alias=True).encode()
             incoming.reply(encoded)
-            if self.recorder is not None:
-                self.recorder.log(
-                    "/command",
-                    ns(now_s),
-                    {
-                        "t_s": now_s,
-                        "tick": self._ticks,
-                        "payload": incoming.payload.decode("utf-8", "replace"),
-                        "reply": encoded.decode(),
-                    },
-                )
+            self._log_command(now_s, incoming.station, incoming.payload, encoded, reply=reply)
+        dropped = self.authority.expire_lease(now_s)
+        if dropped:
+            log.warning(dropped)
+
+    def _log_command(
+        self,
+        now_s: float,
+        station: str,
+        payload: bytes,
+        encoded: bytes,
+        reply: CommandReply | None = None,
+        via: str = "query",
+    ) -> None:
+        """To the flight log; a refused payload is cut to LOGGED_REFUSAL_BYTES (length kept)."""
+        if self.recorder is None:
+            return
+        kept = payload
+        if reply is not None and not reply.accepted and len(payload) > LOGGED_REFUSAL_BYTES:
+            kept = payload[:LOGGED_REFUSAL_BYTES]
+        self.recorder.log(
+            "/command",
+            ns(now_s),
+            {
+                "t_s": now_s,
+                "tick": self._ticks,
+                "station": station,
+                "via": via,
+                "payload": kept.decode("utf-8", "replace"),
+                "payload_bytes": len(payload),
+                "reply": encoded.decode(),
+            },
+        )
+
+    def emergency_stop(self, station: str, now_s: float) -> None:
+        """ESTOP from any operator's key: always, whatever the mode, whoever is in control."""
+        if self.mode is not Mode.ESTOP:
+            self._transition(Event.ESTOP, now_s, why=f"by {station} (estop key)")
 
     # -- commands ------------------------------------------------------------------------
 
-    def handle_command(self, payload: bytes, now_s: float) -> CommandReply:
-        admission = self.authority.admit(payload, now_s)
-        request, station = admission.request, admission.station
+    def handle_command(self, payload: bytes, now_s: float, station: str) -> CommandReply:
+        """A command that came on ``station``'s key (the name its session authenticated)."""
+        admission = self.authority.admit(station, payload, now_s)
+        request = admission.request
         if request is None:
             if admission.refusal is Refusal.RATE_LIMITED:
                 self.counters.commands_rate_limited += 1
-                self._log_throttled(
-                    "command refused", now_s, reason=admission.reason, station=station
-                )
-            else:
+            elif admission.refusal is Refusal.INVALID:
                 self.counters.commands_invalid += 1
-                self._log_throttled("command refused", now_s, reason=admission.reason)
+            else:
+                self.counters.commands_refused += 1
+            self._log_throttled("command refused", now_s, reason=admission.reason, station=station)
             return self._reply(False, admission.reason, admission.seq)
         accepted, reason = self._dispatch(request, station, now_s)
         if accepted:
@@ -274,13 +314,23 @@ class Rover:
         return self._reply(accepted, reason, request.seq)
 
     def _reply(self, accepted: bool, reason: str, seq: int) -> CommandReply:
-        return CommandReply(accepted=accepted, reason=reason, mode=self.mode, seq=seq)
+        return CommandReply(
+            accepted=accepted,
+            reason=reason,
+            mode=self.mode,
+            seq=seq,
+            controller=self.authority.controller,
+        )
 
     def _dispatch(self, request: CommandRequest, station: str, now_s: float) -> tuple[bool, str]:
         cmd = request.command
         if isinstance(cmd, Heartbeat):
             self._last_operator_s = now_s
             return True, ""
+        if isinstance(cmd, Take):
+            return self._take(station, now_s)
+        if isinstance(cmd, Release):
+            return self._release(station, now_s)
         if isinstance(cmd, Drive):
             return self._setpoint(Mode.AUTO, now_s, drive=Command(cmd.speed_m_s, cmd.heading_rad))
         if isinstance(cmd, Manual):
@@ -296,6 +346,21 @@ class Rover:
             return self._upload_path(cmd)
         event = self._event_for(cmd)
         return self._transition(event, now_s, why=f"by {station}")
+
+    def _take(self, station: str, now_s: float) -> tuple[bool, str]:
+        before = self.authority.controller
+        accepted, reason = self.authority.take(station, now_s)
+        if accepted and before != station:
+            log.info("control taken", station=station, previous=before)
+        return accepted, reason
+
+    def _release(self, station: str, now_s: float) -> tuple[bool, str]:
+        accepted, reason = self.authority.release(station)
+        if accepted:
+            log.info("control released", station=station)
+            if self.mode in DRIVING:
+                self._transition(Event.HOLD, now_s, why=f"control released by {station}")
+        return accepted, reason
 
     @staticmethod
     def _event_for(cmd: Arm | Disarm | EStop | Reset | SetMode) -> Event:
@@ -374,6 +439,7 @@ class Rover:
         before = self.mode
         outcome = self.modes.handle(event, guard_failure=self._guard(event), why=why)
         if outcome.accepted and self.mode is not before:
+            self._held_by = []
             self._enter(self.mode, now_s)
             log.info("mode", transition=self.modes.last_transition)
         return outcome.accepted, "" if outcome.accepted else outcome.reason
@@ -415,18 +481,23 @@ class Rover:
             now_s, self.cfg.failsafe.station_timeout_s
         ):
             reasons.append("ground station lost")
+        if self.mode in DRIVING and self.link is not None and self.authority.controller is None:
+            reasons.append("nobody in control")
         if self.controller.adaptation_fault:
             reasons.append(f"adaptation off: {self.controller.adaptation_fault}")
         return reasons
 
     def _apply_failsafes(self, now_s: float) -> None:
         reasons = self._current_failsafes(now_s)
-        self.failsafes = reasons
         stopping = [r for r in reasons if not r.startswith("adaptation off")]
         if self.mode in DRIVING and stopping:
             self.counters.failsafes += 1
             log.warning("failsafe", reasons=stopping, mode=str(self.mode))
             self._transition(Event.FAILSAFE, now_s, why="; ".join(stopping))
+            # what sent the rover to HOLD stays reported until the next mode change,
+            # even once the cause has gone (a command-timeout HOLD has no cause left in HOLD)
+            self._held_by = stopping
+        self.failsafes = reasons + [r for r in self._held_by if r not in reasons]
 
     # -- control -------------------------------------------------------------------------
 

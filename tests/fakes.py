@@ -76,18 +76,25 @@ class FakeServo:
 
 @dataclass
 class FakeLink:
-    inbox: list[bytes] = field(default_factory=list)
+    """``inbox`` holds (station, payload): the station is the key a command came on."""
+
+    inbox: list[tuple[str, bytes]] = field(default_factory=list)
     replies: list[bytes] = field(default_factory=list)
     presence: list[tuple[str, bool]] = field(default_factory=list)
+    estops: list[str] = field(default_factory=list)
     telemetry: list[bytes] = field(default_factory=list)
     status: list[bytes] = field(default_factory=list)
 
-    def poll_commands(self, limit: int) -> list[Incoming]:
+    def poll_commands(self, limit: int, max_bytes: int = 1 << 30) -> list[Incoming]:
         batch, self.inbox = self.inbox[:limit], self.inbox[limit:]
-        return [Incoming(p, self.replies.append) for p in batch]
+        return [Incoming(p, station, self.replies.append) for station, p in batch]
 
-    def poll_presence(self) -> list[tuple[str, bool]]:
-        events, self.presence = self.presence, []
+    def poll_presence(self, limit: int = 1 << 30) -> list[tuple[str, bool]]:
+        events, self.presence = self.presence[:limit], self.presence[limit:]
+        return events
+
+    def poll_estops(self) -> list[str]:
+        events, self.estops = self.estops, []
         return events
 
     def publish_telemetry(self, payload: bytes) -> None:

@@ -62,7 +62,13 @@ def running(tmp_path: Path) -> Iterator[Running]:
     daemon = subprocess.Popen(
         [sys.executable, "-m", "roverd.cli", "--config", str(config)], stdout=log, stderr=log
     )
-    gs = GroundStation("max1", [], "test-station", config=client_config([f"tcp/127.0.0.1:{port}"]))
+    gs = GroundStation(
+        "max1",
+        [],
+        "test-station",
+        config=client_config([f"tcp/127.0.0.1:{port}"]),
+        take_control=True,
+    )
     telemetry: dict[str, Any] = {}
     gs.subscribe("telemetry", telemetry.update)
     try:
@@ -155,10 +161,23 @@ def test_roverctl_status_and_refusals(running: Running) -> None:
     )
     assert status.returncode == 0, status.stderr
     assert "mode DISARMED" in status.stdout and "nav420: connected True" in status.stdout
+    # the fixture's station is in control: another is refused, and says by whom
     refused = subprocess.run(
         [*base, "mode", "AUTO"], capture_output=True, text=True, timeout=30, check=False
     )
-    assert refused.returncode == 1 and "not armed" in refused.stderr
+    assert refused.returncode == 1 and "controlled by test-station" in refused.stderr
+    assert running.gs.release().accepted
+    try:
+        refused = subprocess.run(
+            [*base, "--take", "mode", "AUTO"],
+            capture_output=True,
+            text=True,
+            timeout=30,
+            check=False,
+        )
+        assert refused.returncode == 1 and "not armed" in refused.stderr
+    finally:
+        assert running.gs.take().accepted
     nosuch_cmd = [
         sys.executable,
         "-m",
@@ -231,7 +250,7 @@ def test_the_daemons_flight_log_replays_bit_exact(running: Running) -> None:
     assert gs.send({"type": "arm"}).accepted
     assert gs.send({"type": "mode", "mode": "AUTO"}).accepted
     _stream(gs, {"type": "drive", "speed_m_s": 0.8, "heading_rad": 0.4}, 3.0)
-    assert not gs.send_raw(b'{"schema": 1, "station": "x", "command": {"type": "warp"}}').accepted
+    assert not gs.send_raw(b'{"schema": 1, "command": {"type": "warp"}}').accepted
     _stream(gs, {"type": "drive", "speed_m_s": 0.8, "heading_rad": -0.3}, 2.0)
     running.daemon.send_signal(signal.SIGTERM)
     assert running.daemon.wait(timeout=10) == 0

@@ -19,7 +19,8 @@ NEUTRAL_US = 6000  # quarter-microseconds of 1500 us
 
 
 class Rig:
-    def __init__(self, **cfg: Any) -> None:
+    def __init__(self, take: bool = True, **cfg: Any) -> None:
+        cfg.setdefault("security", {"mode": "none"})
         self.cfg = RoverConfig.model_validate(cfg)
         self.nav, self.servo, self.link = FakeNav(), FakeServo(), FakeLink()
         self.rover = Rover(self.cfg, self.nav, self.servo, self.link)
@@ -27,6 +28,8 @@ class Rig:
         self.seq = 0
         self.link.presence.append(("laptop", True))
         self.run(0.1)
+        if take:
+            assert self.send({"type": "take"})["accepted"]
 
     def run(self, seconds: float) -> None:
         for _ in range(round(seconds * 100)):
@@ -35,16 +38,13 @@ class Rig:
 
     def send(self, command: dict[str, Any], station: str = "laptop") -> dict[str, Any]:
         self.seq += 1
-        self.link.inbox.append(
-            json.dumps(
-                {"schema": 1, "station": station, "seq": self.seq, "command": command}
-            ).encode()
-        )
+        payload = json.dumps({"schema": 1, "seq": self.seq, "command": command}).encode()
+        self.link.inbox.append((station, payload))
         self.run(0.01)
         return dict(json.loads(self.link.replies[-1]))
 
-    def send_raw(self, payload: bytes) -> dict[str, Any]:
-        self.link.inbox.append(payload)
+    def send_raw(self, payload: bytes, station: str = "laptop") -> dict[str, Any]:
+        self.link.inbox.append((station, payload))
         self.run(0.01)
         return dict(json.loads(self.link.replies[-1]))
 
@@ -200,11 +200,12 @@ def test_command_flood_is_rate_limited_per_station() -> None:
     rig = Rig()
     for i in range(200):
         rig.link.inbox.append(
-            json.dumps(
-                {"schema": 1, "station": "flood", "seq": i, "command": {"type": "heartbeat"}}
-            ).encode()
+            (
+                "flood",
+                json.dumps({"schema": 1, "seq": i, "command": {"type": "heartbeat"}}).encode(),
+            )
         )
-    rig.run(0.05)
+    rig.run(0.2)  # at most MAX_COMMANDS_PER_TICK (16) a tick
     assert rig.rover.counters.commands_rate_limited > 150
     assert rig.send({"type": "arm"}, station="laptop")["accepted"]  # others are not starved
 

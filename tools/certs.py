@@ -85,11 +85,16 @@ def make_leaf(
     ca: tuple[x509.Certificate, ec.EllipticCurvePrivateKey],
     hosts: list[str],
     days: int,
+    server: bool = True,
 ) -> Path:
+    """A leaf certificate; ``server=False`` (ground stations) makes it client-only, with no
+    host names, so a station's certificate can never pass for the rover's."""
     ca_cert, ca_key = ca
     key = _key()
     now = datetime.datetime.now(datetime.UTC)
-    names: list[x509.GeneralName] = [x509.DNSName(common_name), x509.DNSName("localhost")]
+    names: list[x509.GeneralName] = [x509.DNSName(common_name)]
+    if server:
+        names.append(x509.DNSName("localhost"))
     for host in hosts:
         try:
             names.append(x509.IPAddress(ipaddress.ip_address(host)))
@@ -108,6 +113,8 @@ def make_leaf(
         .add_extension(
             x509.ExtendedKeyUsage(
                 [ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH]
+                if server
+                else [ExtendedKeyUsageOID.CLIENT_AUTH]
             ),
             critical=False,
         )
@@ -124,5 +131,5 @@ def make_all(
 ) -> list[Path]:
     ca = make_ca(directory, days)
     written = [directory / "ca.pem", make_leaf(directory, rover, ca, ["127.0.0.1", *hosts], days)]
-    written += [make_leaf(directory, s, ca, [], days) for s in stations]
+    written += [make_leaf(directory, s, ca, [], days, server=False) for s in stations]
     return written

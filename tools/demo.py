@@ -173,7 +173,13 @@ def fake_rover(
             stderr=daemon_output,
         )
         procs.append(daemon)
-        gs = GroundStation("max1", [], station, config=client_config([f"tcp/127.0.0.1:{port}"]))
+        gs = GroundStation(
+            "max1",
+            [],
+            station,
+            config=client_config([f"tcp/127.0.0.1:{port}"]),
+            take_control=True,
+        )
         try:
             yield FakeRover(directory, info, port, daemon, gs)
         finally:

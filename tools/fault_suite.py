@@ -69,7 +69,7 @@ class Harness:
         self.config = directory / "daemon.toml"
         self.config.write_text(dumps(data))
         self.daemon = self.start_daemon()
-        self.gs = GroundStation("max1", [], "suite", config=self.client())
+        self.gs = GroundStation("max1", [], "suite", config=self.client(), take_control=True)
         self.telemetry: dict[str, Any] = {}
         self.gs.subscribe("telemetry", self.telemetry.update)
         self._driving = threading.Event()
@@ -252,10 +252,10 @@ def _flood(h: Harness) -> tuple[float | None, str]:
     flooder = GroundStation("max1", [], "flooder", timeout_s=0.2, config=h.client())
     end = time.monotonic() + 2.0
     sent = 0
-    payload = b'{"schema": 1, "station": "flooder", "command": {"type": "arm"}}'
+    payload = b'{"schema": 1, "command": {"type": "arm"}}'
     while time.monotonic() < end:
         for _ in range(10):
-            flooder.session.get("rover/max1/cmd", payload=payload, timeout=0.2)
+            flooder.session.get("rover/max1/cmd/flooder", payload=payload, timeout=0.2)
             sent += 1
         time.sleep(0.01)
     flooder.close()
@@ -269,6 +269,7 @@ def _flood(h: Harness) -> tuple[float | None, str]:
 
 def _operator_process(h: Harness) -> subprocess.Popen[bytes]:
     h.stop_driving()
+    h.gs.release()  # the suite's station hands control to the operator's roverctl
     return subprocess.Popen(
         [
             sys.executable,
@@ -278,6 +279,7 @@ def _operator_process(h: Harness) -> subprocess.Popen[bytes]:
             f"tcp/127.0.0.1:{h.port}",
             "--station",
             "laptop",
+            "--take",
             "drive",
             "--speed",
             "1.0",

@@ -212,11 +212,15 @@ def fuzz_commands(count: int, seed: int) -> dict[str, int]:
 
     structlog.configure(logger_factory=structlog.ReturnLoggerFactory())  # quiet: 10^5 refusals
     rng = random.Random(seed)
-    rover = Rover(RoverConfig(), FakeNav(), FakeServo(), FakeLink())
-    rover.tick(100.0)
-    rover.handle_command(
-        json.dumps({"schema": 1, "station": "op", "command": {"type": "arm"}}).encode(), 100.0
+    rover = Rover(
+        RoverConfig.model_validate({"security": {"mode": "none"}}),
+        FakeNav(),
+        FakeServo(),
+        FakeLink(),
     )
+    rover.tick(100.0)
+    for command in ({"type": "take"}, {"type": "arm"}):
+        rover.handle_command(json.dumps({"command": command}).encode(), 100.0, "fuzzer")
     invalid = changed = exceptions = 0
     for k in range(count):
         payload = _mutate_command(rng) if k % 4 else json.dumps(_random_json(rng)).encode()
@@ -225,7 +229,7 @@ def fuzz_commands(count: int, seed: int) -> dict[str, int]:
         invalid += 1
         before = _fingerprint(rover)
         try:
-            reply = rover.handle_command(payload, 100.0 + k * 1e-3)
+            reply = rover.handle_command(payload, 100.0 + k * 1e-3, "fuzzer")
         except Exception:
             exceptions += 1
             continue

@@ -41,13 +41,15 @@ def _command(data: bytes) -> None:
         from tests.fakes import FakeLink, FakeNav, FakeServo  # noqa: PLC0415
 
         structlog.configure(logger_factory=structlog.ReturnLoggerFactory())
-        rover = Rover(RoverConfig(), FakeNav(), FakeServo(), FakeLink())
+        cfg = RoverConfig.model_validate({"security": {"mode": "none"}})
+        rover = Rover(cfg, FakeNav(), FakeServo(), FakeLink())
         rover.tick(100.0)
+        rover.handle_command(b'{"command": {"type": "take"}}', 100.0, "fuzzer")
         _ROVER.append(rover)
     rover = _ROVER[0]
     refused = parse_command(data).request is None
     before = (rover.mode, rover._drive, rover._manual, rover.path is None)
-    reply = rover.handle_command(data, 100.0)
+    reply = rover.handle_command(data, 100.0, "fuzzer")
     if refused:
         after = (rover.mode, rover._drive, rover._manual, rover.path is None)
         assert not reply.accepted and after == before, "an invalid command changed state"

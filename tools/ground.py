@@ -2,6 +2,24 @@
 
 Used by ``roverctl``, by ``roverd demo`` and by the end-to-end tests; anyone
 writing their own ground station can read it with ``docs/zenoh.md``.
+
+Client API (stable: the browser console builds on it): ``GroundStation(rover,
+connect, station, timeout_s, config)``, ``send(command) -> Answer``,
+``send_raw(payload)``, ``subscribe(what, callback)``, ``latest(what)``,
+``rovers()``, ``rover_alive()``, ``close()``. Since issue 12:
+
+- a command goes on ``rover/<rover>/cmd/<station>``; the rover takes the
+  sender from that key (bound to this session's certificate or user name by
+  its access list), so ``station`` must be the name the credentials carry;
+  the JSON no longer names the station;
+- one station is in control at a time: ``take()`` first, ``release()`` at the
+  end (``Answer.controller`` says who holds it); other operators are refused
+  "controlled by X";
+- ``estop()`` puts on ``rover/<rover>/estop/<station>`` (needs no reply, never
+  rate-limited) and then asks for an answer as well;
+- with mutual TLS the client checks the rover's certificate: it must be for
+  the host in the endpoint and allowed to act as a server (only the rover's
+  certificate is; a station's is client-only).
 """
 
 from __future__ import annotations
@@ -18,6 +36,8 @@ import zenoh
 
 from roverd.messages import SCHEMA_VERSION
 
+MAX_MESSAGE_BYTES = 256 * 1024  # as the rover's session (roverd.bridge)
+
 
 class GroundError(Exception):
     """No such rover, no answer, or a refused command (the message says which, and why)."""
@@ -28,6 +48,7 @@ class Answer:
     accepted: bool
     reason: str
     mode: str
+    controller: str | None = None  # the station in control after the command
 
 
 def default_station_name() -> str:
@@ -58,6 +79,7 @@ def client_config(
     conf.insert_json5("listen/endpoints", json.dumps(listen or []))
     conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("transport/link/tx/lease", "2500")
+    conf.insert_json5("transport/link/rx/max_message_size", str(MAX_MESSAGE_BYTES))
     c = credentials or Credentials()
     if c.certificate and c.private_key and c.ca_certificate:
         conf.insert_json5(
@@ -68,7 +90,8 @@ def client_config(
                     "connect_certificate": c.certificate,
                     "connect_private_key": c.private_key,
                     "enable_mtls": True,
-                    "verify_name_on_connect": False,
+                    # the rover's certificate names its host and is the only server one
+                    "verify_name_on_connect": True,
                 }
             ),
         )
@@ -87,7 +110,9 @@ class GroundStation:
         station: str | None = None,
         timeout_s: float = 2.0,
         config: zenoh.Config | None = None,
+        take_control: bool = False,
     ) -> None:
+        """``take_control``: send ``take`` once connected (raises GroundError if refused)."""
         self.rover = rover
         self.station = station or default_station_name()
         self.timeout_s = timeout_s
@@ -95,6 +120,24 @@ class GroundStation:
         self._token = self.session.liveliness().declare_token(f"station/{self.station}/alive")
         self._seq = 0
         self._subscribers: list[Any] = []
+        if take_control:
+            self._take_when_up()
+
+    def _take_when_up(self) -> None:
+        end = time.monotonic() + max(self.timeout_s, 20.0)  # the rover may be starting
+        while True:
+            try:
+                answer = self.take()
+            except GroundError:
+                if time.monotonic() > end:
+                    self.close()
+                    raise
+                time.sleep(0.2)
+                continue
+            if not answer.accepted:
+                self.close()
+                raise GroundError(f"take: refused: {answer.reason}")
+            return
 
     def rover_alive(self, timeout_s: float | None = None) -> bool:
         replies = self.session.liveliness().get(
@@ -109,25 +152,42 @@ class GroundStation:
     def send(self, command: dict[str, Any]) -> Answer:
         """One command as a query; raises GroundError when nobody answers."""
         self._seq += 1
-        payload = json.dumps(
-            {
-                "schema": SCHEMA_VERSION,
-                "station": self.station,
-                "seq": self._seq,
-                "command": command,
-            }
-        )
+        payload = json.dumps({"schema": SCHEMA_VERSION, "seq": self._seq, "command": command})
         return self.send_raw(payload.encode())
+
+    def take(self) -> Answer:
+        """Take control (refused while another station holds it)."""
+        return self.send({"type": "take"})
+
+    def release(self) -> Answer:
+        """Give control back; a driving rover goes to HOLD."""
+        return self.send({"type": "release"})
+
+    def estop(self) -> Answer:
+        """ESTOP on the put key first (no reply needed), then as a command for an answer."""
+        self.session.put(
+            f"rover/{self.rover}/estop/{self.station}",
+            b"estop",
+            priority=zenoh.Priority.REAL_TIME,
+            express=True,
+        )
+        return self.send({"type": "estop"})
 
     def send_raw(self, payload: bytes) -> Answer:
         replies = list(
-            self.session.get(f"rover/{self.rover}/cmd", payload=payload, timeout=self.timeout_s)
+            self.session.get(
+                f"rover/{self.rover}/cmd/{self.station}", payload=payload, timeout=self.timeout_s
+            )
         )
         for reply in replies:
             if reply.ok is not None:
                 body = json.loads(reply.ok.payload.to_bytes())
+                controller = body.get("controller")
                 return Answer(
-                    bool(body["accepted"]), str(body.get("reason", "")), str(body.get("mode", ""))
+                    bool(body["accepted"]),
+                    str(body.get("reason", "")),
+                    str(body.get("mode", "")),
+                    None if controller is None else str(controller),
                 )
         if not self.rover_alive(0.5):
             raise GroundError(

@@ -2,6 +2,7 @@
 
     roverctl [--rover max1] [--connect tcp/192.0.2.5:7447] COMMAND ...
 
+    take | release                                  (control: one station at a time)
     arm | disarm | estop | reset
     mode HOLD|MANUAL|AUTO|PATH
     drive --speed M_S --heading DEG [--seconds N]   (AUTO; keeps a heartbeat; HOLD on exit)
@@ -12,6 +13,9 @@
     status [--json]
     watch                                           (live telemetry, one line a second)
     record FILE                                     (telemetry and status as JSON lines)
+
+--take sends take first (and release when done): commands that move or configure
+the rover need control; estop never does (any operator, always).
 
 Exit codes: 0 done, 1 refused or no answer (the reason is printed), 2 usage.
 """
@@ -75,7 +79,8 @@ def _parser() -> argparse.ArgumentParser:
     certs.add_argument("--station", dest="cert_stations", action="append", required=True)
     certs.add_argument("--host", action="append", default=[], help="rover host name or address")
     certs.add_argument("--days", type=int, default=825)
-    for name in ("arm", "disarm", "estop", "reset"):
+    p.add_argument("--take", action="store_true", help="take control first, release it when done")
+    for name in ("arm", "disarm", "estop", "reset", "take", "release"):
         sub.add_parser(name)
     mode = sub.add_parser("mode")
     mode.add_argument("mode", choices=["HOLD", "MANUAL", "AUTO", "PATH"], type=str.upper)
@@ -264,7 +269,9 @@ def record(gs: GroundStation, path: Path, seconds: float | None) -> int:
 
 def run(args: argparse.Namespace, gs: GroundStation) -> int:
     cmd = args.command
-    if cmd in ("arm", "disarm", "estop", "reset"):
+    if cmd == "estop":
+        return _answer(gs.estop(), cmd)
+    if cmd in ("arm", "disarm", "reset", "take", "release"):
         return _answer(gs.send({"type": cmd}), cmd)
     if cmd == "mode":
         return _answer(gs.send({"type": "mode", "mode": args.mode}), f"mode {args.mode}")
@@ -327,7 +334,15 @@ def main(argv: list[str] | None = None) -> int:
     try:
         config = client_config(connect, credentials=credentials(args, station))
         with GroundStation(args.rover, connect, station, args.timeout, config=config) as gs:
-            return run(args, gs)
+            if not args.take:
+                return run(args, gs)
+            taken = gs.take()
+            if not taken.accepted:
+                return _answer(taken, "take")
+            try:
+                return run(args, gs)
+            finally:
+                gs.release()
     except GroundError as err:
         print(f"roverctl: {err}", file=sys.stderr)
         return 1
