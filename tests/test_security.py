@@ -109,6 +109,7 @@ def test_only_the_operator_can_arm_and_drive_over_mtls(mtls: Any) -> None:
     port, certs, rogue, rig, daemon = mtls
     operator = station(port, "tls", "laptop-1", tls_creds(certs, "laptop-1"))
     observer = station(port, "tls", "laptop-2", tls_creds(certs, "laptop-2"))
+    # a rogue CA's certificate for the operator's name, presented to the real rover
     impostor = station(port, "tls", "laptop-1", tls_creds(rogue, "laptop-1"))
     anonymous = GroundStation("max1", [f"tcp/127.0.0.1:{port}"], "anon", timeout_s=1.0)
     try:
@@ -123,7 +124,8 @@ def test_only_the_operator_can_arm_and_drive_over_mtls(mtls: Any) -> None:
         assert anonymous.latest("status", 1.0) is None
         status = operator.latest("status", 3.0)
         assert status is not None and status["mode"] == "DISARMED"
-        # the operator can
+        # the operator can, once in control
+        assert operator.take().accepted
         assert operator.send({"type": "arm"}).accepted
         assert operator.send({"type": "mode", "mode": "MANUAL"}).accepted
         assert operator.send({"type": "manual", "throttle": 0.3, "steer": 0.0}).accepted
@@ -157,6 +159,7 @@ def test_user_password_roles(tmp_path: Path) -> None:
             assert cannot_command(watcher)
             assert cannot_command(guesser)
             assert guesser.latest("telemetry", 1.0) is None
+            assert operator.take().accepted
             assert operator.send({"type": "arm"}).accepted
         finally:
             for gs in (operator, watcher, guesser):

@@ -1,0 +1,260 @@
+"""Issue 12's attacks, each by an authenticated insider on an mTLS rig on loopback.
+
+Operator A is ``laptop-1``, operator B ``laptop-2``, the observer ``watcher``
+(``roverd.tools.security_rig``). Each test names the attack and what it did
+before; the assertions are what it does now.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+import zenoh
+
+from roverd.tools.ground import GroundError, GroundStation
+from roverd.tools.security_rig import SecureRig
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture
+def rig(tmp_path: Path) -> Iterator[SecureRig]:
+    with SecureRig(tmp_path).running() as running:
+        yield running
+
+
+def _stream(gs: GroundStation, command: dict[str, Any], stop: threading.Event) -> None:
+    while not stop.is_set():
+        with contextlib.suppress(GroundError):
+            gs.send(command)
+        stop.wait(0.05)
+
+
+@contextlib.contextmanager
+def streaming(gs: GroundStation, command: dict[str, Any]) -> Iterator[None]:
+    stop = threading.Event()
+    thread = threading.Thread(target=_stream, args=(gs, command, stop), daemon=True)
+    thread.start()
+    try:
+        yield
+    finally:
+        stop.set()
+        thread.join(timeout=5)
+
+
+def drive_manual(rig: SecureRig, a: GroundStation, throttle: float) -> None:
+    assert a.take().accepted
+    assert a.send({"type": "arm"}).accepted
+    assert a.send({"type": "mode", "mode": "MANUAL"}).accepted
+    assert a.send({"type": "manual", "throttle": throttle, "steer": 0.0}).accepted
+
+
+def wait_for(predicate: Any, timeout_s: float) -> bool:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        time.sleep(0.02)
+    return False
+
+
+def test_a_flooding_operator_cannot_block_estop_nor_reset_it(rig: SecureRig) -> None:
+    """Was: B flooding 120/s as "laptop-1" got A's ESTOP refused "rate limited" 8 of 8."""
+    a, b = rig.station("laptop-1"), rig.station("laptop-2", timeout_s=0.3)
+    rig.wait_healthy(a)
+    drive_manual(rig, a, 0.4)
+    flood = threading.Event()
+
+    def flooder() -> None:
+        payload = json.dumps({"command": {"type": "manual", "throttle": 0.4, "steer": 0}})
+        while not flood.is_set():
+            # 120/s on its own key, and some on A's (the access list drops those)
+            for key in ("laptop-2", "laptop-2", "laptop-1"):
+                with contextlib.suppress(zenoh.ZError):
+                    b.session.get(f"rover/max1/cmd/{key}", payload=payload, timeout=0.3)
+            time.sleep(1 / 60)
+
+    thread = threading.Thread(target=flooder, daemon=True)
+    with streaming(a, {"type": "manual", "throttle": 0.4, "steer": 0.0}):
+        assert wait_for(lambda: rig.hil.fake_maestro.pulse_us(0) > 1600.0, 5.0)
+        thread.start()
+        time.sleep(1.0)
+        answers = [a.send({"type": "estop"}) for _ in range(8)]
+    flood.set()
+    thread.join(timeout=5)
+    assert all(x.accepted for x in answers), [x.reason for x in answers]
+    assert wait_for(lambda: rig.hil.fake_maestro.pulse_us(0) == 1500.0, 1.0)
+    # B may not reset A's ESTOP nor drive; A (in control) may reset
+    reset = b.send({"type": "reset"})
+    assert not reset.accepted and "controlled by laptop-1" in reset.reason
+    assert b.send({"type": "mode", "mode": "MANUAL"}).mode == "ESTOP"
+    assert a.send({"type": "reset"}).accepted
+    status = a.latest("status", 3.0)
+    assert status is not None
+    assert status["counters"]["commands_rate_limited"] > 0  # B's flood was limited as B
+
+
+def test_estop_put_stops_even_when_the_command_queue_is_flooded(rig: SecureRig) -> None:
+    """ESTOP on its own key needs no query reply: B's estop put stops A's drive."""
+    a, b = rig.station("laptop-1"), rig.station("laptop-2")
+    rig.wait_healthy(a)
+    drive_manual(rig, a, 0.4)
+    with streaming(a, {"type": "manual", "throttle": 0.4, "steer": 0.0}):
+        assert wait_for(lambda: rig.hil.fake_maestro.pulse_us(0) > 1600.0, 5.0)
+        b.session.put("rover/max1/estop/laptop-2", b"")
+        assert wait_for(lambda: rig.hil.fake_maestro.pulse_us(0) == 1500.0, 1.0)
+    status = a.latest("status", 3.0)
+    assert status is not None and status["mode"] == "ESTOP"
+    assert "by laptop-2 (estop key)" in status["last_transition"]
+
+
+def test_a_second_operator_cannot_speak_as_the_first(rig: SecureRig) -> None:
+    """Was: B streamed setpoints as "laptop-1", switched modes under A, logged "by laptop-1"."""
+    a, b = rig.station("laptop-1"), rig.station("laptop-2", timeout_s=0.5)
+    rig.wait_healthy(a)
+    drive_manual(rig, a, 0.2)
+    with streaming(a, {"type": "manual", "throttle": 0.2, "steer": 0.0}):
+        _b_tries_to_speak_as_a(a, b)
+
+
+def _b_tries_to_speak_as_a(a: GroundStation, b: GroundStation) -> None:
+    # B names laptop-1 in the JSON: refused, the key says who it is
+    forged = b.send_raw(b'{"station": "laptop-1", "command": {"type": "mode", "mode": "HOLD"}}')
+    assert not forged.accepted and "this session is laptop-2" in forged.reason
+    # B queries on A's key: the rover's access list drops it, nobody answers
+    replies = list(
+        b.session.get(
+            "rover/max1/cmd/laptop-1",
+            payload=b'{"command": {"type": "mode", "mode": "HOLD"}}',
+            timeout=0.5,
+        )
+    )
+    assert not [r for r in replies if r.ok is not None]
+    # B as itself: controlled by laptop-1; it cannot take control while A's lease lives
+    refused = b.send({"type": "mode", "mode": "HOLD"})
+    assert not refused.accepted and refused.reason == "controlled by laptop-1"
+    assert not b.take().accepted
+    status = a.latest("status", 3.0)
+    assert status is not None and status["mode"] == "MANUAL"
+    assert status["controller"] == "laptop-1"
+    assert set(status["stations"]) <= {"laptop-1", "laptop-2"}
+
+
+def test_a_forged_presence_token_keeps_nothing_alive(rig: SecureRig) -> None:
+    """Was: B kept a PATH rover alive with a station/laptop-1/alive token after A left."""
+    a, b = rig.station("laptop-1"), rig.station("laptop-2")
+    rig.wait_healthy(a)
+    forged = b.session.liveliness().declare_token("station/laptop-1/alive")
+    assert a.take().accepted
+    assert a.send({"type": "arm"}).accepted
+    path = [[0.0, 0.0, 1.0], [200.0, 0.0, 1.0]]
+    assert a.send({"type": "path", "points": path}).accepted
+    assert a.send({"type": "mode", "mode": "PATH"}).accepted
+    a.close()
+    left = time.monotonic()
+    held = wait_for(lambda: (b.latest("telemetry", 0.5) or {}).get("mode") == "HOLD", 12.0)
+    forged.undeclare()
+    assert held, "the rover kept following the path with its operator gone"
+    # the lease (3 s) plus the link's loss detection (2.5 s), with margin for a loaded machine
+    assert time.monotonic() - left < 10.0
+    status = b.latest("status", 3.0)
+    assert status is not None and status["controller"] is None
+    assert any("nobody in control" in f for f in status["failsafes"])
+    # now B may take control
+    assert b.take().accepted
+
+
+def test_nobody_but_the_rover_speaks_for_the_rover(rig: SecureRig) -> None:
+    """Was: an observer's telemetry reached others; B's queryable answered A's commands."""
+    a, b = rig.station("laptop-1"), rig.station("laptop-2")
+    w = rig.station("watcher")
+    rig.wait_healthy(a)
+    seen: list[dict[str, Any]] = []
+    a.subscribe("telemetry", seen.append)
+    heard: list[str] = []
+    fake = b.session.declare_queryable(
+        "rover/max1/cmd/laptop-1",
+        lambda q: (heard.append(str(q.key_expr)), q.reply(q.key_expr, b"{}")),
+    )
+    time.sleep(0.5)
+    for _ in range(20):
+        w.session.put("rover/max1/telemetry", b'{"mode": "FORGED"}')
+        b.session.put("rover/max1/status", b'{"mode": "FORGED"}')
+        time.sleep(0.02)
+    answer = a.take()
+    time.sleep(0.5)
+    fake.undeclare()
+    assert answer.accepted and answer.mode == "DISARMED"  # the rover answered, not B
+    assert heard == []  # B never saw A's command
+    assert seen and all(t.get("mode") != "FORGED" for t in seen)
+
+
+def test_an_observer_certificate_cannot_pose_as_the_rover(rig: SecureRig, tmp_path: Path) -> None:
+    """Was: an observer's certificate posed as the rover and `roverctl arm` printed accepted."""
+    from roverd.tools.demo import free_port  # noqa: PLC0415
+
+    port = free_port()
+    certs = rig.certs
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("listen/endpoints", json.dumps([f"tls/127.0.0.1:{port}"]))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5(
+        "transport/link/tls",
+        json.dumps(
+            {
+                "root_ca_certificate": str(certs / "ca.pem"),
+                "listen_certificate": str(certs / "watcher.pem"),
+                "listen_private_key": str(certs / "watcher.key"),
+                "enable_mtls": True,
+            }
+        ),
+    )
+    poser = zenoh.open(conf)
+    answered: list[str] = []
+    q = poser.declare_queryable(
+        "rover/max1/cmd/*",
+        lambda query: (
+            answered.append("x"),
+            query.reply(
+                query.key_expr, b'{"schema": 1, "accepted": true, "mode": "HOLD", "seq": 1}'
+            ),
+        ),
+    )
+    try:
+        a = rig.station("laptop-1", port=port, timeout_s=0.5)
+        with pytest.raises(GroundError):
+            a.send({"type": "arm"})
+        assert answered == []
+    finally:
+        q.undeclare()
+        poser.close()
+
+
+def test_discovery_works_under_mtls_for_operators_and_observers(rig: SecureRig) -> None:
+    """Was: rover/*/alive returned nothing under mTLS."""
+    a, w = rig.station("laptop-1"), rig.station("watcher")
+    rig.wait_healthy(a)
+    assert a.rovers() == ["max1"]
+    assert w.rovers() == ["max1"]
+
+
+def test_command_timeout_hold_keeps_its_reason(rig: SecureRig) -> None:
+    """Was: the command-timeout HOLD's reason was missing from failsafes."""
+    a = rig.station("laptop-1")
+    rig.wait_healthy(a)
+    drive_manual(rig, a, 0.2)  # then silence: the 0.5 s command timeout
+    assert wait_for(lambda: (a.latest("telemetry", 0.5) or {}).get("mode") == "HOLD", 3.0)
+    time.sleep(0.3)
+    telemetry = a.latest("telemetry", 1.0)
+    status = a.latest("status", 2.0)
+    assert telemetry is not None and status is not None
+    for message in (telemetry, status):
+        assert any("command stream stale" in f for f in message["failsafes"]), message
