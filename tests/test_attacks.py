@@ -179,10 +179,12 @@ def test_nobody_but_the_rover_speaks_for_the_rover(rig: SecureRig) -> None:
     seen: list[dict[str, Any]] = []
     a.subscribe("telemetry", seen.append)
     heard: list[str] = []
-    fake = b.session.declare_queryable(
-        "rover/max1/cmd/laptop-1",
-        lambda q: (heard.append(str(q.key_expr)), q.reply(q.key_expr, b"{}")),
-    )
+
+    def answer_for_the_rover(q: zenoh.Query) -> None:
+        heard.append(str(q.key_expr))
+        q.reply(q.key_expr, b"{}")
+
+    fake = b.session.declare_queryable("rover/max1/cmd/laptop-1", answer_for_the_rover)
     time.sleep(0.5)
     for _ in range(20):
         w.session.put("rover/max1/telemetry", b'{"mode": "FORGED"}')
@@ -219,15 +221,12 @@ def test_an_observer_certificate_cannot_pose_as_the_rover(rig: SecureRig, tmp_pa
     )
     poser = zenoh.open(conf)
     answered: list[str] = []
-    q = poser.declare_queryable(
-        "rover/max1/cmd/*",
-        lambda query: (
-            answered.append("x"),
-            query.reply(
-                query.key_expr, b'{"schema": 1, "accepted": true, "mode": "HOLD", "seq": 1}'
-            ),
-        ),
-    )
+
+    def accept_everything(query: zenoh.Query) -> None:
+        answered.append(str(query.key_expr))
+        query.reply(query.key_expr, b'{"schema": 1, "accepted": true, "mode": "HOLD", "seq": 1}')
+
+    q = poser.declare_queryable("rover/max1/cmd/*", accept_everything)
     try:
         a = rig.station("laptop-1", port=port, timeout_s=0.5)
         with pytest.raises(GroundError):
