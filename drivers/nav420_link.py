@@ -8,7 +8,9 @@ by the packets that then arrive at the configured rate.
 
 from __future__ import annotations
 
+import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from roverd.drivers.nav420 import (
@@ -23,6 +25,7 @@ from roverd.drivers.nav440 import Nav440Decoder
 from roverd.drivers.serial_link import Opener, ReconnectingSerial, open_serial
 
 RATE_WINDOW_S = 1.0
+MAX_RAW_BYTES = 4096  # bytes kept between polls for the flight log (a tick reads ~40-80)
 
 
 @dataclass(frozen=True, slots=True)
@@ -49,6 +52,7 @@ class Nav420Link:
         rate_hz: float = 100.0,
         configure: bool = True,
         opener: Opener = open_serial,
+        clock_ns: Callable[[], int] = time.monotonic_ns,
     ) -> None:
         if framing not in ("nav420", "nav440"):
             raise ValueError(f"framing {framing!r}: 'nav420' or 'nav440'")
@@ -60,10 +64,16 @@ class Nav420Link:
         self.decoder: Nav420Decoder | Nav440Decoder = (
             Nav440Decoder() if framing == "nav440" else Nav420Decoder()
         )
+        self._clock_ns = clock_ns
         self._last_sample_s: float | None = None
         self._arrivals: deque[float] = deque()
+        self._pending: list[NavSample] = []
+        self._pending_ns: list[int] = []
+        self._raw = bytearray()
         self.samples = 0
-        self.last_raw = b""  # the bytes the last poll read, for the flight log
+        self.last_raw = b""  # the bytes read since the poll before, for the flight log
+        self.last_arrival_s = float("nan")  # when the newest sample of the last poll arrived
+        self.last_arrivals_ns: list[int] = []  # arrival of each sample the last poll returned
 
     def fileno(self) -> int | None:
         return self.serial.fileno()
@@ -78,20 +88,40 @@ class Nav420Link:
         )
         self.serial.write(sequence, now_s)
 
-    def poll(self, now_s: float) -> list[NavSample]:
-        """Whatever navigation samples have arrived since the last call (never blocks)."""
+    def pump(self, now_s: float) -> int | None:
+        """Read and decode what has arrived (never blocks); hold the samples for ``poll``.
+
+        A sample's arrival is the clock read right after the read that brought its
+        last byte. Returns the newest held sample's arrival [ns], None when none is held.
+        """
         if self.serial.ensure_open(now_s) and self._configure:
             self._configure_unit(now_s)
         data = self.serial.read_available(now_s)
-        self.last_raw = data
-        if not data:
+        if data:
+            arrived_ns = self._clock_ns()
+            if len(self._raw) + len(data) <= MAX_RAW_BYTES:
+                self._raw += data
+            for event in self.decoder.decode(data):
+                if isinstance(event, NavSample):
+                    self._pending.append(event)
+                    self._pending_ns.append(arrived_ns)
+        return self._pending_ns[-1] if self._pending_ns else None
+
+    def poll(self, now_s: float) -> list[NavSample]:
+        """Every sample decoded since the last call, oldest first (never blocks)."""
+        self.pump(now_s)
+        samples, arrivals = self._pending, self._pending_ns
+        self._pending, self._pending_ns = [], []
+        self.last_raw = bytes(self._raw)
+        self._raw.clear()
+        self.last_arrivals_ns = arrivals
+        if not samples:
             return []
-        samples = [e for e in self.decoder.decode(data) if isinstance(e, NavSample)]
-        for _ in samples:
-            self._arrivals.append(now_s)
-        if samples:
-            self._last_sample_s = now_s
-            self.samples += len(samples)
+        self.last_arrival_s = arrivals[-1] / 1e9
+        for arrived in arrivals:
+            self._arrivals.append(arrived / 1e9)
+        self._last_sample_s = self.last_arrival_s
+        self.samples += len(samples)
         return samples
 
     def _packet_rate(self, now_s: float) -> float:
@@ -101,7 +131,7 @@ class Nav420Link:
 
     def health(self, now_s: float) -> Nav420Health:
         rate = self._packet_rate(now_s)
-        age = float("inf") if self._last_sample_s is None else now_s - self._last_sample_s
+        age = float("inf") if self._last_sample_s is None else max(0.0, now_s - self._last_sample_s)
         counters = self.serial.counters
         return Nav420Health(
             connected=self.serial.connected,

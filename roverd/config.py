@@ -275,6 +275,11 @@ class LoopConfig(_Frozen):
     lock_memory: bool = True
     gc_freeze: bool = True
     switch_interval_s: Annotated[float, Field(gt=0.0, le=0.1)] = 0.0005
+    # the NAV420's packets start the ticks (deadlines still bound them); false: the loop
+    # sleeps to its own deadlines and takes whatever bytes arrived (before issue 11)
+    sensor_driven: bool = True
+    # while waiting for a tick, commands are answered this often (0: only in the tick)
+    command_poll_s: Annotated[float, Field(ge=0.0, le=0.1)] = 0.002
 
 
 class LogConfig(_Frozen):

@@ -74,6 +74,18 @@ def open_recorder(cfg: RoverConfig) -> FlightRecorder | None:
     return recorder
 
 
+def make_scheduler(cfg: RoverConfig) -> Scheduler:
+    """The loop's clock: deadlines at ``rate_hz``, started early by NAV420 packets."""
+    poll_s = cfg.loop.command_poll_s
+    return Scheduler(
+        round(1e9 / cfg.rate_hz),
+        time.monotonic_ns,
+        time.sleep,
+        sensor_period_ns=round(1e9 / cfg.nav420.rate_hz),
+        idle_every_ns=round(poll_s * 1e9) if poll_s > 0 else None,
+    )
+
+
 class Daemon:
     def __init__(self, cfg: RoverConfig) -> None:
         from roverd.bridge import ZenohLink  # noqa: PLC0415 (zenoh is imported only to run)
@@ -87,9 +99,11 @@ class Daemon:
                 "security off: anyone who reaches the listen endpoints can drive this rover",
                 listen=cfg.zenoh.listen,
             )
-        self.scheduler = Scheduler(round(1e9 / cfg.rate_hz), time.monotonic_ns, time.sleep)
+        self.scheduler = make_scheduler(cfg)
         self.recorder = open_recorder(cfg)
-        self.rover = Rover(cfg, self.nav, self.servo, self.link, self.scheduler, self.recorder)
+        self.rover = Rover(
+            cfg, self.nav, self.servo, self.link, self.scheduler, self.recorder, time.monotonic
+        )
         self.notifier = Notifier()
         self.tick_errors = 0
 
@@ -118,10 +132,18 @@ class Daemon:
             self.shutdown()
         return code
 
+    def _between_ticks(self, now_s: float) -> None:
+        try:
+            self.rover.between_ticks(now_s)
+        except Exception as err:
+            self.tick_errors += 1
+            log.error("command intake between ticks failed", error=repr(err))
+
     def _loop(self) -> int:
         consecutive = 0
+        source = self.nav if self.cfg.loop.sensor_driven else None
         while not self.stop_requested:
-            timing = self.scheduler.wait()
+            timing = self.scheduler.wait(source, self._between_ticks)
             now_s = timing.started_ns / 1e9
             try:
                 self.rover.tick(now_s)

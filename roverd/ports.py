@@ -13,6 +13,7 @@ from roverd.drivers.nav420_link import Nav420Health
 
 class NavSource(Protocol):
     last_raw: bytes  # what the last poll read (for the flight log)
+    last_arrival_s: float  # when the newest sample the last poll returned arrived
 
     def poll(self, now_s: float) -> list[NavSample]: ...
 

@@ -59,10 +59,12 @@ class _ReplayNav:
         )
         self.tick = 0
         self.last_raw = b""
+        self.last_arrival_s = float("nan")
 
     def poll(self, now_s: float) -> list[NavSample]:
         data = self._raw.get(self.tick, b"")
         self.last_raw = data
+        self.last_arrival_s = now_s
         return [e for e in self._decoder.decode(data) if isinstance(e, NavSample)]
 
     def health(self, now_s: float) -> Nav420Health:

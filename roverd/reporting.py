@@ -30,6 +30,10 @@ class Reporter:
         self._telemetry_every = max(1, round(rate / rover.cfg.zenoh.telemetry_hz))
         self._status_every = max(1, round(rate / rover.cfg.zenoh.status_hz))
 
+    def sample_age(self, age_s: float) -> None:
+        """The age at actuation of the sample a tick acted on."""
+        self.sample_age_ms.add(age_s * 1000.0)
+
     def after_tick(self, now_s: float, dt: float) -> None:
         """Publish what is due this tick and write the tick to the flight log."""
         self.publish(now_s)

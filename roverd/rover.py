@@ -9,6 +9,7 @@ run the same code against fakes.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -81,6 +82,7 @@ class Rover:
         link: GroundLink | None,
         scheduler: Scheduler | None = None,
         recorder: FlightRecorder | None = None,
+        clock_s: Callable[[], float] | None = None,
     ) -> None:
         self.cfg = cfg
         self.nav = nav
@@ -88,6 +90,9 @@ class Rover:
         self.link = link
         self.scheduler = scheduler
         self.recorder = recorder
+        # read once a tick, right after the servo write, for the sample's age at actuation;
+        # without it (tests, replay) the tick's own time stands in
+        self._clock_s = clock_s
         self.controller = AdaptiveController(cfg.controller)
         self.manual_allocator = Allocator(cfg.controller.actuators)
         self.modes = ModeMachine()
@@ -102,6 +107,8 @@ class Rover:
             )
         self._sample: NavSample | None = None
         self._sample_s = -math.inf
+        self._sample_arrival_s = math.nan
+        self.samples_in_tick = 0
         self.state: VehicleState | None = None
         self.nav_fault = "nav420: no sample yet"
         self.failsafes: list[str] = []
@@ -139,8 +146,17 @@ class Rover:
         self._apply_failsafes(now_s)
         outputs = self._control(now_s, dt)
         self._write_servos(outputs, now_s)
+        self._note_actuation(now_s)
         self.reporter.after_tick(now_s, dt)
         self._ticks += 1
+
+    def between_ticks(self, now_s: float) -> None:
+        """Answer the commands that came in since the tick (called by the loop while it waits).
+
+        Their effects reach the servos at the next tick, as before; what this saves is the
+        reply's wait for that tick.
+        """
+        self._drain_ground_link(now_s)
 
     @property
     def mode(self) -> Mode:
@@ -166,15 +182,26 @@ class Rover:
 
     def _read_nav(self, now_s: float) -> None:
         samples = self.nav.poll(now_s)
+        self.samples_in_tick = len(samples)
         if samples:
+            # every sample read since the last tick is decoded and in this tick's flight-log
+            # bytes; the newest is the state: each is a whole state (position, velocity,
+            # heading, rate), not an increment, so an older one has nothing the newest lacks
             self._sample = samples[-1]
             self._sample_s = now_s
+            self._sample_arrival_s = self.nav.last_arrival_s
         self.nav_fault = self._nav_fault(now_s)
         if self._sample is not None and not self.nav_fault:
             self.state = self._state_from(self._sample)
-            self.reporter.sample_age_ms.add((now_s - self._sample_s) * 1000.0)
         elif self.nav_fault:
             self.state = None
+
+    def _note_actuation(self, now_s: float) -> None:
+        """The age, at the servo write, of the sample the controller acted on."""
+        if self.state is None or not math.isfinite(self._sample_arrival_s):
+            return
+        actuated_s = self._clock_s() if self._clock_s is not None else now_s
+        self.reporter.sample_age(max(0.0, actuated_s - self._sample_arrival_s))
 
     def _nav_fault(self, now_s: float) -> str:
         nav_cfg = self.cfg.nav420

@@ -7,8 +7,11 @@ periods it overran are skipped (counted), not run back to back in a burst.
 
 from __future__ import annotations
 
+import select
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
@@ -39,54 +42,179 @@ class RollingStats:
         return (float(p50), float(p99), float(values.max()))
 
 
-@dataclass
+class TickSource(Protocol):
+    """A sensor whose samples start ticks (the NAV420 link)."""
+
+    def fileno(self) -> int | None:
+        """The descriptor to wait on; None while the port is closed."""
+        ...
+
+    def pump(self, now_s: float) -> int | None:
+        """Read and decode what has arrived; the newest undelivered sample's arrival [ns]."""
+        ...
+
+
+def wait_readable(fd: int | None, timeout_s: float) -> bool:
+    """Block until ``fd`` is readable or ``timeout_s`` has passed (microsecond timeout).
+
+    ``select`` rather than ``poll``: poll's timeout is whole milliseconds, which would
+    make a deadline up to 1 ms late; one descriptor, so select's limits do not matter.
+    """
+    if fd is None:
+        if timeout_s > 0:
+            time.sleep(timeout_s)
+        return False
+    try:
+        readable, _, _ = select.select([fd], [], [], max(0.0, timeout_s))
+    except (OSError, ValueError):
+        # the port went away under us: the next pump notices and schedules a reopen
+        if timeout_s > 0:
+            time.sleep(timeout_s)
+        return False
+    return bool(readable)
+
+
+@dataclass(slots=True)
 class TickTiming:
-    scheduled_ns: int
+    scheduled_ns: int  # the deadline (or, for a sample tick, the grid time it replaced)
     started_ns: int
+    by_sample: bool = False  # a sample's arrival started this tick (not the deadline)
+    sample_ns: int | None = None  # arrival of the newest sample waiting for this tick
 
 
 class Scheduler:
-    """Sleeps to absolute deadlines; ``clock_ns`` and ``sleep_s`` are injected for tests."""
+    """Absolute deadlines; optionally started early by a sensor's samples.
+
+    Without a :class:`TickSource`, ``wait`` sleeps to ``t0 + k * period``. With
+    one, it waits on the sensor's descriptor with the deadline as the timeout:
+
+    - a sample that arrives inside the tick's window (from half a period, or
+      half a sensor period when the sensor is faster, before the grid time up
+      to the deadline) starts the tick at once, and the grid is re-anchored to
+      its arrival, so the loop follows the sensor's clock instead of slipping
+      against it;
+    - when a sample is expected near this grid time (from the last arrival and
+      ``sensor_period_ns``), the deadline is the grid time plus ``grace_ns``, so
+      ordinary jitter does not split a packet from its tick; otherwise (a sensor
+      slower than the loop, between its samples) the deadline is the grid time;
+    - a sample that arrives before the window (a sensor faster than the loop,
+      or, while locking on, one whose phase is early) is read and decoded at
+      once and held for the next tick, which re-anchors the grid to it too;
+    - no sample by the deadline: the tick runs on the deadline, and the grid
+      goes on from there (absolute, no drift), the stale-sensor failsafe
+      judging the sample's age as before.
+
+    ``clock_ns``, ``sleep_s`` and ``wait_readable`` are injected for tests.
+    """
 
     def __init__(
         self,
         period_ns: int,
         clock_ns: Callable[[], int],
         sleep_s: Callable[[float], None],
+        *,
+        sensor_period_ns: int | None = None,
+        grace_ns: int | None = None,
+        idle_every_ns: int | None = None,
+        readable: Callable[[int | None, float], bool] = wait_readable,
     ) -> None:
         self.period_ns = period_ns
         self._clock_ns = clock_ns
         self._sleep_s = sleep_s
+        self._readable = readable
+        self.sensor_period_ns = sensor_period_ns or period_ns
+        self.window_ns = min(period_ns, self.sensor_period_ns) // 2
+        self.grace_ns = grace_ns if grace_ns is not None else period_ns // 4
+        self.idle_every_ns = idle_every_ns
         self._next_ns: int | None = None
+        self._last_sample_ns: int | None = None  # arrival of the last sample that started a tick
         self.overruns = 0
         self.missed_periods = 0
         self.ticks = 0
+        self.sample_ticks = 0
+        self.deadline_ticks = 0
         self.period_error_us = RollingStats()
         self.exec_time_us = RollingStats()
         self.last_period_error_us = 0.0
         self.last_exec_time_us = 0.0
 
-    def wait(self) -> TickTiming:
-        """Block until the next deadline; return when it was due and when we woke."""
-        now = self._clock_ns()
-        if self._next_ns is None:
-            self._next_ns = now
-        elif now > self._next_ns + self.period_ns:
+    def _skip_missed(self, now: int) -> None:
+        assert self._next_ns is not None
+        if now > self._next_ns + self.period_ns:
             # the last tick overran by whole periods: skip them, keep the phase
             missed = (now - self._next_ns) // self.period_ns
             self.missed_periods += missed
             self.overruns += 1
             self._next_ns += missed * self.period_ns
-        delay_ns = self._next_ns - now
+
+    def _sample_expected(self, grid_ns: int) -> bool:
+        """Is one of the sensor's samples due near ``grid_ns`` (judged from the last one)?"""
+        last = self._last_sample_ns
+        if last is None:
+            return False
+        n = round((grid_ns - last) / self.sensor_period_ns)
+        return abs(last + n * self.sensor_period_ns - grid_ns) <= self.window_ns
+
+    def wait(
+        self, source: TickSource | None = None, idle: Callable[[float], None] | None = None
+    ) -> TickTiming:
+        """Block until a sample or the deadline starts the next tick; say which and when.
+
+        ``idle(now_s)`` is called every ``idle_every_ns`` while waiting (command intake).
+        """
+        now = self._clock_ns()
+        if self._next_ns is None:
+            self._next_ns = now
+        else:
+            self._skip_missed(now)
+        grid = self._next_ns
+        if source is None:
+            timing = self._sleep_until(grid, now)
+        else:
+            timing = self._wait_for_sample(source, grid, now, idle)
+        error_ns = timing.started_ns - timing.scheduled_ns
+        self.last_period_error_us = abs(error_ns) / 1000.0
+        self.period_error_us.add(self.last_period_error_us)
+        if timing.by_sample:
+            self.sample_ticks += 1
+        else:
+            self.deadline_ticks += 1
+        if timing.sample_ns is not None:
+            # the grid follows the newest sample the tick takes: the next grid time is the
+            # first whole period after its arrival still ahead (for a sample tick, one period)
+            self._last_sample_ns = timing.sample_ns
+            periods = (timing.started_ns - timing.sample_ns) // self.period_ns + 1
+            self._next_ns = timing.sample_ns + max(1, periods) * self.period_ns
+        else:
+            self._next_ns = grid + self.period_ns
+        self.ticks += 1
+        return timing
+
+    def _sleep_until(self, deadline: int, now: int) -> TickTiming:
+        delay_ns = deadline - now
         if delay_ns > 0:
             self._sleep_s(delay_ns / 1e9)
-        started = self._clock_ns()
-        scheduled = self._next_ns
-        self.last_period_error_us = abs(started - scheduled) / 1000.0
-        self.period_error_us.add(self.last_period_error_us)
-        self._next_ns += self.period_ns
-        self.ticks += 1
-        return TickTiming(scheduled, started)
+        return TickTiming(deadline, self._clock_ns())
+
+    def _wait_for_sample(
+        self, source: TickSource, grid: int, now: int, idle: Callable[[float], None] | None
+    ) -> TickTiming:
+        opens = grid - self.window_ns
+        deadline = grid + self.grace_ns if self._sample_expected(grid) else grid
+        next_idle = now + self.idle_every_ns if self.idle_every_ns else None
+        while True:
+            arrival = source.pump(now / 1e9)
+            if arrival is not None and arrival >= opens:
+                return TickTiming(grid, self._clock_ns(), True, arrival)
+            if now >= deadline:
+                return TickTiming(deadline, now, False, arrival)
+            wake = deadline if next_idle is None else min(deadline, next_idle)
+            self._readable(source.fileno(), (wake - now) / 1e9)
+            now = self._clock_ns()
+            if next_idle is not None and idle is not None and now >= next_idle:
+                idle(now / 1e9)
+                now = self._clock_ns()
+                next_idle = now + (self.idle_every_ns or 0)
 
     def finished(self, timing: TickTiming) -> None:
         end = self._clock_ns()

@@ -38,9 +38,13 @@ class FakeNav:
     sample: NavSample | None = field(default_factory=nav_sample)
     silent: bool = False
     last_raw: bytes = b""
+    last_arrival_s: float = math.nan
 
     def poll(self, now_s: float) -> list[NavSample]:
-        return [] if self.silent or self.sample is None else [self.sample]
+        if self.silent or self.sample is None:
+            return []
+        self.last_arrival_s = now_s
+        return [self.sample]
 
     def health(self, now_s: float) -> Nav420Health:
         return Nav420Health(True, 0.0, 100.0, 100.0, True, 0, 0, 0, 0, "")
