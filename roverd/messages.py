@@ -144,13 +144,27 @@ class CommandReply(_Msg):
     model_config = ConfigDict(frozen=True, extra="forbid", populate_by_name=True)
 
 
+class Histogram(_Msg):
+    """Counts over the whole run: ``counts[i]`` is values below ``edges[i]`` (and at or
+    above the edge before it); the last count is everything at or above the last edge."""
+
+    edges: tuple[float, ...]
+    counts: tuple[int, ...]
+
+
 class LoopStats(_Msg):
-    period_error_us: tuple[float, float, float]  # p50, p99, max
+    period_error_us: tuple[float, float, float]  # p50, p99, max over the last 2,000 ticks
     exec_time_us: tuple[float, float, float]
-    sample_age_ms: tuple[float, float, float]
+    sample_age_ms: tuple[float, float, float]  # at actuation: servo write minus arrival
     overruns: int
     missed_periods: int
     ticks: int
+    # the whole run
+    run_max: dict[str, float] = {}  # period_error_us, exec_time_us, sample_age_ms
+    period_error_hist_us: Histogram | None = None
+    sample_age_hist_ms: Histogram | None = None
+    sample_ticks: int = 0  # ticks a NAV420 sample started (the rest ran on their deadline)
+    failsafes_by_reason: dict[str, int] = {}
 
 
 class Telemetry(_Msg):

@@ -10,12 +10,13 @@ from __future__ import annotations
 
 import base64
 import math
+import re
 from typing import TYPE_CHECKING, Any
 
 from roverd.control.types import VehicleState
 from roverd.flightlog import diagnostics_fields, state_fields
 from roverd.messages import LoopStats, Mode, Status, Telemetry
-from roverd.timing import RollingStats
+from roverd.timing import SAMPLE_AGE_EDGES_MS, Histogram, RollingStats
 
 if TYPE_CHECKING:
     from roverd.rover import Rover
@@ -25,6 +26,8 @@ class Reporter:
     def __init__(self, rover: Rover) -> None:
         self.rover = rover
         self.sample_age_ms = RollingStats()
+        self.sample_age_hist_ms = Histogram(SAMPLE_AGE_EDGES_MS)
+        self.failsafes_by_reason: dict[str, int] = {}
         self._telemetry_seq = 0
         rate = rover.cfg.rate_hz
         self._telemetry_every = max(1, round(rate / rover.cfg.zenoh.telemetry_hz))
@@ -33,6 +36,7 @@ class Reporter:
     def sample_age(self, age_s: float) -> None:
         """The age at actuation of the sample a tick acted on."""
         self.sample_age_ms.add(age_s * 1000.0)
+        self.sample_age_hist_ms.add(age_s * 1000.0)
 
     def after_tick(self, now_s: float, dt: float) -> None:
         """Publish what is due this tick and write the tick to the flight log."""
@@ -94,17 +98,46 @@ class Reporter:
         ft, rt, fs, rs = (targets.get(c.channel, 0) / 4.0 for c in self.rover.cals)
         return (ft, rt, fs, rs)
 
+    def failsafe(self, reasons: list[str]) -> None:
+        """A failsafe was taken for these reasons: count each by its kind."""
+        for reason in reasons:
+            kind = failsafe_kind(reason)
+            if kind not in self.failsafes_by_reason and len(self.failsafes_by_reason) >= 32:
+                kind = "other"
+            self.failsafes_by_reason[kind] = self.failsafes_by_reason.get(kind, 0) + 1
+
     def loop_stats(self) -> LoopStats:
-        scheduler = self.rover.scheduler
-        if scheduler is not None:
-            return scheduler.stats(self.sample_age_ms)
+        age = self.sample_age_ms
+        common: dict[str, Any] = {
+            "sample_age_ms": age.summary(),
+            "sample_age_hist_ms": self.sample_age_hist_ms.message(),
+            "failsafes_by_reason": dict(self.failsafes_by_reason),
+        }
+        sched = self.rover.scheduler
+        if sched is None:
+            return LoopStats(
+                period_error_us=(0, 0, 0),
+                exec_time_us=(0, 0, 0),
+                overruns=0,
+                missed_periods=0,
+                ticks=self.rover.ticks,
+                run_max={"sample_age_ms": age.max_ever},
+                **common,
+            )
         return LoopStats(
-            period_error_us=(0, 0, 0),
-            exec_time_us=(0, 0, 0),
-            sample_age_ms=self.sample_age_ms.summary(),
-            overruns=0,
-            missed_periods=0,
-            ticks=self.rover.ticks,
+            period_error_us=sched.period_error_us.summary(),
+            exec_time_us=sched.exec_time_us.summary(),
+            overruns=sched.overruns,
+            missed_periods=sched.missed_periods,
+            ticks=sched.ticks,
+            run_max={
+                "period_error_us": sched.period_error_us.max_ever,
+                "exec_time_us": sched.exec_time_us.max_ever,
+                "sample_age_ms": age.max_ever,
+            },
+            period_error_hist_us=sched.period_error_hist.message(),
+            sample_ticks=sched.sample_ticks,
+            **common,
         )
 
     def status(self, now_s: float) -> Status:
@@ -154,6 +187,19 @@ class Reporter:
             "exec_time_us": sched.last_exec_time_us if sched else 0.0,
             "nav420_raw_b64": base64.b64encode(raw).decode() if raw else "",
         }
+
+
+def failsafe_kind(reason: str) -> str:
+    """A reason without its figures: 'nav420: stale, last sample 0.12 s ago' -> 'nav420: stale'.
+
+    A device prefix ('nav420:') is kept with the words after it; a reason of its own
+    ('command stream stale: nothing from an operator for 1.20 s') keeps its first clause.
+    """
+    head = re.split(r",|\(| -?\d", reason, maxsplit=1)[0]
+    parts = [p.strip() for p in head.split(":")]
+    if len(parts) > 1 and " " not in parts[0] and parts[1]:
+        return f"{parts[0]}: {parts[1]}"
+    return parts[0] or reason[:40]
 
 
 def ns(t_s: float) -> int:

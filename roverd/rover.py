@@ -452,6 +452,7 @@ class Rover:
         stopping = [r for r in reasons if not r.startswith("adaptation off")]
         if self.mode in DRIVING and stopping:
             self.counters.failsafes += 1
+            self.reporter.failsafe(stopping)
             log.warning("failsafe", reasons=stopping, mode=str(self.mode))
             self._transition(Event.FAILSAFE, now_s, why="; ".join(stopping))
 

@@ -7,6 +7,7 @@ periods it overran are skipped (counted), not run back to back in a burst.
 
 from __future__ import annotations
 
+import bisect
 import select
 import time
 from collections.abc import Callable
@@ -15,7 +16,7 @@ from typing import Protocol
 
 import numpy as np
 
-from roverd.messages import LoopStats
+from roverd.messages import Histogram as HistogramMsg
 
 WINDOW = 2000  # ticks kept for percentiles (20 s at 100 Hz)
 
@@ -72,6 +73,25 @@ def wait_readable(fd: int | None, timeout_s: float) -> bool:
             time.sleep(timeout_s)
         return False
     return bool(readable)
+
+
+class Histogram:
+    """Counts of a figure over the whole run, in fixed bins (constant cost per value)."""
+
+    def __init__(self, edges: tuple[float, ...]) -> None:
+        self.edges = edges
+        self.counts = [0] * (len(edges) + 1)
+
+    def add(self, value: float) -> None:
+        self.counts[bisect.bisect_right(self.edges, value)] += 1
+
+    def message(self) -> HistogramMsg:
+        return HistogramMsg(edges=self.edges, counts=tuple(self.counts))
+
+
+# bin edges: period error [us], sample age at actuation [ms]
+PERIOD_ERROR_EDGES_US = (50.0, 100.0, 200.0, 500.0, 1000.0, 2000.0, 5000.0, 10000.0)
+SAMPLE_AGE_EDGES_MS = (0.25, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0)
 
 
 @dataclass(slots=True)
@@ -134,6 +154,7 @@ class Scheduler:
         self.sample_ticks = 0
         self.deadline_ticks = 0
         self.period_error_us = RollingStats()
+        self.period_error_hist = Histogram(PERIOD_ERROR_EDGES_US)
         self.exec_time_us = RollingStats()
         self.last_period_error_us = 0.0
         self.last_exec_time_us = 0.0
@@ -175,6 +196,7 @@ class Scheduler:
         error_ns = timing.started_ns - timing.scheduled_ns
         self.last_period_error_us = abs(error_ns) / 1000.0
         self.period_error_us.add(self.last_period_error_us)
+        self.period_error_hist.add(self.last_period_error_us)
         if timing.by_sample:
             self.sample_ticks += 1
         else:
@@ -220,13 +242,3 @@ class Scheduler:
         end = self._clock_ns()
         self.last_exec_time_us = (end - timing.started_ns) / 1000.0
         self.exec_time_us.add(self.last_exec_time_us)
-
-    def stats(self, sample_age_ms: RollingStats) -> LoopStats:
-        return LoopStats(
-            period_error_us=self.period_error_us.summary(),
-            exec_time_us=self.exec_time_us.summary(),
-            sample_age_ms=sample_age_ms.summary(),
-            overruns=self.overruns,
-            missed_periods=self.missed_periods,
-            ticks=self.ticks,
-        )
