@@ -39,7 +39,8 @@ class Mode(StrEnum):
 
 
 class _Msg(BaseModel):
-    model_config = ConfigDict(frozen=True, extra="forbid", strict=True)
+    # commands are validated with strict=True (roverd.commands.parse_command): no coercion
+    model_config = ConfigDict(frozen=True, extra="forbid")
 
 
 class WireSchema(GenerateJsonSchema):
@@ -237,7 +238,7 @@ class CommandRequest(_Msg):
     ] = 0
     command: CommandBody
 
-    model_config = ConfigDict(frozen=True, extra="forbid", populate_by_name=True, strict=True)
+    model_config = ConfigDict(frozen=True, extra="forbid", populate_by_name=True)
 
 
 class CommandReply(_Msg):
@@ -252,7 +253,7 @@ class CommandReply(_Msg):
         str | None, _field("the station in control after the command (null: nobody)")
     ] = None
 
-    model_config = ConfigDict(frozen=True, extra="forbid", populate_by_name=True, strict=True)
+    model_config = ConfigDict(frozen=True, extra="forbid", populate_by_name=True)
 
 
 Triple = Annotated[
@@ -265,15 +266,40 @@ Triple = Annotated[
 ]
 
 
+class Histogram(_Msg):
+    """Counts over the whole run: ``counts[i]`` is values below ``edges[i]`` (and at or
+    above the edge before it); the last count is everything at or above the last edge."""
+
+    edges: Annotated[tuple[float, ...], _field("bin upper edges, ascending")]
+    counts: Annotated[tuple[int, ...], _field("counts per bin; one more than edges")]
+
+
 class LoopStats(_Msg):
     """Timing of the fixed-rate loop."""
 
     period_error_us: Annotated[Triple, _field("tick start lateness [us]: [p50, p99, max]")]
     exec_time_us: Annotated[Triple, _field("tick execution time [us]: [p50, p99, max]")]
-    sample_age_ms: Annotated[Triple, _field("NAV420 sample age when used [ms]: [p50, p99, max]")]
+    sample_age_ms: Annotated[Triple, _field("NAV420 sample age at actuation [ms]: [p50, p99, max]")]
     overruns: Annotated[int, _field("ticks that ran past their period")]
     missed_periods: Annotated[int, _field("periods skipped because a tick ran late")]
     ticks: Annotated[int, _field("ticks since start")]
+    # the whole run
+    run_max: Annotated[
+        dict[str, float],
+        _field("whole-run maxima: period_error_us [us], exec_time_us [us], sample_age_ms [ms]"),
+    ] = {}
+    period_error_hist_us: Annotated[
+        Histogram | None, _field("whole-run histogram of tick start lateness [us]")
+    ] = None
+    sample_age_hist_ms: Annotated[
+        Histogram | None, _field("whole-run histogram of sample age at actuation [ms]")
+    ] = None
+    sample_ticks: Annotated[
+        int, _field("ticks a NAV420 sample started (the rest ran on their deadline)")
+    ] = 0
+    failsafes_by_reason: Annotated[
+        dict[str, int], _field("failsafes since start, counted by reason")
+    ] = {}
 
 
 FrontRear = tuple[
@@ -325,7 +351,7 @@ class Telemetry(_Msg):
     adapting: Annotated[bool, _field("the adaptive element is learning")]
     controller: Annotated[str | None, _field("the station in control (null: nobody)")] = None
 
-    model_config = ConfigDict(frozen=True, extra="forbid", populate_by_name=True, strict=True)
+    model_config = ConfigDict(frozen=True, extra="forbid", populate_by_name=True)
 
 
 class Status(_Msg):
@@ -348,4 +374,4 @@ class Status(_Msg):
     controller: Annotated[str | None, _field("the station in control (null: nobody)")] = None
     counters: Annotated[dict[str, int], _field("event counters since start")]
 
-    model_config = ConfigDict(frozen=True, extra="forbid", populate_by_name=True, strict=True)
+    model_config = ConfigDict(frozen=True, extra="forbid", populate_by_name=True)

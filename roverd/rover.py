@@ -9,6 +9,7 @@ run the same code against fakes.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -66,6 +67,15 @@ PATH_DONE_SPEED_M_S = 0.1
 
 
 @dataclass
+class IntakeBudget:
+    """What one tick period may take from the network, between ticks included."""
+
+    commands: int = MAX_COMMANDS_PER_TICK
+    bytes: int = MAX_COMMAND_BYTES_PER_TICK
+    presence: int = MAX_PRESENCE_PER_TICK
+
+
+@dataclass
 class Counters:
     commands_accepted: int = 0
     commands_refused: int = 0
@@ -89,6 +99,7 @@ class Rover:
         link: GroundLink | None,
         scheduler: Scheduler | None = None,
         recorder: FlightRecorder | None = None,
+        clock_s: Callable[[], float] | None = None,
     ) -> None:
         self.cfg = cfg
         self.nav = nav
@@ -96,6 +107,9 @@ class Rover:
         self.link = link
         self.scheduler = scheduler
         self.recorder = recorder
+        # read once a tick, right after the servo write, for the sample's age at actuation;
+        # without it (tests, replay) the tick's own time stands in
+        self._clock_s = clock_s
         self.controller = AdaptiveController(cfg.controller)
         self.manual_allocator = Allocator(cfg.controller.actuators)
         self.modes = ModeMachine()
@@ -110,10 +124,13 @@ class Rover:
             )
         self._sample: NavSample | None = None
         self._sample_s = -math.inf
+        self._sample_arrival_s = math.nan
+        self.samples_in_tick = 0
         self.state: VehicleState | None = None
         self.nav_fault = "nav420: no sample yet"
         self.failsafes: list[str] = []
         self._held_by: list[str] = []  # the failsafe reasons of the HOLD we are in
+        self._budget = IntakeBudget()
         self._last_tick_s: float | None = None
         self._last_operator_s = -math.inf
         self._drive = Command(0.0, 0.0)
@@ -144,12 +161,22 @@ class Rover:
         # one reading of the servo link per tick, so every decision in it agrees (and replays)
         self._servo_connected = self.servo.health().connected
         self._read_nav(now_s)
+        self._budget = IntakeBudget()  # what the network may bring until the next tick
         self._drain_ground_link(now_s)
         self._apply_failsafes(now_s)
         outputs = self._control(now_s, dt)
         self._write_servos(outputs, now_s)
+        self._note_actuation(now_s)
         self.reporter.after_tick(now_s, dt)
         self._ticks += 1
+
+    def between_ticks(self, now_s: float) -> None:
+        """Answer the commands that came in since the tick (called by the loop while it waits).
+
+        Their effects reach the servos at the next tick, as before; what this saves is the
+        reply's wait for that tick.
+        """
+        self._drain_ground_link(now_s)
 
     @property
     def mode(self) -> Mode:
@@ -175,15 +202,26 @@ class Rover:
 
     def _read_nav(self, now_s: float) -> None:
         samples = self.nav.poll(now_s)
+        self.samples_in_tick = len(samples)
         if samples:
+            # every sample read since the last tick is decoded and in this tick's flight-log
+            # bytes; the newest is the state: each is a whole state (position, velocity,
+            # heading, rate), not an increment, so an older one has nothing the newest lacks
             self._sample = samples[-1]
             self._sample_s = now_s
+            self._sample_arrival_s = self.nav.last_arrival_s
         self.nav_fault = self._nav_fault(now_s)
         if self._sample is not None and not self.nav_fault:
             self.state = self._state_from(self._sample)
-            self.reporter.sample_age_ms.add((now_s - self._sample_s) * 1000.0)
         elif self.nav_fault:
             self.state = None
+
+    def _note_actuation(self, now_s: float) -> None:
+        """The age, at the servo write, of the sample the controller acted on."""
+        if self.state is None or not math.isfinite(self._sample_arrival_s):
+            return
+        actuated_s = self._clock_s() if self._clock_s is not None else now_s
+        self.reporter.sample_age(max(0.0, actuated_s - self._sample_arrival_s))
 
     def _nav_fault(self, now_s: float) -> str:
         nav_cfg = self.cfg.nav420
@@ -223,9 +261,13 @@ class Rover:
         )
 
     def _drain_ground_link(self, now_s: float) -> None:
+        """Presence, ESTOP puts and commands, within what is left of this tick's budget."""
         if self.link is None:
             return
-        for station, alive in self.link.poll_presence(MAX_PRESENCE_PER_TICK):
+        budget = self._budget
+        events = self.link.poll_presence(budget.presence)
+        budget.presence -= len(events)
+        for station, alive in events:
             if self.recorder is not None:
                 self.recorder.log(
                     "/presence",
@@ -241,7 +283,14 @@ class Rover:
         for station in self.link.poll_estops():
             self.emergency_stop(station, now_s)
             self._log_command(now_s, station, b"", ESTOP_PUT_REPLY, via="put")
-        for incoming in self.link.poll_commands(MAX_COMMANDS_PER_TICK, MAX_COMMAND_BYTES_PER_TICK):
+        incoming_commands = (
+            self.link.poll_commands(budget.commands, budget.bytes)
+            if budget.commands > 0 and budget.bytes > 0
+            else []
+        )
+        budget.commands -= len(incoming_commands)
+        budget.bytes -= sum(len(i.payload) for i in incoming_commands)
+        for incoming in incoming_commands:
             reply = self.handle_command(incoming.payload, now_s, incoming.station)
             encoded = reply.model_dump_json(by_alias=True).encode()
             incoming.reply(encoded)
@@ -492,6 +541,7 @@ class Rover:
         stopping = [r for r in reasons if not r.startswith("adaptation off")]
         if self.mode in DRIVING and stopping:
             self.counters.failsafes += 1
+            self.reporter.failsafe(stopping)
             log.warning("failsafe", reasons=stopping, mode=str(self.mode))
             self._transition(Event.FAILSAFE, now_s, why="; ".join(stopping))
             # what sent the rover to HOLD stays reported until the next mode change,
