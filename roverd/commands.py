@@ -68,6 +68,15 @@ def parse_command(payload: bytes) -> Parsed:
         return Parsed(None, _short(f"invalid command: duplicate key {str(err)!r}"))
     except (ValueError, RecursionError) as err:
         return Parsed(None, _short(f"invalid command: not JSON: {err}"))
+    version = document.get("schema", SCHEMA_VERSION) if isinstance(document, dict) else 1
+    # type() and not ==: True == 1 == 1.0 in Python, and none of those is the integer 1
+    if type(version) is not int or version != SCHEMA_VERSION:
+        return Parsed(
+            None,
+            _short(
+                f"schema {document['schema']!r} not spoken here (rover speaks {SCHEMA_VERSION})"
+            ),
+        )
     kind = _command_type(document)
     if kind != "path" and len(payload) > MAX_COMMAND_BYTES:
         return Parsed(
@@ -83,10 +92,6 @@ def parse_command(payload: bytes) -> Parsed:
         first = err.errors()[0]
         where = ".".join(str(p) for p in first["loc"]) or "<payload>"
         return Parsed(None, _short(f"invalid command: {where}: {first['msg']}"))
-    if request.schema_ != SCHEMA_VERSION:
-        return Parsed(
-            None, f"schema {request.schema_} not spoken here (rover speaks {SCHEMA_VERSION})"
-        )
     return Parsed(request)
 
 

@@ -17,11 +17,11 @@ import math
 from enum import StrEnum
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field
 from pydantic.json_schema import GenerateJsonSchema, JsonSchemaValue
 from pydantic_core import CoreSchema
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION: Literal[1] = 1
 MAX_PATH_POINTS = 2000
 STATION_NAME = r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$"
 
@@ -48,6 +48,13 @@ class WireSchema(GenerateJsonSchema):
 
     def generate(self, schema: CoreSchema, mode: Any = "validation") -> JsonSchemaValue:
         out = super().generate(schema, mode=mode)
+        for definition in [out, *out.get("$defs", {}).values()]:
+            # a command's "type" has a default in Python, but on the wire it selects the
+            # command: the schema requires it, as the parser does
+            if "const" in definition.get("properties", {}).get("type", {}):
+                required = definition.setdefault("required", [])
+                if "type" not in required:
+                    required.insert(0, "type")
         return {"$schema": JSON_SCHEMA_DIALECT, **out}
 
 
@@ -56,7 +63,7 @@ def _field(description: str, **kwargs: Any) -> Any:
 
 
 SchemaField = Annotated[
-    int,
+    Literal[1],
     Field(
         alias="schema",
         description="wire schema version; a rover refuses a command in a schema it does not speak",
@@ -147,11 +154,36 @@ class Adapt(_Msg):
     action: Annotated[Literal["on", "off", "reset"], _field("what to do with the adaptation")]
 
 
+MAX_POINT_M = 1e5  # waypoints lie within 100 km of the origin
 Waypoint = Annotated[
     tuple[
-        Annotated[FiniteFloat, _field("north [m] in the rover's local frame")],
-        Annotated[FiniteFloat, _field("east [m] in the rover's local frame")],
-        Annotated[FiniteFloat, _field("speed to the next waypoint [m/s], 0 .. 5")],
+        Annotated[
+            float,
+            Field(
+                ge=-MAX_POINT_M,
+                le=MAX_POINT_M,
+                allow_inf_nan=False,
+                description="north [m] in the rover's local frame",
+            ),
+        ],
+        Annotated[
+            float,
+            Field(
+                ge=-MAX_POINT_M,
+                le=MAX_POINT_M,
+                allow_inf_nan=False,
+                description="east [m] in the rover's local frame",
+            ),
+        ],
+        Annotated[
+            float,
+            Field(
+                ge=0.0,
+                le=5.0,
+                allow_inf_nan=False,
+                description="speed to the next waypoint [m/s], 0 .. 5",
+            ),
+        ],
     ],
     _field("one waypoint: [north_m, east_m, speed_m_s]"),
 ]
@@ -172,16 +204,6 @@ class PathUpload(_Msg):
     lookahead_m: Annotated[
         float, Field(gt=0.2, le=20.0, description="pure-pursuit look-ahead distance [m]")
     ] = 2.0
-
-    @field_validator("points")
-    @classmethod
-    def _sane(cls, points: list[tuple[float, float, float]]) -> list[tuple[float, float, float]]:
-        for north, east, speed in points:
-            if abs(north) > 1e5 or abs(east) > 1e5:
-                raise ValueError("points must lie within 100 km of the origin")
-            if not 0.0 <= speed <= 5.0:
-                raise ValueError("waypoint speeds must be within 0..5 m/s")
-        return points
 
 
 class Heartbeat(_Msg):

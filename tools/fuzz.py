@@ -44,6 +44,8 @@ VALID_COMMANDS: list[dict[str, Any]] = [
     {"type": "path", "points": [[0, 0, 1], [10, 0, 1], [10, 5, 0]]},
     {"type": "heartbeat"},
     {"type": "sysid", "manoeuvre": "throttle-steps"},
+    {"type": "take"},
+    {"type": "release"},
 ]
 WEIRD: list[Any] = [
     None,
@@ -141,7 +143,6 @@ def fuzz_decoders(total_bytes: int, seed: int) -> dict[str, int]:
 def _mutate_command(rng: random.Random) -> bytes:
     request: dict[str, Any] = {
         "schema": 1,
-        "station": "fuzzer",
         "seq": rng.randint(0, 10**6),
         "command": json.loads(json.dumps(rng.choice(VALID_COMMANDS))),
     }
