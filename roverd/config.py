@@ -304,7 +304,15 @@ class LogConfig(_Frozen):
     enabled: bool = True
     directory: str = "/var/lib/roverd/logs"
     max_file_mb: Annotated[float, Field(gt=0.0, le=100_000.0)] = 256.0
+    # the directory's *.mcap files together: beyond it the oldest are deleted
+    max_total_mb: Annotated[float, Field(gt=0.0, le=10_000_000.0)] = 4096.0
     queue_size: Annotated[int, Field(ge=16, le=1_000_000)] = 8192
+
+    @model_validator(mode="after")
+    def _total_holds_a_file(self) -> Self:
+        if self.max_total_mb < 2 * self.max_file_mb:
+            raise ValueError("max_total_mb must hold at least two files of max_file_mb")
+        return self
 
 
 class RoverConfig(_Frozen):

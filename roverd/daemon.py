@@ -68,6 +68,7 @@ def open_recorder(cfg: RoverConfig) -> FlightRecorder | None:
         {"source": "roverd", "rate_hz": cfg.rate_hz, "rover": cfg.name},
         dumps(cfg.model_dump(mode="json")),
         max_bytes=round(cfg.log.max_file_mb * 1024 * 1024),
+        max_total_bytes=round(cfg.log.max_total_mb * 1024 * 1024),
         queue_size=cfg.log.queue_size,
     )
     log.info("flight log", path=str(path))

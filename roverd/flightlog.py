@@ -142,6 +142,7 @@ class RecorderStats:
     dropped: int = 0
     files: int = 0
     bytes_written: int = 0
+    pruned: int = 0  # old log files deleted to keep the directory under its cap
 
 
 class _Pending:
@@ -237,9 +238,11 @@ class FlightRecorder:
         *,
         max_bytes: int = 256 * 1024 * 1024,
         queue_size: int = 8192,
+        max_total_bytes: int | None = None,
     ) -> None:
         self.base_path = path
         self.max_bytes = max_bytes
+        self.max_total_bytes = max_total_bytes
         self.stats = RecorderStats()
         self._header = [
             ("/meta", {"log_schema": LOG_SCHEMA_VERSION, **meta}),
@@ -281,8 +284,16 @@ class FlightRecorder:
         self.stats.files += 1
         self._segments.append(_Segment(path, self._header))
 
+    def _prune(self, open_paths: set[Path]) -> None:
+        """Writer thread: delete the directory's oldest logs beyond ``max_total_bytes``."""
+        if self.max_total_bytes is not None:
+            self.stats.pruned += prune_logs(
+                self.base_path.parent, self.max_total_bytes, keep=open_paths
+            )
+
     def _run(self) -> None:
         files: dict[Path, IO[bytes]] = {}
+        self._prune({self.base_path})
         while True:
             # a plain sleep: Event.wait(timeout) allocates a lock and does Python-level
             # bookkeeping on each of its 100 wake-ups a second
@@ -299,6 +310,7 @@ class FlightRecorder:
                     fh.close()
                     del files[segment.path]
                     self._segments.popleft()
+                    self._prune({s.path for s in self._segments})
                     continue
                 break
             if stopping:
@@ -312,6 +324,32 @@ class FlightRecorder:
             self._segments[-1].finish()
         self._stop.set()
         self._thread.join(timeout=timeout_s)
+
+
+def prune_logs(directory: Path, max_total_bytes: int, keep: set[Path]) -> int:
+    """Delete the oldest ``*.mcap`` files until the directory holds at most
+    ``max_total_bytes`` of them (never one in ``keep``); how many were deleted."""
+    try:
+        logs = sorted(
+            (p for p in directory.glob("*.mcap") if p.is_file()), key=lambda p: p.stat().st_mtime
+        )
+        sizes = {p: p.stat().st_size for p in logs}
+    except OSError:
+        return 0
+    total = sum(sizes.values())
+    deleted = 0
+    for path in logs:
+        if total <= max_total_bytes:
+            break
+        if path in keep:
+            continue
+        try:
+            path.unlink()
+        except OSError:
+            continue
+        total -= sizes[path]
+        deleted += 1
+    return deleted
 
 
 def state_fields(state: VehicleState | None) -> dict[str, Any]:
