@@ -10,8 +10,8 @@
 - ``rover/<name>/telemetry`` and ``.../status``: publishers with congestion
   control DROP (a frozen receiver never blocks the loop);
 - ``rover/<name>/alive``: the rover's liveliness token;
-- ``station/<station>/alive``: ground stations' tokens, watched with history
-  through a callback that only records the latest state per station (bounded).
+- ``station/<station>/alive``: ground stations' tokens, watched with history,
+  one ring of one sample per operator (the latest change is what counts).
 
 The access list binds each key to the authenticated name: a station's
 certificate common name (or user name) may query only its own ``cmd`` key,
@@ -42,7 +42,7 @@ COMMAND_QUEUE = 8  # per station: queries waiting for the loop (a ring: a flood 
 WILDCARD_COMMAND_QUEUE = 64  # security "none": all stations share one ring
 ESTOP_QUEUE = 16
 REPLY_QUEUE = 8  # per station: answers waiting for that station's reply thread
-PRESENCE_CAP = 256  # stations whose presence changes may wait for the loop at once
+PRESENCE_CAP = 256  # security "none": presence changes that may wait for the loop
 MAX_REPLY_THREADS = 64
 # Zenoh's default is 1 GiB: a 300 MB query raised the rover's RSS by 285 MB. A path
 # upload is at most roverd.commands.MAX_PATH_BYTES; anything bigger is refused unread.
@@ -301,9 +301,6 @@ class ZenohLink:
         self._operators = frozenset(security.operators) if secured and security else None
         self.session = zenoh.open(session_config(cfg, security, rover_name))
         self._workers: dict[str, _ReplyWorker] = {}
-        self._lock = threading.Lock()
-        self._presence: dict[str, bool] = {}
-        self.presence_dropped = 0
         self.publish_errors = 0
         self._turn = 0
         try:
@@ -326,32 +323,33 @@ class ZenohLink:
                 f"{self.prefix}/status", congestion_control=drop
             )
             self._token = self.session.liveliness().declare_token(f"{self.prefix}/alive")
-            self._presence_sub = self.session.liveliness().declare_subscriber(
-                alive_key("*"), self._on_presence, history=True
-            )
+            # one ring of one per operator: only the latest change counts, and no Python
+            # callback runs per token (20,000 tokens from a station were 20,000 GIL grabs)
+            self._presence_subs = {
+                name: self.session.liveliness().declare_subscriber(
+                    alive_key(name),
+                    zenoh.handlers.RingChannel(1 if name != "*" else PRESENCE_CAP),
+                    history=True,
+                )
+                for name in names
+            }
         except Exception:
             self.session.close()
             raise
 
-    # -- presence (Zenoh's thread: record and return, nothing more) ------------------
-
-    def _on_presence(self, sample: zenoh.Sample) -> None:
-        station = station_from_key(str(sample.key_expr))
-        if not station or (self._operators is not None and station not in self._operators):
-            return
-        alive = sample.kind == zenoh.SampleKind.PUT
-        with self._lock:
-            if station in self._presence or len(self._presence) < PRESENCE_CAP:
-                self._presence[station] = alive
-            else:
-                self.presence_dropped += 1
+    # -- presence ----------------------------------------------------------------------
 
     def poll_presence(self, limit: int) -> list[tuple[str, bool]]:
-        with self._lock:
-            taken = []
-            for station in list(self._presence)[:limit]:
-                taken.append((station, self._presence.pop(station)))
-        return taken
+        """The latest liveliness change of each station, from rings Zenoh fills in Rust."""
+        events: list[tuple[str, bool]] = []
+        for name, subscriber in self._presence_subs.items():
+            if len(events) >= limit:
+                break
+            while len(events) < limit and (sample := subscriber.try_recv()) is not None:
+                station = name if name != "*" else station_from_key(str(sample.key_expr))
+                if station:
+                    events.append((station, sample.kind == zenoh.SampleKind.PUT))
+        return events
 
     # -- ESTOP key -------------------------------------------------------------------
 
@@ -437,8 +435,8 @@ class ZenohLink:
     def close(self) -> None:
         for worker in self._workers.values():
             worker.stop()
-        entities: list[Any] = [self._presence_sub, self._estops, self._telemetry, self._status]
-        for entity in [*entities, self._token, *self._queryables.values()]:
+        entities: list[Any] = [self._estops, self._telemetry, self._status, self._token]
+        for entity in [*entities, *self._presence_subs.values(), *self._queryables.values()]:
             with contextlib.suppress(Exception):
                 entity.undeclare()
         for worker in self._workers.values():

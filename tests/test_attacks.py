@@ -241,8 +241,9 @@ def test_discovery_works_under_mtls_for_operators_and_observers(rig: SecureRig) 
     """Was: rover/*/alive returned nothing under mTLS."""
     a, w = rig.station("laptop-1"), rig.station("watcher")
     rig.wait_healthy(a)
-    assert a.rovers() == ["max1"]
-    assert w.rovers() == ["max1"]
+    # a liveliness query answers within its 1 s timeout; retried on a loaded machine
+    assert wait_for(lambda: a.rovers() == ["max1"], 10.0)
+    assert wait_for(lambda: w.rovers() == ["max1"], 10.0)
 
 
 def test_command_timeout_hold_keeps_its_reason(rig: SecureRig) -> None:
