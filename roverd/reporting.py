@@ -13,9 +13,11 @@ import math
 import re
 from typing import TYPE_CHECKING, Any
 
+import orjson
+
 from roverd.control.types import VehicleState
 from roverd.flightlog import diagnostics_fields, state_fields
-from roverd.messages import LoopStats, Mode, Status, Telemetry
+from roverd.messages import SCHEMA_VERSION, LoopStats, Mode, Status, Telemetry
 from roverd.timing import SAMPLE_AGE_EDGES_MS, Histogram, RollingStats
 
 if TYPE_CHECKING:
@@ -32,6 +34,7 @@ class Reporter:
         rate = rover.cfg.rate_hz
         self._telemetry_every = max(1, round(rate / rover.cfg.zenoh.telemetry_hz))
         self._status_every = max(1, round(rate / rover.cfg.zenoh.status_hz))
+        self._status_phase = 1 % self._status_every if self._telemetry_every > 1 else 0
 
     def sample_age(self, age_s: float) -> None:
         """The age at actuation of the sample a tick acted on."""
@@ -52,12 +55,26 @@ class Reporter:
             return
         ticks = rover.ticks
         if ticks % self._telemetry_every == 0:
-            link.publish_telemetry(self.telemetry(now_s).model_dump_json(by_alias=True).encode())
+            link.publish_telemetry(self.telemetry_json(now_s))
             rover.counters.telemetry_published += 1
-        if ticks % self._status_every == 0:
+        # the status (the dearest message) goes out on a tick without telemetry when it can
+        if ticks % self._status_every == self._status_phase:
             link.publish_status(self.status(now_s).model_dump_json(by_alias=True).encode())
 
     def telemetry(self, now_s: float) -> Telemetry:
+        """The telemetry message, validated (tests, tools); the loop sends ``telemetry_json``."""
+        return Telemetry.model_validate(self._telemetry_fields(now_s))
+
+    def telemetry_json(self, now_s: float) -> bytes:
+        """The telemetry message's JSON as ``Telemetry`` would write it, without its validation.
+
+        Every value comes from the rover's own typed state; pydantic's construction and
+        dump cost about 30 us a message, orjson about 3 us (``tests/test_reporting.py``
+        holds the two equal).
+        """
+        return orjson.dumps(self._telemetry_fields(now_s), option=orjson.OPT_SERIALIZE_NUMPY)
+
+    def _telemetry_fields(self, now_s: float) -> dict[str, Any]:
         rover = self.rover
         s = rover.state or VehicleState(math.nan, math.nan, math.nan, math.nan, math.nan)
         d, out = rover.diagnostics, rover.outputs
@@ -66,31 +83,32 @@ class Reporter:
         def num(x: float) -> float:
             return x if math.isfinite(x) else 0.0
 
-        return Telemetry(
-            t_s=now_s,
-            seq=self._telemetry_seq,
-            mode=rover.mode,
-            hold_stopped=rover.hold_stopped,
-            speed_m_s=num(s.speed_m_s),
-            heading_rad=num(s.heading_rad),
-            yaw_rate_rad_s=num(s.yaw_rate_rad_s),
-            north_m=num(s.north_m),
-            east_m=num(s.east_m),
-            speed_cmd_m_s=rover.command.speed_m_s,
-            heading_cmd_rad=rover.command.heading_rad,
-            speed_ref_m_s=d.speed_ref_m_s,
-            heading_ref_rad=d.heading_ref_rad,
-            yaw_rate_ref_rad_s=d.yaw_rate_ref_rad_s,
-            nn_speed_m_s2=d.nn_speed_m_s2,
-            nn_yaw_rad_s2=d.nn_yaw_rad_s2,
-            weight_norm_speed=d.weight_norm_speed,
-            weight_norm_yaw=d.weight_norm_yaw,
-            throttle=(out.throttle_front, out.throttle_rear),
-            steer_rad=(out.steer_front_rad, out.steer_rear_rad),
-            pulses_us=self.pulses_us(),
-            failsafes=rover.failsafes,
-            adapting=rover.controller.adapting,
-        )
+        return {
+            "schema": SCHEMA_VERSION,
+            "t_s": now_s,
+            "seq": self._telemetry_seq,
+            "mode": rover.mode,
+            "hold_stopped": rover.hold_stopped,
+            "speed_m_s": num(s.speed_m_s),
+            "heading_rad": num(s.heading_rad),
+            "yaw_rate_rad_s": num(s.yaw_rate_rad_s),
+            "north_m": num(s.north_m),
+            "east_m": num(s.east_m),
+            "speed_cmd_m_s": rover.command.speed_m_s,
+            "heading_cmd_rad": rover.command.heading_rad,
+            "speed_ref_m_s": d.speed_ref_m_s,
+            "heading_ref_rad": d.heading_ref_rad,
+            "yaw_rate_ref_rad_s": d.yaw_rate_ref_rad_s,
+            "nn_speed_m_s2": d.nn_speed_m_s2,
+            "nn_yaw_rad_s2": d.nn_yaw_rad_s2,
+            "weight_norm_speed": d.weight_norm_speed,
+            "weight_norm_yaw": d.weight_norm_yaw,
+            "throttle": (out.throttle_front, out.throttle_rear),
+            "steer_rad": (out.steer_front_rad, out.steer_rear_rad),
+            "pulses_us": self.pulses_us(),
+            "failsafes": rover.failsafes,
+            "adapting": rover.controller.adapting,
+        }
 
     def pulses_us(self) -> tuple[float, float, float, float]:
         """The pulse widths written this tick (front/rear throttle, front/rear steering)."""

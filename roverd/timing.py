@@ -8,6 +8,7 @@ periods it overran are skipped (counted), not run back to back in a burst.
 from __future__ import annotations
 
 import bisect
+import math
 import select
 import time
 from collections.abc import Callable
@@ -39,8 +40,17 @@ class RollingStats:
         if self._n == 0:
             return (0.0, 0.0, 0.0)
         values = self._values[: min(self._n, len(self._values))]
-        p50, p99 = np.percentile(values, [50, 99])
-        return (float(p50), float(p99), float(values.max()))
+        # np.percentile's linear interpolation from one partition: ~10 us instead of ~50 us
+        # for each of the three figures a status carries (its tick must stay in budget)
+        last = len(values) - 1
+        positions = (0.5 * last, 0.99 * last)
+        ranks = sorted({math.floor(p) for p in positions} | {math.ceil(p) for p in positions})
+        part = np.partition(values, ranks)
+        out = []
+        for p in positions:
+            lo, hi = math.floor(p), math.ceil(p)
+            out.append(float(part[lo] + (part[hi] - part[lo]) * (p - lo)))
+        return (out[0], out[1], float(part[last]) if last in ranks else float(values.max()))
 
 
 class TickSource(Protocol):

@@ -1,21 +1,26 @@
 """Soak: the HIL daemon for a long time with telemetry, recording and a ground station.
 
-    python -m roverd.tools.soak --seconds 3600
+    python -m roverd.tools.soak --seconds 3600 [--keep DIR] [--out result.json]
 
 The rover drives laps of the paper's path in PATH mode, re-armed and re-started
 each lap, with a ground station streaming heartbeats at 10 Hz and subscribed
-to telemetry, and the flight recorder on. Prints the daemon's period-error
-percentiles and overruns (from its status), its RSS at the first minute and
-at the end (/proc), and its counters.
+to telemetry, and the flight recorder on. Prints the daemon's loop statistics
+(rolling percentiles and the whole run's maxima, histograms and failsafes by
+reason, from its last status), its RSS once a minute (/proc), and its counters.
+When anything happened (an overrun, a failsafe, a tick error in the daemon's
+log), the flight log and the daemon's log are copied to ``--keep`` first.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import sys
+import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 from roverd.tools.demo import demo_path_points, fake_rover, wait_for_rover
 
@@ -27,19 +32,56 @@ def rss_mb(pid: int) -> float:
     return float("nan")
 
 
+EXPECTED_WARNING = "security off"  # the fake rover listens on loopback without security
+
+
+def log_levels(daemon_log: str) -> dict[str, int]:
+    """Lines of the daemon's JSON log by level."""
+    counts: dict[str, int] = {}
+    for line in daemon_log.splitlines():
+        try:
+            entry = json.loads(line)
+            level = str(entry.get("level", "?"))
+        except (ValueError, AttributeError):
+            level = "unparsed"
+        else:
+            if str(entry.get("event", "")).startswith(EXPECTED_WARNING):
+                level = "expected warning"
+        counts[level] = counts.get(level, 0) + 1
+    return counts
+
+
+def anything_happened(loop: dict[str, Any], levels: dict[str, int]) -> list[str]:
+    """What in the run needs its flight log kept (empty: a clean run)."""
+    events = []
+    if loop.get("overruns"):
+        events.append(f"{loop['overruns']} overruns")
+    if loop.get("failsafes_by_reason"):
+        events.append(f"failsafes {loop['failsafes_by_reason']}")
+    for level in ("warning", "error", "critical"):
+        if levels.get(level):
+            events.append(f"{levels[level]} {level} lines in the daemon's log")
+    return events
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--seconds", type=float, default=300.0)
     parser.add_argument("--out", type=Path, help="also write the result as JSON here")
+    parser.add_argument(
+        "--keep", type=Path, default=Path("soak-logs"), help="where a flight log is kept"
+    )
     args = parser.parse_args()
     points = demo_path_points()
-    with fake_rover(None, "soak") as rover:
+    log_path = Path(tempfile.mkstemp(prefix="roverd-soak-", suffix=".log")[1])
+    rss: list[float] = []
+    with log_path.open("w") as daemon_out, fake_rover(None, "soak", None, daemon_out) as rover:
         gs, daemon = rover.gs, rover.daemon
         telemetry_count = [0]
         gs.subscribe("telemetry", lambda _m: telemetry_count.__setitem__(0, telemetry_count[0] + 1))
         wait_for_rover(gs, 30.0)
         start = time.monotonic()
-        rss_first_minute = None
+        next_rss = start + 60.0
         laps = 0
         gs.send({"type": "arm"})
         while time.monotonic() - start < args.seconds:
@@ -51,24 +93,45 @@ def main() -> int:
             for _ in range(10):
                 gs.send({"type": "heartbeat"})
                 time.sleep(0.1)
-            if rss_first_minute is None and time.monotonic() - start >= 60.0:
-                rss_first_minute = rss_mb(daemon.pid)
+            if time.monotonic() >= next_rss:
+                rss.append(round(rss_mb(daemon.pid), 1))
+                next_rss += 60.0
         rss_end = rss_mb(daemon.pid)
         final = gs.latest("status", 3.0) or {}
-    loop = final.get("loop", {})
+        loop = final.get("loop", {})
+        daemon_out.flush()
+        levels = log_levels(log_path.read_text())
+        events = anything_happened(loop, levels)
+        kept = None
+        if events:
+            kept = args.keep / time.strftime("soak-%Y%m%dT%H%M%SZ", time.gmtime())
+            kept.mkdir(parents=True, exist_ok=True)
+            for mcap in (rover.directory / "logs").glob("*.mcap"):
+                shutil.copy2(mcap, kept)
+            shutil.copy2(log_path, kept / "roverd.log")
     result = {
         "seconds": args.seconds,
         "laps": laps,
         "ticks": loop.get("ticks"),
+        "sample_ticks": loop.get("sample_ticks"),
         "period_error_us_p50_p99_max": loop.get("period_error_us"),
         "exec_time_us_p50_p99_max": loop.get("exec_time_us"),
+        "sample_age_ms_p50_p99_max": loop.get("sample_age_ms"),
+        "run_max": loop.get("run_max"),
+        "period_error_hist_us": loop.get("period_error_hist_us"),
+        "sample_age_hist_ms": loop.get("sample_age_hist_ms"),
+        "failsafes_by_reason": loop.get("failsafes_by_reason"),
         "overruns": loop.get("overruns"),
         "missed_periods": loop.get("missed_periods"),
-        "rss_mb_first_minute": rss_first_minute,
+        "rss_mb_each_minute": rss,
         "rss_mb_end": rss_end,
         "telemetry_received": telemetry_count[0],
         "counters": final.get("counters"),
+        "daemon_log_lines": levels,
+        "events": events,
+        "kept": str(kept) if kept else None,
     }
+    log_path.unlink()
     print(json.dumps(result, indent=2))
     if args.out:
         args.out.write_text(json.dumps(result, indent=2))

@@ -1,0 +1,156 @@
+"""Benchmark: one daemon tick in this process, and where its time goes.
+
+Method: a :class:`~roverd.rover.Rover` with the shipped configuration
+(telemetry at 50 Hz, status at 1 Hz) on in-process fakes of the devices and of
+the ground link (``tests/fakes.py``: the JSON is built and handed over, not
+sent), following a straight path in PATH mode on a NAV420 sample that moves
+1 cm a tick, ticked ``--ticks`` times back to back on a 10 ms clock of its
+own; each tick is timed with ``perf_counter_ns``; p50/p99/max. Run with the
+flight recorder off and on (to a temporary file), alternately ``--repeats``
+times, and the CPU time of the whole process (the recorder's writer thread
+included) per tick, medians of the repeats. ``--profile`` adds a cProfile
+table of the tick's callees (cProfile inflates small calls: read it for
+shares, not absolute times). No serial port, Zenoh or other process is in
+this figure: the HIL figure is ``roverd.tools.bench_loop``.
+
+    python -m roverd.tools.bench_tick [--ticks 3000] [--repeats 3] [--profile]
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import gc
+import io
+import math
+import pstats
+import statistics
+import sys
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _rover(recorder_path: Path | None) -> tuple[Any, Any]:
+    sys.path.insert(0, str(ROOT))
+    from roverd.config import RoverConfig  # noqa: PLC0415
+    from roverd.flightlog import FlightRecorder  # noqa: PLC0415
+    from roverd.rover import Rover  # noqa: PLC0415
+    from tests.fakes import FakeLink, FakeNav, FakeServo  # noqa: PLC0415
+
+    cfg = RoverConfig()
+    recorder = (
+        FlightRecorder(recorder_path, {"source": "bench"}, "") if recorder_path else None
+    )
+    nav = FakeNav()
+    nav.last_raw = b"\x55\x55N" + bytes(34)  # the bytes of one packet, as the flight log gets
+    link = FakeLink()
+    rover = Rover(cfg, nav, FakeServo(), link, recorder=recorder)
+    return rover, recorder
+
+
+def run(ticks: int, record: bool, profile: bool = False) -> dict[str, Any]:
+    with tempfile.TemporaryDirectory() as tmp:
+        rover, recorder = _rover(Path(tmp) / "bench.mcap" if record else None)
+        link, nav, servo = rover.link, rover.nav, rover.servo
+        link.presence.append(("bench", True))
+        t = 100.0
+        for command in (
+            {"type": "arm"},
+            {"type": "path", "points": [[0.0, 0.0, 1.0], [500.0, 0.0, 1.0]], "lookahead_m": 2.0},
+            {"type": "mode", "mode": "PATH"},
+        ):
+            link.inbox.append(
+                (
+                    '{"schema": 1, "station": "bench", "seq": 1, "command": '
+                    + __import__("json").dumps(command)
+                    + "}"
+                ).encode()
+            )
+            t += 0.01
+            rover.tick(t)
+        assert str(rover.mode) == "PATH", rover.modes.last_transition
+        gc.collect()
+        gc.freeze()
+        times = []
+        north_rad = nav.sample.latitude_rad
+        profiler = cProfile.Profile() if profile else None
+        cpu0 = time.process_time()
+        for k in range(ticks):
+            t += 0.01
+            nav.sample = replace(
+                nav.sample, latitude_rad=north_rad + k * 0.01 / 6.371e6, v_north_m_s=1.0
+            )
+            if k % 50 == 0:
+                link.inbox.append(
+                    b'{"schema": 1, "station": "bench", "seq": 2, '
+                    b'"command": {"type": "heartbeat"}}'
+                )
+                link.telemetry.clear()
+                link.status.clear()
+                link.replies.clear()
+                servo.written.clear()
+            t0 = time.perf_counter_ns()
+            if profiler:
+                profiler.enable()
+            rover.tick(t)
+            if profiler:
+                profiler.disable()
+            times.append((time.perf_counter_ns() - t0) / 1000.0)
+        cpu = time.process_time() - cpu0
+        if recorder:
+            recorder.close()
+        gc.unfreeze()
+    times.sort()
+    out: dict[str, Any] = {
+        "p50_us": times[len(times) // 2],
+        "p99_us": times[int(len(times) * 0.99)],
+        "max_us": times[-1],
+        "cpu_us_per_tick": cpu / ticks * 1e6,
+        "mode": str(rover.mode),
+    }
+    if profiler:
+        stream = io.StringIO()
+        pstats.Stats(profiler, stream=stream).sort_stats("cumulative").print_stats(35)
+        out["profile"] = stream.getvalue()
+    return out
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--ticks", type=int, default=3000)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--profile", action="store_true")
+    args = parser.parse_args()
+    results: dict[bool, list[dict[str, Any]]] = {False: [], True: []}
+    for _ in range(args.repeats):
+        for record in (False, True):
+            results[record].append(run(args.ticks, record))
+    for record in (False, True):
+        rs = results[record]
+
+        def med(key: str, rs: list[dict[str, Any]] = rs) -> float:
+            return statistics.median(r[key] for r in rs)
+
+        print(
+            f"tick, recorder {'on ' if record else 'off'}: p50 {med('p50_us'):.0f} us, "
+            f"p99 {med('p99_us'):.0f} us, max {med('max_us'):.0f} us; "
+            f"CPU {med('cpu_us_per_tick'):.0f} us a tick (median of {args.repeats} x "
+            f"{args.ticks} ticks, mode {rs[0]['mode']})"
+        )
+    off = statistics.median(r["cpu_us_per_tick"] for r in results[False])
+    on = statistics.median(r["cpu_us_per_tick"] for r in results[True])
+    print(f"recorder adds {(on - off) / off * 100:+.1f}% CPU to the tick ({on - off:.0f} us)")
+    if args.profile:
+        print(run(args.ticks, True, profile=True)["profile"])
+    if not math.isfinite(on):
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
