@@ -134,7 +134,7 @@ def main() -> int:
         rs = results[record]
 
         def med(key: str, rs: list[dict[str, Any]] = rs) -> float:
-            return statistics.median(r[key] for r in rs)
+            return float(statistics.median(r[key] for r in rs))
 
         print(
             f"tick, recorder {'on ' if record else 'off'}: p50 {med('p50_us'):.0f} us, "
