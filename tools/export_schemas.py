@@ -12,7 +12,7 @@ from pathlib import Path
 
 from pydantic import BaseModel
 
-from roverd.messages import CommandReply, CommandRequest, Status, Telemetry
+from roverd.messages import CommandReply, CommandRequest, Status, Telemetry, WireSchema
 
 DOCS = Path(__file__).resolve().parent.parent / "docs/schemas"
 MESSAGES: dict[str, type[BaseModel]] = {
@@ -25,7 +25,10 @@ MESSAGES: dict[str, type[BaseModel]] = {
 
 def rendered() -> dict[str, str]:
     return {
-        f"{name}.schema.json": json.dumps(model.model_json_schema(by_alias=True), indent=2) + "\n"
+        f"{name}.schema.json": json.dumps(
+            model.model_json_schema(by_alias=True, schema_generator=WireSchema), indent=2
+        )
+        + "\n"
         for name, model in MESSAGES.items()
     }
 
