@@ -29,6 +29,8 @@ SUMMARY_KEYS = (
     ("rms_yaw_rate_error_rad_s", "yaw-rate err rad/s"),
     ("rms_cross_track_m", "cross-track m"),
     ("speed_sign_reversals", "reversals"),
+    ("standstill_drift_m", "standstill drift m"),
+    ("standstill_heading_change_rad", "standstill turn rad"),
     ("saturation_fraction", "saturated"),
     ("throttle_activity", "thr activity"),
     ("steering_activity", "steer activity"),
