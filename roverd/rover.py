@@ -8,15 +8,15 @@ run the same code against fakes.
 
 from __future__ import annotations
 
-import base64
 import math
-from dataclasses import dataclass, field
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import structlog
 
-from roverd.commands import RateLimiter, parse_command
+from roverd.authority import Authority, Refusal
 from roverd.config import RoverConfig
 from roverd.control.adaptive import AdaptiveController
 from roverd.control.allocation import Allocator
@@ -24,7 +24,7 @@ from roverd.control.mathutil import all_finite
 from roverd.control.types import NEUTRAL, ActuatorOutputs, Command, Diagnostics, VehicleState
 from roverd.devices import calibrations, pulse_targets
 from roverd.drivers.nav420 import NavSample
-from roverd.flightlog import FlightRecorder, diagnostics_fields, state_fields
+from roverd.flightlog import FlightRecorder
 from roverd.geodesy import to_local
 from roverd.guidance import Path, PathFollower
 from roverd.hold import HoldLatch, path_complete
@@ -37,25 +37,42 @@ from roverd.messages import (
     Drive,
     EStop,
     Heartbeat,
-    LoopStats,
     Manual,
     Mode,
     PathUpload,
+    Release,
     Reset,
     SetMode,
     Status,
     Sysid,
+    Take,
     Telemetry,
 )
 from roverd.modes import DRIVING, Event, ModeMachine
 from roverd.ports import GroundLink, NavSource, ServoSink
+from roverd.reporting import Reporter, ns
 from roverd.sysid import manoeuvre_setpoint
-from roverd.timing import RollingStats, Scheduler
+from roverd.timing import Scheduler
 
 log = structlog.get_logger("roverd")
 
-MAX_COMMANDS_PER_TICK = 64
+# Per tick: the loop's share of what the network may bring. Beyond these the rest
+# waits in the link's bounded per-station queues (or is dropped there), never here.
+MAX_COMMANDS_PER_TICK = 16
+MAX_COMMAND_BYTES_PER_TICK = 200_000  # one full path upload, or many small commands
+MAX_PRESENCE_PER_TICK = 16
+LOGGED_REFUSAL_BYTES = 256  # refused payloads are cut to this in the flight log
+ESTOP_PUT_REPLY = b'{"accepted": true, "via": "estop key"}'
 LOG_REPEAT_S = 1.0
+
+
+@dataclass
+class IntakeBudget:
+    """What one tick period may take from the network, between ticks included."""
+
+    commands: int = MAX_COMMANDS_PER_TICK
+    bytes: int = MAX_COMMAND_BYTES_PER_TICK
+    presence: int = MAX_PRESENCE_PER_TICK
 
 
 @dataclass
@@ -73,25 +90,6 @@ class Counters:
         return dict(self.__dict__)
 
 
-@dataclass
-class Stations:
-    alive: set[str] = field(default_factory=set)
-    last_heard_s: dict[str, float] = field(default_factory=dict)
-
-    def heard(self, station: str, now_s: float) -> None:
-        self.last_heard_s[station] = now_s
-        if len(self.last_heard_s) > 64:
-            oldest = min(self.last_heard_s, key=self.last_heard_s.__getitem__)
-            del self.last_heard_s[oldest]
-
-    def any_present(self, now_s: float, timeout_s: float) -> bool:
-        recent = any(now_s - t <= timeout_s for t in self.last_heard_s.values())
-        return bool(self.alive) or recent
-
-    def names(self) -> list[str]:
-        return sorted(self.alive | set(self.last_heard_s))
-
-
 class Rover:
     def __init__(
         self,
@@ -101,6 +99,7 @@ class Rover:
         link: GroundLink | None,
         scheduler: Scheduler | None = None,
         recorder: FlightRecorder | None = None,
+        clock_s: Callable[[], float] | None = None,
     ) -> None:
         self.cfg = cfg
         self.nav = nav
@@ -108,14 +107,15 @@ class Rover:
         self.link = link
         self.scheduler = scheduler
         self.recorder = recorder
+        # read once a tick, right after the servo write, for the sample's age at actuation;
+        # without it (tests, replay) the tick's own time stands in
+        self._clock_s = clock_s
         self.controller = AdaptiveController(cfg.controller)
         self.manual_allocator = Allocator(cfg.controller.actuators)
         self.modes = ModeMachine()
         self.cals = calibrations(cfg.maestro)
-        self.limiter = RateLimiter(cfg.failsafe.command_rate_limit_hz, cfg.failsafe.command_burst)
-        self.stations = Stations()
+        self.authority = Authority(cfg.failsafe, cfg.security)
         self.counters = Counters()
-        self.sample_age_ms = RollingStats()
         self._origin: tuple[float, float] | None = None
         if cfg.nav420.origin_lat_deg is not None and cfg.nav420.origin_lon_deg is not None:
             self._origin = (
@@ -124,9 +124,13 @@ class Rover:
             )
         self._sample: NavSample | None = None
         self._sample_s = -math.inf
+        self._sample_arrival_s = math.nan
+        self.samples_in_tick = 0
         self.state: VehicleState | None = None
         self.nav_fault = "nav420: no sample yet"
         self.failsafes: list[str] = []
+        self._held_by: list[str] = []  # the failsafe reasons of the HOLD we are in
+        self._budget = IntakeBudget()
         self._last_tick_s: float | None = None
         self._last_operator_s = -math.inf
         self._drive = Command(0.0, 0.0)
@@ -143,7 +147,7 @@ class Rover:
         self.command = Command(0.0, 0.0)
         self._ticks = 0
         self._servo_connected = False
-        self._telemetry_seq = 0
+        self.reporter = Reporter(self)
         self._last_logged: dict[str, float] = {}
         self._suppressed: dict[str, int] = {}
 
@@ -155,32 +159,67 @@ class Rover:
         # one reading of the servo link per tick, so every decision in it agrees (and replays)
         self._servo_connected = self.servo.health().connected
         self._read_nav(now_s)
+        self._budget = IntakeBudget()  # what the network may bring until the next tick
         self._drain_ground_link(now_s)
         self._apply_failsafes(now_s)
         outputs = self._control(now_s, dt)
         self._write_servos(outputs, now_s)
-        self._publish(now_s)
-        if self.recorder is not None:
-            self._record(now_s, dt)
+        self._note_actuation(now_s)
+        self.reporter.after_tick(now_s, dt)
         self._ticks += 1
+
+    def between_ticks(self, now_s: float) -> None:
+        """Answer the commands that came in since the tick (called by the loop while it waits).
+
+        Their effects reach the servos at the next tick, as before; what this saves is the
+        reply's wait for that tick.
+        """
+        self._drain_ground_link(now_s)
 
     @property
     def mode(self) -> Mode:
         return self.modes.mode
 
+    @property
+    def ticks(self) -> int:
+        """Ticks completed so far."""
+        return self._ticks
+
+    @property
+    def servo_connected(self) -> bool:
+        """The servo link as this tick read it (once, at its start)."""
+        return self._servo_connected
+
+    def telemetry(self, now_s: float) -> Telemetry:
+        return self.reporter.telemetry(now_s)
+
+    def status(self, now_s: float) -> Status:
+        return self.reporter.status(now_s)
+
     # -- inputs --------------------------------------------------------------------------
 
     def _read_nav(self, now_s: float) -> None:
         samples = self.nav.poll(now_s)
+        self.samples_in_tick = len(samples)
         if samples:
+            # every sample read since the last tick is decoded and in this tick's flight-log
+            # bytes; the newest is the state: each is a whole state (position, velocity,
+            # heading, rate), not an increment, so an older one has nothing the newest lacks
             self._sample = samples[-1]
             self._sample_s = now_s
+            self._sample_arrival_s = self.nav.last_arrival_s
         self.nav_fault = self._nav_fault(now_s)
         if self._sample is not None and not self.nav_fault:
             self.state = self._state_from(self._sample)
-            self.sample_age_ms.add((now_s - self._sample_s) * 1000.0)
         elif self.nav_fault:
             self.state = None
+
+    def _note_actuation(self, now_s: float) -> None:
+        """The age, at the servo write, of the sample the controller acted on."""
+        if self.state is None or not math.isfinite(self._sample_arrival_s):
+            return
+        actuated_s = self._clock_s() if self._clock_s is not None else now_s
+        self.reporter.sample_age(max(0.0, actuated_s - self._sample_arrival_s))
 
     def _nav_fault(self, now_s: float) -> str:
         nav_cfg = self.cfg.nav420
@@ -220,54 +259,94 @@ class Rover:
         )
 
     def _drain_ground_link(self, now_s: float) -> None:
+        """Presence, ESTOP puts and commands, within what is left of this tick's budget."""
         if self.link is None:
             return
-        for station, alive in self.link.poll_presence():
+        budget = self._budget
+        events = self.link.poll_presence(budget.presence)
+        budget.presence -= len(events)
+        for station, alive in events:
             if self.recorder is not None:
                 self.recorder.log(
                     "/presence",
-                    _ns(now_s),
+                    ns(now_s),
                     {"t_s": now_s, "tick": self._ticks, "station": station, "alive": alive},
                 )
+            self.authority.presence(station, alive)
             if alive:
-                self.stations.alive.add(station)
                 log.info("ground station present", station=station)
             else:
-                self.stations.alive.discard(station)
                 log.warning("ground station gone", station=station)
-        for incoming in self.link.poll_commands(MAX_COMMANDS_PER_TICK):
-            reply = self.handle_command(incoming.payload, now_s)
+        # the ESTOP key: a put, drained whole every tick, needs no reply and no parsing
+        for station in self.link.poll_estops():
+            self.emergency_stop(station, now_s)
+            self._log_command(now_s, station, b"", ESTOP_PUT_REPLY, via="put")
+        incoming_commands = (
+            self.link.poll_commands(budget.commands, budget.bytes)
+            if budget.commands > 0 and budget.bytes > 0
+            else []
+        )
+        budget.commands -= len(incoming_commands)
+        budget.bytes -= sum(len(i.payload) for i in incoming_commands)
+        for incoming in incoming_commands:
+            reply = self.handle_command(incoming.payload, now_s, incoming.station)
             encoded = reply.model_dump_json(by_alias=True).encode()
             incoming.reply(encoded)
-            if self.recorder is not None:
-                self.recorder.log(
-                    "/command",
-                    _ns(now_s),
-                    {
-                        "t_s": now_s,
-                        "tick": self._ticks,
-                        "payload": incoming.payload.decode("utf-8", "replace"),
-                        "reply": encoded.decode(),
-                    },
-                )
+            self._log_command(now_s, incoming.station, incoming.payload, encoded, reply=reply)
+        dropped = self.authority.expire_lease(now_s)
+        if dropped:
+            log.warning(dropped)
+
+    def _log_command(
+        self,
+        now_s: float,
+        station: str,
+        payload: bytes,
+        encoded: bytes,
+        reply: CommandReply | None = None,
+        via: str = "query",
+    ) -> None:
+        """To the flight log; a refused payload is cut to LOGGED_REFUSAL_BYTES (length kept)."""
+        if self.recorder is None:
+            return
+        kept = payload
+        if reply is not None and not reply.accepted and len(payload) > LOGGED_REFUSAL_BYTES:
+            kept = payload[:LOGGED_REFUSAL_BYTES]
+        self.recorder.log(
+            "/command",
+            ns(now_s),
+            {
+                "t_s": now_s,
+                "tick": self._ticks,
+                "station": station,
+                "via": via,
+                "payload": kept.decode("utf-8", "replace"),
+                "payload_bytes": len(payload),
+                "reply": encoded.decode(),
+            },
+        )
+
+    def emergency_stop(self, station: str, now_s: float) -> None:
+        """ESTOP from any operator's key: always, whatever the mode, whoever is in control."""
+        if self.mode is not Mode.ESTOP:
+            self._transition(Event.ESTOP, now_s, why=f"by {station} (estop key)")
 
     # -- commands ------------------------------------------------------------------------
 
-    def handle_command(self, payload: bytes, now_s: float) -> CommandReply:
-        parsed = parse_command(payload)
-        if parsed.request is None:
-            self.counters.commands_invalid += 1
-            self._log_throttled("command refused", now_s, reason=parsed.error)
-            return self._reply(False, parsed.error, 0)
-        request = parsed.request
-        if not self.limiter.allow(request.station, now_s):
-            self.counters.commands_rate_limited += 1
-            self._log_throttled(
-                "command refused", now_s, reason="rate limited", station=request.station
-            )
-            return self._reply(False, "rate limited", request.seq)
-        self.stations.heard(request.station, now_s)
-        accepted, reason = self._dispatch(request, now_s)
+    def handle_command(self, payload: bytes, now_s: float, station: str) -> CommandReply:
+        """A command that came on ``station``'s key (the name its session authenticated)."""
+        admission = self.authority.admit(station, payload, now_s)
+        request = admission.request
+        if request is None:
+            if admission.refusal is Refusal.RATE_LIMITED:
+                self.counters.commands_rate_limited += 1
+            elif admission.refusal is Refusal.INVALID:
+                self.counters.commands_invalid += 1
+            else:
+                self.counters.commands_refused += 1
+            self._log_throttled("command refused", now_s, reason=admission.reason, station=station)
+            return self._reply(False, admission.reason, admission.seq)
+        accepted, reason = self._dispatch(request, station, now_s)
         if accepted:
             self.counters.commands_accepted += 1
         else:
@@ -276,19 +355,29 @@ class Rover:
                 "command refused",
                 now_s,
                 reason=reason,
-                station=request.station,
+                station=station,
                 command=request.command.type,
             )
         return self._reply(accepted, reason, request.seq)
 
     def _reply(self, accepted: bool, reason: str, seq: int) -> CommandReply:
-        return CommandReply(accepted=accepted, reason=reason, mode=self.mode, seq=seq)
+        return CommandReply(
+            accepted=accepted,
+            reason=reason,
+            mode=self.mode,
+            seq=seq,
+            controller=self.authority.controller,
+        )
 
-    def _dispatch(self, request: CommandRequest, now_s: float) -> tuple[bool, str]:
+    def _dispatch(self, request: CommandRequest, station: str, now_s: float) -> tuple[bool, str]:
         cmd = request.command
         if isinstance(cmd, Heartbeat):
             self._last_operator_s = now_s
             return True, ""
+        if isinstance(cmd, Take):
+            return self._take(station, now_s)
+        if isinstance(cmd, Release):
+            return self._release(station, now_s)
         if isinstance(cmd, Drive):
             return self._setpoint(Mode.AUTO, now_s, drive=Command(cmd.speed_m_s, cmd.heading_rad))
         if isinstance(cmd, Manual):
@@ -303,7 +392,22 @@ class Rover:
         if isinstance(cmd, PathUpload):
             return self._upload_path(cmd)
         event = self._event_for(cmd)
-        return self._transition(event, now_s, why=f"by {request.station}")
+        return self._transition(event, now_s, why=f"by {station}")
+
+    def _take(self, station: str, now_s: float) -> tuple[bool, str]:
+        before = self.authority.controller
+        accepted, reason = self.authority.take(station, now_s)
+        if accepted and before != station:
+            log.info("control taken", station=station, previous=before)
+        return accepted, reason
+
+    def _release(self, station: str, now_s: float) -> tuple[bool, str]:
+        accepted, reason = self.authority.release(station)
+        if accepted:
+            log.info("control released", station=station)
+            if self.mode in DRIVING:
+                self._transition(Event.HOLD, now_s, why=f"control released by {station}")
+        return accepted, reason
 
     @staticmethod
     def _event_for(cmd: Arm | Disarm | EStop | Reset | SetMode) -> Event:
@@ -382,6 +486,7 @@ class Rover:
         before = self.mode
         outcome = self.modes.handle(event, guard_failure=self._guard(event), why=why)
         if outcome.accepted and self.mode is not before:
+            self._held_by = []
             self._enter(self.mode, now_s)
             log.info("mode", transition=self.modes.last_transition)
         return outcome.accepted, "" if outcome.accepted else outcome.reason
@@ -417,22 +522,28 @@ class Rover:
                 reasons.append(
                     f"command stream stale: nothing from an operator for {silence:.2f} s"
                 )
-        if self.link is not None and not self.stations.any_present(
+        if self.link is not None and not self.authority.stations.any_present(
             now_s, self.cfg.failsafe.station_timeout_s
         ):
             reasons.append("ground station lost")
+        if self.mode in DRIVING and self.link is not None and self.authority.controller is None:
+            reasons.append("nobody in control")
         if self.controller.adaptation_fault:
             reasons.append(f"adaptation off: {self.controller.adaptation_fault}")
         return reasons
 
     def _apply_failsafes(self, now_s: float) -> None:
         reasons = self._current_failsafes(now_s)
-        self.failsafes = reasons
         stopping = [r for r in reasons if not r.startswith("adaptation off")]
         if self.mode in DRIVING and stopping:
             self.counters.failsafes += 1
+            self.reporter.failsafe(stopping)
             log.warning("failsafe", reasons=stopping, mode=str(self.mode))
             self._transition(Event.FAILSAFE, now_s, why="; ".join(stopping))
+            # what sent the rover to HOLD stays reported until the next mode change,
+            # even once the cause has gone (a command-timeout HOLD has no cause left in HOLD)
+            self._held_by = stopping
+        self.failsafes = reasons + [r for r in self._held_by if r not in reasons]
 
     # -- control -------------------------------------------------------------------------
 
@@ -474,6 +585,11 @@ class Rover:
         )
         return alloc.outputs
 
+    @property
+    def hold_stopped(self) -> bool:
+        """In HOLD, the rover has come to rest (outputs neutral)."""
+        return self.hold.stopped
+
     def _hold(self, state: VehicleState, now_s: float, dt: float) -> ActuatorOutputs:
         was_stopped = self.hold.stopped
         if self.hold.update(state.speed_m_s, now_s):
@@ -504,122 +620,6 @@ class Rover:
             self.counters.servo_write_failures += 1
         self.servo.service(now_s)
 
-    def _publish(self, now_s: float) -> None:
-        if self.link is None:
-            return
-        rate = self.cfg.rate_hz
-        if self._ticks % max(1, round(rate / self.cfg.zenoh.telemetry_hz)) == 0:
-            self.link.publish_telemetry(
-                self.telemetry(now_s).model_dump_json(by_alias=True).encode()
-            )
-            self.counters.telemetry_published += 1
-        if self._ticks % max(1, round(rate / self.cfg.zenoh.status_hz)) == 0:
-            self.link.publish_status(self.status(now_s).model_dump_json(by_alias=True).encode())
-
-    def telemetry(self, now_s: float) -> Telemetry:
-        s = self.state or VehicleState(math.nan, math.nan, math.nan, math.nan, math.nan)
-        d, out = self.diagnostics, self.outputs
-        self._telemetry_seq += 1
-
-        def num(x: float) -> float:
-            return x if math.isfinite(x) else 0.0
-
-        return Telemetry(
-            t_s=now_s,
-            seq=self._telemetry_seq,
-            mode=self.mode,
-            hold_stopped=self.hold.stopped,
-            speed_m_s=num(s.speed_m_s),
-            heading_rad=num(s.heading_rad),
-            yaw_rate_rad_s=num(s.yaw_rate_rad_s),
-            north_m=num(s.north_m),
-            east_m=num(s.east_m),
-            speed_cmd_m_s=self.command.speed_m_s,
-            heading_cmd_rad=self.command.heading_rad,
-            speed_ref_m_s=d.speed_ref_m_s,
-            heading_ref_rad=d.heading_ref_rad,
-            yaw_rate_ref_rad_s=d.yaw_rate_ref_rad_s,
-            nn_speed_m_s2=d.nn_speed_m_s2,
-            nn_yaw_rad_s2=d.nn_yaw_rad_s2,
-            weight_norm_speed=d.weight_norm_speed,
-            weight_norm_yaw=d.weight_norm_yaw,
-            throttle=(out.throttle_front, out.throttle_rear),
-            steer_rad=(out.steer_front_rad, out.steer_rear_rad),
-            pulses_us=self._pulses_us(),
-            failsafes=self.failsafes,
-            adapting=self.controller.adapting,
-            controller_active=self.controller.active.value,
-            fallback_reason=self.controller.fallback_reason,
-        )
-
-    def _pulses_us(self) -> tuple[float, float, float, float]:
-        ft, rt, fs, rs = (self.targets.get(c.channel, 0) / 4.0 for c in self.cals)
-        return (ft, rt, fs, rs)
-
-    def status(self, now_s: float) -> Status:
-        nav = self.nav.health(now_s)
-        servo = self.servo.health()
-        loop = self.scheduler.stats(self.sample_age_ms) if self.scheduler else None
-        return Status(
-            rover=self.cfg.name,
-            t_s=now_s,
-            mode=self.mode,
-            estop_latched=self.mode is Mode.ESTOP,
-            failsafes=self.failsafes,
-            last_transition=self.modes.last_transition,
-            adaptation={
-                "enabled": self.controller.adaptation_enabled,
-                "fault": self.controller.adaptation_fault,
-                "controller_active": self.controller.active.value,
-                "fallback_reason": self.controller.fallback_reason,
-                "fallbacks": self.controller.fallbacks,
-                "weight_norm_speed": self.controller.nn_speed.weight_norm,
-                "weight_norm_yaw": self.controller.nn_yaw.weight_norm,
-            },
-            nav420=_finite_dict(_slots(nav)),
-            maestro=_finite_dict(_slots(servo)),
-            loop=loop
-            or LoopStats(
-                period_error_us=(0, 0, 0),
-                exec_time_us=(0, 0, 0),
-                sample_age_ms=self.sample_age_ms.summary(),
-                overruns=0,
-                missed_periods=0,
-                ticks=self._ticks,
-            ),
-            stations=self.stations.names(),
-            counters=self.counters.as_dict(),
-        )
-
-    def tick_record(self, now_s: float, dt: float) -> dict[str, Any]:
-        """Everything the tick did, flat, for the flight log (``roverd.flightlog.TICK_FIELDS``)."""
-        sched = self.scheduler
-        return {
-            "t_s": now_s,
-            "tick": self._ticks,
-            "dt_s": dt,
-            "mode": str(self.mode),
-            "hold_stopped": self.hold.stopped,
-            "failsafes": self.failsafes,
-            **state_fields(self.state),
-            "speed_cmd_m_s": self.command.speed_m_s,
-            "heading_cmd_rad": self.command.heading_rad,
-            **diagnostics_fields(self.diagnostics),
-            "adapting": self.controller.adapting,
-            "outputs": list(self.outputs.as_tuple()),
-            "pulses_us": list(self._pulses_us()),
-            "servo_connected": self._servo_connected,
-            "period_error_us": sched.last_period_error_us if sched else 0.0,
-            "exec_time_us": sched.last_exec_time_us if sched else 0.0,
-            "nav420_raw_b64": base64.b64encode(self.nav.last_raw).decode()
-            if self.nav.last_raw
-            else "",
-        }
-
-    def _record(self, now_s: float, dt: float) -> None:
-        assert self.recorder is not None
-        self.recorder.log("/tick", _ns(now_s), self.tick_record(now_s, dt))
-
     def _log_throttled(self, event: str, now_s: float, **fields: Any) -> None:
         """At most one line a second per event and station, with what it held back."""
         key = f"{event}:{fields.get('station', '')}"
@@ -630,18 +630,3 @@ class Rover:
             log.warning(event, suppressed=self._suppressed.pop(key, 0), **fields)
         else:
             self._suppressed[key] = self._suppressed.get(key, 0) + 1
-
-
-def _ns(t_s: float) -> int:
-    return max(0, round(t_s * 1e9))
-
-
-def _slots(obj: object) -> dict[str, Any]:
-    return {name: getattr(obj, name) for name in getattr(obj, "__slots__", ())}
-
-
-def _finite_dict(values: dict[str, Any]) -> dict[str, Any]:
-    """JSON has no inf/nan: such numbers go out as null."""
-    return {
-        k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in values.items()
-    }
