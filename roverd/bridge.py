@@ -11,11 +11,13 @@
 from __future__ import annotations
 
 import contextlib
+import datetime
 import json
 from pathlib import Path
 from typing import Any
 
 import zenoh
+from cryptography import x509
 
 from roverd.config import SecurityConfig, ZenohConfig
 from roverd.errors import ConfigError
@@ -61,8 +63,8 @@ def access_control(rover: str, security: SecurityConfig) -> dict[str, Any]:
     ]
     field = "cert_common_names" if security.mode == "mtls" else "usernames"
     subjects, policies = [], []
-    if security.operators:
-        subjects.append({"id": "operators", field: list(security.operators)})
+    if security.active_operators:
+        subjects.append({"id": "operators", field: list(security.active_operators)})
         policies.append(
             {
                 "id": "operators",
@@ -70,8 +72,8 @@ def access_control(rover: str, security: SecurityConfig) -> dict[str, Any]:
                 "rules": ["command", "read", "see-rover", "be-station"],
             }
         )
-    if security.observers:
-        subjects.append({"id": "observers", field: list(security.observers)})
+    if security.active_observers:
+        subjects.append({"id": "observers", field: list(security.active_observers)})
         policies.append(
             {"id": "observers", "subjects": ["observers"], "rules": ["read", "see-rover"]}
         )
@@ -90,6 +92,31 @@ def _require_file(key: str, path: str) -> str:
     return path
 
 
+def _require_private(key: str, path: str) -> None:
+    """A secret readable (or writable) by group or others is refused, not fixed behind the
+    operator's back: the key may already have leaked."""
+    mode = Path(path).stat().st_mode & 0o777
+    if mode & 0o077:
+        raise ConfigError(
+            f"security.{key}: {path} is accessible by group or others (mode {mode:04o}): "
+            f"chmod 600 {path} (and consider it leaked if others could read it)"
+        )
+
+
+def _require_current_certificate(key: str, path: str) -> None:
+    try:
+        cert = x509.load_pem_x509_certificate(Path(path).read_bytes())
+    except ValueError as err:
+        raise ConfigError(f"security.{key}: {path}: not a PEM certificate: {err}") from err
+    now = datetime.datetime.now(datetime.UTC)
+    if not cert.not_valid_before_utc <= now <= cert.not_valid_after_utc:
+        raise ConfigError(
+            f"security.{key}: {path} is valid from {cert.not_valid_before_utc:%Y-%m-%d %H:%M} "
+            f"to {cert.not_valid_after_utc:%Y-%m-%d %H:%M} UTC, not now: renew it "
+            "(roverctl certs DIR --rover NAME ...)"
+        )
+
+
 def check_security(cfg: ZenohConfig, security: SecurityConfig) -> None:
     """Start-up checks that name the config key at fault."""
     if security.mode == "none":
@@ -103,11 +130,15 @@ def check_security(cfg: ZenohConfig, security: SecurityConfig) -> None:
             )
         for key in ("ca_certificate", "certificate", "private_key"):
             _require_file(key, getattr(security, key))
+        _require_private("private_key", security.private_key)
+        _require_current_certificate("certificate", security.certificate)
     else:
-        _require_file("password_file", security.password_file)
-        _require_file("credentials_file", security.credentials_file)
-    if not security.operators:
-        raise ConfigError("security.operators: empty: nobody could drive this rover")
+        for key in ("password_file", "credentials_file"):
+            _require_file(key, getattr(security, key))
+            _require_private(key, getattr(security, key))
+    if not security.active_operators:
+        revoked = " (all revoked)" if security.operators else ""
+        raise ConfigError(f"security.operators: empty{revoked}: nobody could drive this rover")
 
 
 def session_config(
@@ -133,6 +164,9 @@ def session_config(
                         "connect_certificate": security.certificate,
                         "enable_mtls": True,
                         "verify_name_on_connect": False,
+                        # a peer whose certificate expires mid-session is cut off then,
+                        # not at its next connect (measured: closed within 1 s of expiry)
+                        "close_link_on_expiration": True,
                     }
                 ),
             )

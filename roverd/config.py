@@ -250,6 +250,11 @@ class SecurityConfig(_Frozen):
     observers: list[Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")]] = Field(
         default_factory=list
     )
+    # station names (certificate common names or user names) refused whatever the lists
+    # above say: they never enter the rover's access list
+    revoked: list[Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")]] = Field(
+        default_factory=list
+    )
 
     @model_validator(mode="after")
     def _roles_disjoint(self) -> Self:
@@ -257,6 +262,15 @@ class SecurityConfig(_Frozen):
         if both:
             raise ValueError(f"{both} are listed as both operators and observers")
         return self
+
+    @property
+    def active_operators(self) -> list[str]:
+        """Operators minus the revoked: what the access list lets command."""
+        return [name for name in self.operators if name not in self.revoked]
+
+    @property
+    def active_observers(self) -> list[str]:
+        return [name for name in self.observers if name not in self.revoked]
 
 
 class FailsafeConfig(_Frozen):

@@ -15,7 +15,7 @@ import pytest
 
 from roverd.config import deep_merge
 from roverd.tomlwrite import dumps
-from roverd.tools.certs import make_all
+from roverd.tools.certs import make_all, write_secret
 from roverd.tools.demo import free_port
 from roverd.tools.ground import Credentials, GroundError, GroundStation, client_config
 from roverd.tools.hil import HilRig
@@ -135,8 +135,9 @@ def test_only_the_operator_can_arm_and_drive_over_mtls(mtls: Any) -> None:
 
 
 def test_user_password_roles(tmp_path: Path) -> None:
-    (tmp_path / "rover.password").write_text("rover-secret\n")
-    (tmp_path / "credentials").write_text("op:op-secret\nwatcher:watch-secret\n")
+    # secrets 0600 from the start: roverd refuses group/world-readable ones
+    write_secret(tmp_path / "rover.password", b"rover-secret\n")
+    write_secret(tmp_path / "credentials", b"op:op-secret\nwatcher:watch-secret\n")
     security = {
         "mode": "usrpwd",
         "user": "rover",

@@ -32,7 +32,7 @@ from typing import Any
 
 from roverd.flightlog import FlightRecorder
 from roverd.sysid import manoeuvre_duration
-from roverd.tools.certs import make_all
+from roverd.tools.certs import CA_DAYS, LEAF_DAYS, CertError, add_station, describe, make_all
 from roverd.tools.ground import (
     Answer,
     Credentials,
@@ -69,12 +69,16 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--user", help="user/password authentication: the user name")
     p.add_argument("--password-file", type=Path, help="... and a file holding the password")
     sub = p.add_subparsers(dest="command", required=True)
-    certs = sub.add_parser("certs", help="make a CA and certificates for a rover and stations")
-    certs.add_argument("directory", type=Path)
-    certs.add_argument("--rover", dest="cert_rover", required=True)
-    certs.add_argument("--station", dest="cert_stations", action="append", required=True)
+    certs = sub.add_parser(
+        "certs",
+        help="certificates: DIR --rover R --station S... | add-station DIR --station S | show DIR",
+    )
+    certs.add_argument("cert_args", nargs="+", metavar="[add-station|show] DIR")
+    certs.add_argument("--rover", dest="cert_rover")
+    certs.add_argument("--station", dest="cert_stations", action="append", default=[])
     certs.add_argument("--host", action="append", default=[], help="rover host name or address")
-    certs.add_argument("--days", type=int, default=825)
+    certs.add_argument("--days", type=float, default=LEAF_DAYS, help="leaf validity [days]")
+    certs.add_argument("--ca-days", type=float, default=CA_DAYS, help="new CA's validity [days]")
     for name in ("arm", "disarm", "estop", "reset"):
         sub.add_parser(name)
     mode = sub.add_parser("mode")
@@ -314,13 +318,41 @@ def credentials(args: argparse.Namespace, station: str) -> Credentials:
     return Credentials()
 
 
+def certs(args: argparse.Namespace) -> int:
+    """``certs DIR``, ``certs add-station DIR`` or ``certs show DIR``."""
+    action, *rest = args.cert_args
+    if action not in ("add-station", "show"):
+        action, rest = "init", args.cert_args
+    if len(rest) != 1:
+        print("roverctl certs: give one directory", file=sys.stderr)
+        return 2
+    directory = Path(rest[0])
+    try:
+        if action == "show":
+            for path in sorted(directory.glob("*.pem")):
+                print(json.dumps(describe(path)))
+            return 0
+        if not args.cert_stations or (action == "init" and not args.cert_rover):
+            print("roverctl certs: --station (and for a new set --rover) needed", file=sys.stderr)
+            return 2
+        if action == "add-station":
+            written = [add_station(directory, s, args.days) for s in args.cert_stations]
+        else:
+            written = make_all(
+                directory, args.cert_rover, args.cert_stations, args.host, args.days, args.ca_days
+            )
+    except CertError as err:
+        print(f"roverctl certs: {err}", file=sys.stderr)
+        return 1
+    for path in written:
+        print(path)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     if args.command == "certs":
-        stations = args.cert_stations
-        for path in make_all(args.directory, args.cert_rover, stations, args.host, args.days):
-            print(path)
-        return 0
+        return certs(args)
     station = args.station or default_station_name()
     default = "tls/127.0.0.1:7447" if args.tls_dir else "tcp/127.0.0.1:7447"
     connect = args.connect or [default]
