@@ -18,7 +18,10 @@ from abc import ABC, abstractmethod
 from collections import Counter
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
-from typing import Generic, TypeVar
+from typing import TYPE_CHECKING, Generic, TypeVar
+
+if TYPE_CHECKING:
+    from roverd.drivers.nav440 import Nav440Status
 
 HEADER = b"\x55\x55"
 ANGLE_SCALE = 2.0 * math.pi / 65536.0  # rad per LSB
@@ -41,6 +44,18 @@ PING_REPLY = b"\x55\x55PK"
 
 class Nav420Error(Exception):
     """An encoder was given values it cannot represent."""
+
+
+_NAV420_BITS = {
+    3: "turn_detected",
+    4: "transmit_error",
+    6: "gps_invalid",
+    8: "algorithm_uninitialised",
+    9: "pps_unlocked",
+    10: "eeprom_corrupt",
+    11: "mag_calibration_invalid",
+    12: "receive_error",
+}
 
 
 @dataclass(frozen=True, slots=True)
@@ -86,6 +101,10 @@ class Nav420Status:
         """0 full GPS/INS, 1 low NAV / high AHRS, 2 low AHRS, 3 AHRS initialising."""
         return (self.raw >> 14) & 0x3
 
+    def set_bits(self, mask: int = 0xFFFF) -> list[str]:
+        """Names of the flags set within ``mask`` (the accuracy field is not a flag)."""
+        return [name for bit, name in _NAV420_BITS.items() if self.raw & mask & (1 << bit)]
+
     def flags(self) -> dict[str, bool | int]:
         return {
             "turn_detected": self.turn_detected,
@@ -117,7 +136,7 @@ class NavSample:
     latitude_rad: float
     altitude_m: float
     gps_time_ms: int  # low 16 bits of GPS time of week: wraps every 65.536 s
-    status: Nav420Status
+    status: Nav420Status | Nav440Status  # the 440 series sends its BITstatus word here
 
     @property
     def speed_m_s(self) -> float:

@@ -21,7 +21,7 @@ from roverd.drivers.nav420 import (
     encode_set_packet_type,
     encode_set_rate,
 )
-from roverd.drivers.nav440 import Nav440Decoder
+from roverd.drivers.nav440 import Nav440Decoder, nav_samples
 from roverd.drivers.serial_link import Opener, ReconnectingSerial, open_serial
 
 RATE_WINDOW_S = 1.0
@@ -101,10 +101,9 @@ class Nav420Link:
             arrived_ns = self._clock_ns()
             if len(self._raw) + len(data) <= MAX_RAW_BYTES:
                 self._raw += data
-            for event in self.decoder.decode(data):
-                if isinstance(event, NavSample):
-                    self._pending.append(event)
-                    self._pending_ns.append(arrived_ns)
+            for sample in nav_samples(self.decoder.decode(data)):  # 'N1' included
+                self._pending.append(sample)
+                self._pending_ns.append(arrived_ns)
         return self._pending_ns[-1] if self._pending_ns else None
 
     def poll(self, now_s: float) -> list[NavSample]:

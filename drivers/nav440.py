@@ -5,17 +5,32 @@ is CRC-16-CCITT (polynomial 0x1021) over type, length and payload, MSB first,
 seeded 0x1D0F with the usual byte-wise implementation (protocols.md section 2;
 check: the ping ``55 55 50 4B 00 9E F4``). The 'N0' payload is field for field
 the NAV420 'N' payload, so :func:`roverd.drivers.nav420.decode_nav_payload`
-serves both. 'N1' is decoded after the NAV440 manual's table as remembered
-(attitude, corrected rates, accelerations, NED velocity, GPS lon/lat/alt, rate
-temperature, ITOW U4, BIT status): treat its layout as unverified until a
-capture from a unit confirms it. Other types are framed, counted and returned
-raw.
+serves both. 'N1' (42 bytes) follows the table of the NAV440 User Manual
+(7430-0131-01 Rev. F, p. 80; offsets 0-22 as the GNAV540 manual of the same
+family prints them), protocols.md section 2:
+
+    0 roll, 2 pitch, 4 yaw (true north)    I2  2*pi/2^16 rad
+    6, 8, 10 x, y, z rate (corrected)      I2  7*pi/2^16 rad/s
+    12, 14, 16 x, y, z accel               I2  20/2^16 g
+    18, 20, 22 north, east, down velocity  I2  512/2^16 m/s
+    24 longitude, 28 latitude              I4  2*pi/2^32 rad
+    32 altitude                            I2  2^14/2^16 m, shifted (-100..16284 m)
+    34 x rate sensor temperature           I2  200/2^16 degC
+    36 time of week (ITOW)                 U4  ms
+    40 BITstatus                           U2
+
+On a 440-series unit the last word of 'N0' and 'N1' is ``BITstatus``
+(:class:`Nav440Status`), not the NAV420's status word: bits 0-3 are the error
+flags, bits 8-12 the status flags (manual pp. 93-94). Both packets become a
+:class:`NavSample` for the rover (:func:`nav_samples`). Other types are
+framed, counted and returned raw.
 """
 
 from __future__ import annotations
 
 import struct
-from dataclasses import dataclass
+from collections.abc import Iterable
+from dataclasses import dataclass, replace
 
 from roverd.drivers.nav420 import (
     ACCEL_SCALE,
@@ -23,19 +38,24 @@ from roverd.drivers.nav420 import (
     HEADER,
     POSITION_SCALE,
     RATE_SCALE,
+    TEMP_SCALE,
     VELOCITY_SCALE,
     HeaderSyncDecoder,
-    Nav420Status,
     NavSample,
     PingReply,
+    _to_counts,
+    _wrap_counts,
     decode_altitude,
     decode_nav_payload,
+    encode_altitude,
     encode_nav_payload,
 )
 
 CRC_SEED = 0x1D0F
 N0_SIZE = 32
-N1_PAYLOAD = struct.Struct(">12h2ihhIH")  # 42 bytes (layout unverified, see module doc)
+# roll pitch yaw, 3 rates, 3 accels, vN vE vD (12 x I2), lon lat (2 x I4), altitude U2
+# (shifted), rate-sensor temperature I2, ITOW U4, BITstatus U2: 42 bytes (module doc)
+N1_PAYLOAD = struct.Struct(">12h2iHhIH")
 KNOWN_LENGTHS = {b"N0": N0_SIZE, b"N1": N1_PAYLOAD.size, b"PK": 0}
 
 
@@ -57,6 +77,58 @@ def crc16_ccitt(data: bytes | bytearray | memoryview, seed: int = CRC_SEED) -> i
     for byte in data:
         crc = ((crc << 8) & 0xFFFF) ^ _TABLE[(crc >> 8) ^ byte]
     return crc
+
+
+_BIT_NAMES = {
+    0: "masterFail",
+    1: "hardwareError",
+    2: "comError",
+    3: "softwareError",
+    8: "masterStatus",
+    9: "hardwareStatus",
+    10: "comStatus",
+    11: "softwareStatus",
+    12: "sensorStatus",
+}
+# softwareStatus bit 11 is the OR of the software status field under its enable mask
+# (field 0x0012): bit 0 algorithmInit, bit 2 attitudeOnlyAlgorithm mean "no navigation"
+SOFTWARE_STATUS_ENABLE_FIELD = 0x0012
+SOFTWARE_STATUS_NO_NAVIGATION = 0b0101
+
+
+@dataclass(frozen=True, slots=True)
+class Nav440Status:
+    """The 440 series' BITstatus word (NAV440 manual pp. 93-94)."""
+
+    raw: int
+
+    def _bit(self, n: int) -> bool:
+        return bool(self.raw & (1 << n))
+
+    @property
+    def master_fail(self) -> bool:
+        """A fatal error: the outputs cannot be trusted."""
+        return self._bit(0)
+
+    @property
+    def software_error(self) -> bool:
+        return self._bit(3)
+
+    @property
+    def software_status(self) -> bool:
+        """An enabled software alert: algorithm initialising or attitude only (no navigation)."""
+        return self._bit(11)
+
+    @property
+    def accuracy(self) -> int:
+        """The 440 word has no accuracy code (bits 13-15 are reserved): always 0."""
+        return 0
+
+    def set_bits(self, mask: int = 0xFFFF) -> list[str]:
+        return [name for bit, name in _BIT_NAMES.items() if self.raw & mask & (1 << bit)]
+
+    def flags(self) -> dict[str, bool | int]:
+        return {name: self._bit(bit) for bit, name in _BIT_NAMES.items()}
 
 
 @dataclass(frozen=True, slots=True)
@@ -81,7 +153,28 @@ class Nav440N1:
     latitude_rad: float
     altitude_m: float
     itow_ms: int
-    status: Nav420Status
+    status: Nav440Status
+    rate_temperature_c: float = 0.0
+
+    def nav_sample(self) -> NavSample:
+        """What the rover uses; the time is ITOW's low 16 bits, as the 'N0' packet carries."""
+        roll_rate, pitch_rate, yaw_rate = self.rates_rad_s
+        return NavSample(
+            self.roll_rad,
+            self.pitch_rad,
+            self.heading_rad,
+            roll_rate,
+            pitch_rate,
+            yaw_rate,
+            self.v_north_m_s,
+            self.v_east_m_s,
+            self.v_down_m_s,
+            self.longitude_rad,
+            self.latitude_rad,
+            self.altitude_m,
+            self.itow_ms & 0xFFFF,
+            self.status,
+        )
 
 
 Nav440Event = NavSample | Nav440N1 | PingReply | Nav440Raw
@@ -102,6 +195,37 @@ def encode_n0_packet(sample: NavSample) -> bytes:
     return frame440(b"N0", encode_nav_payload(sample))
 
 
+def nav_samples(events: Iterable[object]) -> list[NavSample]:
+    """The navigation samples among decoded events, 'N1' packets included."""
+    out = []
+    for event in events:
+        if isinstance(event, Nav440N1):
+            out.append(event.nav_sample())
+        elif isinstance(event, NavSample):
+            out.append(event)
+    return out
+
+
+def encode_n1_payload(n1: Nav440N1) -> bytes:
+    """The 42-byte 'N1' payload after the manual's table (for the fakes and the tests)."""
+    return N1_PAYLOAD.pack(
+        _wrap_counts(n1.roll_rad, ANGLE_SCALE, 16, "roll"),
+        _wrap_counts(n1.pitch_rad, ANGLE_SCALE, 16, "pitch"),
+        _wrap_counts(n1.heading_rad, ANGLE_SCALE, 16, "heading"),
+        *(_to_counts(r, RATE_SCALE, 16, "rate") for r in n1.rates_rad_s),
+        *(_to_counts(a, ACCEL_SCALE, 16, "accel") for a in n1.accel_g),
+        _to_counts(n1.v_north_m_s, VELOCITY_SCALE, 16, "v north"),
+        _to_counts(n1.v_east_m_s, VELOCITY_SCALE, 16, "v east"),
+        _to_counts(n1.v_down_m_s, VELOCITY_SCALE, 16, "v down"),
+        _wrap_counts(n1.longitude_rad, POSITION_SCALE, 32, "longitude"),
+        _wrap_counts(n1.latitude_rad, POSITION_SCALE, 32, "latitude"),
+        encode_altitude(n1.altitude_m),
+        _to_counts(n1.rate_temperature_c, TEMP_SCALE, 16, "temperature"),
+        n1.itow_ms & 0xFFFFFFFF,
+        n1.status.raw & 0xFFFF,
+    )
+
+
 def _decode_n1(payload: bytes | memoryview) -> Nav440N1:
     v = N1_PAYLOAD.unpack_from(payload)
     return Nav440N1(
@@ -115,9 +239,10 @@ def _decode_n1(payload: bytes | memoryview) -> Nav440N1:
         v[11] * VELOCITY_SCALE,
         v[12] * POSITION_SCALE,
         v[13] * POSITION_SCALE,
-        decode_altitude(v[14] & 0xFFFF),
+        decode_altitude(v[14]),
         v[16],
-        Nav420Status(v[17]),
+        Nav440Status(v[17]),
+        v[15] * TEMP_SCALE,
     )
 
 
@@ -177,7 +302,8 @@ class Nav440Decoder(HeaderSyncDecoder[Nav440Event]):
         name = packet_type.decode("latin-1")
         self.packets[name] += 1
         if packet_type == b"N0" and len(payload) == N0_SIZE:
-            return decode_nav_payload(payload)
+            sample = decode_nav_payload(payload)
+            return replace(sample, status=Nav440Status(sample.status.raw))
         if packet_type == b"N1" and len(payload) == N1_PAYLOAD.size:
             return _decode_n1(payload)
         if packet_type == b"PK":

@@ -153,6 +153,24 @@ class ControllerConfig(_Frozen):
     baseline: BaselineConfig = BaselineConfig()
 
 
+class PlausibilityConfig(_Frozen):
+    """What a sample may claim (``roverd/navcheck.py``); defaults from the rover's physics,
+    derived in docs/security.md. A sample beyond them is refused and counted; ``max_refused``
+    of them within ``window_s`` is the NAV420 failsafe."""
+
+    max_speed_m_s: Positive = 6.0
+    max_accel_m_s2: Positive = 15.0
+    max_yaw_rate_rad_s: Positive = 6.0
+    max_yaw_accel_rad_s2: Positive = 80.0
+    velocity_tolerance_m_s: NonNegative = 0.2
+    yaw_rate_tolerance_rad_s: NonNegative = 0.2
+    heading_tolerance_rad: Annotated[float, Field(gt=0.0, le=math.pi)] = 0.05
+    position_tolerance_m: Positive = 10.0
+    window_s: Annotated[float, Field(gt=0.0, le=60.0)] = 1.0
+    max_refused: Annotated[int, Field(ge=1, le=10_000)] = 5
+    reanchor_after_s: Annotated[float, Field(gt=0.0, le=60.0)] = 1.0
+
+
 class Nav420Config(_Frozen):
     """The INS/GPS on its serial port. Status bits are unverified on hardware: configurable."""
 
@@ -164,6 +182,10 @@ class Nav420Config(_Frozen):
     stale_after_s: Annotated[float, Field(gt=0.0, le=5.0)] = 0.1
     invalid_status_mask: Annotated[int, Field(ge=0, le=0xFFFF)] = 0x0100
     max_accuracy: Annotated[int, Field(ge=0, le=3)] = 2
+    # NAV440 BITstatus (protocols.md section 2): masterFail (bit 0), softwareError (bit 3),
+    # softwareStatus (bit 11: algorithm initialising or attitude only, no navigation)
+    nav440_invalid_status_mask: Annotated[int, Field(ge=0, le=0xFFFF)] = 0x0809
+    plausibility: PlausibilityConfig = PlausibilityConfig()
     origin_lat_deg: Annotated[float, Field(ge=-90.0, le=90.0)] | None = None
     origin_lon_deg: Annotated[float, Field(ge=-180.0, le=180.0)] | None = None
 

@@ -28,7 +28,7 @@ from roverd.control.types import Command, VehicleState
 from roverd.drivers.maestro_link import MaestroHealth
 from roverd.drivers.nav420 import Nav420Decoder, NavSample
 from roverd.drivers.nav420_link import Nav420Health
-from roverd.drivers.nav440 import Nav440Decoder
+from roverd.drivers.nav440 import Nav440Decoder, nav_samples
 from roverd.flightlog import LoadedLog
 from roverd.ports import Incoming
 from roverd.rover import Rover
@@ -65,7 +65,7 @@ class _ReplayNav:
         data = self._raw.get(self.tick, b"")
         self.last_raw = data
         self.last_arrival_s = now_s
-        return [e for e in self._decoder.decode(data) if isinstance(e, NavSample)]
+        return nav_samples(self._decoder.decode(data))
 
     def health(self, now_s: float) -> Nav420Health:
         return Nav420Health(

@@ -46,6 +46,7 @@ from roverd.messages import (
     Telemetry,
 )
 from roverd.modes import DRIVING, Event, ModeMachine
+from roverd.navcheck import NavPlausibility, limits_from
 from roverd.ports import GroundLink, NavSource, ServoSink
 from roverd.reporting import Reporter, ns
 from roverd.sysid import manoeuvre_setpoint
@@ -68,6 +69,7 @@ class Counters:
     nonfinite_outputs: int = 0
     servo_write_failures: int = 0
     telemetry_published: int = 0
+    nav_samples_refused: int = 0
 
     def as_dict(self) -> dict[str, int]:
         return dict(self.__dict__)
@@ -111,6 +113,8 @@ class Rover:
         self.samples_in_tick = 0
         self.state: VehicleState | None = None
         self.nav_fault = "nav420: no sample yet"
+        self.navcheck = NavPlausibility(limits_from(cfg.nav420))
+        self._nav_refused_newest = False  # the newest sample read was refused: hold, learn nothing
         self.failsafes: list[str] = []
         self._last_tick_s: float | None = None
         self._last_operator_s = -math.inf
@@ -184,6 +188,8 @@ class Rover:
         samples = self.nav.poll(now_s)
         self.samples_in_tick = len(samples)
         if samples:
+            samples = self._plausible(samples, now_s)
+        if samples:
             # every sample read since the last tick is decoded and in this tick's flight-log
             # bytes; the newest is the state: each is a whole state (position, velocity,
             # heading, rate), not an increment, so an older one has nothing the newest lacks
@@ -196,6 +202,24 @@ class Rover:
         elif self.nav_fault:
             self.state = None
 
+    def _plausible(self, samples: list[NavSample], now_s: float) -> list[NavSample]:
+        """The samples that pass ``roverd/navcheck.py``, in order. A non-finite one is let
+        through: ``_nav_fault`` stops the rover on it at once, as it always has."""
+        kept = []
+        for s in samples:
+            disarmed = self.mode in (Mode.DISARMED, Mode.ESTOP)
+            verdict = (
+                self.navcheck.check(s, now_s, may_reanchor=disarmed) if _finite_sample(s) else None
+            )
+            if verdict is None or verdict.accepted:
+                kept.append(s)
+                self._nav_refused_newest = False
+            else:
+                self.counters.nav_samples_refused += 1
+                self._nav_refused_newest = True
+                self._log_throttled("nav420 sample refused", now_s, reason=verdict.reason)
+        return kept
+
     def _note_actuation(self, now_s: float) -> None:
         """The age, at the servo write, of the sample the controller acted on."""
         if self.state is None or not math.isfinite(self._sample_arrival_s):
@@ -205,24 +229,22 @@ class Rover:
 
     def _nav_fault(self, now_s: float) -> str:
         nav_cfg = self.cfg.nav420
+        if implausible := self.navcheck.fault(now_s):
+            return implausible
         if self._sample is None:
             return "nav420: no sample yet"
         age = now_s - self._sample_s
         if age > nav_cfg.stale_after_s:
             return f"nav420: stale, last sample {age:.2f} s ago"
         s = self._sample
-        if not all_finite(
-            s.heading_rad,
-            s.yaw_rate_rad_s,
-            s.v_north_m_s,
-            s.v_east_m_s,
-            s.latitude_rad,
-            s.longitude_rad,
-        ):
+        if not _finite_sample(s):
             return "nav420: non-finite sample"
         status = s.status
-        if status.raw & nav_cfg.invalid_status_mask:
-            return f"nav420: invalid solution (status {status.raw:#06x})"
+        nav440 = nav_cfg.framing == "nav440"
+        mask = nav_cfg.nav440_invalid_status_mask if nav440 else nav_cfg.invalid_status_mask
+        if status.raw & mask:
+            bits = ", ".join(status.set_bits(mask))
+            return f"nav420: invalid solution (status {status.raw:#06x}: {bits})"
         if status.accuracy > nav_cfg.max_accuracy:
             return f"nav420: accuracy code {status.accuracy} above {nav_cfg.max_accuracy}"
         return ""
@@ -473,6 +495,13 @@ class Rover:
         return self._follow_path(state, now_s, dt)
 
     def _controlled(self, state: VehicleState, command: Command, dt: float) -> ActuatorOutputs:
+        if self._nav_refused_newest:
+            # The newest sample was refused: the state is the last accepted one. The
+            # controller has no hook to freeze adaptation alone (adaptation off also drops
+            # the network's output), so it is not stepped at all: the outputs of the last
+            # tick are held, and neither the weights nor the integrators nor the references
+            # learn from this tick. Refusals that go on are the failsafe (navcheck.fault).
+            return self.outputs
         self.command = command
         result = self.controller.step(state, command, dt if dt > 0 else 1.0 / self.cfg.rate_hz)
         self.diagnostics = result.diagnostics
@@ -541,3 +570,14 @@ class Rover:
             log.warning(event, suppressed=self._suppressed.pop(key, 0), **fields)
         else:
             self._suppressed[key] = self._suppressed.get(key, 0) + 1
+
+
+def _finite_sample(s: NavSample) -> bool:
+    return all_finite(
+        s.heading_rad,
+        s.yaw_rate_rad_s,
+        s.v_north_m_s,
+        s.v_east_m_s,
+        s.latitude_rad,
+        s.longitude_rad,
+    )

@@ -64,7 +64,7 @@ def test_faults_silence_status_and_corruption() -> None:
     dec = Nav420Decoder()
     events = dec.decode(run(fake, 0.2, start_s=0.2))
     assert events and all(
-        isinstance(e, NavSample) and e.status.algorithm_uninitialised for e in events
+        isinstance(e, NavSample) and bool(e.status.raw & (1 << 8)) for e in events
     )
     fake.faults.status_bits = 0
     fake.faults.corrupt_checksum_fraction = 1.0

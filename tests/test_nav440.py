@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import math
 import random
+import struct
+from dataclasses import replace
 
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -13,10 +17,13 @@ from roverd.drivers.nav440 import (
     Nav440Decoder,
     Nav440N1,
     Nav440Raw,
+    Nav440Status,
     crc16_ccitt,
     encode_n0_packet,
+    encode_n1_payload,
     encode_ping440,
     frame440,
+    nav_samples,
 )
 
 from .test_nav420 import sample
@@ -31,7 +38,11 @@ def test_n0_shares_the_nav420_payload_decoder() -> None:
     s = sample(4)
     (from440,) = Nav440Decoder().decode(encode_n0_packet(s))
     (from420,) = Nav420Decoder().decode(encode_nav_packet(s))
-    assert from440 == from420
+    assert isinstance(from440, NavSample) and isinstance(from420, NavSample)
+    # the same fields; the status word is the 440 series' BITstatus
+    assert replace(from440, status=from420.status) == from420
+    assert isinstance(from440.status, Nav440Status)
+    assert from440.status.raw == from420.status.raw
 
 
 def test_whole_byte_by_byte_and_garbage() -> None:
@@ -47,12 +58,64 @@ def test_whole_byte_by_byte_and_garbage() -> None:
     assert dec2.checksum_errors >= 1
 
 
+def _manual_n1() -> bytes:
+    """An 'N1' payload laid out by hand from the manual's table (protocols.md section 2),
+    independently of the decoder's struct: offset, type, raw value."""
+    payload = bytearray(42)
+    fields = [
+        (0, ">h", 1000),  # roll
+        (2, ">h", -2000),  # pitch
+        (4, ">h", 16384),  # yaw: 2^14 counts = pi/2 (east)
+        (6, ">h", 100),  # x rate
+        (8, ">h", -100),  # y rate
+        (10, ">h", 2979),  # z rate: 2979 * 7 pi / 2^16 = 1.0 rad/s
+        (12, ">h", 30),  # x accel
+        (14, ">h", -30),  # y accel
+        (16, ">h", -3277),  # z accel: -1.0 g
+        (18, ">h", 128),  # v north: 128 * 512 / 2^16 = 1.0 m/s
+        (20, ">h", -256),  # v east: -2.0 m/s
+        (22, ">h", 64),  # v down: 0.5 m/s
+        (24, ">i", -1_456_345_331),  # longitude
+        (28, ">i", 446_366_100),  # latitude
+        (32, ">H", 65_136 + 200),  # altitude, shifted: (65336 - 65536) * 0.25 = -50 m
+        (34, ">h", 8192),  # rate sensor temperature: 25 degC
+        (36, ">I", 345_678_901),  # ITOW [ms]
+        (40, ">H", 0x0801),  # BITstatus: softwareStatus | masterFail
+    ]
+    for offset, fmt, value in fields:
+        struct.pack_into(fmt, payload, offset, value)
+    return bytes(payload)
+
+
+def test_n1_decodes_the_manuals_layout() -> None:
+    (n1,) = Nav440Decoder().decode(frame440(b"N1", _manual_n1()))
+    assert isinstance(n1, Nav440N1)
+    assert n1.heading_rad == pytest.approx(math.pi / 2)
+    assert n1.rates_rad_s[2] == pytest.approx(1.0, abs=1e-3)
+    assert n1.accel_g[2] == pytest.approx(-1.0, abs=1e-3)
+    assert (n1.v_north_m_s, n1.v_east_m_s, n1.v_down_m_s) == (1.0, -2.0, 0.5)
+    assert n1.longitude_rad == pytest.approx(-1_456_345_331 * 2 * math.pi / 2**32)
+    assert n1.latitude_rad == pytest.approx(446_366_100 * 2 * math.pi / 2**32)
+    assert n1.altitude_m == -50.0
+    assert n1.rate_temperature_c == pytest.approx(25.0)
+    assert n1.itow_ms == 345_678_901
+    assert n1.status.master_fail and n1.status.software_status
+    assert n1.status.set_bits() == ["masterFail", "softwareStatus"]
+    # the rover's view of it
+    s = n1.nav_sample()
+    assert s.yaw_rate_rad_s == n1.rates_rad_s[2] and s.gps_time_ms == 345_678_901 & 0xFFFF
+    assert s.speed_m_s == pytest.approx(-2.0)  # heading east, moving 2 m/s west
+    assert nav_samples([n1, PingReply()]) == [s]
+    # the encoder writes what the manual's layout says
+    assert encode_n1_payload(n1) == _manual_n1()
+
+
 def test_ping_n1_and_unknown_types() -> None:
-    n1 = N1_PAYLOAD.pack(*([10] * 12), 1000, 2000, 40, 0, 123456, 0x0040)
+    n1 = N1_PAYLOAD.pack(*([10] * 12), 1000, 2000, 40, 0, 123456, 0x0008)
     events = Nav440Decoder().decode(encode_ping440() + frame440(b"N1", n1) + frame440(b"ZZ", b"ab"))
     assert isinstance(events[0], PingReply)
     assert isinstance(events[1], Nav440N1) and events[1].itow_ms == 123456
-    assert events[1].status.gps_invalid
+    assert events[1].status.software_error and not events[1].status.master_fail
     assert events[2] == Nav440Raw("ZZ", b"ab")
 
 

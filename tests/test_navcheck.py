@@ -1,0 +1,345 @@
+"""Plausibility of NAV420 data: the issue's three attacks in a closed loop, each shown to
+do its harm without the checks (so the test can fail) and to be refused with them; no
+refusal of honest data from the noisy sensor model; the pure checker on its own."""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+import pytest
+
+from roverd.config import PlausibilityConfig, RoverConfig
+from roverd.drivers.nav420 import Nav420Decoder, Nav420Status, NavSample, encode_nav_packet
+from roverd.drivers.nav440 import Nav440Status
+from roverd.geodesy import from_local
+from roverd.messages import Mode
+from roverd.navcheck import NavLimits, NavPlausibility
+from roverd.rover import Rover
+from roverd.sim.scenario import InitialState, PlantSpec
+from roverd.sim.sensors import SensorParams, measure_nav
+from roverd.sim.simplant import make_plant
+
+from .fakes import ORIGIN, FakeLink, FakeServo
+
+Attack = Callable[[NavSample, int], NavSample]
+# limits nothing real can reach: the rover as it was before the checks
+UNCHECKED = PlausibilityConfig(
+    max_speed_m_s=1e9,
+    max_accel_m_s2=1e9,
+    max_yaw_rate_rad_s=1e9,
+    max_yaw_accel_rad_s2=1e9,
+    heading_tolerance_rad=math.pi,
+    position_tolerance_m=1e12,
+)
+
+
+@dataclass
+class BytesNav:
+    """A NAV420 whose every sample goes through the real encoder and decoder: what the
+    rover gets is checksum-valid by construction."""
+
+    pending: list[NavSample]
+    last_raw: bytes = b""
+    last_arrival_s: float = math.nan
+
+    def poll(self, now_s: float) -> list[NavSample]:
+        raw = b"".join(encode_nav_packet(s) for s in self.pending)
+        self.pending, self.last_raw, self.last_arrival_s = [], raw, now_s
+        return [e for e in Nav420Decoder().decode(raw) if isinstance(e, NavSample)]
+
+    def health(self, now_s: float) -> Any:
+        from roverd.drivers.nav420_link import Nav420Health  # noqa: PLC0415
+
+        return Nav420Health(True, 0.0, 100.0, 100.0, True, 0, 0, 0, 0, "")
+
+    def close(self) -> None:
+        pass
+
+
+class ClosedLoop:
+    """The rover's tick against the nonlinear plant and the NAV420 noise model, in step."""
+
+    def __init__(self, plausibility: PlausibilityConfig | None = None, seed: int = 3) -> None:
+        data: dict[str, Any] = {"nav420": {"origin_lat_deg": 37.41, "origin_lon_deg": -122.06}}
+        if plausibility is not None:
+            data["nav420"]["plausibility"] = plausibility.model_dump()
+        self.cfg = RoverConfig.model_validate(data)
+        self.nav = BytesNav([])
+        self.link = FakeLink()
+        self.rover = Rover(self.cfg, self.nav, FakeServo(), self.link)
+        self.plant = make_plant(PlantSpec(), InitialState())
+        self.rng = np.random.default_rng(seed)
+        self.t = 100.0
+        self.k = 0
+        self.seq = 0
+        self.attack: Attack | None = None
+        self.link.presence.append(("laptop", True))
+        self.trace: list[dict[str, float]] = []
+        self.start = 0  # index in the trace where the attack began
+
+    def sample(self) -> NavSample:
+        m = measure_nav(self.plant.state, SensorParams(), self.rng)
+        lat, lon = from_local(m.north_m, m.east_m, ORIGIN[0], ORIGIN[1])
+        return NavSample(
+            0.0,
+            0.0,
+            m.heading_rad,
+            0.0,
+            0.0,
+            m.yaw_rate_rad_s,
+            m.v_north_m_s,
+            m.v_east_m_s,
+            0.0,
+            lon,
+            lat,
+            10.0,
+            round(self.k * 10) & 0xFFFF,
+            Nav420Status(0),
+        )
+
+    def run(self, seconds: float) -> None:
+        for _ in range(round(seconds * 100)):
+            s = self.sample()
+            if self.attack is not None:
+                s = self.attack(s, self.k)
+            self.nav.pending.append(s)
+            self.t += 0.01
+            self.k += 1
+            self.rover.tick(self.t)
+            out = self.rover.outputs
+            self.plant.step(np.array(out.as_tuple()), 0.01)
+            state = self.rover.state
+            self.trace.append(
+                {
+                    "throttle": max(out.throttle_front, out.throttle_rear),
+                    "steer": max(abs(out.steer_front_rad), abs(out.steer_rear_rad)),
+                    "north": state.north_m if state else math.nan,
+                    "east": state.east_m if state else math.nan,
+                    "hold": float(self.rover.mode is Mode.HOLD),
+                }
+            )
+            if self.k % 10 == 0 and self.rover.mode in (Mode.AUTO, Mode.MANUAL):
+                self.send({"type": "heartbeat"}, tick=False)
+
+    def send(self, command: dict[str, Any], tick: bool = True) -> dict[str, Any]:
+        self.seq += 1
+        request = {"schema": 1, "station": "laptop", "seq": self.seq, "command": command}
+        self.link.inbox.append(json.dumps(request).encode())
+        if tick:
+            self.run(0.01)
+        return dict(json.loads(self.link.replies[-1]))
+
+    def drive_path(self) -> None:
+        """Arm, upload a 60 m straight north then east, follow it for 5 s."""
+        assert self.send({"type": "arm"})["accepted"]
+        points = [[0.0, 0.0, 1.5], [60.0, 0.0, 1.5], [60.0, 60.0, 1.5]]
+        assert self.send({"type": "path", "points": points, "lookahead_m": 2.0})["accepted"]
+        assert self.send({"type": "mode", "mode": "PATH"})["accepted"]
+        self.run(5.0)
+        assert self.rover.mode is Mode.PATH
+
+    def during(self, start: int) -> list[dict[str, float]]:
+        return self.trace[start:]
+
+
+def yaw_rate_11(s: NavSample, k: int) -> NavSample:
+    return replace(s, yaw_rate_rad_s=10.99)  # the NAV420's full scale, 630 deg/s
+
+
+def jump_637_km(s: NavSample, k: int) -> NavSample:
+    lat, lon = from_local(637_000.0, 0.0, s.latitude_rad, s.longitude_rad)
+    return replace(s, latitude_rad=lat, longitude_rad=lon)
+
+
+def flipping_heading(s: NavSample, k: int) -> NavSample:
+    return replace(s, heading_rad=s.heading_rad + (math.pi if k % 2 else 0.0))
+
+
+def _attacked(plausibility: PlausibilityConfig | None, attack: Attack) -> ClosedLoop:
+    loop = ClosedLoop(plausibility)
+    loop.drive_path()
+    start = len(loop.trace)
+    loop.attack = attack
+    loop.run(2.0)
+    loop.start = start
+    return loop
+
+
+def test_a_yaw_rate_of_11_rad_s_is_refused_not_steered_on() -> None:
+    unchecked = _attacked(UNCHECKED, yaw_rate_11)
+    assert max(t["steer"] for t in unchecked.during(unchecked.start)) > 0.4  # full lock, 0.45
+
+    loop = _attacked(None, yaw_rate_11)
+    window = loop.during(loop.start)
+    before = loop.trace[loop.start - 1]["steer"]
+    assert max(t["steer"] for t in window) <= before + 0.01  # held, then neutral
+    assert loop.rover.mode is Mode.HOLD
+    assert any("implausible" in f and "yaw rate" in f for f in loop.rover.failsafes)
+    hold_at = next(i for i, t in enumerate(window) if t["hold"])
+    assert hold_at <= loop.cfg.nav420.plausibility.max_refused
+    assert loop.rover.counters.nav_samples_refused == 200
+
+
+def test_a_637_km_position_jump_is_refused() -> None:
+    unchecked = _attacked(UNCHECKED, jump_637_km)
+    assert max(t["north"] for t in unchecked.during(unchecked.start)) > 600_000.0
+
+    loop = _attacked(None, jump_637_km)
+    norths = [t["north"] for t in loop.during(loop.start) if math.isfinite(t["north"])]
+    assert max(norths) < 20.0  # the state never took the jump (5 s at 1.5 m/s before it)
+    assert loop.rover.mode is Mode.HOLD
+    assert any("implausible" in f and "position" in f for f in loop.rover.failsafes)
+    again = loop.send({"type": "mode", "mode": "PATH"})  # armed (HOLD): the fault stays
+    assert not again["accepted"] and "implausible" in again["reason"]
+    # the way back: disarm, and after reanchor_after_s the new track is the reference
+    assert loop.send({"type": "disarm"})["accepted"]
+    loop.run(2.5)
+    assert loop.rover.navcheck.reanchors == 1 and not loop.rover.nav_fault
+    assert loop.send({"type": "arm"})["accepted"]
+    assert loop.send({"type": "mode", "mode": "AUTO"})["accepted"]
+
+
+def test_a_heading_that_flips_every_packet_is_refused_and_throttle_stays() -> None:
+    unchecked = _attacked(UNCHECKED, flipping_heading)
+    cruise = unchecked.trace[unchecked.start - 1]
+    # the measured speed flips sign with the heading: the speed loop pushes the throttle up
+    # (0.46 -> 0.62 here) and the heading loop steers (to 0.33 rad in 1 s, full lock in 3)
+    window = unchecked.during(unchecked.start)
+    assert max(t["throttle"] for t in window) > cruise["throttle"] + 0.1
+    assert max(t["steer"] for t in window) > 0.3
+
+    loop = _attacked(None, flipping_heading)
+    before = loop.trace[loop.start - 1]
+    window = loop.during(loop.start)
+    assert max(t["throttle"] for t in window) <= before["throttle"] + 0.01
+    assert max(t["steer"] for t in window) < 0.05  # HOLD keeps its heading: small corrections
+    assert loop.rover.mode is Mode.HOLD
+    assert any("implausible" in f and "heading" in f for f in loop.rover.failsafes)
+    # half the packets were the honest ones and were accepted
+    assert loop.rover.counters.nav_samples_refused <= 110
+
+
+def test_one_outlier_is_refused_held_and_adapts_nothing_without_a_failsafe() -> None:
+    loop = ClosedLoop()
+    assert loop.send({"type": "arm"})["accepted"]
+    assert loop.send({"type": "mode", "mode": "AUTO"})["accepted"]
+    loop.send({"type": "drive", "speed_m_s": 1.5, "heading_rad": 0.3})
+    loop.run(4.0)
+    ctl = loop.rover.controller
+    assert ctl.adapting
+    weights = (ctl.nn_speed.weight_norm, ctl.nn_yaw.weight_norm)
+    outputs = loop.rover.outputs
+    loop.attack = yaw_rate_11
+    loop.run(0.01)  # one bad packet
+    assert loop.rover.counters.nav_samples_refused == 1
+    assert (ctl.nn_speed.weight_norm, ctl.nn_yaw.weight_norm) == weights  # frozen
+    assert loop.rover.outputs == outputs  # held
+    loop.attack = None
+    loop.run(1.0)
+    assert (ctl.nn_speed.weight_norm, ctl.nn_yaw.weight_norm) != weights  # learning again
+    assert loop.rover.mode is Mode.AUTO and not loop.rover.failsafes
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_honest_noisy_driving_is_never_refused(seed: int) -> None:
+    """Ten seconds of a path with turns, the NAV420's noise and quantisation: no refusal."""
+    loop = ClosedLoop(seed=seed)
+    loop.drive_path()
+    loop.run(45.0)  # the corner at 60 m, at 1.5 m/s
+    assert loop.rover.counters.nav_samples_refused == 0
+    assert not loop.rover.failsafes
+    assert max(t["steer"] for t in loop.trace) > 0.1  # it did turn
+
+
+# -- the pure checker -------------------------------------------------------------------
+
+
+def _s(
+    heading: float = 0.0, r: float = 0.0, vn: float = 1.0, north: float = 0.0, ms: int = 0
+) -> NavSample:
+    lat, lon = from_local(north, 0.0, *ORIGIN)
+    return NavSample(
+        0.0, 0.0, heading, 0.0, 0.0, r, vn, 0.0, 0.0, lon, lat, 0.0, ms & 0xFFFF, Nav420Status(0)
+    )
+
+
+def test_each_check_refuses_and_counts() -> None:
+    check = NavPlausibility(NavLimits())
+    assert check.check(_s(), 0.0).accepted
+    cases = {
+        "speed": _s(vn=7.0, ms=10),
+        "yaw_rate": _s(r=-6.5, ms=10),
+        "accel": _s(vn=2.0, ms=10),  # 1 m/s in 10 ms: 100 m/s^2
+        "yaw_accel": _s(r=1.5, heading=0.0075, ms=10),
+        "heading": _s(heading=0.2, ms=10),
+        "position": _s(north=11.0, ms=10),
+    }
+    for name, sample in cases.items():
+        verdict = check.check(sample, 0.01)
+        assert not verdict.accepted and verdict.check == name, (name, verdict)
+    assert check.refused == 6 and set(check.refused_by) == set(cases)
+    # the reference did not move: a plausible successor of the first sample is accepted
+    assert check.check(_s(north=0.02, ms=20), 0.02).accepted
+
+
+def test_window_makes_the_fault_and_it_clears() -> None:
+    lim = NavLimits()
+    check = NavPlausibility(lim)
+    check.check(_s(), 0.0)
+    t = 0.0
+    for k in range(1, lim.max_refused):
+        t = k * 0.01
+        check.check(_s(heading=3.0, ms=k * 10), t)
+    assert check.fault(t) == ""  # one short of the limit
+    t += 0.01
+    check.check(_s(heading=3.0, ms=500), t)
+    assert "5 samples refused in 1 s" in check.fault(t)
+    assert check.fault(t + lim.window_s + 0.01) == ""
+
+
+def test_persistent_refusal_reanchors_only_when_disarmed_a_gap_always() -> None:
+    check = NavPlausibility(NavLimits())
+    check.check(_s(north=0.0), 0.0)
+    # a jumped track, refused sample after sample for 2 s while armed: never accepted
+    for k in range(1, 201):
+        assert not check.check(_s(north=50.0, ms=10 * k), 0.01 * k, may_reanchor=False).accepted
+    # disarmed: more than 1 s after the last accepted sample, the track is the reference
+    assert check.check(_s(north=50.0, ms=2010), 2.01, may_reanchor=True).accepted
+    assert check.reanchors == 1
+    assert check.check(_s(north=50.01, ms=2020), 2.02, may_reanchor=False).accepted
+    # no data at all for over 1 s (an unplugged port): the next sample starts over
+    assert check.check(_s(north=80.0, ms=4000), 4.0, may_reanchor=False).accepted
+    assert check.reanchors == 2
+
+
+def test_sensor_time_serves_batched_samples_but_cannot_stretch_the_allowance() -> None:
+    check = NavPlausibility(NavLimits())
+    check.check(_s(r=1.0), 0.0)
+    # two samples read in one batch (same host time): the sensor's 10 ms interval is used
+    assert check.check(_s(r=1.0, heading=0.01, ms=10), 0.01).accepted
+    assert check.check(_s(r=1.0, heading=0.02, ms=20), 0.01).accepted
+    # a forged time stamp 10 s on does not buy 10 s of allowed heading change
+    assert not check.check(_s(r=1.0, heading=2.0, ms=10_020), 0.02).accepted
+
+
+def test_nav440_bit_status_maps_to_the_invalid_solution_fault() -> None:
+    from .fakes import FakeNav  # noqa: PLC0415
+
+    cfg = RoverConfig.model_validate({"nav420": {"framing": "nav440"}})
+    nav = FakeNav()
+    rover = Rover(cfg, nav, FakeServo(), None)
+    rover.tick(1.0)
+    assert rover.nav_fault == ""
+    for raw, names in ((1 << 11, "softwareStatus"), (1 << 0, "masterFail"), (1 << 3, "software")):
+        nav.set(status=Nav440Status(raw))
+        rover.tick(1.01)
+        assert rover.nav_fault.startswith("nav420: invalid solution") and names in rover.nav_fault
+    # hardware status (no DGPS, 1PPS unlocked) alone is not "no solution"
+    nav.set(status=Nav440Status(1 << 9))
+    rover.tick(1.02)
+    assert rover.nav_fault == ""
