@@ -92,7 +92,7 @@ class Authority:
         self.lease_s = failsafe.control_lease_s
         secured = security is not None and security.mode != "none"
         # defence in depth behind the access list: in a secured session only operators command
-        self.operators = frozenset(security.operators) if secured and security else None
+        self.operators = frozenset(security.active_operators) if secured and security else None
         self.supervisors = frozenset(security.supervisors) if security else frozenset()
         self.controller: str | None = None
         self._controller_heard_s = -math.inf
