@@ -31,10 +31,12 @@ def _same_as_the_model(rig: Rig, finite: bool = True) -> None:
 def test_telemetry_json_is_what_the_model_writes_in_every_mode() -> None:
     rig = Rig()
     _same_as_the_model(rig)  # disarmed
+    # moving before arming: a 1 m/s step in one sample is implausible (roverd.navcheck)
+    rig.nav.set(v_north_m_s=1.0)
+    rig.run(2.0)
     rig.send({"type": "arm"})
     rig.send({"type": "path", "points": [[0.0, 0.0, 1.0], [50.0, 0.0, 1.0]]})
     rig.send({"type": "mode", "mode": "PATH"})
-    rig.nav.set(v_north_m_s=1.0)
     rig.run(0.5)
     assert rig.rover.mode is Mode.PATH
     _same_as_the_model(rig)
