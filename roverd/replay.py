@@ -103,27 +103,36 @@ class _ReplayServo:
 
 
 class _ReplayLink:
+    """The logged commands of a tick, each at the time it was handled: ``at`` is the
+    tick's own time, or the time of an intake between ticks (``Rover.between_ticks``)."""
+
     def __init__(self, log: LoadedLog) -> None:
         self._commands = log.commands
         self._presence = log.presence
         self.tick = 0
+        self.at: float | None = None
+        self.in_tick = True
+
+    def _now(self) -> list[dict[str, Any]]:
+        return [
+            c for c in self._commands.get(self.tick, []) if self.at is None or c["t_s"] == self.at
+        ]
+
+    def early_times(self, tick_s: float) -> list[float]:
+        return sorted({c["t_s"] for c in self._commands.get(self.tick, []) if c["t_s"] < tick_s})
 
     def poll_commands(self, limit: int, max_bytes: int = 0) -> list[Incoming]:
         return [
             Incoming(c["payload"].encode(), c.get("station", ""), lambda _r: None)
-            for c in self._commands.get(self.tick, [])
+            for c in self._now()
             if c.get("via", "query") == "query"
         ]
 
     def poll_presence(self, limit: int = 0) -> list[tuple[str, bool]]:
-        return list(self._presence.get(self.tick, []))
+        return list(self._presence.get(self.tick, [])) if self.in_tick else []
 
     def poll_estops(self) -> list[str]:
-        return [
-            c.get("station", "")
-            for c in self._commands.get(self.tick, [])
-            if c.get("via", "query") == "put"
-        ]
+        return [c.get("station", "") for c in self._now() if c.get("via", "query") == "put"]
 
     def publish_telemetry(self, payload: bytes) -> None:
         pass
@@ -159,6 +168,11 @@ def replay_rover(log: LoadedLog, cfg: RoverConfig | None = None) -> ReplayResult
         nav.tick = link.tick = record["tick"]
         rover._ticks = record["tick"]
         servo.connected = bool(record["servo_connected"])
+        link.in_tick = False
+        for at in link.early_times(record["t_s"]):  # answered while the loop waited
+            link.at = at
+            rover.between_ticks(at)
+        link.at, link.in_tick = record["t_s"], True
         rover.tick(record["t_s"])
         logged.append(record["outputs"])
         replayed.append(rover.outputs.as_tuple())
