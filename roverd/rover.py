@@ -61,6 +61,7 @@ log = structlog.get_logger("roverd")
 MAX_COMMANDS_PER_TICK = 16
 MAX_COMMAND_BYTES_PER_TICK = 200_000  # one full path upload, or many small commands
 MAX_PRESENCE_PER_TICK = 16
+HELD_PREFIX = "in HOLD after: "  # a failsafe's reason once its cause has cleared
 LOGGED_REFUSAL_BYTES = 256  # refused payloads are cut to this in the flight log
 ESTOP_PUT_REPLY = b'{"accepted": true, "via": "estop key"}'
 LOG_REPEAT_S = 1.0
@@ -569,7 +570,8 @@ class Rover:
             # what sent the rover to HOLD stays reported until the next mode change,
             # even once the cause has gone (a command-timeout HOLD has no cause left in HOLD)
             self._held_by = stopping
-        self.failsafes = reasons + [r for r in self._held_by if r not in reasons]
+        # (marked, so that a reader can tell the cause that is gone from one still there)
+        self.failsafes = reasons + [f"{HELD_PREFIX}{r}" for r in self._held_by if r not in reasons]
 
     # -- control -------------------------------------------------------------------------
 

@@ -233,3 +233,28 @@ def test_nonfinite_sample_never_reaches_the_pulses() -> None:
     assert "non-finite" in rig.rover.nav_fault
     assert rig.rover.mode is Mode.HOLD
     assert set(rig.last_pulses().values()) == {NEUTRAL_US}
+
+
+def test_every_failsafe_hold_keeps_its_reason_until_the_next_mode_change() -> None:
+    rig = Rig()
+    rig.send({"type": "arm"})
+    rig.send({"type": "mode", "mode": "AUTO"})
+    rig.send({"type": "drive", "speed_m_s": 1.0, "heading_rad": 0.0})
+    rig.time_to(lambda: rig.rover.mode is Mode.HOLD, 1.0)  # the command timeout
+    rig.run(0.5)
+    telemetry = json.loads(rig.link.telemetry[-1])
+    (held,) = [f for f in telemetry["failsafes"] if "command stream stale" in f]
+    assert held.startswith("in HOLD after: ")
+    # a NAV420 fault that clears: reported as current while it lasts, then as the cause
+    rig.send({"type": "mode", "mode": "AUTO"})
+    assert rig.rover.failsafes == []
+    rig.nav.silent = True
+    rig.time_to(lambda: rig.rover.mode is Mode.HOLD, 1.0)
+    assert any(f.startswith("nav420: stale") for f in rig.rover.failsafes)
+    rig.nav.silent = False
+    rig.run(0.2)
+    assert not any(f.startswith("nav420") for f in rig.rover.failsafes)
+    assert any(f.startswith("in HOLD after: nav420: stale") for f in rig.rover.failsafes)
+    rig.send({"type": "mode", "mode": "HOLD"})  # still HOLD: no mode change, the cause stays
+    rig.send({"type": "mode", "mode": "AUTO"})
+    assert rig.rover.failsafes == []
