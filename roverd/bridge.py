@@ -7,7 +7,7 @@
   never drains blocks only its own replies, never the loop;
 - ``rover/<name>/estop/<station>``: a put on it latches ESTOP (no reply, no
   parsing), drained whole every tick;
-- ``rover/<name>/telemetry`` and ``.../status``: publishers with congestion
+- ``rover/<name>/telemetry`` and ``.../status``: put from a thread of their own, with congestion
   control DROP (a frozen receiver never blocks the loop);
 - ``rover/<name>/alive``: the rover's liveliness token;
 - ``station/<station>/alive``: ground stations' tokens, watched with history,
@@ -324,6 +324,46 @@ class _ReplyWorker:
             self.queue.put(None, timeout=0.5)
 
 
+class _Outbox:
+    """Telemetry and status, put from a thread of their own: even a DROP put takes Zenoh's
+    routing lock, which 20,000 token declarations held for seconds. The newest sample of
+    each topic wins; the loop only swaps a reference."""
+
+    def __init__(self) -> None:
+        self._latest: dict[str, tuple[Any, bytes]] = {}
+        self._lock = threading.Lock()
+        self._wake = threading.Event()
+        self._stop = False
+        self.errors = 0
+        self.superseded = 0
+        self.thread = threading.Thread(target=self._run, name="publish", daemon=True)
+        self.thread.start()
+
+    def hand(self, topic: str, publisher: Any, payload: bytes) -> None:
+        with self._lock:
+            if topic in self._latest:
+                self.superseded += 1
+            self._latest[topic] = (publisher, payload)
+        self._wake.set()
+
+    def _run(self) -> None:
+        while not self._stop:
+            self._wake.wait(0.5)
+            self._wake.clear()
+            with self._lock:
+                batch, self._latest = self._latest, {}
+            for publisher, payload in batch.values():
+                try:
+                    publisher.put(payload)
+                except zenoh.ZError:
+                    self.errors += 1
+
+    def stop(self) -> None:
+        self._stop = True
+        self._wake.set()
+        self.thread.join(timeout=1.0)
+
+
 class ZenohLink:
     """Implements :class:`roverd.ports.GroundLink` on a Zenoh session."""
 
@@ -336,7 +376,7 @@ class ZenohLink:
         self._operators = frozenset(security.active_operators) if secured and security else None
         self.session = zenoh.open(session_config(cfg, security, rover_name))
         self._workers: dict[str, _ReplyWorker] = {}
-        self.publish_errors = 0
+        self._outbox = _Outbox()
         self._turn = 0
         try:
             names = sorted(self._operators) if self._operators is not None else ["*"]
@@ -369,6 +409,7 @@ class ZenohLink:
                 for name in names
             }
         except Exception:
+            self._outbox.stop()
             self.session.close()
             raise
 
@@ -452,22 +493,21 @@ class ZenohLink:
     # -- outputs ---------------------------------------------------------------------
 
     def publish_telemetry(self, payload: bytes) -> None:
-        self._put(self._telemetry, payload)
+        self._outbox.hand("telemetry", self._telemetry, payload)
 
     def publish_status(self, payload: bytes) -> None:
-        self._put(self._status, payload)
+        self._outbox.hand("status", self._status, payload)
 
-    def _put(self, publisher: Any, payload: bytes) -> None:
-        try:
-            publisher.put(payload)
-        except zenoh.ZError:
-            self.publish_errors += 1
+    @property
+    def publish_errors(self) -> int:
+        return self._outbox.errors
 
     @property
     def reply_errors(self) -> int:
         return sum(w.errors for w in self._workers.values())
 
     def close(self) -> None:
+        self._outbox.stop()
         for worker in self._workers.values():
             worker.stop()
         entities: list[Any] = [self._estops, self._telemetry, self._status, self._token]

@@ -141,10 +141,23 @@ def _b_tries_to_speak_as_a(a: GroundStation, b: GroundStation) -> None:
     refused = b.send({"type": "mode", "mode": "HOLD"})
     assert not refused.accepted and refused.reason == "controlled by laptop-1"
     assert not b.take().accepted
+    # rotating names (was: 488 of 488 accepted, 64 invented names in status.stations)
+    rotated = 0
+    for i in range(64):
+        replies = list(
+            b.session.get(
+                f"rover/max1/cmd/invented-{i}",
+                payload=b'{"command": {"type": "heartbeat"}}',
+                timeout=0.2,
+            )
+        )
+        rotated += sum(1 for r in replies if r.ok is not None)
+    assert rotated == 0
     status = a.latest("status", 3.0)
     assert status is not None and status["mode"] == "MANUAL"
     assert status["controller"] == "laptop-1"
     assert set(status["stations"]) <= {"laptop-1", "laptop-2"}
+    assert "by laptop-1" in status["last_transition"]
 
 
 def test_a_forged_presence_token_keeps_nothing_alive(rig: SecureRig) -> None:

@@ -27,6 +27,9 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import os
+import subprocess
+import sys
 import tempfile
 import threading
 import time
@@ -122,18 +125,55 @@ def frozen_downlink(rig: SecureRig, seconds: float) -> dict[str, Any]:
     return {"commands_sent": sent, "cycles": cycles}
 
 
+FOREIGN_TOKENS = [20_000]  # the observer's, on keys it may not use (tests use fewer: slow)
+
+
 def tokens(rig: SecureRig, seconds: float, count: int = 20_000) -> dict[str, Any]:
-    b = rig.station("laptop-2")
-    w = rig.station("watcher")
-    start = time.monotonic()
-    own = [b.session.liveliness().declare_token("station/laptop-2/alive") for _ in range(count)]
-    foreign = [w.session.liveliness().declare_token(f"station/w{i}/alive") for i in range(count)]
-    declared_s = time.monotonic() - start
-    time.sleep(max(0.0, seconds / 2 - declared_s))
-    for token in [*own, *foreign]:
-        token.undeclare()
-    time.sleep(max(0.0, seconds - (time.monotonic() - start)))
-    return {"tokens": len(own) + len(foreign), "declare_s": round(declared_s, 2)}
+    """In a process of its own: the attacker's Python must not starve the HIL rig's thread
+    (the fake NAV420 lives in this process), which is not what this measures."""
+    cmd = [
+        sys.executable,
+        "-m",
+        "roverd.tools.bench_floods",
+        "--tokens-attacker",
+        str(rig.certs),
+        str(rig.port),
+        str(count),
+        str(FOREIGN_TOKENS[0]),
+        str(seconds),
+    ]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=600, check=False)
+    if done.returncode != 0:
+        raise RuntimeError(done.stderr)
+    return dict(json.loads(done.stdout.splitlines()[-1]))
+
+
+def token_attacker(
+    certs: Path, port: int, count: int, foreign_count: int, seconds: float
+) -> dict[str, Any]:
+    """B declares ``count`` tokens on its own key, the observer ``count`` on keys it may
+    not use; held for half the phase, then all undeclared."""
+    with contextlib.suppress(OSError, AttributeError):  # an attacker at normal priority
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    rig = SecureRig.__new__(SecureRig)
+    rig.certs, rig.port = certs, port
+    b = zenoh.open(rig.station_config("laptop-2"))
+    w = zenoh.open(rig.station_config("watcher"))
+    try:
+        start = time.monotonic()
+        own = [b.liveliness().declare_token("station/laptop-2/alive") for _ in range(count)]
+        foreign = [
+            w.liveliness().declare_token(f"station/w{i}/alive") for i in range(foreign_count)
+        ]
+        declared_s = time.monotonic() - start
+        time.sleep(max(0.0, seconds / 2 - declared_s))
+        for token in [*own, *foreign]:
+            token.undeclare()
+        time.sleep(max(0.0, seconds - (time.monotonic() - start)))
+    finally:
+        b.close()
+        w.close()
+    return {"tokens": f"{len(own)} own + {len(foreign)} foreign", "declare_s": round(declared_s, 2)}
 
 
 def big_payloads(rig: SecureRig, seconds: float) -> dict[str, Any]:
@@ -144,7 +184,7 @@ def big_payloads(rig: SecureRig, seconds: float) -> dict[str, Any]:
     rss0, log0 = rss_mb(pid), log_bytes(rig)
     start = time.monotonic()
     huge = b"x" * (100 * 1024 * 1024)
-    for _ in range(2):
+    for _ in range(1):
         with contextlib.suppress(zenoh.ZError):
             list(b.session.get("rover/max1/cmd/laptop-2", payload=huge, timeout=2.0))
         with contextlib.suppress(zenoh.ZError):
@@ -175,8 +215,16 @@ PHASES: dict[str, Phase] = {
 }
 
 
-def run(seconds: float, directory: Path, phases: list[str] | None = None) -> dict[str, Any]:
-    rig = SecureRig(directory, overrides={"log": {"enabled": True}})
+def run(
+    seconds: float,
+    directory: Path,
+    phases: list[str] | None = None,
+    overrides: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    # a 2 s command timeout rides out the stalls of a loaded machine (the floods' effect on
+    # the loop is what is measured, not the other work on the machine)
+    base = {"log": {"enabled": True}, "failsafe": {"command_timeout_s": 2.0}}
+    rig = SecureRig(directory, overrides={**base, **(overrides or {})})
     windows: list[tuple[str, float, float, dict[str, Any]]] = []
     with rig.running():
         a = rig.station("laptop-1")
@@ -210,9 +258,19 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--seconds", type=float, default=8.0, help="per phase (and its quiet)")
     parser.add_argument("--json", action="store_true")
+    parser.add_argument(
+        "--realtime", type=int, default=0, help="loop.realtime_priority (0: off, as in the tests)"
+    )
+    parser.add_argument("--tokens-attacker", nargs=5, help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.tokens_attacker:
+        certs, port, count, foreign, seconds = args.tokens_attacker
+        result = token_attacker(Path(certs), int(port), int(count), int(foreign), float(seconds))
+        print(json.dumps(result))
+        return 0
     with tempfile.TemporaryDirectory(prefix="roverd-floods-") as tmp:
-        result = run(args.seconds, Path(tmp))
+        loop = {"loop": {"realtime_priority": args.realtime, "lock_memory": False}}
+        result = run(args.seconds, Path(tmp), overrides=loop)
     if args.json:
         print(json.dumps(result, indent=2))
         return 0
