@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import signal
@@ -258,8 +259,13 @@ def test_the_daemons_flight_log_replays_bit_exact(running: Running) -> None:
     log = load_log(path)
     assert log.meta["source"] == "roverd" and len(log.ticks) > 400
     assert log.nav_raw and sum(len(c) for c in log.commands.values()) > 40
+    # arm and AUTO may both be taken in between two ticks: HOLD is then only in a reply
     modes = {t["mode"] for t in log.ticks}
+    modes |= {json.loads(c["reply"])["mode"] for cs in log.commands.values() for c in cs}
     assert {"DISARMED", "HOLD", "AUTO"} <= modes
+    tick_times = {t["t_s"] for t in log.ticks}
+    between = [c for cs in log.commands.values() for c in cs if c["t_s"] not in tick_times]
+    assert between  # commands answered while the loop waited: the replay takes them in too
     result = replay_rover(log)
     assert result.ticks == len(log.ticks)
     assert result.identical, f"max difference {result.max_abs_difference}"
