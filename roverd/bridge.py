@@ -10,8 +10,8 @@
 - ``rover/<name>/telemetry`` and ``.../status``: publishers with congestion
   control DROP (a frozen receiver never blocks the loop);
 - ``rover/<name>/alive``: the rover's liveliness token;
-- ``station/<station>/alive``: ground stations' tokens, watched with history
-  through a callback that only records the latest state per station (bounded).
+- ``station/<station>/alive``: ground stations' tokens, watched with history,
+  one ring of one sample per operator (the latest change is what counts).
 
 The access list binds each key to the authenticated name: a station's
 certificate common name (or user name) may query only its own ``cmd`` key,
@@ -24,6 +24,7 @@ router's (it alone sees each station's certificate): :func:`router_access_contro
 from __future__ import annotations
 
 import contextlib
+import datetime
 import json
 import queue
 import re
@@ -32,6 +33,7 @@ from pathlib import Path
 from typing import Any
 
 import zenoh
+from cryptography import x509
 
 from roverd.config import SecurityConfig, ZenohConfig
 from roverd.errors import ConfigError
@@ -42,7 +44,7 @@ COMMAND_QUEUE = 8  # per station: queries waiting for the loop (a ring: a flood 
 WILDCARD_COMMAND_QUEUE = 64  # security "none": all stations share one ring
 ESTOP_QUEUE = 16
 REPLY_QUEUE = 8  # per station: answers waiting for that station's reply thread
-PRESENCE_CAP = 256  # stations whose presence changes may wait for the loop at once
+PRESENCE_CAP = 256  # security "none": presence changes that may wait for the loop
 MAX_REPLY_THREADS = 64
 # Zenoh's default is 1 GiB: a 300 MB query raised the rover's RSS by 285 MB. A path
 # upload is at most roverd.commands.MAX_PATH_BYTES; anything bigger is refused unread.
@@ -141,8 +143,9 @@ def _acl(
 
 
 def _station_parties(rover: str, security: SecurityConfig) -> list[tuple[str, str, list[Any]]]:
-    parties = [(f"op-{s}", s, station_rules(rover, s, True)) for s in security.operators]
-    parties += [(f"obs-{s}", s, station_rules(rover, s, False)) for s in security.observers]
+    # revoked names never enter the list (security.revoked)
+    parties = [(f"op-{s}", s, station_rules(rover, s, True)) for s in security.active_operators]
+    parties += [(f"obs-{s}", s, station_rules(rover, s, False)) for s in security.active_observers]
     return parties
 
 
@@ -180,6 +183,31 @@ def _require_file(key: str, path: str) -> str:
     return path
 
 
+def _require_private(key: str, path: str) -> None:
+    """A secret readable (or writable) by group or others is refused, not fixed behind the
+    operator's back: the key may already have leaked."""
+    mode = Path(path).stat().st_mode & 0o777
+    if mode & 0o077:
+        raise ConfigError(
+            f"security.{key}: {path} is accessible by group or others (mode {mode:04o}): "
+            f"chmod 600 {path} (and consider it leaked if others could read it)"
+        )
+
+
+def _require_current_certificate(key: str, path: str) -> None:
+    try:
+        cert = x509.load_pem_x509_certificate(Path(path).read_bytes())
+    except ValueError as err:
+        raise ConfigError(f"security.{key}: {path}: not a PEM certificate: {err}") from err
+    now = datetime.datetime.now(datetime.UTC)
+    if not cert.not_valid_before_utc <= now <= cert.not_valid_after_utc:
+        raise ConfigError(
+            f"security.{key}: {path} is valid from {cert.not_valid_before_utc:%Y-%m-%d %H:%M} "
+            f"to {cert.not_valid_after_utc:%Y-%m-%d %H:%M} UTC, not now: renew it "
+            "(roverctl certs DIR --rover NAME ...)"
+        )
+
+
 def check_security(cfg: ZenohConfig, security: SecurityConfig) -> None:
     """Start-up checks that name the config key at fault."""
     if security.mode == "none":
@@ -193,11 +221,15 @@ def check_security(cfg: ZenohConfig, security: SecurityConfig) -> None:
             )
         for key in ("ca_certificate", "certificate", "private_key"):
             _require_file(key, getattr(security, key))
+        _require_private("private_key", security.private_key)
+        _require_current_certificate("certificate", security.certificate)
     else:
-        _require_file("password_file", security.password_file)
-        _require_file("credentials_file", security.credentials_file)
-    if not security.operators:
-        raise ConfigError("security.operators: empty: nobody could drive this rover")
+        for key in ("password_file", "credentials_file"):
+            _require_file(key, getattr(security, key))
+            _require_private(key, getattr(security, key))
+    if not security.active_operators:
+        revoked = " (all revoked)" if security.operators else ""
+        raise ConfigError(f"security.operators: empty{revoked}: nobody could drive this rover")
 
 
 def session_config(
@@ -224,6 +256,9 @@ def session_config(
                         "connect_certificate": security.certificate,
                         "enable_mtls": True,
                         "verify_name_on_connect": False,
+                        # a peer whose certificate expires mid-session is cut off then,
+                        # not at its next connect (measured: closed within 1 s of expiry)
+                        "close_link_on_expiration": True,
                     }
                 ),
             )
@@ -298,12 +333,9 @@ class ZenohLink:
         self.rover = rover_name
         self.prefix = f"rover/{rover_name}"
         secured = security is not None and security.mode != "none"
-        self._operators = frozenset(security.operators) if secured and security else None
+        self._operators = frozenset(security.active_operators) if secured and security else None
         self.session = zenoh.open(session_config(cfg, security, rover_name))
         self._workers: dict[str, _ReplyWorker] = {}
-        self._lock = threading.Lock()
-        self._presence: dict[str, bool] = {}
-        self.presence_dropped = 0
         self.publish_errors = 0
         self._turn = 0
         try:
@@ -326,32 +358,33 @@ class ZenohLink:
                 f"{self.prefix}/status", congestion_control=drop
             )
             self._token = self.session.liveliness().declare_token(f"{self.prefix}/alive")
-            self._presence_sub = self.session.liveliness().declare_subscriber(
-                alive_key("*"), self._on_presence, history=True
-            )
+            # one ring of one per operator: only the latest change counts, and no Python
+            # callback runs per token (20,000 tokens from a station were 20,000 GIL grabs)
+            self._presence_subs = {
+                name: self.session.liveliness().declare_subscriber(
+                    alive_key(name),
+                    zenoh.handlers.RingChannel(1 if name != "*" else PRESENCE_CAP),
+                    history=True,
+                )
+                for name in names
+            }
         except Exception:
             self.session.close()
             raise
 
-    # -- presence (Zenoh's thread: record and return, nothing more) ------------------
-
-    def _on_presence(self, sample: zenoh.Sample) -> None:
-        station = station_from_key(str(sample.key_expr))
-        if not station or (self._operators is not None and station not in self._operators):
-            return
-        alive = sample.kind == zenoh.SampleKind.PUT
-        with self._lock:
-            if station in self._presence or len(self._presence) < PRESENCE_CAP:
-                self._presence[station] = alive
-            else:
-                self.presence_dropped += 1
+    # -- presence ----------------------------------------------------------------------
 
     def poll_presence(self, limit: int) -> list[tuple[str, bool]]:
-        with self._lock:
-            taken = []
-            for station in list(self._presence)[:limit]:
-                taken.append((station, self._presence.pop(station)))
-        return taken
+        """The latest liveliness change of each station, from rings Zenoh fills in Rust."""
+        events: list[tuple[str, bool]] = []
+        for name, subscriber in self._presence_subs.items():
+            if len(events) >= limit:
+                break
+            while len(events) < limit and (sample := subscriber.try_recv()) is not None:
+                station = name if name != "*" else station_from_key(str(sample.key_expr))
+                if station:
+                    events.append((station, sample.kind == zenoh.SampleKind.PUT))
+        return events
 
     # -- ESTOP key -------------------------------------------------------------------
 
@@ -437,8 +470,8 @@ class ZenohLink:
     def close(self) -> None:
         for worker in self._workers.values():
             worker.stop()
-        entities: list[Any] = [self._presence_sub, self._estops, self._telemetry, self._status]
-        for entity in [*entities, self._token, *self._queryables.values()]:
+        entities: list[Any] = [self._estops, self._telemetry, self._status, self._token]
+        for entity in [*entities, *self._presence_subs.values(), *self._queryables.values()]:
             with contextlib.suppress(Exception):
                 entity.undeclare()
         for worker in self._workers.values():
