@@ -114,7 +114,8 @@ class Daemon:
     def run(self) -> int:
         signal.signal(signal.SIGTERM, self.request_stop)
         signal.signal(signal.SIGINT, self.request_stop)
-        applied = prepare_process(self.cfg.loop)
+        helpers = [self.recorder.writer_thread_id] if self.recorder else []
+        applied = prepare_process(self.cfg.loop, [t for t in helpers if t is not None])
         log.info(
             "roverd running",
             rover=self.cfg.name,

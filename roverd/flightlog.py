@@ -319,6 +319,11 @@ class FlightRecorder:
             fh.write(self._segments[0].pending.take())
             fh.close()
 
+    @property
+    def writer_thread_id(self) -> int | None:
+        """The writer thread's native id (for its scheduling priority)."""
+        return self._thread.native_id
+
     def close(self, timeout_s: float = 10.0) -> None:
         if not self._segments[-1].finished:
             self._segments[-1].finish()

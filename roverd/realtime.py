@@ -7,6 +7,7 @@ import ctypes.util
 import gc
 import os
 import sys
+from collections.abc import Sequence
 
 import structlog
 
@@ -16,13 +17,13 @@ log = structlog.get_logger("roverd")
 MCL_CURRENT, MCL_FUTURE = 1, 2
 
 
-def set_realtime_priority(priority: int) -> bool:
-    """SCHED_FIFO for the calling thread (call after zenoh.open: its threads stay normal)."""
+def set_realtime_priority(priority: int, thread_id: int = 0) -> bool:
+    """SCHED_FIFO for one thread (0: the calling one; after zenoh.open its threads stay normal)."""
     if priority <= 0:
         log.info("real-time priority off by configuration")
         return False
     try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        os.sched_setscheduler(thread_id, os.SCHED_FIFO, os.sched_param(priority))
     except (PermissionError, OSError, AttributeError) as err:
         log.info(
             "real-time priority not available; running at normal priority",
@@ -52,11 +53,21 @@ def lock_memory() -> bool:
     return True
 
 
-def prepare_process(cfg: LoopConfig) -> dict[str, bool]:
-    """Apply the [loop] settings; return what took effect (for the status message)."""
+def prepare_process(cfg: LoopConfig, helper_threads: Sequence[int] = ()) -> dict[str, bool]:
+    """Apply the [loop] settings; return what took effect (for the status message).
+
+    ``helper_threads`` (native ids) get the priority below the loop's: a Python thread
+    that takes the GIL (the flight recorder's writer) must not be preempted by the
+    machine's other work while it holds it, or the real-time loop waits behind it
+    (the GIL has no priority inheritance).
+    """
     sys.setswitchinterval(cfg.switch_interval_s)
+    realtime = set_realtime_priority(cfg.realtime_priority)
+    if realtime:
+        for thread_id in helper_threads:
+            set_realtime_priority(max(1, cfg.realtime_priority - 1), thread_id)
     applied = {
-        "realtime": set_realtime_priority(cfg.realtime_priority),
+        "realtime": realtime,
         "memory_locked": lock_memory() if cfg.lock_memory else False,
         "gc_frozen": False,
     }

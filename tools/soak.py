@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from roverd.tools.demo import demo_path_points, fake_rover, wait_for_rover
+from roverd.tools.ground import GroundError
 
 
 def rss_mb(pid: int) -> float:
@@ -83,15 +84,24 @@ def main() -> int:
         start = time.monotonic()
         next_rss = start + 60.0
         laps = 0
-        gs.send({"type": "arm"})
+        unanswered: list[float] = []  # a command the rover did not answer within 2 s
+
+        def send(command: dict[str, Any]) -> bool:
+            try:
+                return gs.send(command).accepted
+            except GroundError:
+                unanswered.append(round(time.monotonic() - start, 1))
+                return False
+
+        send({"type": "arm"})
         while time.monotonic() - start < args.seconds:
             status = gs.latest("status", 2.0) or {}
             if status.get("mode") == "HOLD":
-                gs.send({"type": "path", "points": points})
-                if gs.send({"type": "mode", "mode": "PATH"}).accepted:
+                send({"type": "path", "points": points})
+                if send({"type": "mode", "mode": "PATH"}):
                     laps += 1
             for _ in range(10):
-                gs.send({"type": "heartbeat"})
+                send({"type": "heartbeat"})
                 time.sleep(0.1)
             if time.monotonic() >= next_rss:
                 rss.append(round(rss_mb(daemon.pid), 1))
@@ -102,6 +112,8 @@ def main() -> int:
         daemon_out.flush()
         levels = log_levels(log_path.read_text())
         events = anything_happened(loop, levels)
+        if unanswered:
+            events.append(f"{len(unanswered)} commands unanswered (at s {unanswered[:20]})")
         kept = None
         if events:
             kept = args.keep / time.strftime("soak-%Y%m%dT%H%M%SZ", time.gmtime())
@@ -128,6 +140,7 @@ def main() -> int:
         "telemetry_received": telemetry_count[0],
         "counters": final.get("counters"),
         "daemon_log_lines": levels,
+        "unanswered_commands": unanswered,
         "events": events,
         "kept": str(kept) if kept else None,
     }

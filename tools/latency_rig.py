@@ -1,0 +1,516 @@
+"""Sensor-to-actuator latency of the whole daemon, measured from outside it.
+
+The rig owns two raw pseudo-terminals and speaks both devices itself, with
+its own codecs (not roverd's): a NAV420 that sends 'N' packets on a clock of
+its own (``sensor_ppm`` slower than the host's, as a real unit's crystal is)
+and a Maestro that decodes the compact protocol and timestamps each command
+as it reads it. ``roverd`` runs as a child process against them (Zenoh on a
+free loopback port, the flight recorder on), driven by a ground station in
+AUTO at 1 m/s on the heading the NAV420 reports. Now and then, at random
+packets, one packet carries a pulse: yaw rate +0.5 rad/s and the heading
+moved as that rate says (a sample the plausibility check accepts). The
+latency of a pulse is the time from the return of the ``write`` that put the
+pulse packet's last byte on the line to the read of the first Maestro
+command whose steering moved by more than ``REACTION_US``.
+
+    python -m roverd.tools.latency_rig [--pulses 337] [--realtime 0] [--old-loop]
+
+prints p50/p99/max over the pulses, and the loop's own figures from its last
+status. Everything stays on 127.0.0.1; the daemon is stopped at the end.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import itertools
+import json
+import math
+import multiprocessing
+import os
+import queue
+import random
+import select
+import shutil
+import signal
+import struct
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from roverd.config import parse_rover_config
+from roverd.tomlwrite import dumps
+from roverd.tools.demo import free_port
+from roverd.tools.ground import GroundError, GroundStation, client_config
+from roverd.tools.pty_device import PtyDevice
+
+ORIGIN_DEG = (37.41, -122.06)
+EARTH_RADIUS_M = 6_371_000.0
+REACTION_US = 4.0  # a steering move this large (1/125 of the range) is a reaction
+REACTION_WINDOW_NS = 50_000_000  # a move later than this is not the pulse's
+PULSE_YAW_RATE = 0.5  # rad/s for one packet; heading moved by rate * dt
+STEER_CHANNELS = (2, 3)
+HEADING_RAD = 0.3
+
+
+# -- the rig's own codecs (protocols.md; deliberately not roverd.drivers) -------------------
+
+
+def nav_packet(
+    heading: float, yaw_rate: float, v_north: float, v_east: float, lat: float, lon: float, ms: int
+) -> bytes:
+    """A NAV420 'N' packet: 55 55 'N', 32 bytes big-endian, U2 sum of type + payload."""
+
+    def s16(x: float, scale: float) -> int:
+        return max(-32768, min(32767, round(x / scale)))
+
+    angle, rate, vel = 2 * math.pi / 65536, 7 * math.pi / 65536, 512 / 65536
+    pos = 2 * math.pi / 2**32
+    payload = struct.pack(
+        ">9h2i3H",
+        0,
+        0,
+        s16(math.remainder(heading, math.tau), angle),
+        0,
+        0,
+        s16(yaw_rate, rate),
+        s16(v_north, vel),
+        s16(v_east, vel),
+        0,
+        round(lon / pos),
+        round(lat / pos),
+        40,  # 10 m
+        ms & 0xFFFF,
+        0,  # status: full GPS/INS solution
+    )
+    body = b"N" + payload
+    return b"\x55\x55" + body + struct.pack(">H", sum(body) & 0xFFFF)
+
+
+class MaestroCommands:
+    """Compact-protocol decoder: set target (0x84), set multiple (0x9F), get errors (0xA1)."""
+
+    def __init__(self) -> None:
+        self._buf = bytearray()
+
+    def feed(self, data: bytes) -> tuple[list[dict[int, float]], int]:
+        """Complete commands as {channel: pulse_us}; and how many error polls came."""
+        self._buf += data
+        out: list[dict[int, float]] = []
+        polls = 0
+        buf = self._buf
+        while buf:
+            op = buf[0]
+            if op == 0x84:
+                if len(buf) < 4:
+                    break
+                out.append({buf[1]: (buf[2] | buf[3] << 7) / 4.0})
+                del buf[:4]
+            elif op == 0x9F:
+                if len(buf) < 3 or len(buf) < 3 + 2 * buf[1]:
+                    break
+                n, first = buf[1], buf[2]
+                out.append(
+                    {first + i: (buf[3 + 2 * i] | buf[4 + 2 * i] << 7) / 4.0 for i in range(n)}
+                )
+                del buf[: 3 + 2 * n]
+            elif op == 0xA1:
+                polls += 1
+                del buf[:1]
+            else:
+                del buf[:1]  # anything else: skip a byte
+        return out, polls
+
+
+# -- the rig ---------------------------------------------------------------------------------
+
+
+@dataclass
+class Pulse:
+    written_ns: int
+    reacted_ns: int | None = None
+
+    @property
+    def latency_ms(self) -> float | None:
+        return None if self.reacted_ns is None else (self.reacted_ns - self.written_ns) / 1e6
+
+
+@dataclass
+class RigResult:
+    pulses: list[Pulse]
+    packets_sent: int
+    commands: list[tuple[int, dict[int, float]]]  # (read ns, targets)
+    status: dict[str, Any] = field(default_factory=dict)
+    driving_ns: int = 0
+    round_trips_ms: list[float] = field(default_factory=list)
+
+    @property
+    def latencies_ms(self) -> list[float]:
+        return sorted(p.latency_ms for p in self.pulses if p.latency_ms is not None)
+
+    def percentile(self, q: float) -> float:
+        values = self.latencies_ms
+        if not values:
+            return math.nan
+        return values[min(len(values) - 1, round(q / 100 * (len(values) - 1)))]
+
+    def command_intervals_ms(self) -> list[float]:
+        """Between the Maestro commands the rig read while the rover drove."""
+        times = [t for t, targets in self.commands if len(targets) > 1 and t >= self.driving_ns]
+        return [(b - a) / 1e6 for a, b in itertools.pairwise(times)]
+
+
+def ground_station(
+    port: int, stop: Any, driving: Any, out: Any, seed: int
+) -> None:  # pragma: no cover (runs in a child process)
+    """The operator, in a process of its own (its threads must not hold the rig's GIL):
+    take control, arm, AUTO, then stream the drive command at about 10 Hz, timing each
+    round trip; at ``stop``, put the round trips and the last status on ``out``."""
+    gs = GroundStation(
+        "max1",
+        [],
+        "latency-rig",
+        config=client_config([f"tcp/127.0.0.1:{port}"]),
+        take_control=True,
+    )
+    rng = random.Random(seed)
+    last_status: dict[str, Any] = {}
+    gs.subscribe("status", last_status.update)
+    round_trips: list[float] = []
+    error = ""
+    try:
+        end = time.monotonic() + 30.0
+        while not (
+            last_status and not any(f.startswith("nav420") for f in last_status["failsafes"])
+        ):
+            if time.monotonic() > end:
+                raise RuntimeError(f"roverd did not come up healthy: {last_status}")
+            time.sleep(0.1)
+        for command in ({"type": "arm"}, {"type": "mode", "mode": "AUTO"}):
+            answer = gs.send(command)
+            if not answer.accepted:
+                raise RuntimeError(f"{command}: refused: {answer.reason}")
+        driving.set()
+        drive = {"type": "drive", "speed_m_s": 1.0, "heading_rad": HEADING_RAD}
+        while not stop.is_set():
+            with contextlib.suppress(GroundError):
+                t0 = time.perf_counter()
+                gs.send(drive)
+                round_trips.append((time.perf_counter() - t0) * 1000.0)
+            time.sleep(rng.uniform(0.05, 0.15))  # at random phases of the loop
+    except Exception as err:
+        error = repr(err)
+    finally:
+        out.put({"round_trips_ms": round_trips, "status": dict(last_status), "error": error})
+        gs.close()
+
+
+class LatencyRig:
+    def __init__(
+        self,
+        directory: Path,
+        *,
+        nav_rate_hz: int = 100,
+        loop_rate_hz: float = 100.0,
+        sensor_ppm: float = 250.0,
+        realtime_priority: int = 0,
+        sensor_driven: bool = True,
+        seed: int = 0,
+        rig_priority: int = 30,
+    ) -> None:
+        self.directory = directory
+        self.rig_priority = rig_priority
+        self.nav_rate_hz = nav_rate_hz
+        self.sensor_period_s = (1.0 / nav_rate_hz) * (1.0 + sensor_ppm * 1e-6)
+        self.nav = PtyDevice(directory / "nav420")
+        self.maestro = PtyDevice(directory / "maestro")
+        self.port = free_port()
+        self.seed = seed
+        self._rng = random.Random(seed)
+        self.pulses: list[Pulse] = []
+        self.commands: list[tuple[int, dict[int, float]]] = []
+        self.packets_sent = 0
+        self.config = directory / "roverd.toml"
+        self.config.write_text(dumps(self._config(loop_rate_hz, realtime_priority, sensor_driven)))
+        self.daemon: subprocess.Popen[bytes] | None = None
+        self._mp = multiprocessing.get_context("spawn")
+        self._stop = self._mp.Event()
+        self._driving = self._mp.Event()
+        self._out: Any = self._mp.Queue()
+        self._gs: Any = None
+        self.driving_ns = 0
+        self._decoder = MaestroCommands()
+        self._t0_ns: int | None = None
+        self._k = 0
+        self._north = 0.0
+        self._gs_result: dict[str, Any] | None = None
+
+    def _config(self, rate_hz: float, priority: int, sensor_driven: bool) -> dict[str, Any]:
+        data: dict[str, Any] = {
+            "rate_hz": rate_hz,
+            "nav420": {
+                "port": str(self.nav.link),
+                "rate_hz": self.nav_rate_hz,
+                "origin_lat_deg": ORIGIN_DEG[0],
+                "origin_lon_deg": ORIGIN_DEG[1],
+                # two sensor periods: at half the loop rate a sample is 20 ms old by design
+                "stale_after_s": max(0.1, 2.5 / self.nav_rate_hz),
+            },
+            "maestro": {"port": str(self.maestro.link)},
+            "zenoh": {"listen": [f"tcp/127.0.0.1:{self.port}"], "connect": []},
+            "security": {"mode": "none"},
+            "loop": {
+                "realtime_priority": priority,
+                "lock_memory": False,
+                "sensor_driven": sensor_driven,
+            },
+            "log": {"directory": str(self.directory / "logs")},
+        }
+        parse_rover_config(data, "<latency rig>")
+        return data
+
+    # -- the devices' side: the rig's main thread alone, at real-time priority if it may --
+
+    def start(self, log: Any = subprocess.DEVNULL) -> None:
+        self.daemon = subprocess.Popen(
+            [sys.executable, "-m", "roverd.cli", "--config", str(self.config)],
+            stdout=log,
+            stderr=log,
+        )
+        self._gs = self._mp.Process(
+            target=ground_station,
+            args=(self.port, self._stop, self._driving, self._out, self.seed),
+            daemon=True,
+        )
+        self._gs.start()
+
+    def run(
+        self,
+        *,
+        pulses: int = 0,
+        seconds: float = 0.0,
+        spacing: tuple[float, float] = (0.15, 0.35),
+    ) -> None:
+        """Be the two devices: until ``pulses`` pulses (asked for at random, every
+        ``spacing`` seconds, once driving has settled) or ``seconds`` of driving have passed."""
+        previous = None
+        if self.rig_priority > 0:
+            # the rig's own timestamps should not wait behind the load of a busy machine;
+            # without the privilege it runs as it is
+            with contextlib.suppress(PermissionError, OSError, AttributeError):
+                previous = os.sched_getscheduler(0), os.sched_getparam(0)
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.rig_priority))
+        try:
+            self._run(pulses, seconds, spacing)
+        finally:
+            if previous is not None:
+                with contextlib.suppress(PermissionError, OSError):
+                    os.sched_setscheduler(0, previous[0], previous[1])
+
+    def _run(self, pulses: int, seconds: float, spacing: tuple[float, float]) -> None:
+        nav_fd, maestro_fd = self.nav.master_fd, self.maestro.master_fd
+        assert nav_fd is not None and maestro_fd is not None
+        give_up = time.monotonic() + 60.0
+        settle_ns = 2_000_000_000  # on the straight line before the first pulse
+        next_pulse_ns: int | None = None
+        pulse_wanted = False
+        while True:
+            now = time.monotonic_ns()
+            if self.driving_ns == 0 and self._driving.is_set():
+                self.driving_ns = now
+                next_pulse_ns = now + settle_ns
+            if self.driving_ns:
+                if (
+                    pulses
+                    and len(self.pulses) >= pulses
+                    and now > self.pulses[-1].written_ns + 100_000_000
+                ):
+                    return
+                if seconds and now >= self.driving_ns + seconds * 1e9:
+                    return
+            elif time.monotonic() > give_up or (self.daemon and self.daemon.poll() is not None):
+                raise RuntimeError("roverd did not come up on the latency rig")
+            if (
+                pulses
+                and next_pulse_ns is not None
+                and now >= next_pulse_ns
+                and len(self.pulses) < pulses
+            ):
+                pulse_wanted = True
+                next_pulse_ns = now + round(self._rng.uniform(*spacing) * 1e9)
+            due = (
+                None
+                if self._t0_ns is None
+                else self._t0_ns + round(self._k * self.sensor_period_s * 1e9)
+            )
+            if due is not None and now >= due:
+                self._send_packet(nav_fd, pulse_wanted)
+                pulse_wanted = False
+                continue
+            timeout = 0.05 if due is None else (due - now) / 1e9
+            readable, _, _ = select.select([maestro_fd, nav_fd], [], [], timeout)
+            if maestro_fd in readable:
+                self._read_maestro(maestro_fd)
+            if nav_fd in readable:
+                with contextlib.suppress(BlockingIOError):
+                    os.read(nav_fd, 4096)  # the daemon's configuration commands
+                if self._t0_ns is None:
+                    # the daemon has opened the port: the sensor starts (before, the pty
+                    # would hold or refuse what it cannot deliver)
+                    self._t0_ns = time.monotonic_ns()
+
+    def _send_packet(self, nav_fd: int, pulse: bool) -> None:
+        dt = self.sensor_period_s
+        self._north += 1.0 * dt
+        rate = PULSE_YAW_RATE if pulse else 0.0
+        # the heading moved as the yaw rate says, and comes back with the next packet
+        heading = HEADING_RAD + rate * dt
+        lat0, lon0 = math.radians(ORIGIN_DEG[0]), math.radians(ORIGIN_DEG[1])
+        packet = nav_packet(
+            heading,
+            rate,
+            math.cos(HEADING_RAD),
+            math.sin(HEADING_RAD),
+            lat0 + self._north * math.cos(HEADING_RAD) / EARTH_RADIUS_M,
+            lon0 + self._north * math.sin(HEADING_RAD) / (EARTH_RADIUS_M * math.cos(lat0)),
+            round(self._k * dt * 1000.0),
+        )
+        try:
+            sent = os.write(nav_fd, packet)
+        except BlockingIOError:
+            sent = 0
+        written = time.monotonic_ns()  # the write of the last byte has returned
+        self.packets_sent += sent == len(packet)
+        if pulse:
+            self.pulses.append(Pulse(written))
+        self._k += 1
+
+    def _read_maestro(self, maestro_fd: int) -> None:
+        try:
+            data = os.read(maestro_fd, 4096)
+        except BlockingIOError:
+            return
+        read_ns = time.monotonic_ns()
+        commands, polls = self._decoder.feed(data)
+        if polls:
+            with contextlib.suppress(BlockingIOError):
+                os.write(maestro_fd, b"\x00\x00" * polls)
+        for targets in commands:
+            self._on_command(read_ns, targets)
+
+    def _on_command(self, read_ns: int, targets: dict[int, float]) -> None:
+        previous = next((t for _, t in reversed(self.commands) if len(t) > 1), None)
+        self.commands.append((read_ns, targets))
+        if previous is None or len(targets) < 2:
+            return
+        # a positive yaw rate is countered by steering left: the pulse moves the steering
+        # down (the packet after it, back on the line, moves it up again)
+        moved = min(targets.get(c, 0.0) - previous.get(c, 0.0) for c in STEER_CHANNELS)
+        if moved < -REACTION_US and self.pulses:
+            pulse = self.pulses[-1]
+            if pulse.reacted_ns is None and 0 < read_ns - pulse.written_ns < REACTION_WINDOW_NS:
+                pulse.reacted_ns = read_ns
+
+    def result(self) -> RigResult:
+        """What the rig saw, the daemon's last status and the operator's round trips."""
+        if self._gs_result is None and self._gs is not None:
+            self._stop.set()
+            try:
+                self._gs_result = self._out.get(timeout=15.0)
+            except queue.Empty:
+                self._gs_result = {"round_trips_ms": [], "status": {}, "error": "no answer"}
+        got = self._gs_result or {}
+        if got.get("error"):
+            raise RuntimeError(f"the rig's ground station: {got['error']}")
+        return RigResult(
+            list(self.pulses),
+            self.packets_sent,
+            list(self.commands),
+            got.get("status", {}),
+            self.driving_ns,
+            list(got.get("round_trips_ms", [])),
+        )
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._gs is not None:
+            self._gs.join(timeout=15)
+            if self._gs.is_alive():
+                self._gs.kill()
+                self._gs.join()
+        if self.daemon is not None and self.daemon.poll() is None:
+            self.daemon.send_signal(signal.SIGTERM)
+            try:
+                self.daemon.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                self.daemon.kill()
+                self.daemon.wait()
+        self.nav.unplug()
+        self.maestro.unplug()
+
+
+@contextlib.contextmanager
+def latency_rig(**kwargs: Any) -> Any:
+    directory = Path(tempfile.mkdtemp(prefix="roverd-latency-"))
+    rig = LatencyRig(directory, **kwargs)
+    try:
+        rig.start()
+        yield rig
+    finally:
+        rig.close()
+        shutil.rmtree(directory, ignore_errors=True)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--pulses", type=int, default=337)
+    parser.add_argument("--realtime", type=int, default=0, help="the daemon's SCHED_FIFO priority")
+    parser.add_argument("--old-loop", action="store_true", help="loop.sensor_driven = false")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--json", type=Path, help="write the latencies and round trips here")
+    args = parser.parse_args()
+    sys.setswitchinterval(0.0005)
+    with latency_rig(
+        realtime_priority=args.realtime, sensor_driven=not args.old_loop, seed=args.seed
+    ) as rig:
+        rig.run(pulses=args.pulses)
+        result = rig.result()
+    lat = result.latencies_ms
+    missed = len(result.pulses) - len(lat)
+    intervals = sorted(result.command_intervals_ms())
+    loop = result.status.get("loop", {})
+    print(
+        f"sensor-to-actuator latency over {len(lat)} pulses ({missed} without a reaction): "
+        f"p50 {result.percentile(50):.2f} ms, p99 {result.percentile(99):.2f} ms, "
+        f"max {lat[-1] if lat else math.nan:.2f} ms"
+    )
+    if intervals:
+        print(
+            f"  interval between Maestro commands: p50 {intervals[len(intervals) // 2]:.2f} ms, "
+            f"p99 {intervals[int(len(intervals) * 0.99)]:.2f} ms, max {intervals[-1]:.2f} ms"
+        )
+    print(
+        f"  loop ({'sensor-driven' if not args.old_loop else 'own clock'}, realtime "
+        f"{args.realtime}): exec p50/p99/max {loop.get('exec_time_us')} us, sample age at "
+        f"actuation p50/p99/max {loop.get('sample_age_ms')} ms, "
+        f"sample ticks {loop.get('sample_ticks')} of {loop.get('ticks')}, "
+        f"overruns {loop.get('overruns')}"
+    )
+    rtt = sorted(result.round_trips_ms)
+    if rtt:
+        print(
+            f"  command round trip (drive, query to reply) over {len(rtt)}: "
+            f"p50 {rtt[len(rtt) // 2]:.2f} ms, p99 {rtt[int(len(rtt) * 0.99)]:.2f} ms, "
+            f"max {rtt[-1]:.2f} ms"
+        )
+    if args.json:
+        args.json.write_text(json.dumps({"latencies_ms": lat, "round_trips_ms": rtt}))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
