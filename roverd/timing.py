@@ -99,6 +99,8 @@ class Histogram:
         return HistogramMsg(edges=self.edges, counts=tuple(self.counts))
 
 
+IDLE_GUARD_NS = 1_500_000  # no command intake this close before an expected sample
+
 # bin edges: period error [us], sample age at actuation [ms]
 PERIOD_ERROR_EDGES_US = (50.0, 100.0, 200.0, 500.0, 1000.0, 2000.0, 5000.0, 10000.0)
 SAMPLE_AGE_EDGES_MS = (0.25, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0)
@@ -232,7 +234,10 @@ class Scheduler:
         self, source: TickSource, grid: int, now: int, idle: Callable[[float], None] | None
     ) -> TickTiming:
         opens = grid - self.window_ns
-        deadline = grid + self.grace_ns if self._sample_expected(grid) else grid
+        expected = self._sample_expected(grid)
+        deadline = grid + self.grace_ns if expected else grid
+        # no command intake just before a sample is due: the sample would wait for it
+        quiet_from = grid - IDLE_GUARD_NS if expected else deadline
         next_idle = now + self.idle_every_ns if self.idle_every_ns else None
         while True:
             arrival = source.pump(now / 1e9)
@@ -244,8 +249,9 @@ class Scheduler:
             self._readable(source.fileno(), (wake - now) / 1e9)
             now = self._clock_ns()
             if next_idle is not None and idle is not None and now >= next_idle:
-                idle(now / 1e9)
-                now = self._clock_ns()
+                if now < quiet_from:
+                    idle(now / 1e9)
+                    now = self._clock_ns()
                 next_idle = now + (self.idle_every_ns or 0)
 
     def finished(self, timing: TickTiming) -> None:
