@@ -3,12 +3,28 @@
 from __future__ import annotations
 
 import configparser
+import re
+import shutil
 import socket
+import subprocess
+import sys
+import threading
+import time
+import tomllib
 from pathlib import Path
 
+import pytest
+
+from roverd.config import deep_merge
+from roverd.tomlwrite import dumps
+from roverd.tools import sandbox
+from roverd.tools.demo import free_port
+from roverd.tools.ground import GroundStation, client_config
+from roverd.tools.hil import HilRig
 from roverd.watchdog import Notifier
 
 UNIT = Path(__file__).resolve().parent.parent / "systemd/roverd.service"
+EXPOSURE_BAR = 2.5
 
 
 def test_unit_file_runs_the_daemon_with_notify_and_watchdog() -> None:
@@ -21,7 +37,131 @@ def test_unit_file_runs_the_daemon_with_notify_and_watchdog() -> None:
     assert "check-config" in service["ExecStartPre"]
     assert float(service["WatchdogSec"].rstrip("s")) >= 1.0
     assert service["KillSignal"] == "SIGTERM"
-    assert "CAP_SYS_NICE" in service["AmbientCapabilities"]
+    # real time through resource limits, not capabilities (README "Running on the rover")
+    assert service["AmbientCapabilities"] == "" and service["CapabilityBoundingSet"] == ""
+    assert service["LimitRTPRIO"] == "50" and service["LimitMEMLOCK"] == "infinity"
+    assert "RestrictRealtime" not in service  # it would forbid SCHED_FIFO
+    assert service["DevicePolicy"] == "closed"
+    assert service["LoadCredential"].startswith("rover.key:")
+
+
+def _exposure() -> float:
+    result = subprocess.run(
+        ["systemd-analyze", "security", "--offline=yes", str(UNIT)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    match = re.search(r"Overall exposure level for \S+: ([0-9.]+)", result.stdout)
+    assert match, result.stdout + result.stderr
+    return float(match.group(1))
+
+
+@pytest.mark.skipif(
+    shutil.which("systemd-analyze") is None,
+    reason="systemd-analyze not installed (Debian: apt-get install systemd)",
+)
+def test_unit_exposure_is_at_most_2_5() -> None:
+    assert _exposure() <= EXPOSURE_BAR
+
+
+SANDBOX_WHY = sandbox.available()
+
+PROBE = """
+import ctypes, errno, os, socket
+import numpy, zenoh, mujoco, cryptography.x509, pydantic, orjson  # the heavy native modules
+libc = ctypes.CDLL(None, use_errno=True)
+libc.mmap.restype = ctypes.c_void_p
+libc.mmap.argtypes = (ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int, ctypes.c_int, ctypes.c_int,
+                      ctypes.c_long)
+wx = libc.mmap(None, 4096, 7, 0x22, -1, 0)  # PROT_READ|WRITE|EXEC, MAP_PRIVATE|ANONYMOUS
+print("wx", "refused" if wx in (None, ctypes.c_void_p(-1).value) else "allowed")
+try:
+    socket.socket(socket.AF_PACKET, socket.SOCK_RAW)
+    print("packet allowed")
+except OSError as err:
+    print("packet", errno.errorcode[err.errno])
+os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))  # allowed back by the unit
+print("sched ok")
+print("munlockall", libc.munlockall())  # @memlock: mlockall's group
+try:
+    os.setpriority(os.PRIO_PROCESS, 0, 1)
+    print("setpriority allowed")
+except OSError as err:
+    print("setpriority", errno.errorcode[err.errno])
+"""
+
+
+@pytest.mark.skipif(bool(SANDBOX_WHY), reason=SANDBOX_WHY or "-")
+def test_the_units_seccomp_lines_refuse_what_they_say_and_let_numpy_mujoco_zenoh_load() -> None:
+    result = subprocess.run(
+        [sys.executable, "-m", "roverd.tools.sandbox", "--", sys.executable, "-c", PROBE],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert result.returncode == 0, result.stderr
+    lines = result.stdout.split("\n")
+    assert "wx refused" in lines  # MemoryDenyWriteExecute
+    assert "packet EAFNOSUPPORT" in lines  # RestrictAddressFamilies
+    assert "sched ok" in lines and "munlockall 0" in lines
+    assert "setpriority EPERM" in lines  # the rest of @resources is filtered
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(bool(SANDBOX_WHY), reason=SANDBOX_WHY or "-")
+def test_the_daemon_drives_under_the_units_seccomp_lines(tmp_path: Path) -> None:
+    """The real daemon on the HIL rig, inside the unit's system-call filter, W+X ban and
+    address families: it comes up, talks Zenoh, and drives."""
+    rig = HilRig(tmp_path)
+    stop = [False]
+    thread = threading.Thread(target=rig.run, args=(None, stop), daemon=True)
+    thread.start()
+    port = free_port()
+    data = deep_merge(
+        tomllib.loads(rig.config_path.read_text()),
+        {
+            "zenoh": {"listen": [f"tcp/127.0.0.1:{port}"], "connect": []},
+            "loop": {"realtime_priority": 0, "lock_memory": False},
+        },
+    )
+    config = tmp_path / "daemon.toml"
+    config.write_text(dumps(data))
+    log_path = tmp_path / "roverd.log"
+    log = log_path.open("wb")
+    command = [sys.executable, "-m", "roverd.tools.sandbox", "--"]
+    command += [sys.executable, "-m", "roverd.cli", "--config", str(config)]
+    daemon = subprocess.Popen(command, stdout=log, stderr=log)
+    gs = GroundStation("max1", [], "laptop", config=client_config([f"tcp/127.0.0.1:{port}"]))
+    try:
+        end = time.monotonic() + 30
+        status = None
+        while time.monotonic() < end:
+            assert daemon.poll() is None, log_path.read_text()
+            status = gs.latest("status", 1.0)
+            if status and not any(f.startswith("nav420") for f in status["failsafes"]):
+                break
+        assert status is not None, log_path.read_text()
+        assert gs.send({"type": "arm"}).accepted
+        assert gs.send({"type": "mode", "mode": "MANUAL"}).accepted
+        deadline = time.monotonic() + 5
+        while rig.fake_maestro.pulse_us(0) <= 1500.0 and time.monotonic() < deadline:
+            gs.send({"type": "manual", "throttle": 0.3, "steer": 0.0})
+            time.sleep(0.1)
+        assert rig.fake_maestro.pulse_us(0) > 1500.0
+        daemon.terminate()
+        assert daemon.wait(timeout=10) == 0
+    finally:
+        gs.close()
+        if daemon.poll() is None:
+            daemon.kill()
+        daemon.wait()
+        log.close()
+        stop[0] = True
+        thread.join(timeout=5)
+        rig.close()
 
 
 def test_notifier_sends_ready_and_rate_limited_watchdog(tmp_path: Path) -> None:
