@@ -31,6 +31,7 @@ from roverd.tools.certs import (
     write_secret,
 )
 from roverd.tools.demo import free_port
+from roverd.tools.ground import GroundError
 from roverd.tools.roverctl import main as roverctl
 
 from .test_security import cannot_command, start_daemon, station, tls_creds, wait_healthy
@@ -278,6 +279,7 @@ def test_revoked_and_expiring_stations_against_the_daemon(tmp_path: Path) -> Non
         revoked = station(port, "tls", "laptop-3", tls_creds(tls, "laptop-3"))
         try:
             wait_healthy(operator, daemon, rig.directory / "roverd.log")
+            assert operator.take().accepted
             assert operator.send({"type": "heartbeat"}).accepted
             assert cannot_command(revoked)
             assert revoked.latest("status", 1.5) is None
@@ -286,8 +288,11 @@ def test_revoked_and_expiring_stations_against_the_daemon(tmp_path: Path) -> Non
             expiring = station(port, "tls", "laptop-4", tls_creds(tls, "laptop-4"))
             expires = _cert(tls / "laptop-4.pem").not_valid_after_utc.timestamp()
             try:
-                assert expiring.send({"type": "heartbeat"}).accepted
+                # an answer (laptop-1 is in control) shows the session works until expiry
+                assert expiring.send({"type": "heartbeat"}).reason == "controlled by laptop-1"
                 time.sleep(max(0.0, expires - time.time()) + 2.0)
+                with pytest.raises(GroundError):
+                    expiring.send({"type": "heartbeat"})
                 assert cannot_command(expiring)
                 assert expiring.latest("status", 1.5) is None
             finally:

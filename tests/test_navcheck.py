@@ -65,7 +65,10 @@ class ClosedLoop:
     """The rover's tick against the nonlinear plant and the NAV420 noise model, in step."""
 
     def __init__(self, plausibility: PlausibilityConfig | None = None, seed: int = 3) -> None:
-        data: dict[str, Any] = {"nav420": {"origin_lat_deg": 37.41, "origin_lon_deg": -122.06}}
+        data: dict[str, Any] = {
+            "nav420": {"origin_lat_deg": 37.41, "origin_lon_deg": -122.06},
+            "security": {"mode": "none"},
+        }
         if plausibility is not None:
             data["nav420"]["plausibility"] = plausibility.model_dump()
         self.cfg = RoverConfig.model_validate(data)
@@ -79,6 +82,7 @@ class ClosedLoop:
         self.seq = 0
         self.attack: Attack | None = None
         self.link.presence.append(("laptop", True))
+        self.link.inbox.append(("laptop", b'{"command": {"type": "take"}}'))  # first tick
         self.trace: list[dict[str, float]] = []
         self.start = 0  # index in the trace where the attack began
 
@@ -128,8 +132,8 @@ class ClosedLoop:
 
     def send(self, command: dict[str, Any], tick: bool = True) -> dict[str, Any]:
         self.seq += 1
-        request = {"schema": 1, "station": "laptop", "seq": self.seq, "command": command}
-        self.link.inbox.append(json.dumps(request).encode())
+        request = {"schema": 1, "seq": self.seq, "command": command}
+        self.link.inbox.append(("laptop", json.dumps(request).encode()))
         if tick:
             self.run(0.01)
         return dict(json.loads(self.link.replies[-1]))

@@ -178,8 +178,13 @@ def make_leaf(
     *,
     role: Role,
     now: datetime.datetime | None = None,
+    also_client: bool = False,
 ) -> Path:
-    """A rover (serverAuth only) or station (clientAuth only) certificate and its key."""
+    """A rover (serverAuth only) or station (clientAuth only) certificate and its key.
+
+    ``also_client``: a rover (or router) that also connects out over mutual TLS, as
+    a rover does to a Zenoh router, needs clientAuth as well (docs/security.md).
+    """
     ca_cert, ca_key = ca
     key = _key()
     names: list[x509.GeneralName] = [x509.DNSName(common_name)]
@@ -214,7 +219,14 @@ def make_leaf(
             ),
             critical=True,
         )
-        .add_extension(x509.ExtendedKeyUsage([usage]), critical=False)
+        .add_extension(
+            x509.ExtendedKeyUsage(
+                [usage, ExtendedKeyUsageOID.CLIENT_AUTH]
+                if also_client and usage != ExtendedKeyUsageOID.CLIENT_AUTH
+                else [usage]
+            ),
+            critical=False,
+        )
         .add_extension(
             x509.AuthorityKeyIdentifier.from_issuer_public_key(ca_key.public_key()),
             critical=False,
