@@ -144,6 +144,7 @@ def test_the_daemon_drives_under_the_units_seccomp_lines(tmp_path: Path) -> None
             if status and not any(f.startswith("nav420") for f in status["failsafes"]):
                 break
         assert status is not None, log_path.read_text()
+        assert gs.take().accepted
         assert gs.send({"type": "arm"}).accepted
         assert gs.send({"type": "mode", "mode": "MANUAL"}).accepted
         deadline = time.monotonic() + 5
