@@ -8,7 +8,7 @@ import json
 import os
 import stat
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -31,7 +31,7 @@ from roverd.tools.certs import (
     write_secret,
 )
 from roverd.tools.demo import free_port
-from roverd.tools.ground import GroundError
+from roverd.tools.ground import GroundError, client_config
 from roverd.tools.roverctl import main as roverctl
 
 from .test_security import cannot_command, start_daemon, station, tls_creds, wait_healthy
@@ -248,6 +248,39 @@ def _connects(directory: Path, server: str, client: str) -> bool:
             dialer.close()
     finally:
         listener.close()
+
+
+@pytest.mark.slow
+def test_a_station_cuts_off_a_rover_whose_certificate_expires(tmp_path: Path) -> None:
+    """The station side of close_link_on_expiration (tools/ground.py's client config): the
+    rover's listener here does not close on expiry itself, the station does."""
+    make_all(tmp_path, "max1", ["laptop-1"], [])
+    make_leaf(
+        tmp_path, "max1", load_ca(tmp_path), ["localhost", "127.0.0.1"], 5 / 86400, role="rover"
+    )
+    endpoint = f"tls/127.0.0.1:{free_port()}"
+    rover = _peer(tmp_path, "max1", [endpoint], [])
+    try:
+        creds = tls_creds(tmp_path, "laptop-1")
+        laptop = zenoh.open(client_config([endpoint], credentials=creds))
+        try:
+            expires = _cert(tmp_path / "max1.pem").not_valid_after_utc.timestamp()
+            assert _wait_for(lambda: bool(list(laptop.info.peers_zid())), 3.0)
+            time.sleep(max(0.0, expires - time.time()))
+            assert _wait_for(lambda: not list(laptop.info.peers_zid()), 3.0)
+        finally:
+            laptop.close()
+    finally:
+        rover.close()
+
+
+def _wait_for(predicate: Callable[[], bool], seconds: float) -> bool:
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        time.sleep(0.1)
+    return False
 
 
 @pytest.mark.slow

@@ -43,9 +43,7 @@ def _rover(recorder_path: Path | None) -> tuple[Any, Any]:
     from tests.fakes import FakeLink, FakeNav, FakeServo  # noqa: PLC0415
 
     cfg = RoverConfig()
-    recorder = (
-        FlightRecorder(recorder_path, {"source": "bench"}, "") if recorder_path else None
-    )
+    recorder = FlightRecorder(recorder_path, {"source": "bench"}, "") if recorder_path else None
     nav = FakeNav()
     nav.last_raw = b"\x55\x55N" + bytes(34)  # the bytes of one packet, as the flight log gets
     link = FakeLink()
@@ -87,8 +85,7 @@ def run(ticks: int, record: bool, profile: bool = False) -> dict[str, Any]:
             )
             if k % 50 == 0:
                 link.inbox.append(
-                    b'{"schema": 1, "station": "bench", "seq": 2, '
-                    b'"command": {"type": "heartbeat"}}'
+                    b'{"schema": 1, "station": "bench", "seq": 2, "command": {"type": "heartbeat"}}'
                 )
                 link.telemetry.clear()
                 link.status.clear()

@@ -92,6 +92,8 @@ def client_config(
                     "enable_mtls": True,
                     # the rover's certificate names its host and is the only server one
                     "verify_name_on_connect": True,
+                    # and a rover whose certificate expires is cut off then
+                    "close_link_on_expiration": True,
                 }
             ),
         )
