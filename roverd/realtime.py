@@ -27,7 +27,7 @@ def set_realtime_priority(priority: int) -> bool:
         log.info(
             "real-time priority not available; running at normal priority",
             reason=str(err),
-            hint="grant CAP_SYS_NICE (systemd: AmbientCapabilities)",
+            hint="raise RLIMIT_RTPRIO to the priority (systemd: LimitRTPRIO=), or CAP_SYS_NICE",
         )
         return False
     log.info("real-time priority set", policy="SCHED_FIFO", priority=priority)
@@ -45,7 +45,7 @@ def lock_memory() -> bool:
         log.info(
             "memory not locked",
             reason=os.strerror(errno),
-            hint="grant CAP_IPC_LOCK or raise LimitMEMLOCK",
+            hint="raise RLIMIT_MEMLOCK (systemd: LimitMEMLOCK=infinity) or grant CAP_IPC_LOCK",
         )
         return False
     log.info("memory locked (mlockall)")

@@ -269,7 +269,7 @@ def add_station(directory: Path, station: str, days: float = LEAF_DAYS) -> Path:
 
 
 def describe(path: Path) -> dict[str, str]:
-    """Name, serial (hex, as ``[security] revoked`` takes it), role and expiry of a certificate."""
+    """Name, serial (hex), key usage and expiry of a certificate (``roverctl certs show``)."""
     cert = x509.load_pem_x509_certificate(path.read_bytes())
     cn = cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)
     try:

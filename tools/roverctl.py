@@ -339,8 +339,10 @@ def certs(args: argparse.Namespace) -> int:
             for path in sorted(directory.glob("*.pem")):
                 print(json.dumps(describe(path)))
             return 0
-        if not args.cert_stations or (action == "init" and not args.cert_rover):
-            print("roverctl certs: --station (and for a new set --rover) needed", file=sys.stderr)
+        if (action == "init" and not args.cert_rover) or (
+            action == "add-station" and not args.cert_stations
+        ):
+            print("roverctl certs: DIR needs --rover; add-station needs --station", file=sys.stderr)
             return 2
         if action == "add-station":
             written = [add_station(directory, s, args.days) for s in args.cert_stations]
