@@ -255,9 +255,9 @@ def test_a_station_cuts_off_a_rover_whose_certificate_expires(tmp_path: Path) ->
     """The station side of close_link_on_expiration (tools/ground.py's client config): the
     rover's listener here does not close on expiry itself, the station does."""
     make_all(tmp_path, "max1", ["laptop-1"], [])
-    make_leaf(
-        tmp_path, "max1", load_ca(tmp_path), ["localhost", "127.0.0.1"], 5 / 86400, role="rover"
-    )
+    # long enough to connect on a loaded machine; the link must end at expiry, not before
+    days = 12 / 86400
+    make_leaf(tmp_path, "max1", load_ca(tmp_path), ["localhost", "127.0.0.1"], days, role="rover")
     endpoint = f"tls/127.0.0.1:{free_port()}"
     rover = _peer(tmp_path, "max1", [endpoint], [])
     try:
@@ -265,9 +265,16 @@ def test_a_station_cuts_off_a_rover_whose_certificate_expires(tmp_path: Path) ->
         laptop = zenoh.open(client_config([endpoint], credentials=creds))
         try:
             expires = _cert(tmp_path / "max1.pem").not_valid_after_utc.timestamp()
-            assert _wait_for(lambda: bool(list(laptop.info.peers_zid())), 3.0)
-            time.sleep(max(0.0, expires - time.time()))
-            assert _wait_for(lambda: not list(laptop.info.peers_zid()), 3.0)
+            rover_id = str(rover.info.zid())
+
+            def linked() -> bool:
+                return rover_id in {str(z) for z in laptop.info.peers_zid()}
+
+            assert _wait_for(linked, 10.0)
+            assert time.time() < expires - 0.5, "connected too late to tell"
+            time.sleep(max(0.0, expires - 0.5 - time.time()))
+            assert linked()  # still up just before the expiry
+            assert _wait_for(lambda: not linked(), 5.0)
         finally:
             laptop.close()
     finally:
