@@ -2,7 +2,8 @@
 
 Method:
 - loop: ``roverd-hil`` and ``roverd`` as separate processes (as in
-  ``roverd demo``, real-time priority off: CI has no CAP_SYS_NICE), the rover
+  ``roverd demo``; real-time priority off unless ``--realtime N``: CI has no
+  CAP_SYS_NICE; the flight recorder on unless ``--no-log``), the rover
   following the paper's path in PATH mode for ``--seconds``; the figures are
   the daemon's own, from its last status message: period error (wake-up time
   minus deadline) and tick execution time as p50/p99/max over the last 2,000
@@ -34,9 +35,10 @@ def process_cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def loop_figures(seconds: float, log_enabled: bool = False) -> dict[str, Any]:
+def loop_figures(seconds: float, log_enabled: bool = False, realtime: int = 0) -> dict[str, Any]:
     """Drive PATH on the HIL for ``seconds``; the daemon's loop stats and CPU use."""
-    with fake_rover({"log": {"enabled": log_enabled}}, "bench") as rover:
+    overrides = {"log": {"enabled": log_enabled}, "loop": {"realtime_priority": realtime}}
+    with fake_rover(overrides, "bench") as rover:
         gs = rover.gs
         wait_for_rover(gs, 20.0)
         pts = [[0.0, 0.0, 1.0], [200.0, 0.0, 1.0]]
@@ -89,8 +91,10 @@ def gc_figures() -> tuple[float, float]:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--seconds", type=float, default=30.0)
+    parser.add_argument("--realtime", type=int, default=0, help="the daemon's SCHED_FIFO priority")
+    parser.add_argument("--no-log", action="store_true", help="flight recorder off")
     args = parser.parse_args()
-    loop = loop_figures(args.seconds)
+    loop = loop_figures(args.seconds, log_enabled=not args.no_log, realtime=args.realtime)
     pe, ex, age = loop["period_error_us"], loop["exec_time_us"], loop["sample_age_ms"]
     print(
         f"loop at 100 Hz over {loop['ticks']} ticks: period error p50 {pe[0]:.0f} us, "
@@ -101,6 +105,11 @@ def main() -> int:
         f"sample age p50 {age[0]:.1f} ms, p99 {age[1]:.1f} ms"
     )
     print(f"  overruns {loop['overruns']}, missed periods {loop['missed_periods']}")
+    print(
+        f"  recorder {'off' if args.no_log else 'on'}, realtime priority {args.realtime}, "
+        f"daemon CPU {loop['cpu_fraction'] * 100:.1f}% of a core, "
+        f"sample ticks {loop.get('sample_ticks')} of {loop['ticks']}"
+    )
     before, after = gc_figures()
     print(f"full gc.collect(): {before:.2f} ms without gc.freeze, {after:.2f} ms with")
     return 0

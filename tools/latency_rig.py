@@ -437,7 +437,7 @@ class LatencyRig:
 
     def close(self) -> None:
         self._stop.set()
-        if self._gs is not None:
+        if self._gs is not None and self._gs.pid is not None:
             self._gs.join(timeout=15)
             if self._gs.is_alive():
                 self._gs.kill()
