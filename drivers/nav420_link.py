@@ -25,6 +25,7 @@ from roverd.drivers.nav440 import Nav440Decoder, nav_samples
 from roverd.drivers.serial_link import Opener, ReconnectingSerial, open_serial
 
 RATE_WINDOW_S = 1.0
+NAV_PACKET_BYTES = 37  # an 'N' packet: header, type, 32 payload bytes, checksum
 MAX_RAW_BYTES = 4096  # bytes kept between polls for the flight log (a tick reads ~40-80)
 
 
@@ -105,6 +106,19 @@ class Nav420Link:
                 self._pending.append(sample)
                 self._pending_ns.append(arrived_ns)
         return self._pending_ns[-1] if self._pending_ns else None
+
+    def rest_of_frame_s(self) -> float:
+        """The wire time of what the packet being received still lacks (0: none started).
+
+        Bytes cannot come faster than the line's baud rate, so a waiting loop need not
+        wake for each one of them (at 57600 baud an 'N' packet takes 6.4 ms).
+        """
+        if self.framing != "nav420":
+            return 0.0
+        buffered = self.decoder.buffered
+        if buffered == 0 or buffered >= NAV_PACKET_BYTES:
+            return 0.0
+        return (NAV_PACKET_BYTES - buffered) * 10.0 / self.serial.baud
 
     def poll(self, now_s: float) -> list[NavSample]:
         """Every sample decoded since the last call, oldest first (never blocks)."""

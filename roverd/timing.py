@@ -64,6 +64,10 @@ class TickSource(Protocol):
         """Read and decode what has arrived; the newest undelivered sample's arrival [ns]."""
         ...
 
+    def rest_of_frame_s(self) -> float:
+        """How long the rest of a packet already begun needs on the wire (0: none begun)."""
+        ...
+
 
 def wait_readable(fd: int | None, timeout_s: float) -> bool:
     """Block until ``fd`` is readable or ``timeout_s`` has passed (microsecond timeout).
@@ -99,6 +103,7 @@ class Histogram:
         return HistogramMsg(edges=self.edges, counts=tuple(self.counts))
 
 
+FRAME_MARGIN_NS = 300_000  # wake this much before a packet's last byte is due on the wire
 IDLE_GUARD_NS = 1_500_000  # no command intake this close before an expected sample
 
 # bin edges: period error [us], sample age at actuation [ms]
@@ -239,6 +244,7 @@ class Scheduler:
         # no command intake just before a sample is due: the sample would wait for it
         quiet_from = grid - IDLE_GUARD_NS if expected else deadline
         next_idle = now + self.idle_every_ns if self.idle_every_ns else None
+        slept_for = 0
         while True:
             arrival = source.pump(now / 1e9)
             if arrival is not None and arrival >= opens:
@@ -246,6 +252,15 @@ class Scheduler:
             if now >= deadline:
                 return TickTiming(deadline, now, False, arrival)
             wake = deadline if next_idle is None else min(deadline, next_idle)
+            rest_ns = round(source.rest_of_frame_s() * 1e9) - FRAME_MARGIN_NS
+            if rest_ns > 0 and rest_ns != slept_for and wake > now:
+                # a packet has begun: its last byte cannot come before the wire time of the
+                # rest, so sleep through the bytes in between instead of waking for each
+                # (once per partial packet: if no byte came meanwhile, wait on the port)
+                slept_for = rest_ns
+                self._sleep_s(min(rest_ns, wake - now) / 1e9)
+                now = self._clock_ns()
+                continue
             self._readable(source.fileno(), (wake - now) / 1e9)
             now = self._clock_ns()
             if next_idle is not None and idle is not None and now >= next_idle:

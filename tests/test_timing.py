@@ -70,6 +70,9 @@ class ScriptedSensor:
     def fileno(self) -> int | None:
         return 3
 
+    def rest_of_frame_s(self) -> float:
+        return 0.0
+
     def pump(self, now_s: float) -> int | None:
         while (
             self.next_index < len(self.arrivals)

@@ -47,7 +47,8 @@ def loop_figures(seconds: float, log_enabled: bool = False, realtime: int = 0) -
             {"type": "path", "points": pts},
             {"type": "mode", "mode": "PATH"},
         ):
-            assert gs.send(cmd).accepted
+            answer = gs.send(cmd)
+            assert answer.accepted, f"{cmd['type']}: {answer.reason}"
         time.sleep(2.0)  # past start-up
         cpu0, wall0 = process_cpu_s(rover.daemon.pid), time.monotonic()
         end = wall0 + seconds

@@ -22,6 +22,7 @@ import argparse
 import cProfile
 import gc
 import io
+import json
 import math
 import pstats
 import statistics
@@ -40,11 +41,11 @@ def _rover(recorder_path: Path | None) -> tuple[Any, Any]:
     from roverd.config import RoverConfig  # noqa: PLC0415
     from roverd.flightlog import FlightRecorder  # noqa: PLC0415
     from roverd.rover import Rover  # noqa: PLC0415
-    from tests.fakes import FakeLink, FakeNav, FakeServo  # noqa: PLC0415
+    from tests.fakes import FakeLink, FakeNav, FakeServo, nav_sample  # noqa: PLC0415
 
-    cfg = RoverConfig()
+    cfg = RoverConfig.model_validate({"security": {"mode": "none"}})  # as the tests' rig
     recorder = FlightRecorder(recorder_path, {"source": "bench"}, "") if recorder_path else None
-    nav = FakeNav()
+    nav = FakeNav(sample=nav_sample(speed=1.0))  # moving north at 1 m/s from the start
     nav.last_raw = b"\x55\x55N" + bytes(34)  # the bytes of one packet, as the flight log gets
     link = FakeLink()
     rover = Rover(cfg, nav, FakeServo(), link, recorder=recorder)
@@ -55,19 +56,16 @@ def run(ticks: int, record: bool, profile: bool = False) -> dict[str, Any]:
     with tempfile.TemporaryDirectory() as tmp:
         rover, recorder = _rover(Path(tmp) / "bench.mcap" if record else None)
         link, nav, servo = rover.link, rover.nav, rover.servo
-        link.presence.append(("bench", True))
+        link.presence.append(("laptop", True))
         t = 100.0
         for command in (
+            {"type": "take"},
             {"type": "arm"},
             {"type": "path", "points": [[0.0, 0.0, 1.0], [500.0, 0.0, 1.0]], "lookahead_m": 2.0},
             {"type": "mode", "mode": "PATH"},
         ):
             link.inbox.append(
-                (
-                    '{"schema": 1, "station": "bench", "seq": 1, "command": '
-                    + __import__("json").dumps(command)
-                    + "}"
-                ).encode()
+                ("laptop", json.dumps({"schema": 1, "seq": 1, "command": command}).encode())
             )
             t += 0.01
             rover.tick(t)
@@ -80,12 +78,10 @@ def run(ticks: int, record: bool, profile: bool = False) -> dict[str, Any]:
         cpu0 = time.process_time()
         for k in range(ticks):
             t += 0.01
-            nav.sample = replace(
-                nav.sample, latitude_rad=north_rad + k * 0.01 / 6.371e6, v_north_m_s=1.0
-            )
+            nav.sample = replace(nav.sample, latitude_rad=north_rad + k * 0.01 / 6.371e6)
             if k % 50 == 0:
                 link.inbox.append(
-                    b'{"schema": 1, "station": "bench", "seq": 2, "command": {"type": "heartbeat"}}'
+                    ("laptop", b'{"schema": 1, "seq": 2, "command": {"type": "heartbeat"}}')
                 )
                 link.telemetry.clear()
                 link.status.clear()
