@@ -166,6 +166,8 @@ class Daemon:
                     log.critical("giving up after repeated tick failures")
                     return 1
             self.scheduler.finished(timing)
+            if self.recorder is not None:
+                self.recorder.kick()  # the writer writes while the loop waits
         return 0
 
     def _write_neutral(self, now_s: float) -> None:

@@ -17,10 +17,12 @@ received, base64: see ``TICK_FIELDS``), ``/command`` (payload and reply),
 from __future__ import annotations
 
 import base64
+import contextlib
 import json
+import os
+import select
 import struct
 import threading
-import time
 from collections import deque
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -229,6 +231,7 @@ class FlightRecorder:
     """
 
     WRITER_PERIOD_S = 0.01
+    KICKED_PERIOD_S = 0.05  # once the owner kicks the writer, the timeout is only a fallback
 
     def __init__(
         self,
@@ -254,6 +257,13 @@ class FlightRecorder:
         self.stats.files = 1
         self.paths = [path]
         self._stop = threading.Event()
+        # the loop kicks the writer right after a tick (a byte down a pipe, ~2 us): the
+        # writer then takes the GIL while the loop waits, not in the middle of a tick, as a
+        # writer on its own 10 ms clock does for long stretches (its phase drifts past the
+        # loop's)
+        self._wake_r, self._wake_w = os.pipe()
+        os.set_blocking(self._wake_w, False)
+        self._kicked = False
         self._thread = threading.Thread(target=self._run, name="flight-recorder", daemon=True)
         self._thread.start()
 
@@ -295,9 +305,11 @@ class FlightRecorder:
         files: dict[Path, IO[bytes]] = {}
         self._prune({self.base_path})
         while True:
-            # a plain sleep: Event.wait(timeout) allocates a lock and does Python-level
-            # bookkeeping on each of its 100 wake-ups a second
-            time.sleep(self.WRITER_PERIOD_S)
+            # select on the kick pipe, not Event.wait(timeout), which allocates a lock and
+            # does Python-level bookkeeping on each of its 100 wake-ups a second
+            timeout = self.KICKED_PERIOD_S if self._kicked else self.WRITER_PERIOD_S
+            if select.select([self._wake_r], [], [], timeout)[0]:
+                os.read(self._wake_r, 4096)
             stopping = self._stop.is_set()
             while True:
                 segment = self._segments[0]
@@ -319,6 +331,12 @@ class FlightRecorder:
             fh.write(self._segments[0].pending.take())
             fh.close()
 
+    def kick(self) -> None:
+        """Have the writer write now (call from the loop after a tick; never blocks)."""
+        self._kicked = True
+        with contextlib.suppress(BlockingIOError):
+            os.write(self._wake_w, b"k")
+
     @property
     def writer_thread_id(self) -> int | None:
         """The writer thread's native id (for its scheduling priority)."""
@@ -328,7 +346,13 @@ class FlightRecorder:
         if not self._segments[-1].finished:
             self._segments[-1].finish()
         self._stop.set()
+        with contextlib.suppress(BlockingIOError, OSError):
+            os.write(self._wake_w, b"k")
         self._thread.join(timeout=timeout_s)
+        if not self._thread.is_alive():
+            for fd in (self._wake_r, self._wake_w):
+                with contextlib.suppress(OSError):
+                    os.close(fd)
 
 
 def prune_logs(directory: Path, max_total_bytes: int, keep: set[Path]) -> int:

@@ -47,7 +47,11 @@ def loop_figures(seconds: float, log_enabled: bool = False, realtime: int = 0) -
             {"type": "path", "points": pts},
             {"type": "mode", "mode": "PATH"},
         ):
-            answer = gs.send(cmd)
+            for _ in range(20):  # a loaded machine can stall the HIL past the stale limit
+                answer = gs.send(cmd)
+                if answer.accepted:
+                    break
+                time.sleep(0.3)
             assert answer.accepted, f"{cmd['type']}: {answer.reason}"
         time.sleep(2.0)  # past start-up
         cpu0, wall0 = process_cpu_s(rover.daemon.pid), time.monotonic()
