@@ -7,7 +7,7 @@
   never drains blocks only its own replies, never the loop;
 - ``rover/<name>/estop/<station>``: a put on it latches ESTOP (no reply, no
   parsing), drained whole every tick;
-- ``rover/<name>/telemetry`` and ``.../status``: publishers with congestion
+- ``rover/<name>/telemetry`` and ``.../status``: put from a thread of their own, with congestion
   control DROP (a frozen receiver never blocks the loop);
 - ``rover/<name>/alive``: the rover's liveliness token;
 - ``station/<station>/alive``: ground stations' tokens, watched with history,
@@ -24,6 +24,7 @@ router's (it alone sees each station's certificate): :func:`router_access_contro
 from __future__ import annotations
 
 import contextlib
+import datetime
 import json
 import queue
 import re
@@ -32,6 +33,7 @@ from pathlib import Path
 from typing import Any
 
 import zenoh
+from cryptography import x509
 
 from roverd.config import SecurityConfig, ZenohConfig
 from roverd.errors import ConfigError
@@ -141,8 +143,9 @@ def _acl(
 
 
 def _station_parties(rover: str, security: SecurityConfig) -> list[tuple[str, str, list[Any]]]:
-    parties = [(f"op-{s}", s, station_rules(rover, s, True)) for s in security.operators]
-    parties += [(f"obs-{s}", s, station_rules(rover, s, False)) for s in security.observers]
+    # revoked names never enter the list (security.revoked)
+    parties = [(f"op-{s}", s, station_rules(rover, s, True)) for s in security.active_operators]
+    parties += [(f"obs-{s}", s, station_rules(rover, s, False)) for s in security.active_observers]
     return parties
 
 
@@ -180,6 +183,31 @@ def _require_file(key: str, path: str) -> str:
     return path
 
 
+def _require_private(key: str, path: str) -> None:
+    """A secret readable (or writable) by group or others is refused, not fixed behind the
+    operator's back: the key may already have leaked."""
+    mode = Path(path).stat().st_mode & 0o777
+    if mode & 0o077:
+        raise ConfigError(
+            f"security.{key}: {path} is accessible by group or others (mode {mode:04o}): "
+            f"chmod 600 {path} (and consider it leaked if others could read it)"
+        )
+
+
+def _require_current_certificate(key: str, path: str) -> None:
+    try:
+        cert = x509.load_pem_x509_certificate(Path(path).read_bytes())
+    except ValueError as err:
+        raise ConfigError(f"security.{key}: {path}: not a PEM certificate: {err}") from err
+    now = datetime.datetime.now(datetime.UTC)
+    if not cert.not_valid_before_utc <= now <= cert.not_valid_after_utc:
+        raise ConfigError(
+            f"security.{key}: {path} is valid from {cert.not_valid_before_utc:%Y-%m-%d %H:%M} "
+            f"to {cert.not_valid_after_utc:%Y-%m-%d %H:%M} UTC, not now: renew it "
+            "(roverctl certs DIR --rover NAME ...)"
+        )
+
+
 def check_security(cfg: ZenohConfig, security: SecurityConfig) -> None:
     """Start-up checks that name the config key at fault."""
     if security.mode == "none":
@@ -193,11 +221,15 @@ def check_security(cfg: ZenohConfig, security: SecurityConfig) -> None:
             )
         for key in ("ca_certificate", "certificate", "private_key"):
             _require_file(key, getattr(security, key))
+        _require_private("private_key", security.private_key)
+        _require_current_certificate("certificate", security.certificate)
     else:
-        _require_file("password_file", security.password_file)
-        _require_file("credentials_file", security.credentials_file)
-    if not security.operators:
-        raise ConfigError("security.operators: empty: nobody could drive this rover")
+        for key in ("password_file", "credentials_file"):
+            _require_file(key, getattr(security, key))
+            _require_private(key, getattr(security, key))
+    if not security.active_operators:
+        revoked = " (all revoked)" if security.operators else ""
+        raise ConfigError(f"security.operators: empty{revoked}: nobody could drive this rover")
 
 
 def session_config(
@@ -224,6 +256,9 @@ def session_config(
                         "connect_certificate": security.certificate,
                         "enable_mtls": True,
                         "verify_name_on_connect": False,
+                        # a peer whose certificate expires mid-session is cut off then,
+                        # not at its next connect (measured: closed within 1 s of expiry)
+                        "close_link_on_expiration": True,
                     }
                 ),
             )
@@ -289,6 +324,46 @@ class _ReplyWorker:
             self.queue.put(None, timeout=0.5)
 
 
+class _Outbox:
+    """Telemetry and status, put from a thread of their own: even a DROP put takes Zenoh's
+    routing lock, which 20,000 token declarations held for seconds. The newest sample of
+    each topic wins; the loop only swaps a reference."""
+
+    def __init__(self) -> None:
+        self._latest: dict[str, tuple[Any, bytes]] = {}
+        self._lock = threading.Lock()
+        self._wake = threading.Event()
+        self._stop = False
+        self.errors = 0
+        self.superseded = 0
+        self.thread = threading.Thread(target=self._run, name="publish", daemon=True)
+        self.thread.start()
+
+    def hand(self, topic: str, publisher: Any, payload: bytes) -> None:
+        with self._lock:
+            if topic in self._latest:
+                self.superseded += 1
+            self._latest[topic] = (publisher, payload)
+        self._wake.set()
+
+    def _run(self) -> None:
+        while not self._stop:
+            self._wake.wait(0.5)
+            self._wake.clear()
+            with self._lock:
+                batch, self._latest = self._latest, {}
+            for publisher, payload in batch.values():
+                try:
+                    publisher.put(payload)
+                except zenoh.ZError:
+                    self.errors += 1
+
+    def stop(self) -> None:
+        self._stop = True
+        self._wake.set()
+        self.thread.join(timeout=1.0)
+
+
 class ZenohLink:
     """Implements :class:`roverd.ports.GroundLink` on a Zenoh session."""
 
@@ -298,10 +373,10 @@ class ZenohLink:
         self.rover = rover_name
         self.prefix = f"rover/{rover_name}"
         secured = security is not None and security.mode != "none"
-        self._operators = frozenset(security.operators) if secured and security else None
+        self._operators = frozenset(security.active_operators) if secured and security else None
         self.session = zenoh.open(session_config(cfg, security, rover_name))
         self._workers: dict[str, _ReplyWorker] = {}
-        self.publish_errors = 0
+        self._outbox = _Outbox()
         self._turn = 0
         try:
             names = sorted(self._operators) if self._operators is not None else ["*"]
@@ -334,6 +409,7 @@ class ZenohLink:
                 for name in names
             }
         except Exception:
+            self._outbox.stop()
             self.session.close()
             raise
 
@@ -417,22 +493,21 @@ class ZenohLink:
     # -- outputs ---------------------------------------------------------------------
 
     def publish_telemetry(self, payload: bytes) -> None:
-        self._put(self._telemetry, payload)
+        self._outbox.hand("telemetry", self._telemetry, payload)
 
     def publish_status(self, payload: bytes) -> None:
-        self._put(self._status, payload)
+        self._outbox.hand("status", self._status, payload)
 
-    def _put(self, publisher: Any, payload: bytes) -> None:
-        try:
-            publisher.put(payload)
-        except zenoh.ZError:
-            self.publish_errors += 1
+    @property
+    def publish_errors(self) -> int:
+        return self._outbox.errors
 
     @property
     def reply_errors(self) -> int:
         return sum(w.errors for w in self._workers.values())
 
     def close(self) -> None:
+        self._outbox.stop()
         for worker in self._workers.values():
             worker.stop()
         entities: list[Any] = [self._estops, self._telemetry, self._status, self._token]

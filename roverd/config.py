@@ -42,6 +42,7 @@ __all__ = [
     "MaestroConfig",
     "ModelConfig",
     "Nav420Config",
+    "PlausibilityConfig",
     "ReferenceConfig",
     "RoverConfig",
     "SecurityConfig",
@@ -56,8 +57,30 @@ __all__ = [
 ]
 
 
+Positive = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
+NonNegative = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
+
+
 class _Frozen(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
+
+
+class PlausibilityConfig(_Frozen):
+    """What a sample may claim (``roverd/navcheck.py``); defaults from the rover's physics,
+    derived in docs/security.md. A sample beyond them is refused and counted; ``max_refused``
+    of them within ``window_s`` is the NAV420 failsafe."""
+
+    max_speed_m_s: Positive = 6.0
+    max_accel_m_s2: Positive = 15.0
+    max_yaw_rate_rad_s: Positive = 6.0
+    max_yaw_accel_rad_s2: Positive = 80.0
+    velocity_tolerance_m_s: NonNegative = 0.2
+    yaw_rate_tolerance_rad_s: NonNegative = 0.2
+    heading_tolerance_rad: Annotated[float, Field(gt=0.0, le=math.pi)] = 0.05
+    position_tolerance_m: Positive = 10.0
+    window_s: Annotated[float, Field(gt=0.0, le=60.0)] = 1.0
+    max_refused: Annotated[int, Field(ge=1, le=10_000)] = 5
+    reanchor_after_s: Annotated[float, Field(gt=0.0, le=60.0)] = 1.0
 
 
 class Nav420Config(_Frozen):
@@ -71,6 +94,10 @@ class Nav420Config(_Frozen):
     stale_after_s: Annotated[float, Field(gt=0.0, le=5.0)] = 0.1
     invalid_status_mask: Annotated[int, Field(ge=0, le=0xFFFF)] = 0x0100
     max_accuracy: Annotated[int, Field(ge=0, le=3)] = 2
+    # NAV440 BITstatus (protocols.md section 2): masterFail (bit 0), softwareError (bit 3),
+    # softwareStatus (bit 11: algorithm initialising or attitude only, no navigation)
+    nav440_invalid_status_mask: Annotated[int, Field(ge=0, le=0xFFFF)] = 0x0809
+    plausibility: PlausibilityConfig = PlausibilityConfig()
     origin_lat_deg: Annotated[float, Field(ge=-90.0, le=90.0)] | None = None
     origin_lon_deg: Annotated[float, Field(ge=-180.0, le=180.0)] | None = None
 
@@ -167,6 +194,11 @@ class SecurityConfig(_Frozen):
     routers: list[Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")]] = Field(
         default_factory=list
     )
+    # station names (certificate common names or user names) refused whatever the lists
+    # above say: they never enter the rover's access list
+    revoked: list[Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")]] = Field(
+        default_factory=list
+    )
 
     @model_validator(mode="after")
     def _roles_disjoint(self) -> Self:
@@ -177,6 +209,15 @@ class SecurityConfig(_Frozen):
         if strangers and self.mode != "none":
             raise ValueError(f"supervisors {strangers} must be operators too")
         return self
+
+    @property
+    def active_operators(self) -> list[str]:
+        """Operators minus the revoked: what the access list lets command."""
+        return [name for name in self.operators if name not in self.revoked]
+
+    @property
+    def active_observers(self) -> list[str]:
+        return [name for name in self.observers if name not in self.revoked]
 
 
 class FailsafeConfig(_Frozen):

@@ -64,6 +64,10 @@ class TickSource(Protocol):
         """Read and decode what has arrived; the newest undelivered sample's arrival [ns]."""
         ...
 
+    def rest_of_frame_s(self) -> float:
+        """How long the rest of a packet already begun needs on the wire (0: none begun)."""
+        ...
+
 
 def wait_readable(fd: int | None, timeout_s: float) -> bool:
     """Block until ``fd`` is readable or ``timeout_s`` has passed (microsecond timeout).
@@ -98,6 +102,9 @@ class Histogram:
     def message(self) -> HistogramMsg:
         return HistogramMsg(edges=self.edges, counts=tuple(self.counts))
 
+
+FRAME_MARGIN_NS = 300_000  # wake this much before a packet's last byte is due on the wire
+IDLE_GUARD_NS = 1_500_000  # no command intake this close before an expected sample
 
 # bin edges: period error [us], sample age at actuation [ms]
 PERIOD_ERROR_EDGES_US = (50.0, 100.0, 200.0, 500.0, 1000.0, 2000.0, 5000.0, 10000.0)
@@ -232,8 +239,12 @@ class Scheduler:
         self, source: TickSource, grid: int, now: int, idle: Callable[[float], None] | None
     ) -> TickTiming:
         opens = grid - self.window_ns
-        deadline = grid + self.grace_ns if self._sample_expected(grid) else grid
+        expected = self._sample_expected(grid)
+        deadline = grid + self.grace_ns if expected else grid
+        # no command intake just before a sample is due: the sample would wait for it
+        quiet_from = grid - IDLE_GUARD_NS if expected else deadline
         next_idle = now + self.idle_every_ns if self.idle_every_ns else None
+        slept_for = 0
         while True:
             arrival = source.pump(now / 1e9)
             if arrival is not None and arrival >= opens:
@@ -241,11 +252,21 @@ class Scheduler:
             if now >= deadline:
                 return TickTiming(deadline, now, False, arrival)
             wake = deadline if next_idle is None else min(deadline, next_idle)
+            rest_ns = round(source.rest_of_frame_s() * 1e9) - FRAME_MARGIN_NS
+            if rest_ns > 0 and rest_ns != slept_for and wake > now:
+                # a packet has begun: its last byte cannot come before the wire time of the
+                # rest, so sleep through the bytes in between instead of waking for each
+                # (once per partial packet: if no byte came meanwhile, wait on the port)
+                slept_for = rest_ns
+                self._sleep_s(min(rest_ns, wake - now) / 1e9)
+                now = self._clock_ns()
+                continue
             self._readable(source.fileno(), (wake - now) / 1e9)
             now = self._clock_ns()
             if next_idle is not None and idle is not None and now >= next_idle:
-                idle(now / 1e9)
-                now = self._clock_ns()
+                if now < quiet_from:
+                    idle(now / 1e9)
+                    now = self._clock_ns()
                 next_idle = now + (self.idle_every_ns or 0)
 
     def finished(self, timing: TickTiming) -> None:

@@ -47,10 +47,11 @@ ROUTER = "zrouter"
 def make_certificates(directory: Path) -> Path:
     """CA, the rover (max1), the router and the three stations (client-only certificates)."""
     ca = make_ca(directory, 30)
-    make_leaf(directory, "max1", ca, ["127.0.0.1"], 30)
-    make_leaf(directory, ROUTER, ca, ["127.0.0.1"], 30)
+    # the rover connects out to the router in the routed rig: it needs clientAuth too
+    make_leaf(directory, "max1", ca, ["127.0.0.1"], 30, role="rover", also_client=True)
+    make_leaf(directory, ROUTER, ca, ["127.0.0.1"], 30, role="rover")
     for name in [*OPERATORS, *OBSERVERS]:
-        make_leaf(directory, name, ca, [], 30, server=False)
+        make_leaf(directory, name, ca, [], 30, role="station")
     return directory
 
 
