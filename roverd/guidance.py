@@ -133,6 +133,7 @@ class PathFollower:
         self._cum = np.concatenate([[0.0], np.cumsum(path.segment_lengths_m)])
         self.cross_track_m = 0.0
         self.progress_m = 0.0
+        self.target: tuple[float, float] | None = None  # the point aimed at, for displays
 
     @property
     def finished(self) -> bool:
@@ -164,6 +165,7 @@ class PathFollower:
         self.cross_track_m = offset
         self.progress_m = float(self._cum[seg] + frac * (self._cum[seg + 1] - self._cum[seg]))
         target = self._point_at(self.progress_m + self.lookahead_m)
+        self.target = (float(target[0]), float(target[1]))
         delta = target - p
         heading = math.atan2(float(delta[1]), float(delta[0]))
         remaining = float(self._cum[-1]) - self.progress_m

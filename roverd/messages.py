@@ -180,8 +180,18 @@ class Telemetry(_Msg):
     pulses_us: tuple[float, float, float, float]
     failsafes: list[str]
     adapting: bool
+    # PATH: the point the guidance aims at (north_m, east_m); None in other modes
+    target_m: tuple[float, float] | None = None
 
     model_config = ConfigDict(frozen=True, extra="forbid", populate_by_name=True)
+
+
+class Origin(_Msg):
+    """The local frame's origin: north/east metres are measured from here."""
+
+    lat_deg: float
+    lon_deg: float
+    source: Literal["config", "first fix"]  # nav420.origin_*_deg, or the first valid fix
 
 
 class Status(_Msg):
@@ -200,5 +210,6 @@ class Status(_Msg):
     loop: LoopStats
     stations: list[str]
     counters: dict[str, int]
+    origin: Origin | None = None  # None until configured or a first valid fix
 
     model_config = ConfigDict(frozen=True, extra="forbid", populate_by_name=True)

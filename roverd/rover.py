@@ -11,7 +11,7 @@ from __future__ import annotations
 import base64
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import structlog
@@ -39,6 +39,7 @@ from roverd.messages import (
     LoopStats,
     Manual,
     Mode,
+    Origin,
     PathUpload,
     Reset,
     SetMode,
@@ -117,6 +118,7 @@ class Rover:
         self.counters = Counters()
         self.sample_age_ms = RollingStats()
         self._origin: tuple[float, float] | None = None
+        self._origin_source: Literal["config", "first fix"] = "config"
         if cfg.nav420.origin_lat_deg is not None and cfg.nav420.origin_lon_deg is not None:
             self._origin = (
                 math.radians(cfg.nav420.origin_lat_deg),
@@ -211,6 +213,7 @@ class Rover:
     def _state_from(self, s: NavSample) -> VehicleState:
         if self._origin is None:
             self._origin = (s.latitude_rad, s.longitude_rad)
+            self._origin_source = "first fix"
             log.info(
                 "nav origin set from first valid fix",
                 lat_deg=math.degrees(s.latitude_rad),
@@ -558,6 +561,9 @@ class Rover:
             pulses_us=self._pulses_us(),
             failsafes=self.failsafes,
             adapting=self.controller.adapting,
+            target_m=self.follower.target
+            if self.follower is not None and self.mode is Mode.PATH
+            else None,
         )
 
     def _pulses_us(self) -> tuple[float, float, float, float]:
@@ -594,6 +600,13 @@ class Rover:
             ),
             stations=self.stations.names(),
             counters=self.counters.as_dict(),
+            origin=None
+            if self._origin is None
+            else Origin(
+                lat_deg=math.degrees(self._origin[0]),
+                lon_deg=math.degrees(self._origin[1]),
+                source=self._origin_source,
+            ),
         )
 
     def tick_record(self, now_s: float, dt: float) -> dict[str, Any]:

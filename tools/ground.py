@@ -9,6 +9,7 @@ from __future__ import annotations
 import contextlib
 import json
 import socket
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -87,14 +88,27 @@ class GroundStation:
         station: str | None = None,
         timeout_s: float = 2.0,
         config: zenoh.Config | None = None,
+        session: zenoh.Session | None = None,
     ) -> None:
         self.rover = rover
         self.station = station or default_station_name()
         self.timeout_s = timeout_s
-        self.session = zenoh.open(config or client_config(connect))
-        self._token = self.session.liveliness().declare_token(f"station/{self.station}/alive")
+        # a sibling (see for_rover) shares its parent's session and presence token
+        self._owns_session = session is None
+        self.session = (
+            session if session is not None else zenoh.open(config or client_config(connect))
+        )
+        self._token = (
+            self.session.liveliness().declare_token(f"station/{self.station}/alive")
+            if self._owns_session
+            else None
+        )
         self._seq = 0
         self._subscribers: list[Any] = []
+
+    def for_rover(self, rover: str) -> GroundStation:
+        """A station for another rover on the same session (close it before this one)."""
+        return GroundStation(rover, [], self.station, self.timeout_s, session=self.session)
 
     def rover_alive(self, timeout_s: float | None = None) -> bool:
         replies = self.session.liveliness().get(
@@ -147,6 +161,19 @@ class GroundStation:
             self.session.declare_subscriber(f"rover/{self.rover}/{what}", on_sample)
         )
 
+    def subscribe_fleet(self, what: str, callback: Callable[[str, dict[str, Any]], None]) -> None:
+        """``what`` ("telemetry" or "status") of every rover: ``callback(rover, message)``."""
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            with contextlib.suppress(ValueError, KeyError, IndexError):
+                callback(str(sample.key_expr).split("/")[1], json.loads(sample.payload.to_bytes()))
+
+        self._subscribers.append(self.session.declare_subscriber(f"rover/*/{what}", on_sample))
+
+    def estop(self) -> Answer:
+        """ESTOP: always accepted by a rover that hears it."""
+        return self.send({"type": "estop"})
+
     def latest(self, what: str, timeout_s: float = 3.0) -> dict[str, Any] | None:
         """The next message on ``what`` within ``timeout_s`` (None if none came)."""
         sub = self.session.declare_subscriber(
@@ -165,12 +192,86 @@ class GroundStation:
 
     def close(self) -> None:
         for sub in self._subscribers:
-            sub.undeclare()
-        self._token.undeclare()
-        self.session.close()
+            with contextlib.suppress(zenoh.ZError):
+                sub.undeclare()
+        self._subscribers.clear()
+        if self._owns_session:
+            if self._token is not None:
+                self._token.undeclare()
+            self.session.close()
 
     def __enter__(self) -> GroundStation:
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+@dataclass(frozen=True)
+class RoverSummary:
+    """One line of ``roverctl list``: a rover seen alive and its latest status (if any came)."""
+
+    name: str
+    mode: str
+    failsafes: list[str]
+    nav420_ok: bool | None
+    maestro_ok: bool | None
+    status: dict[str, Any] | None
+
+    @property
+    def health(self) -> str:
+        if self.status is None:
+            return "no status yet"
+        parts = [
+            "nav420 " + ("ok" if self.nav420_ok else "DOWN"),
+            "maestro " + ("ok" if self.maestro_ok else "DOWN"),
+        ]
+        return ", ".join(parts) + (
+            f"; failsafes: {'; '.join(self.failsafes)}" if self.failsafes else ""
+        )
+
+
+def summarise(name: str, status: dict[str, Any] | None) -> RoverSummary:
+    if status is None:
+        return RoverSummary(name, "?", [], None, None, None)
+    return RoverSummary(
+        name,
+        str(status.get("mode", "?")),
+        [str(f) for f in status.get("failsafes", [])],
+        bool(status.get("nav420", {}).get("connected")),
+        bool(status.get("maestro", {}).get("connected")),
+        status,
+    )
+
+
+def fleet(gs: GroundStation, wait_s: float = 1.5) -> list[RoverSummary]:
+    """Every rover alive on the network, with the status it published within ``wait_s``."""
+    seen: dict[str, dict[str, Any]] = {}
+    gs.subscribe_fleet("status", seen.__setitem__)  # status comes at 1 Hz
+    names = set(gs.rovers(timeout_s=min(1.0, wait_s)))
+    end = time.monotonic() + wait_s
+    while time.monotonic() < end and not names <= set(seen):
+        time.sleep(0.05)
+    names |= set(seen)
+    return [summarise(name, seen.get(name)) for name in sorted(names)]
+
+
+def estop_all(gs: GroundStation, names: list[str]) -> dict[str, Answer | GroundError]:
+    """ESTOP to every rover in ``names`` at once (one thread each); who answered, and how."""
+    results: dict[str, Answer | GroundError] = {}
+
+    def one(name: str) -> None:
+        station = gs.for_rover(name)
+        try:
+            results[name] = station.estop()
+        except GroundError as err:
+            results[name] = err
+        finally:
+            station.close()
+
+    threads = [threading.Thread(target=one, args=(n,), name=f"estop-{n}") for n in names]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    return {name: results[name] for name in names}

@@ -2,16 +2,21 @@
 
     roverctl [--rover max1] [--connect tcp/192.0.2.5:7447] COMMAND ...
 
-    arm | disarm | estop | reset
+    arm | disarm | reset
+    estop [--all]                                   (--all: every rover reachable; who answered)
+    list [--json]                                   (every rover on the network: mode, health)
     mode HOLD|MANUAL|AUTO|PATH
     drive --speed M_S --heading DEG [--seconds N]   (AUTO; keeps a heartbeat; HOLD on exit)
     manual --throttle X --steer Y [--seconds N]     (MANUAL, normalised -1..1)
     sysid throttle-steps|steering-steps             (MANUAL identification manoeuvre, section 5.1)
     adapt on|off|reset
-    path upload FILE                                (CSV or JSON rows: north_m, east_m, speed_m_s)
+    path upload FILE                                (CSV/JSON north_m, east_m, speed_m_s;
+                                                     or lat/lon CSV or GeoJSON, converted here)
     status [--json]
     watch                                           (live telemetry, one line a second)
-    record FILE                                     (telemetry and status as JSON lines)
+    record FILE.mcap                                (telemetry and status into an MCAP log)
+    console [--port 8080] [--host 127.0.0.1]        (the operator's console in a browser)
+    foxglove [--port 8765] [--host 127.0.0.1]       (live telemetry to a Foxglove server)
 
 Exit codes: 0 done, 1 refused or no answer (the reason is printed), 2 usage.
 """
@@ -19,7 +24,6 @@ Exit codes: 0 done, 1 refused or no answer (the reason is printed), 2 usage.
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import math
 import signal
@@ -40,7 +44,10 @@ from roverd.tools.ground import (
     GroundStation,
     client_config,
     default_station_name,
+    estop_all,
+    fleet,
 )
+from roverd.tools.waypoints import parse as parse_waypoints
 
 SETPOINT_PERIOD_S = 0.1  # 10 Hz: well inside the rover's 0.5 s command timeout
 
@@ -75,8 +82,21 @@ def _parser() -> argparse.ArgumentParser:
     certs.add_argument("--station", dest="cert_stations", action="append", required=True)
     certs.add_argument("--host", action="append", default=[], help="rover host name or address")
     certs.add_argument("--days", type=int, default=825)
-    for name in ("arm", "disarm", "estop", "reset"):
+    for name in ("arm", "disarm", "reset"):
         sub.add_parser(name)
+    estop = sub.add_parser("estop")
+    estop.add_argument("--all", action="store_true", help="every rover reachable")
+    listing = sub.add_parser("list", help="every rover on the network, its mode and health")
+    listing.add_argument("--json", action="store_true")
+    listing.add_argument("--wait", type=float, default=1.5, help="how long to gather status [s]")
+    console = sub.add_parser("console", help="the operator's console, served to a browser")
+    console.add_argument("--host", default="127.0.0.1", help="bind address (default loopback)")
+    console.add_argument("--port", type=int, default=8080)
+    console.add_argument("--open", action="store_true", help="open it in the default browser")
+    fox = sub.add_parser("foxglove", help="bridge telemetry and status to a Foxglove server")
+    fox.add_argument("--host", default="127.0.0.1")
+    fox.add_argument("--port", type=int, default=8765)
+    fox.add_argument("--seconds", type=float)
     mode = sub.add_parser("mode")
     mode.add_argument("mode", choices=["HOLD", "MANUAL", "AUTO", "PATH"], type=str.upper)
     drive = sub.add_parser("drive")
@@ -93,6 +113,9 @@ def _parser() -> argparse.ArgumentParser:
     path.add_argument("action", choices=["upload"])
     path.add_argument("file", type=Path)
     path.add_argument("--lookahead", type=float, default=2.0)
+    path.add_argument(
+        "--speed", type=float, default=1.0, help="m/s where a geographic file gives none"
+    )
     status = sub.add_parser("status")
     status.add_argument("--json", action="store_true")
     sub.add_parser("watch")
@@ -112,25 +135,17 @@ def _answer(answer: Answer, what: str) -> int:
     return 1
 
 
-def load_path_file(path: Path) -> list[list[float]]:
-    text = path.read_text()
-    if path.suffix.lower() == ".json":
-        rows = json.loads(text)
-        if isinstance(rows, dict):
-            rows = rows["points"]
-    else:
-        rows = [
-            r
-            for r in csv.reader(
-                line
-                for line in text.splitlines()
-                if line.strip() and not line.lstrip().startswith("#")
-            )
-        ]
-    points = [[float(v) for v in row[:3]] for row in rows]
-    if any(len(p) != 3 for p in points):
-        raise ValueError("each row needs north_m, east_m, speed_m_s")
-    return points
+def load_path_file(
+    path: Path, gs: GroundStation | None = None, default_speed_m_s: float = 1.0
+) -> list[list[float]]:
+    """Local rows as they are; latitude/longitude through the rover's published origin."""
+    waypoints = parse_waypoints(path.read_text(), path.name, default_speed_m_s)
+    if not waypoints.geographic:
+        return waypoints.local(None)
+    status = gs.latest("status", 3.0) if gs is not None else None
+    if gs is not None and status is None:
+        raise GroundError(f"rover/{gs.rover} published no status (its origin) within 3 s")
+    return waypoints.local(status.get("origin") if status else None)
 
 
 class _Stop:
@@ -264,8 +279,20 @@ def record(gs: GroundStation, path: Path, seconds: float | None) -> int:
 
 def run(args: argparse.Namespace, gs: GroundStation) -> int:
     cmd = args.command
+    if cmd == "estop" and args.all:
+        return estop_everyone(gs)
     if cmd in ("arm", "disarm", "estop", "reset"):
         return _answer(gs.send({"type": cmd}), cmd)
+    if cmd == "list":
+        return list_rovers(gs, args.json, args.wait)
+    if cmd == "console":
+        from roverd.tools.console.server import serve  # noqa: PLC0415 (aiohttp only here)
+
+        return serve(gs, args.host, args.port, open_browser=args.open)
+    if cmd == "foxglove":
+        from roverd.tools.foxglove_bridge import bridge  # noqa: PLC0415
+
+        return bridge(gs, args.host, args.port, args.seconds)
     if cmd == "mode":
         return _answer(gs.send({"type": "mode", "mode": args.mode}), f"mode {args.mode}")
     if cmd == "adapt":
@@ -286,7 +313,7 @@ def run(args: argparse.Namespace, gs: GroundStation) -> int:
             args.seconds,
         )
     if cmd == "path":
-        points = load_path_file(args.file)
+        points = load_path_file(args.file, gs, args.speed)
         answer = gs.send({"type": "path", "points": points, "lookahead_m": args.lookahead})
         return _answer(answer, f"path upload ({len(points)} points)")
     if cmd == "sysid":
@@ -302,6 +329,42 @@ def run(args: argparse.Namespace, gs: GroundStation) -> int:
     if cmd == "watch":
         return watch(gs)
     return record(gs, args.file, args.seconds)
+
+
+def list_rovers(gs: GroundStation, as_json: bool, wait_s: float) -> int:
+    rovers = fleet(gs, wait_s)
+    if as_json:
+        print(
+            json.dumps(
+                [
+                    {"rover": r.name, "mode": r.mode, "health": r.health, "status": r.status}
+                    for r in rovers
+                ],
+                indent=2,
+            )
+        )
+    elif not rovers:
+        print("no rovers answered (check --connect)", file=sys.stderr)
+    for r in [] if as_json else rovers:
+        print(f"{r.name:16} {r.mode:9} {r.health}")
+    return 0 if rovers else 1
+
+
+def estop_everyone(gs: GroundStation) -> int:
+    """ESTOP every rover seen alive; print who answered; 1 unless all did."""
+    names = gs.rovers(timeout_s=1.0)
+    if gs.rover not in names:
+        names.append(gs.rover)  # the named one too, in case it is not discoverable
+    results = estop_all(gs, sorted(names))
+    failed = 0
+    for name, result in results.items():
+        if isinstance(result, Answer) and result.accepted:
+            print(f"{name}: ESTOP accepted (mode {result.mode})")
+        else:
+            failed += 1
+            why = result.reason if isinstance(result, Answer) else str(result)
+            print(f"{name}: ESTOP NOT CONFIRMED: {why}", file=sys.stderr)
+    return 1 if failed else 0
 
 
 def credentials(args: argparse.Namespace, station: str) -> Credentials:
