@@ -11,7 +11,11 @@ Topics:
 ``/meta`` (source, schema version, rate), ``/config`` (the rover config as
 TOML), ``/tick`` (one record a tick, the NAV420 bytes read in it included, as
 received, base64: see ``TICK_FIELDS``), ``/command`` (payload and reply),
-``/presence`` (ground stations coming and going).
+``/presence`` (ground stations coming and going); ``/tf``, ``/pose`` and
+``/fix`` (Foxglove's well-known FrameTransform, PoseInFrame and LocationFix,
+from ``roverd.foxglove_schemas``) for Foxglove's 3D and Map panels, at
+``POSE_EVERY_TICKS`` in the daemon's log and with every telemetry message in
+``roverctl record``; replay reads none of them.
 """
 
 from __future__ import annotations
@@ -33,6 +37,7 @@ from mcap.reader import NonSeekingReader
 from mcap.writer import CompressionType, Writer
 
 from roverd.control.types import Diagnostics, VehicleState
+from roverd.foxglove_schemas import POSE_SCHEMAS
 from roverd.messages import Status, Telemetry
 
 LOG_SCHEMA_VERSION = 1
@@ -113,7 +118,9 @@ SCHEMAS: dict[str, dict[str, Any]] = {
     # what a ground station receives (roverctl record): the wire schemas of roverd.messages
     "/telemetry": {"title": "roverd.Telemetry", **Telemetry.model_json_schema(by_alias=True)},
     "/status": {"title": "roverd.Status", **Status.model_json_schema(by_alias=True)},
+    **POSE_SCHEMAS,  # Foxglove's well-known schemas: the same as the live bridge
 }
+POSE_EVERY_TICKS = 10  # 10 Hz at 100 Hz: enough for a panel, a small share of the log's cost
 
 
 def to_json(record: dict[str, Any]) -> bytes:

@@ -24,7 +24,8 @@ from roverd.control.mathutil import all_finite
 from roverd.control.types import NEUTRAL, ActuatorOutputs, Command, Diagnostics, VehicleState
 from roverd.devices import calibrations, pulse_targets
 from roverd.drivers.nav420 import NavSample
-from roverd.flightlog import FlightRecorder, diagnostics_fields, state_fields
+from roverd.flightlog import POSE_EVERY_TICKS, FlightRecorder, diagnostics_fields, state_fields
+from roverd.foxglove_schemas import pose_messages
 from roverd.geodesy import to_local
 from roverd.guidance import Path, PathFollower
 from roverd.messages import (
@@ -600,13 +601,16 @@ class Rover:
             ),
             stations=self.stations.names(),
             counters=self.counters.as_dict(),
-            origin=None
-            if self._origin is None
-            else Origin(
-                lat_deg=math.degrees(self._origin[0]),
-                lon_deg=math.degrees(self._origin[1]),
-                source=self._origin_source,
-            ),
+            origin=self.status_origin(),
+        )
+
+    def status_origin(self) -> Origin | None:
+        if self._origin is None:
+            return None
+        return Origin(
+            lat_deg=math.degrees(self._origin[0]),
+            lon_deg=math.degrees(self._origin[1]),
+            source=self._origin_source,
         )
 
     def tick_record(self, now_s: float, dt: float) -> dict[str, Any]:
@@ -637,6 +641,16 @@ class Rover:
     def _record(self, now_s: float, dt: float) -> None:
         assert self.recorder is not None
         self.recorder.log("/tick", _ns(now_s), self.tick_record(now_s, dt))
+        if self._ticks % POSE_EVERY_TICKS == 0 and self.state is not None:
+            origin = self.status_origin()
+            for topic, pose in pose_messages(
+                _ns(now_s),
+                self.state.north_m,
+                self.state.east_m,
+                self.state.heading_rad,
+                None if origin is None else origin.model_dump(),
+            ).items():
+                self.recorder.log(topic, _ns(now_s), pose)
 
     def _log_throttled(self, event: str, now_s: float, **fields: Any) -> None:
         """At most one line a second per event and station, with what it held back."""

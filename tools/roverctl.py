@@ -35,6 +35,7 @@ from types import FrameType
 from typing import Any
 
 from roverd.flightlog import FlightRecorder
+from roverd.foxglove_schemas import pose_messages
 from roverd.sysid import manoeuvre_duration
 from roverd.tools.certs import make_all
 from roverd.tools.ground import (
@@ -259,14 +260,27 @@ def record(gs: GroundStation, path: Path, seconds: float | None) -> int:
         path, {"source": "roverctl", "rover": gs.rover, "station": gs.station}, ""
     )
 
-    def writer(topic: str) -> Any:
-        def write(message: dict[str, Any]) -> None:
-            recorder.log(topic, time.time_ns(), message)
+    origin: dict[str, Any] = {}
 
-        return write
+    def on_status(message: dict[str, Any]) -> None:
+        origin.update(message.get("origin") or {})
+        recorder.log("/status", time.time_ns(), message)
 
-    gs.subscribe("telemetry", writer("/telemetry"))
-    gs.subscribe("status", writer("/status"))
+    def on_telemetry(message: dict[str, Any]) -> None:
+        t_ns = time.time_ns()
+        recorder.log("/telemetry", t_ns, message)
+        poses = pose_messages(
+            t_ns,
+            float(message["north_m"]),
+            float(message["east_m"]),
+            float(message["heading_rad"]),
+            origin or None,
+        )
+        for topic, pose in poses.items():
+            recorder.log(topic, t_ns, pose)
+
+    gs.subscribe("telemetry", on_telemetry)
+    gs.subscribe("status", on_status)
     stop = _Stop()
     stop.flag.wait(seconds)
     recorder.close()

@@ -1,0 +1,1 @@
+"""The operator's console: ``roverctl console`` (server.py) and its static page."""

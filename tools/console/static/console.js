@@ -1,0 +1,533 @@
+// roverd console: plain JS and canvas, no libraries, nothing fetched from the internet.
+// The server (tools/console/server.py) relays Zenoh through tools/ground.py; see its docstring
+// for the messages. Safety: setpoints go out only while a drive key or the gamepad's
+// dead-man is held; nothing here repeats a setpoint after that, so the rover's own command
+// timeout brings HOLD when the operator lets go, the page is hidden or the socket is lost.
+"use strict";
+
+const WINDOW_S = 30; // plots
+const TRACK_MAX = 6000;
+const SAMPLES_MAX = 3000;
+const SETPOINT_PERIOD_MS = 100; // 10 Hz, well inside the rover's command timeout
+const DRIVE_KEYS = {
+  ArrowUp: "up", KeyW: "up", ArrowDown: "down", KeyS: "down",
+  ArrowLeft: "left", KeyA: "left", ArrowRight: "right", KeyD: "right",
+};
+
+const app = {
+  ws: null, open: false, rover: null, station: "", nextId: 1,
+  telemetry: null, status: null, samples: [], track: [], events: [], path: null,
+  draft: [], rovers: [], held: new Set(), headingSet: null, driving: false,
+  view: null, lastMode: null, lastFailsafes: "",
+  pending: new Map(), // id -> {command, sentAt}
+  stats: { received: 0, frames: 0, drawnSeq: 0, lastLagMs: 0, lagMs: [], frameTimes: [],
+           estopSentAt: 0, replies: 0 },
+};
+window.consoleApp = app;
+
+const $ = (id) => document.getElementById(id);
+const deg = (r) => (r * 180) / Math.PI;
+const rad = (d) => (d * Math.PI) / 180;
+const wrapPi = (a) => Math.atan2(Math.sin(a), Math.cos(a));
+const fmt = (x, n = 2) => (typeof x === "number" && isFinite(x) ? x.toFixed(n) : "-");
+
+// ---- socket ---------------------------------------------------------------------------------
+
+function connect() {
+  const ws = new WebSocket(`ws://${location.host}/ws`);
+  app.ws = ws;
+  ws.onopen = () => { app.open = true; setLink(true); };
+  ws.onclose = () => {
+    app.open = false; setLink(false); releaseAll("socket lost");
+    setTimeout(connect, 1000);
+  };
+  ws.onmessage = (ev) => onMessage(JSON.parse(ev.data));
+}
+
+function setLink(ok) {
+  const el = $("link");
+  el.textContent = ok ? "linked" : "no link to the console server";
+  el.className = ok ? "pill" : "pill bad";
+}
+
+function send(obj) {
+  if (app.ws && app.open) { app.ws.send(JSON.stringify(obj)); return true; }
+  return false;
+}
+
+function command(body) {
+  const id = app.nextId++;
+  app.pending.set(id, { command: body, sentAt: performance.now() });
+  if (!send({ type: "command", id, command: body })) {
+    app.pending.delete(id);
+    logReply({ command: body.type, accepted: false, reason: "no link to the console server" });
+  }
+  return id;
+}
+
+function onMessage(m) {
+  switch (m.type) {
+    case "hello":
+      app.station = m.station; $("station").textContent = `station ${m.station}`;
+      setRover(m.rover); break;
+    case "telemetry":
+      if (m.rover === app.rover) onTelemetry(m.data); break;
+    case "status":
+      if (m.rover === app.rover) { app.status = m.data; renderStatus(); } break;
+    case "rovers":
+      app.rovers = m.rovers; if (m.selected !== app.rover) setRover(m.selected);
+      renderRovers(); break;
+    case "selected": setRover(m.rover); break;
+    case "path":
+      if (m.rover === app.rover) { app.path = { points: m.points, lookahead_m: m.lookahead_m }; } break;
+    case "waypoints":
+      if (m.error) { showRefusal(m.error); logReply({ command: "load", accepted: false, reason: m.error }); }
+      else { app.draft = m.points.map((p) => [p[0], p[1], p[2]]); renderDraft(); fitView(); }
+      break;
+    case "reply": onReply(m); break;
+  }
+}
+
+function setRover(name) {
+  if (name === app.rover) return;
+  app.rover = name; $("rover-name").textContent = name;
+  app.telemetry = null; app.status = null; app.samples = []; app.track = []; app.events = [];
+  app.path = null; app.view = null; app.lastMode = null; app.lastFailsafes = "";
+  releaseAll("rover switched");
+  renderStatus(); renderRovers();
+}
+
+// ---- telemetry, status, replies -------------------------------------------------------------
+
+function onTelemetry(t) {
+  const now = performance.now();
+  t._rx = now;
+  app.telemetry = t;
+  app.stats.received++;
+  app.samples.push(t);
+  if (app.samples.length > SAMPLES_MAX) app.samples.splice(0, app.samples.length - SAMPLES_MAX);
+  const last = app.track[app.track.length - 1];
+  if (!last || Math.hypot(t.north_m - last[0], t.east_m - last[1]) > 0.05) {
+    app.track.push([t.north_m, t.east_m]);
+    if (app.track.length > TRACK_MAX) app.track.splice(0, app.track.length - TRACK_MAX);
+  }
+  if (t.mode !== app.lastMode) {
+    if (app.lastMode !== null) app.events.push({ t: t.t_s, label: t.mode, color: "#2563eb" });
+    app.lastMode = t.mode;
+  }
+  const fs = (t.failsafes || []).join("; ");
+  if (fs !== app.lastFailsafes) {
+    if (fs) app.events.push({ t: t.t_s, label: fs, color: "#dc2626" });
+    app.lastFailsafes = fs;
+  }
+  if (app.events.length > 200) app.events.splice(0, app.events.length - 200);
+  const mode = $("mode");
+  mode.textContent = t.mode; mode.className = `mode ${t.mode}`;
+  $("failsafe-banner").textContent = fs ? `FAILSAFE: ${fs}` : "";
+  app.dirty = true;
+}
+
+function onReply(m) {
+  const p = app.pending.get(m.id);
+  app.pending.delete(m.id);
+  app.stats.replies++;
+  if (m.command === "estop" && p) app.stats.lastEstopReplyMs = performance.now() - p.sentAt;
+  const setpoint = m.command === "drive" || m.command === "manual" || m.command === "heartbeat";
+  if (!m.accepted) {
+    showRefusal(`${m.command}: refused: ${m.reason}`);
+    if (setpoint) releaseAll(`refused: ${m.reason}`);
+  } else if (!setpoint) {
+    hideRefusal();
+  }
+  if (!setpoint || !m.accepted) logReply(m);
+}
+
+function logReply(m) {
+  const li = document.createElement("li");
+  li.className = m.accepted ? "accepted" : "refused";
+  const time = new Date().toLocaleTimeString();
+  li.textContent = `${time} ${m.command}: ${m.accepted ? "accepted" : "REFUSED: " + m.reason}` +
+    (m.mode ? ` (mode ${m.mode})` : "");
+  const log = $("log");
+  log.prepend(li);
+  while (log.children.length > 60) log.lastChild.remove();
+}
+
+function showRefusal(text) { const el = $("refusal"); el.textContent = text; el.hidden = false; }
+function hideRefusal() { $("refusal").hidden = true; }
+
+function renderStatus() {
+  const s = app.status, t = app.telemetry;
+  const rows = [];
+  const add = (k, v, bad = false) => rows.push(`<tr><td>${k}</td><td${bad ? ' class="bad"' : ""}>${v}</td></tr>`);
+  if (!s) { $("status").innerHTML = "<tr><td>status</td><td>none yet (1 Hz)</td></tr>"; return; }
+  const esc = (x) => String(x).replace(/[&<>]/g, (c) => ({ "&": "&amp;", "<": "&lt;", ">": "&gt;" })[c]);
+  add("mode", esc(s.mode) + (s.estop_latched ? " (ESTOP latched: reset, then arm)" : ""), s.estop_latched);
+  add("failsafes", s.failsafes.length ? s.failsafes.map(esc).join("<br>") : "none", s.failsafes.length > 0);
+  add("last transition", esc(s.last_transition || "-"));
+  const n = s.nav420 || {};
+  const age = n.age_of_last_sample_s;
+  add("NAV420", `${n.connected ? "connected" : "DISCONNECTED"}, ${fmt(n.packet_rate_hz, 0)} Hz, last sample ` +
+    `${age == null ? "-" : fmt(age * 1000, 0) + " ms"} ago, checksum errors ${n.checksum_errors ?? "-"}`, !n.connected);
+  const mo = s.maestro || {};
+  add("Maestro", `${mo.connected ? "connected" : "DISCONNECTED"}, errors seen ${mo.errors_seen ?? "-"}, ` +
+    `serial timeouts ${mo.serial_timeouts_seen ?? "-"}`, !mo.connected);
+  const l = s.loop || {};
+  const tri = (v) => (v ? v.map((x) => fmt(x, 0)).join(" / ") : "-");
+  add("loop", `period error p50/p99/max ${tri(l.period_error_us)} us; exec ${tri(l.exec_time_us)} us; ` +
+    `overruns ${l.overruns}, missed ${l.missed_periods}, ticks ${l.ticks}`);
+  const a = s.adaptation || {};
+  add("adaptation", `${a.enabled ? "on" : "off"}${t ? (t.adapting ? ", adapting" : ", not adapting") : ""}; ` +
+    `|W| ${fmt(a.weight_norm_speed)} / ${fmt(a.weight_norm_yaw)}` +
+    (a.fault ? `<br>FALL-BACK to the fixed controller: ${esc(a.fault)}` : ""), !!a.fault);
+  const o = s.origin;
+  add("origin", o ? `${o.lat_deg.toFixed(7)}, ${o.lon_deg.toFixed(7)} (${esc(o.source)})` : "unknown yet");
+  add("stations", (s.stations || []).map(esc).join(", ") || "none");
+  $("status").innerHTML = rows.join("");
+}
+
+function renderRovers() {
+  const ul = $("rovers");
+  ul.innerHTML = "";
+  for (const r of app.rovers) {
+    const li = document.createElement("li");
+    li.dataset.rover = r.name;
+    li.className = (r.name === app.rover ? "selected " : "") + (r.alive ? "" : "gone");
+    li.innerHTML = `<span class="name"></span><span class="rmode"></span><span class="dim health"></span>`;
+    li.querySelector(".name").textContent = r.name;
+    li.querySelector(".rmode").textContent = r.mode;
+    li.querySelector(".health").textContent = r.alive ? r.health : "not seen";
+    li.onclick = () => send({ type: "select", rover: r.name });
+    ul.appendChild(li);
+  }
+}
+
+// ---- controls --------------------------------------------------------------------------------
+
+function estop() {
+  app.stats.estopSentAt = performance.now();
+  releaseAll("ESTOP");
+  command({ type: "estop" });
+}
+
+for (const b of document.querySelectorAll("button[data-cmd]")) {
+  b.addEventListener("click", () => command(JSON.parse(b.dataset.cmd)));
+}
+$("estop").addEventListener("click", estop);
+$("fit").addEventListener("click", () => fitView());
+
+document.addEventListener("keydown", (ev) => {
+  if (ev.code === "Space") { ev.preventDefault(); if (!ev.repeat) estop(); return; }
+  const key = DRIVE_KEYS[ev.code];
+  if (!key || ev.target.tagName === "INPUT") return;
+  ev.preventDefault();
+  if (!app.held.has(key)) { app.held.add(key); driveTick(); }
+});
+document.addEventListener("keyup", (ev) => {
+  const key = DRIVE_KEYS[ev.code];
+  if (key) app.held.delete(key);
+  if (app.held.size === 0 && !gamepadHeld()) stopDriving("keys released");
+});
+window.addEventListener("blur", () => releaseAll("page lost focus"));
+document.addEventListener("visibilitychange", () => { if (document.hidden) releaseAll("page hidden"); });
+
+function releaseAll(why) { app.held.clear(); stopDriving(why); }
+
+function stopDriving(why) {
+  if (app.driving) $("drive-state").textContent = `stream stopped (${why}): the rover holds on its command timeout`;
+  app.driving = false; app.headingSet = null;
+}
+
+let gamepadState = { held: false, x: 0, y: 0 };
+function gamepadHeld() { return gamepadState.held; }
+
+function pollGamepad() {
+  const pads = navigator.getGamepads ? Array.from(navigator.getGamepads()).filter(Boolean) : [];
+  const pad = pads[0];
+  if (!pad) {
+    if (gamepadState.held) { gamepadState = { held: false, x: 0, y: 0 }; if (!app.held.size) stopDriving("gamepad gone"); }
+    $("gamepad").textContent = "no gamepad"; return;
+  }
+  const dz = (v) => (Math.abs(v) < 0.12 ? 0 : v);
+  const held = !!(pad.buttons[4]?.pressed || pad.buttons[5]?.pressed); // a shoulder button: dead-man
+  if (pad.buttons[1]?.pressed) estop(); // B / circle
+  const was = gamepadState.held;
+  gamepadState = { held, x: dz(pad.axes[0] || 0), y: dz(-(pad.axes[1] || 0)) };
+  $("gamepad").textContent = `gamepad ${pad.id.slice(0, 40)}: ${held ? "dead-man held" : "hold a shoulder button to drive"}`;
+  if (was && !held && !app.held.size) stopDriving("dead-man released");
+}
+
+function driveTick() {
+  const t = app.telemetry;
+  const active = app.held.size > 0 || gamepadHeld();
+  if (!active) return;
+  if (!t || !app.open || document.hidden) { stopDriving("no telemetry or no link"); return; }
+  const h = app.held, g = gamepadState;
+  const fwd = (h.has("up") ? 1 : 0) - (h.has("down") ? 1 : 0) + g.y;
+  const turn = (h.has("right") ? 1 : 0) - (h.has("left") ? 1 : 0) + g.x;
+  let body;
+  if (t.mode === "AUTO") {
+    if (app.headingSet === null) app.headingSet = t.heading_rad;
+    app.headingSet = wrapPi(app.headingSet + rad(+$("drive-turn").value) * (SETPOINT_PERIOD_MS / 1000) * Math.max(-1, Math.min(1, turn)));
+    const v = +$("drive-speed").value * Math.max(-0.5, Math.min(1, fwd));
+    body = { type: "drive", speed_m_s: v, heading_rad: app.headingSet };
+    $("drive-state").textContent = `streaming AUTO: ${v.toFixed(2)} m/s, heading ${deg(app.headingSet).toFixed(0)} deg`;
+  } else if (t.mode === "MANUAL") {
+    const thr = +$("manual-throttle").value * Math.max(-1, Math.min(1, fwd));
+    const st = +$("manual-steer").value * Math.max(-1, Math.min(1, turn));
+    body = { type: "manual", throttle: thr, steer: st };
+    $("drive-state").textContent = `streaming MANUAL: throttle ${thr.toFixed(2)}, steer ${st.toFixed(2)}`;
+  } else {
+    $("drive-state").textContent = `drive keys work in AUTO or MANUAL (mode is ${t.mode})`;
+    return;
+  }
+  app.driving = true;
+  command(body);
+}
+setInterval(driveTick, SETPOINT_PERIOD_MS);
+
+// ---- waypoints -------------------------------------------------------------------------------
+
+function renderDraft() {
+  const body = $("wp-table").querySelector("tbody");
+  body.innerHTML = "";
+  app.draft.forEach((p, i) => {
+    const tr = document.createElement("tr");
+    tr.innerHTML = `<td>${i + 1}</td><td>${p[0].toFixed(2)}</td><td>${p[1].toFixed(2)}</td>` +
+      `<td><input type="number" step="0.1" min="0" max="5" class="wp-speed"></td><td><button class="wp-del">x</button></td>`;
+    const input = tr.querySelector("input");
+    input.value = p[2];
+    input.addEventListener("change", () => { app.draft[i][2] = +input.value; });
+    tr.querySelector(".wp-del").onclick = () => { app.draft.splice(i, 1); renderDraft(); };
+    body.appendChild(tr);
+  });
+  $("wp-count").textContent = `${app.draft.length} points (draft)`;
+}
+
+$("wp-upload").addEventListener("click", () => {
+  command({ type: "path", points: app.draft.map((p) => [p[0], p[1], p[2]]), lookahead_m: +$("wp-lookahead").value });
+});
+$("wp-clear").addEventListener("click", () => { app.draft = []; renderDraft(); });
+$("wp-undo").addEventListener("click", () => { app.draft.pop(); renderDraft(); });
+$("wp-file").addEventListener("change", (ev) => {
+  const file = ev.target.files[0];
+  if (!file) return;
+  file.text().then((text) => send({ type: "load", id: app.nextId++, filename: file.name, text,
+    speed_m_s: +$("wp-speed").value }));
+  ev.target.value = "";
+});
+
+// ---- map -------------------------------------------------------------------------------------
+
+const map = $("map");
+function sizeCanvas(c) {
+  const w = Math.round(c.clientWidth), h = Math.round(c.clientHeight);
+  if (c.width !== w || c.height !== h) { c.width = w; c.height = h; return true; }
+  return false;
+}
+
+function fitView() {
+  const pts = [[0, 0], ...app.track, ...app.draft, ...(app.path ? app.path.points : [])];
+  if (app.telemetry) pts.push([app.telemetry.north_m, app.telemetry.east_m]);
+  let nmin = Infinity, nmax = -Infinity, emin = Infinity, emax = -Infinity;
+  for (const [n, e] of pts) { nmin = Math.min(nmin, n); nmax = Math.max(nmax, n); emin = Math.min(emin, e); emax = Math.max(emax, e); }
+  const W = map.width || 640, H = map.height || 440;
+  const span = Math.max(20, (nmax - nmin) * 1.3, ((emax - emin) * 1.3 * H) / W);
+  app.view = { cn: (nmin + nmax) / 2, ce: (emin + emax) / 2, mpp: span / H };
+}
+
+function toPixel(n, e) {
+  const v = app.view;
+  return [map.width / 2 + (e - v.ce) / v.mpp, map.height / 2 - (n - v.cn) / v.mpp];
+}
+function toLocal(x, y) {
+  const v = app.view;
+  return [v.cn - (y - map.height / 2) * v.mpp, v.ce + (x - map.width / 2) * v.mpp];
+}
+app.toPixel = (n, e) => { // page coordinates, for the tests
+  const [x, y] = toPixel(n, e); const r = map.getBoundingClientRect();
+  return [r.left + x, r.top + y];
+};
+
+map.addEventListener("click", (ev) => {
+  if (!app.view) fitView();
+  const r = map.getBoundingClientRect();
+  const [n, e] = toLocal(ev.clientX - r.left, ev.clientY - r.top);
+  app.draft.push([n, e, +$("wp-speed").value]);
+  renderDraft();
+});
+map.addEventListener("wheel", (ev) => {
+  ev.preventDefault();
+  if (!app.view) fitView();
+  app.view.mpp *= ev.deltaY > 0 ? 1.15 : 1 / 1.15;
+}, { passive: false });
+
+function niceLength(m) {
+  const p = Math.pow(10, Math.floor(Math.log10(m)));
+  for (const k of [1, 2, 5, 10]) if (k * p >= m) return k * p;
+  return 10 * p;
+}
+
+function polyline(ctx, pts, close = false) {
+  ctx.beginPath();
+  pts.forEach(([n, e], i) => { const [x, y] = toPixel(n, e); i ? ctx.lineTo(x, y) : ctx.moveTo(x, y); });
+  if (close) ctx.closePath();
+  ctx.stroke();
+}
+
+function drawMap() {
+  sizeCanvas(map);
+  const ctx = map.getContext("2d");
+  const W = map.width, H = map.height;
+  ctx.clearRect(0, 0, W, H);
+  if (!app.view) fitView();
+  const t = app.telemetry;
+  if (t) { // keep the rover in sight
+    const [x, y] = toPixel(t.north_m, t.east_m);
+    if (x < 10 || y < 10 || x > W - 10 || y > H - 10) fitView();
+  }
+  // grid
+  const step = niceLength(app.view.mpp * 60);
+  ctx.strokeStyle = "#f0f0f0"; ctx.lineWidth = 1;
+  const [n0, e0] = toLocal(0, H), [n1, e1] = toLocal(W, 0);
+  for (let e = Math.ceil(e0 / step) * step; e <= e1; e += step) { const [x] = toPixel(0, e); ctx.beginPath(); ctx.moveTo(x, 0); ctx.lineTo(x, H); ctx.stroke(); }
+  for (let n = Math.ceil(n0 / step) * step; n <= n1; n += step) { const [, y] = toPixel(n, 0); ctx.beginPath(); ctx.moveTo(0, y); ctx.lineTo(W, y); ctx.stroke(); }
+  // origin
+  const [ox, oy] = toPixel(0, 0);
+  ctx.strokeStyle = "#9ca3af"; ctx.beginPath(); ctx.moveTo(ox - 6, oy); ctx.lineTo(ox + 6, oy); ctx.moveTo(ox, oy - 6); ctx.lineTo(ox, oy + 6); ctx.stroke();
+  // uploaded path
+  if (app.path && app.path.points) {
+    ctx.strokeStyle = "#2563eb"; ctx.lineWidth = 2; ctx.setLineDash([6, 4]);
+    polyline(ctx, app.path.points); ctx.setLineDash([]);
+  }
+  // draft waypoints
+  if (app.draft.length) {
+    ctx.strokeStyle = "#f59e0b"; ctx.lineWidth = 1.5; polyline(ctx, app.draft);
+    ctx.fillStyle = "#b45309"; ctx.font = "11px sans-serif";
+    app.draft.forEach(([n, e], i) => { const [x, y] = toPixel(n, e); ctx.beginPath(); ctx.arc(x, y, 4, 0, 2 * Math.PI); ctx.fill(); ctx.fillText(String(i + 1), x + 6, y - 6); });
+  }
+  // track
+  if (app.track.length > 1) { ctx.strokeStyle = "#16a34a"; ctx.lineWidth = 2; polyline(ctx, app.track); }
+  if (t) {
+    if (t.target_m) { // the guidance's target point
+      const [tx, ty] = toPixel(t.target_m[0], t.target_m[1]);
+      const [rx, ry] = toPixel(t.north_m, t.east_m);
+      ctx.strokeStyle = "#c026d3"; ctx.lineWidth = 1; ctx.beginPath(); ctx.moveTo(rx, ry); ctx.lineTo(tx, ty); ctx.stroke();
+      ctx.beginPath(); ctx.arc(tx, ty, 6, 0, 2 * Math.PI); ctx.stroke();
+      ctx.beginPath(); ctx.moveTo(tx - 9, ty); ctx.lineTo(tx + 9, ty); ctx.moveTo(tx, ty - 9); ctx.lineTo(tx, ty + 9); ctx.stroke();
+    }
+    const [x, y] = toPixel(t.north_m, t.east_m);
+    const h = t.heading_rad, s = 12;
+    const pt = (a, r) => [x + Math.sin(h + a) * r, y - Math.cos(h + a) * r];
+    ctx.fillStyle = t.mode === "ESTOP" ? "#dc2626" : "#111827";
+    ctx.beginPath(); ctx.moveTo(...pt(0, s)); ctx.lineTo(...pt(2.5, s * 0.8)); ctx.lineTo(...pt(-2.5, s * 0.8)); ctx.closePath(); ctx.fill();
+  }
+  // north arrow and scale
+  ctx.fillStyle = "#111"; ctx.strokeStyle = "#111"; ctx.lineWidth = 2;
+  ctx.beginPath(); ctx.moveTo(24, 44); ctx.lineTo(24, 14); ctx.stroke();
+  ctx.beginPath(); ctx.moveTo(24, 8); ctx.lineTo(18, 20); ctx.lineTo(30, 20); ctx.closePath(); ctx.fill();
+  ctx.font = "bold 12px sans-serif"; ctx.fillText("N", 34, 20);
+  const len = niceLength(app.view.mpp * 100), px = len / app.view.mpp;
+  ctx.beginPath(); ctx.moveTo(16, H - 16); ctx.lineTo(16 + px, H - 16); ctx.moveTo(16, H - 21); ctx.lineTo(16, H - 11); ctx.moveTo(16 + px, H - 21); ctx.lineTo(16 + px, H - 11); ctx.stroke();
+  ctx.font = "12px sans-serif"; ctx.fillText(`${len} m`, 20 + px, H - 12);
+  if (t) ctx.fillText(`N ${t.north_m.toFixed(1)} m  E ${t.east_m.toFixed(1)} m  ${t.speed_m_s.toFixed(2)} m/s  hdg ${deg(t.heading_rad).toFixed(0)} deg`, 60, 20);
+}
+
+// ---- plots -----------------------------------------------------------------------------------
+
+const PLOTS = [
+  { id: "plot-speed", title: "speed m/s", series: [
+    ["V", "#111827", (t) => t.speed_m_s], ["ref", "#2563eb", (t) => t.speed_ref_m_s], ["cmd", "#9ca3af", (t) => t.speed_cmd_m_s]] },
+  { id: "plot-heading", title: "heading deg", wrap: true, series: [
+    ["psi", "#111827", (t) => deg(t.heading_rad)], ["ref", "#2563eb", (t) => deg(t.heading_ref_rad)], ["cmd", "#9ca3af", (t) => deg(t.heading_cmd_rad)]] },
+  { id: "plot-yaw", title: "yaw rate deg/s", series: [
+    ["r", "#111827", (t) => deg(t.yaw_rate_rad_s)], ["ref", "#2563eb", (t) => deg(t.yaw_rate_ref_rad_s)]] },
+  { id: "plot-inputs", title: "throttle, steering rad", series: [
+    ["thr F", "#16a34a", (t) => t.throttle[0]], ["thr R", "#86efac", (t) => t.throttle[1]],
+    ["steer F", "#c026d3", (t) => t.steer_rad[0]], ["steer R", "#f0abfc", (t) => t.steer_rad[1]]] },
+  { id: "plot-nn", title: "network outputs", series: [
+    ["nn V m/s2", "#ea580c", (t) => t.nn_speed_m_s2], ["nn r rad/s2", "#0891b2", (t) => t.nn_yaw_rad_s2]] },
+  { id: "plot-weights", title: "weight norms", series: [
+    ["|W| V", "#ea580c", (t) => t.weight_norm_speed], ["|W| r", "#0891b2", (t) => t.weight_norm_yaw]] },
+];
+
+function drawPlot(p, samples, t1) {
+  const c = $(p.id);
+  sizeCanvas(c);
+  const ctx = c.getContext("2d"), W = c.width, H = c.height;
+  const L = 38, R = 6, T = 16, B = 14;
+  ctx.clearRect(0, 0, W, H);
+  const t0 = t1 - WINDOW_S;
+  let lo = Infinity, hi = -Infinity;
+  for (const s of samples) for (const [, , f] of p.series) { const v = f(s); if (isFinite(v)) { lo = Math.min(lo, v); hi = Math.max(hi, v); } }
+  if (!isFinite(lo)) { lo = -1; hi = 1; }
+  if (hi - lo < 1e-3) { lo -= 0.5; hi += 0.5; }
+  const pad = (hi - lo) * 0.08; lo -= pad; hi += pad;
+  const X = (t) => L + ((t - t0) / WINDOW_S) * (W - L - R);
+  const Y = (v) => T + (1 - (v - lo) / (hi - lo)) * (H - T - B);
+  ctx.strokeStyle = "#e5e7eb"; ctx.lineWidth = 1; ctx.strokeRect(L, T, W - L - R, H - T - B);
+  ctx.fillStyle = "#6b7280"; ctx.font = "10px sans-serif";
+  ctx.fillText(hi.toFixed(2), 2, T + 8); ctx.fillText(lo.toFixed(2), 2, H - B);
+  if (lo < 0 && hi > 0) { ctx.strokeStyle = "#f3f4f6"; ctx.beginPath(); ctx.moveTo(L, Y(0)); ctx.lineTo(W - R, Y(0)); ctx.stroke(); }
+  for (const ev of app.events) { // mode changes (blue) and failsafes (red)
+    if (ev.t < t0) continue;
+    const x = X(ev.t);
+    ctx.strokeStyle = ev.color; ctx.setLineDash([3, 3]); ctx.beginPath(); ctx.moveTo(x, T); ctx.lineTo(x, H - B); ctx.stroke(); ctx.setLineDash([]);
+    ctx.fillStyle = ev.color; ctx.fillText(ev.label.slice(0, 28), Math.min(x + 2, W - 90), T + 10);
+  }
+  for (const [, color, f] of p.series) {
+    ctx.strokeStyle = color; ctx.lineWidth = 1.3; ctx.beginPath();
+    let prev = null;
+    for (const s of samples) {
+      const v = f(s); if (!isFinite(v)) { prev = null; continue; }
+      const x = X(s.t_s), y = Y(v);
+      if (prev === null || (p.wrap && Math.abs(v - prev) > 180)) ctx.moveTo(x, y); else ctx.lineTo(x, y);
+      prev = v;
+    }
+    ctx.stroke();
+  }
+  let lx = L + 4;
+  ctx.font = "bold 11px sans-serif"; ctx.fillStyle = "#111"; ctx.fillText(p.title, lx, 11); lx += ctx.measureText(p.title).width + 10;
+  ctx.font = "10px sans-serif";
+  for (const [name, color] of p.series) { ctx.fillStyle = color; ctx.fillText(name, lx, 11); lx += ctx.measureText(name).width + 8; }
+}
+
+function drawPlots() {
+  const t = app.telemetry;
+  if (!t) return;
+  const t1 = t.t_s, t0 = t1 - WINDOW_S;
+  let i = app.samples.length - 1;
+  while (i > 0 && app.samples[i - 1].t_s >= t0) i--;
+  const window = app.samples.slice(Math.max(0, i));
+  for (const p of PLOTS) drawPlot(p, window, t1);
+}
+
+// ---- frame loop: draw whatever arrived since the last frame ---------------------------------
+
+let lastStatusDraw = 0;
+function frame(now) {
+  pollGamepad();
+  if (app.dirty) {
+    app.dirty = false;
+    drawMap();
+    drawPlots();
+    const t = app.telemetry;
+    const s = app.stats;
+    s.frames++;
+    s.drawnSeq = t.seq;
+    s.lastLagMs = performance.now() - t._rx; // received -> drawn
+    s.lagMs.push(s.lastLagMs); if (s.lagMs.length > 2000) s.lagMs.shift();
+    s.frameTimes.push(now); if (s.frameTimes.length > 2000) s.frameTimes.shift();
+    const recent = s.frameTimes.filter((x) => x > now - 1000).length;
+    $("rate").textContent = `drawing ${recent} frames/s, telemetry seq ${t.seq}`;
+    if (now - lastStatusDraw > 500) { renderStatus(); lastStatusDraw = now; }
+  } else if (!app.telemetry) {
+    drawMap();
+  }
+  requestAnimationFrame(frame);
+}
+
+renderStatus();
+renderDraft();
+connect();
+requestAnimationFrame(frame);
