@@ -19,6 +19,7 @@ from typing import Any
 import pytest
 
 from roverd.config import deep_merge
+from roverd.flightlog import read_log
 from roverd.tomlwrite import dumps
 from roverd.tools.demo import free_port
 from roverd.tools.ground import GroundStation, client_config
@@ -272,10 +273,10 @@ def test_roverctl_record_writes_an_mcap_of_what_it_receives(
     assert topics.count("/status") >= 1
 
 
-def test_the_readme_demo_runs_and_leaves_nothing_behind() -> None:
+def test_the_readme_demo_runs_and_leaves_nothing_behind(tmp_path: Path) -> None:
     before = set(Path(tempfile.gettempdir()).glob("roverd-fake-*"))
     result = subprocess.run(
-        [sys.executable, "-m", "roverd.cli", "demo", "--seconds", "12"],
+        [sys.executable, "-m", "roverd.cli", "demo", "--seconds", "12", "--log-dir", str(tmp_path)],
         capture_output=True,
         text=True,
         timeout=180,
@@ -286,3 +287,8 @@ def test_the_readme_demo_runs_and_leaves_nothing_behind() -> None:
     assert "PATH " in result.stdout  # telemetry lines while following the path
     assert "roverd exited with 0" in result.stdout
     assert set(Path(tempfile.gettempdir()).glob("roverd-fake-*")) == before
+    # the flight log is kept, and the demo says where and how to draw it
+    logs = list(tmp_path.glob("*.mcap"))
+    assert len(logs) == 1 and f"flight log: {logs[0]}" in result.stdout
+    assert f"roverd-report {logs[0]}" in result.stdout
+    assert any(topic == "/tick" for topic, _t, _r in read_log(logs[0]))

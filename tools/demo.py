@@ -5,7 +5,11 @@ Starts ``roverd-hil`` (the simulated rover behind pseudo-terminals) and
 then acts as a ground station: arm, upload the rounded rectangle of the
 paper's Fig. 3, follow it in PATH mode while printing telemetry once a
 second, then HOLD and disarm, print the rover's status, and stop both
-children. Everything stays on 127.0.0.1 and nothing is left behind.
+children. Everything stays on 127.0.0.1; the fake rover's files go, the
+flight log and the daemon's log stay (``--log-dir``) and the demo prints
+where, with the ``roverd-report`` command for them. ``--console`` opens the
+operator's console on the demo rover (``roverctl console``) and keeps it, and
+the rover, up after the mission until Ctrl-C.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 import tomllib
 from collections.abc import Iterator
@@ -153,14 +158,20 @@ def fake_rover(
     station: str = "demo",
     scenario: Path | None = None,
     daemon_output: Any = subprocess.DEVNULL,
+    port: int | None = None,
 ) -> Iterator[FakeRover]:
-    """roverd-hil and roverd as child processes, Zenoh on a free loopback port; all cleaned up."""
+    """roverd-hil and roverd as child processes, Zenoh on a loopback port; all cleaned up.
+
+    ``overrides`` may name the rover (``{"name": "max2"}``) or keep its flight log
+    (``{"log": {"directory": ...}}``: outside the folder removed at the end).
+    """
     directory = Path(tempfile.mkdtemp(prefix="roverd-fake-"))
     procs: list[subprocess.Popen[Any]] = []
+    name = str((overrides or {}).get("name", "max1"))
     try:
         hil, info = start_hil(directory, scenario)
         procs.append(hil)
-        port = free_port()
+        port = port or free_port()
         config = write_daemon_config(
             Path(info["config"]),
             port,
@@ -173,7 +184,7 @@ def fake_rover(
             stderr=daemon_output,
         )
         procs.append(daemon)
-        gs = GroundStation("max1", [], station, config=client_config([f"tcp/127.0.0.1:{port}"]))
+        gs = GroundStation(name, [], station, config=client_config([f"tcp/127.0.0.1:{port}"]))
         try:
             yield FakeRover(directory, info, port, daemon, gs)
         finally:
@@ -184,23 +195,92 @@ def fake_rover(
         shutil.rmtree(directory, ignore_errors=True)
 
 
+DEFAULT_LOG_DIR = Path(tempfile.gettempdir()) / "roverd-demo"
+
+
+def start_console(zenoh_port: int, port: int, log: Any) -> subprocess.Popen[str]:
+    """``roverctl console`` on the demo rover; returns once it serves."""
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "roverd.tools.roverctl",
+            "--connect",
+            f"tcp/127.0.0.1:{zenoh_port}",
+            "--station",
+            "console",
+            "console",
+            "--port",
+            str(port),
+            "--open",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=log,
+        text=True,
+    )
+    assert proc.stdout is not None
+    line = proc.stdout.readline()
+    if not line.startswith("console:"):
+        stop(proc)
+        raise RuntimeError(f"roverctl console did not start: {line!r}")
+    return proc
+
+
+def wait_for_ctrl_c() -> None:
+    done = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: done.set())
+    done.wait()
+
+
+def flight_logs(directory: Path, since: float) -> list[Path]:
+    return sorted(p for p in directory.glob("*.mcap") if p.stat().st_mtime >= since)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="roverd demo", description=__doc__.split("\n")[0])
     parser.add_argument("--seconds", type=float, default=90.0, help="how long to drive at most")
     parser.add_argument("--scenario", type=Path, help="plant and faults for the fake rover")
+    parser.add_argument(
+        "--log-dir", type=Path, default=DEFAULT_LOG_DIR, help="where the flight log is kept"
+    )
+    parser.add_argument("--port", type=int, help="the rover's Zenoh port (default: a free one)")
+    parser.add_argument("--console", action="store_true", help="open the operator's console")
+    parser.add_argument("--console-port", type=int, default=8080)
     args = parser.parse_args(argv)
-    log_path = Path(tempfile.mkstemp(prefix="roverd-demo-", suffix=".log")[1])
-    with log_path.open("w") as log_file, fake_rover(None, "demo", args.scenario, log_file) as rover:
+    log_dir = args.log_dir.resolve()
+    log_dir.mkdir(parents=True, exist_ok=True)
+    started = time.time() - 1.0
+    stamp = time.strftime("%Y%m%dT%H%M%S")
+    log_path = log_dir / f"roverd-{stamp}.log"
+    keep = {"log": {"directory": str(log_dir)}}
+    console: subprocess.Popen[str] | None = None
+    with (
+        log_path.open("w") as log_file,
+        fake_rover(keep, "demo", args.scenario, log_file, args.port) as rover,
+    ):
         print(f"fake rover: NAV420 at {rover.info['nav420']}, Maestro at {rover.info['maestro']}")
         print(f"roverd: Zenoh on tcp/127.0.0.1:{rover.port}", flush=True)
-        wait_for_rover(rover.gs, 20.0)
-        drive_mission(rover.gs, args.seconds)
-        status = rover.gs.latest("status", 3.0)
-        if status:
-            print(format_status(status))
+        try:
+            if args.console:
+                console = start_console(rover.port, args.console_port, log_file)
+                print(f"console: http://127.0.0.1:{args.console_port}/", flush=True)
+            wait_for_rover(rover.gs, 20.0)
+            drive_mission(rover.gs, args.seconds)
+            status = rover.gs.latest("status", 3.0)
+            if status:
+                print(format_status(status))
+            if console is not None:
+                print("the console stays open on the rover; Ctrl-C ends the demo", flush=True)
+                wait_for_ctrl_c()
+        finally:
+            if console is not None:
+                stop(console)
         code = stop(rover.daemon)
-    print(f"roverd exited with {code}; the last lines of its log:")
+    print(f"roverd exited with {code}; the last lines of its log ({log_path}):")
     for line in log_path.read_text().splitlines()[-5:]:
         print("  " + line)
-    log_path.unlink()
+    for path in flight_logs(log_dir, started):
+        print(f"flight log: {path}")
+        print(f"  figures:  roverd-report {path} --out {path.with_suffix('')}-report/")
     return 0 if code == 0 else 1

@@ -27,7 +27,7 @@ LAUNCH_ARGS = [
     "--disable-sync",
     "--no-first-run",
 ]
-VIEWPORT = {"width": 1500, "height": 1250}
+VIEWPORT_W, VIEWPORT_H = 1500, 1250
 
 
 def browser_missing() -> str:
@@ -89,7 +89,7 @@ def browser_page(url: str) -> Iterator[Any]:
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=LAUNCH_ARGS)
         try:
-            page = browser.new_page(viewport=VIEWPORT)
+            page = browser.new_page(viewport={"width": VIEWPORT_W, "height": VIEWPORT_H})
             page.goto(url)
             yield page
         finally:
