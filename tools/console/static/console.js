@@ -21,7 +21,7 @@ const app = {
   view: null, lastMode: null, lastFailsafes: "",
   pending: new Map(), // id -> {command, sentAt}
   stats: { received: 0, frames: 0, drawnSeq: 0, lastLagMs: 0, lagMs: [], frameTimes: [],
-           estopSentAt: 0, replies: 0 },
+           behind: 0, estopSentAt: 0, estopLatencyMs: [], replies: 0, setpointsSent: 0 },
 };
 window.consoleApp = app;
 
@@ -102,6 +102,10 @@ function setRover(name) {
 function onTelemetry(t) {
   const now = performance.now();
   t._rx = now;
+  if (t.mode === "ESTOP" && app.stats.estopSentAt) { // click -> ESTOP seen in telemetry
+    app.stats.estopLatencyMs.push(now - app.stats.estopSentAt);
+    app.stats.estopSentAt = 0;
+  }
   app.telemetry = t;
   app.stats.received++;
   app.samples.push(t);
@@ -282,6 +286,7 @@ function driveTick() {
     return;
   }
   app.driving = true;
+  app.stats.setpointsSent++;
   command(body);
 }
 setInterval(driveTick, SETPOINT_PERIOD_MS);
@@ -469,11 +474,14 @@ function drawPlot(p, samples, t1) {
   ctx.fillStyle = "#6b7280"; ctx.font = "10px sans-serif";
   ctx.fillText(hi.toFixed(2), 2, T + 8); ctx.fillText(lo.toFixed(2), 2, H - B);
   if (lo < 0 && hi > 0) { ctx.strokeStyle = "#f3f4f6"; ctx.beginPath(); ctx.moveTo(L, Y(0)); ctx.lineTo(W - R, Y(0)); ctx.stroke(); }
+  let row = 0, lastX = -Infinity;
   for (const ev of app.events) { // mode changes (blue) and failsafes (red)
     if (ev.t < t0) continue;
     const x = X(ev.t);
     ctx.strokeStyle = ev.color; ctx.setLineDash([3, 3]); ctx.beginPath(); ctx.moveTo(x, T); ctx.lineTo(x, H - B); ctx.stroke(); ctx.setLineDash([]);
-    ctx.fillStyle = ev.color; ctx.fillText(ev.label.slice(0, 28), Math.min(x + 2, W - 90), T + 10);
+    row = x - lastX < 70 ? (row + 1) % 4 : 0; // stagger labels that would overlap
+    lastX = x;
+    ctx.fillStyle = ev.color; ctx.fillText(ev.label.slice(0, 24), Math.min(x + 2, W - 90), T + 10 + 10 * row);
   }
   for (const [, color, f] of p.series) {
     ctx.strokeStyle = color; ctx.lineWidth = 1.3; ctx.beginPath();
@@ -514,6 +522,7 @@ function frame(now) {
     const t = app.telemetry;
     const s = app.stats;
     s.frames++;
+    if (s.drawnSeq && t.seq > s.drawnSeq + 5) s.behind++; // more than 5 samples in one frame
     s.drawnSeq = t.seq;
     s.lastLagMs = performance.now() - t._rx; // received -> drawn
     s.lagMs.push(s.lastLagMs); if (s.lagMs.length > 2000) s.lagMs.shift();
