@@ -43,16 +43,16 @@ def browser_missing() -> str:
 
 @contextlib.contextmanager
 def console_process(
-    connect: str, rover: str, port: int, station: str = "console", log: Any = None
+    connect: str | list[str], rover: str, port: int, station: str = "console", log: Any = None
 ) -> Iterator[subprocess.Popen[str]]:
     """``roverctl console`` as a child process, until it prints its address; stopped after."""
+    endpoints = [connect] if isinstance(connect, str) else connect
     proc = subprocess.Popen(
         [
             sys.executable,
             "-m",
             "roverd.tools.roverctl",
-            "--connect",
-            connect,
+            *[arg for e in endpoints for arg in ("--connect", e)],
             "--rover",
             rover,
             "--station",
