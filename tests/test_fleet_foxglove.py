@@ -140,7 +140,8 @@ def foxglove_bridge(rover: FakeRover, port: int) -> Iterator[subprocess.Popen[st
     try:
         assert proc.stdout is not None
         line = proc.stdout.readline()
-        assert line.startswith("foxglove: ws://127.0.0.1:"), line + (proc.stderr.read() or "")
+        why = proc.stderr.read() if proc.stderr else ""
+        assert line.startswith("foxglove: ws://127.0.0.1:"), line + why
         yield proc
     finally:
         proc.terminate()

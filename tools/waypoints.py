@@ -30,7 +30,17 @@ from roverd.geodesy import to_local
 
 LAT_NAMES = {"lat", "latitude", "lat_deg"}
 LON_NAMES = {"lon", "lng", "long", "longitude", "lon_deg"}
-GEOJSON_TYPES = {"FeatureCollection", "Feature", "LineString", "MultiPoint", "Point"}
+GEOJSON_TYPES = {  # every GeoJSON type, so that an unsupported one is named, not misread
+    "FeatureCollection",
+    "Feature",
+    "LineString",
+    "MultiPoint",
+    "Point",
+    "Polygon",
+    "MultiLineString",
+    "MultiPolygon",
+    "GeometryCollection",
+}
 
 
 class WaypointError(ValueError):
