@@ -32,14 +32,15 @@ from roverd.tools.demo import FakeRover, fake_rover, free_port, wait_for_rover
 pytestmark = pytest.mark.skipif(bool(browser_missing()), reason=browser_missing() or "-")
 
 # The browser shares two loaded cores with the daemon and the plant: a NAV420
-# sample can arrive late, so the staleness limit is relaxed from 0.1 s (this
+# sample can arrive late (0.5 s seen at a load average of 14), so the staleness
+# limit is relaxed from 0.1 s to 2 s (this
 # test is about the console, not about the NAV420 failsafe, tested elsewhere).
-LOADED_MACHINE = {"nav420": {"stale_after_s": 0.5}}
+LOADED_MACHINE = {"nav420": {"stale_after_s": 2.0}}
 
 
 @pytest.fixture
 def rover() -> Iterator[FakeRover]:
-    with fake_rover(LOADED_MACHINE, station="test") as r:
+    with fake_rover(LOADED_MACHINE, station="test", take_control=False) as r:
         wait_for_rover(r.gs, 30.0)
         yield r
 
@@ -87,9 +88,10 @@ def test_drive_from_the_page_refusals_path_and_estop(page: Any, tmp_path: Path) 
     assert page.locator("#refusal").is_visible()
     assert "refused" in page.locator("#refusal").text_content()
 
-    # arm, AUTO, hold the up key: the rover's speed rises
+    # arm (which takes control: nobody holds it), AUTO, hold the up key: the speed rises
     click_button(page, "arm")
     assert "accepted" in last_reply(page, "arm")
+    wait_for(page, "document.querySelector('#control').textContent.includes('this console')", 5)
     click_button(page, "AUTO")
     _wait_mode(page, "AUTO")
     page.keyboard.down("ArrowUp")
@@ -127,6 +129,14 @@ def test_drive_from_the_page_refusals_path_and_estop(page: Any, tmp_path: Path) 
         60.0,
     )
     track = page.evaluate("window.consoleApp.track")
+    transition = page.evaluate(
+        "window.consoleApp.status && window.consoleApp.status.last_transition"
+    )
+    events = page.evaluate("window.consoleApp.events.map(e => e.label)")
+    assert "PATH -> HOLD" in str(transition) and "failsafe" not in str(transition), (
+        transition,
+        events,
+    )
     for point in draft[1:]:
         assert _near(track, point) < 1.5, (point, _near(track, point))
     assert len(page.evaluate("window.consoleApp.path.points")) == 3  # drawn as uploaded

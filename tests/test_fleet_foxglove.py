@@ -23,14 +23,14 @@ from roverd.foxglove_schemas import POSE_SCHEMAS
 from roverd.tools.demo import FakeRover, fake_rover, free_port, wait_for_rover
 from roverd.tools.foxglove_client import collect_sync
 
-LOADED_MACHINE = {"nav420": {"stale_after_s": 0.5}}
+LOADED_MACHINE = {"nav420": {"stale_after_s": 2.0}}
 
 
 @pytest.fixture
 def two_rovers() -> Iterator[tuple[FakeRover, FakeRover]]:
     with (
-        fake_rover({"name": "max1", **LOADED_MACHINE}, station="test") as a,
-        fake_rover({"name": "max2", **LOADED_MACHINE}, station="test") as b,
+        fake_rover({"name": "max1", **LOADED_MACHINE}, station="test", take_control=False) as a,
+        fake_rover({"name": "max2", **LOADED_MACHINE}, station="test", take_control=False) as b,
     ):
         wait_for_rover(a.gs, 30.0)
         wait_for_rover(b.gs, 30.0)
@@ -59,6 +59,7 @@ def test_list_and_estop_all_reach_every_rover(two_rovers: tuple[FakeRover, FakeR
     text = roverctl([a, b], "list")
     assert "max1" in text.stdout and "max2" in text.stdout and "DISARMED" in text.stdout
 
+    assert b.gs.take().accepted  # another station in control of one: ESTOP needs no control
     assert b.gs.send({"type": "arm"}).accepted  # one of them armed, the other not: both stop
     stopped = roverctl([a, b], "estop", "--all")
     assert stopped.returncode == 0, stopped.stdout + stopped.stderr
@@ -99,7 +100,14 @@ def test_the_console_lists_both_rovers_and_switches(
         wait_for(page, "window.consoleApp.rover === 'max2' && window.consoleApp.telemetry", 10.0)
         assert page.text_content("#rover-name") == "max2"
         assert page.locator("#rovers li.selected").get_attribute("data-rover") == "max2"
-        click_button(page, "arm")  # goes to the selected rover only
+        # another station holds control of max2: the page shows the rover's refusal
+        assert b.gs.take().accepted
+        click_button(page, "arm")
+        refused = last_reply(page, "arm")
+        assert "REFUSED" in refused and "controlled by test" in refused, refused
+        assert b.gs.release().accepted
+        page.evaluate("document.querySelector('#log').innerHTML = ''")
+        click_button(page, "arm")  # goes to the selected rover only, taking control
         assert "accepted" in last_reply(page, "arm")
         wait_for(page, "window.consoleApp.telemetry.mode === 'HOLD'", 5.0)
         ta, tb = a.gs.latest("telemetry", 2.0), b.gs.latest("telemetry", 2.0)

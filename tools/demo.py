@@ -159,6 +159,7 @@ def fake_rover(
     scenario: Path | None = None,
     daemon_output: Any = subprocess.DEVNULL,
     port: int | None = None,
+    take_control: bool = True,
 ) -> Iterator[FakeRover]:
     """roverd-hil and roverd as child processes, Zenoh on a loopback port; all cleaned up.
 
@@ -184,7 +185,13 @@ def fake_rover(
             stderr=daemon_output,
         )
         procs.append(daemon)
-        gs = GroundStation(name, [], station, config=client_config([f"tcp/127.0.0.1:{port}"]))
+        gs = GroundStation(
+            name,
+            [],
+            station,
+            config=client_config([f"tcp/127.0.0.1:{port}"]),
+            take_control=take_control,
+        )
         try:
             yield FakeRover(directory, info, port, daemon, gs)
         finally:
@@ -271,6 +278,7 @@ def main(argv: list[str] | None = None) -> int:
             if status:
                 print(format_status(status))
             if console is not None:
+                rover.gs.release()  # so that the console's operator can take control
                 print("the console stays open on the rover; Ctrl-C ends the demo", flush=True)
                 wait_for_ctrl_c()
         finally:

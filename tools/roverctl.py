@@ -2,6 +2,7 @@
 
     roverctl [--rover max1] [--connect tcp/192.0.2.5:7447] COMMAND ...
 
+    take | release                                  (control: one station at a time)
     arm | disarm | reset
     estop [--all]                                   (--all: every rover reachable; who answered)
     list [--json]                                   (every rover on the network: mode, health)
@@ -17,6 +18,9 @@
     record FILE.mcap                                (telemetry and status into an MCAP log)
     console [--port 8080] [--host 127.0.0.1]        (the operator's console in a browser)
     foxglove [--port 8765] [--host 127.0.0.1]       (live telemetry to a Foxglove server)
+
+--take sends take first (and release when done): commands that move or configure
+the rover need control; estop never does (any operator, always).
 
 Exit codes: 0 done, 1 refused or no answer (the reason is printed), 2 usage.
 """
@@ -83,7 +87,8 @@ def _parser() -> argparse.ArgumentParser:
     certs.add_argument("--station", dest="cert_stations", action="append", required=True)
     certs.add_argument("--host", action="append", default=[], help="rover host name or address")
     certs.add_argument("--days", type=int, default=825)
-    for name in ("arm", "disarm", "reset"):
+    p.add_argument("--take", action="store_true", help="take control first, release it when done")
+    for name in ("arm", "disarm", "reset", "take", "release"):
         sub.add_parser(name)
     estop = sub.add_parser("estop")
     estop.add_argument("--all", action="store_true", help="every rover reachable")
@@ -295,7 +300,9 @@ def run(args: argparse.Namespace, gs: GroundStation) -> int:
     cmd = args.command
     if cmd == "estop" and args.all:
         return estop_everyone(gs)
-    if cmd in ("arm", "disarm", "estop", "reset"):
+    if cmd == "estop":
+        return _answer(gs.estop(), cmd)
+    if cmd in ("arm", "disarm", "reset", "take", "release"):
         return _answer(gs.send({"type": cmd}), cmd)
     if cmd == "list":
         return list_rovers(gs, args.json, args.wait)
@@ -404,7 +411,15 @@ def main(argv: list[str] | None = None) -> int:
     try:
         config = client_config(connect, credentials=credentials(args, station))
         with GroundStation(args.rover, connect, station, args.timeout, config=config) as gs:
-            return run(args, gs)
+            if not args.take:
+                return run(args, gs)
+            taken = gs.take()
+            if not taken.accepted:
+                return _answer(taken, "take")
+            try:
+                return run(args, gs)
+            finally:
+                gs.release()
     except GroundError as err:
         print(f"roverctl: {err}", file=sys.stderr)
         return 1

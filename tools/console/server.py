@@ -19,7 +19,11 @@ page hidden or closed, socket lost) nothing more goes out and the rover's own
 command timeout puts it in HOLD. A setpoint that waits behind a slow answer is
 replaced by the newer one, and dropped if it is stale, so a backlog never
 drives the rover after the operator let go. ESTOP has its own threads, so it
-never waits behind other commands. The socket only accepts pages served from
+never waits behind other commands, and goes out on the rover's ESTOP key
+(``GroundStation.estop``), which needs no control and no reply. Control: the
+"take control" button takes it; otherwise the page's first command that needs
+it takes it when nobody holds it (never from another station: that refusal,
+"controlled by X", is shown like any other). The socket only accepts pages served from
 this address (the Origin header is checked), so another web site open in the
 same browser cannot drive the rover.
 """
@@ -52,6 +56,7 @@ STALE_SETPOINT_S = 0.3  # a setpoint older than this when its turn comes is drop
 CLIENT_QUEUE = 256  # messages waiting for one slow page before the oldest go
 FLEET_PERIOD_S = 1.0
 MAX_FILE_CHARS = 2_000_000
+NOBODY_IN_CONTROL = "nobody is in control"  # the rover's refusal (roverd/authority.py)
 
 
 @dataclass(eq=False)  # identity: a set of connected pages
@@ -213,7 +218,7 @@ class Console:
         gs = self.station(rover)
         started = time.monotonic()
         try:
-            answer: Answer = await self.loop.run_in_executor(pool, gs.send, body)
+            answer: Answer = await self.loop.run_in_executor(pool, self._call, gs, body)
             reply = {"accepted": answer.accepted, "reason": answer.reason, "mode": answer.mode}
         except GroundError as err:
             reply = {"accepted": False, "reason": str(err), "mode": ""}
@@ -238,6 +243,25 @@ class Console:
                 }
             ),
         )
+
+    @staticmethod
+    def _call(gs: GroundStation, body: dict[str, Any]) -> Answer:
+        """One command, blocking; control is taken first when nobody holds it."""
+        kind = body.get("type")
+        if kind == "estop":
+            return gs.estop()  # its own key, no control needed, never rate-limited
+        if kind == "take":
+            return gs.take()
+        if kind == "release":
+            return gs.release()
+        answer = gs.send(body)
+        if not answer.accepted and answer.reason.startswith(NOBODY_IN_CONTROL):
+            # the operator's first command takes control, but never from another station
+            taken = gs.take()
+            if not taken.accepted:
+                return taken
+            answer = gs.send(body)
+        return answer
 
     def load(self, client: _Client, ident: int, filename: str, text: str, speed: float) -> None:
         """A waypoint file from the page, in the local frame of the selected rover."""

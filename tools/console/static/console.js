@@ -128,6 +128,8 @@ function onTelemetry(t) {
   const mode = $("mode");
   mode.textContent = t.mode; mode.className = `mode ${t.mode}`;
   $("failsafe-banner").textContent = fs ? `FAILSAFE: ${fs}` : "";
+  const c = t.controller;
+  $("control").textContent = `control: ${c == null ? "nobody" : c === app.station ? "this console" : c}`;
   app.dirty = true;
 }
 

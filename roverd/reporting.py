@@ -1,0 +1,253 @@
+"""What the rover reports: telemetry, status and the flight log's tick record.
+
+:class:`Reporter` reads the state a :class:`~roverd.rover.Rover` tick left
+behind and builds the messages from it; it decides nothing about the rover.
+It owns the cadence of publishing (telemetry and status every so many
+ticks) and the statistics the status carries (sample age).
+"""
+
+from __future__ import annotations
+
+import base64
+import math
+import re
+from typing import TYPE_CHECKING, Any
+
+from roverd.control.types import VehicleState
+from roverd.flightlog import POSE_EVERY_TICKS, diagnostics_fields, state_fields
+from roverd.foxglove_schemas import pose_messages
+from roverd.messages import LoopStats, Mode, Origin, Status, Telemetry
+from roverd.timing import SAMPLE_AGE_EDGES_MS, Histogram, RollingStats
+
+if TYPE_CHECKING:
+    from roverd.rover import Rover
+
+
+class Reporter:
+    def __init__(self, rover: Rover) -> None:
+        self.rover = rover
+        self.sample_age_ms = RollingStats()
+        self.sample_age_hist_ms = Histogram(SAMPLE_AGE_EDGES_MS)
+        self.failsafes_by_reason: dict[str, int] = {}
+        self._telemetry_seq = 0
+        rate = rover.cfg.rate_hz
+        self._telemetry_every = max(1, round(rate / rover.cfg.zenoh.telemetry_hz))
+        self._status_every = max(1, round(rate / rover.cfg.zenoh.status_hz))
+
+    def sample_age(self, age_s: float) -> None:
+        """The age at actuation of the sample a tick acted on."""
+        self.sample_age_ms.add(age_s * 1000.0)
+        self.sample_age_hist_ms.add(age_s * 1000.0)
+
+    def after_tick(self, now_s: float, dt: float) -> None:
+        """Publish what is due this tick and write the tick to the flight log."""
+        self.publish(now_s)
+        recorder = self.rover.recorder
+        if recorder is not None:
+            recorder.log("/tick", ns(now_s), self.tick_record(now_s, dt))
+            if self.rover.ticks % POSE_EVERY_TICKS == 0:
+                self.log_pose(now_s)
+
+    def log_pose(self, now_s: float) -> None:
+        """The pose in Foxglove's well-known schemas, for its 3D and Map panels."""
+        rover, recorder = self.rover, self.rover.recorder
+        state = rover.state
+        if state is None or recorder is None:
+            return
+        origin = self.origin()
+        for topic, pose in pose_messages(
+            ns(now_s),
+            state.north_m,
+            state.east_m,
+            state.heading_rad,
+            None if origin is None else origin.model_dump(),
+        ).items():
+            recorder.log(topic, ns(now_s), pose)
+
+    def origin(self) -> Origin | None:
+        origin = self.rover.origin
+        if origin is None:
+            return None
+        return Origin(
+            lat_deg=math.degrees(origin[0]),
+            lon_deg=math.degrees(origin[1]),
+            source=self.rover.origin_source,
+        )
+
+    def publish(self, now_s: float) -> None:
+        rover = self.rover
+        link = rover.link
+        if link is None:
+            return
+        ticks = rover.ticks
+        if ticks % self._telemetry_every == 0:
+            link.publish_telemetry(self.telemetry(now_s).model_dump_json(by_alias=True).encode())
+            rover.counters.telemetry_published += 1
+        if ticks % self._status_every == 0:
+            link.publish_status(self.status(now_s).model_dump_json(by_alias=True).encode())
+
+    def telemetry(self, now_s: float) -> Telemetry:
+        rover = self.rover
+        s = rover.state or VehicleState(math.nan, math.nan, math.nan, math.nan, math.nan)
+        d, out = rover.diagnostics, rover.outputs
+        self._telemetry_seq += 1
+
+        def num(x: float) -> float:
+            return x if math.isfinite(x) else 0.0
+
+        return Telemetry(
+            t_s=now_s,
+            seq=self._telemetry_seq,
+            mode=rover.mode,
+            hold_stopped=rover.hold_stopped,
+            speed_m_s=num(s.speed_m_s),
+            heading_rad=num(s.heading_rad),
+            yaw_rate_rad_s=num(s.yaw_rate_rad_s),
+            north_m=num(s.north_m),
+            east_m=num(s.east_m),
+            speed_cmd_m_s=rover.command.speed_m_s,
+            heading_cmd_rad=rover.command.heading_rad,
+            speed_ref_m_s=d.speed_ref_m_s,
+            heading_ref_rad=d.heading_ref_rad,
+            yaw_rate_ref_rad_s=d.yaw_rate_ref_rad_s,
+            nn_speed_m_s2=d.nn_speed_m_s2,
+            nn_yaw_rad_s2=d.nn_yaw_rad_s2,
+            weight_norm_speed=d.weight_norm_speed,
+            weight_norm_yaw=d.weight_norm_yaw,
+            throttle=(out.throttle_front, out.throttle_rear),
+            steer_rad=(out.steer_front_rad, out.steer_rear_rad),
+            pulses_us=self.pulses_us(),
+            failsafes=rover.failsafes,
+            adapting=rover.controller.adapting,
+            controller=rover.authority.controller,
+            target_m=rover.follower.target
+            if rover.follower is not None and rover.mode is Mode.PATH
+            else None,
+        )
+
+    def pulses_us(self) -> tuple[float, float, float, float]:
+        """The pulse widths written this tick (front/rear throttle, front/rear steering)."""
+        targets = self.rover.targets
+        ft, rt, fs, rs = (targets.get(c.channel, 0) / 4.0 for c in self.rover.cals)
+        return (ft, rt, fs, rs)
+
+    def failsafe(self, reasons: list[str]) -> None:
+        """A failsafe was taken for these reasons: count each by its kind."""
+        for reason in reasons:
+            kind = failsafe_kind(reason)
+            if kind not in self.failsafes_by_reason and len(self.failsafes_by_reason) >= 32:
+                kind = "other"
+            self.failsafes_by_reason[kind] = self.failsafes_by_reason.get(kind, 0) + 1
+
+    def loop_stats(self) -> LoopStats:
+        age = self.sample_age_ms
+        common: dict[str, Any] = {
+            "sample_age_ms": age.summary(),
+            "sample_age_hist_ms": self.sample_age_hist_ms.message(),
+            "failsafes_by_reason": dict(self.failsafes_by_reason),
+        }
+        sched = self.rover.scheduler
+        if sched is None:
+            return LoopStats(
+                period_error_us=(0, 0, 0),
+                exec_time_us=(0, 0, 0),
+                overruns=0,
+                missed_periods=0,
+                ticks=self.rover.ticks,
+                run_max={"sample_age_ms": age.max_ever},
+                **common,
+            )
+        return LoopStats(
+            period_error_us=sched.period_error_us.summary(),
+            exec_time_us=sched.exec_time_us.summary(),
+            overruns=sched.overruns,
+            missed_periods=sched.missed_periods,
+            ticks=sched.ticks,
+            run_max={
+                "period_error_us": sched.period_error_us.max_ever,
+                "exec_time_us": sched.exec_time_us.max_ever,
+                "sample_age_ms": age.max_ever,
+            },
+            period_error_hist_us=sched.period_error_hist.message(),
+            sample_ticks=sched.sample_ticks,
+            **common,
+        )
+
+    def status(self, now_s: float) -> Status:
+        rover = self.rover
+        controller = rover.controller
+        return Status(
+            rover=rover.cfg.name,
+            t_s=now_s,
+            mode=rover.mode,
+            estop_latched=rover.mode is Mode.ESTOP,
+            failsafes=rover.failsafes,
+            last_transition=rover.modes.last_transition,
+            adaptation={
+                "enabled": controller.adaptation_enabled,
+                "fault": controller.adaptation_fault,
+                "weight_norm_speed": controller.nn_speed.weight_norm,
+                "weight_norm_yaw": controller.nn_yaw.weight_norm,
+            },
+            nav420=finite_dict(slots(rover.nav.health(now_s))),
+            maestro=finite_dict(slots(rover.servo.health())),
+            loop=self.loop_stats(),
+            stations=rover.authority.stations.names(),
+            controller=rover.authority.controller,
+            counters=rover.counters.as_dict(),
+            origin=self.origin(),
+        )
+
+    def tick_record(self, now_s: float, dt: float) -> dict[str, Any]:
+        """Everything the tick did, flat, for the flight log (``roverd.flightlog.TICK_FIELDS``)."""
+        rover = self.rover
+        sched = rover.scheduler
+        raw = rover.nav.last_raw
+        return {
+            "t_s": now_s,
+            "tick": rover.ticks,
+            "dt_s": dt,
+            "mode": str(rover.mode),
+            "hold_stopped": rover.hold_stopped,
+            "failsafes": rover.failsafes,
+            **state_fields(rover.state),
+            "speed_cmd_m_s": rover.command.speed_m_s,
+            "heading_cmd_rad": rover.command.heading_rad,
+            **diagnostics_fields(rover.diagnostics),
+            "adapting": rover.controller.adapting,
+            "outputs": list(rover.outputs.as_tuple()),
+            "pulses_us": list(self.pulses_us()),
+            "servo_connected": rover.servo_connected,
+            "period_error_us": sched.last_period_error_us if sched else 0.0,
+            "exec_time_us": sched.last_exec_time_us if sched else 0.0,
+            "nav420_raw_b64": base64.b64encode(raw).decode() if raw else "",
+        }
+
+
+def failsafe_kind(reason: str) -> str:
+    """A reason without its figures: 'nav420: stale, last sample 0.12 s ago' -> 'nav420: stale'.
+
+    A device prefix ('nav420:') is kept with the words after it; a reason of its own
+    ('command stream stale: nothing from an operator for 1.20 s') keeps its first clause.
+    """
+    head = re.split(r",|\(| -?\d", reason, maxsplit=1)[0]
+    parts = [p.strip() for p in head.split(":")]
+    if len(parts) > 1 and " " not in parts[0] and parts[1]:
+        return f"{parts[0]}: {parts[1]}"
+    return parts[0] or reason[:40]
+
+
+def ns(t_s: float) -> int:
+    """Seconds to the flight log's integer nanoseconds (never negative)."""
+    return max(0, round(t_s * 1e9))
+
+
+def slots(obj: object) -> dict[str, Any]:
+    return {name: getattr(obj, name) for name in getattr(obj, "__slots__", ())}
+
+
+def finite_dict(values: dict[str, Any]) -> dict[str, Any]:
+    """JSON has no inf/nan: such numbers go out as null."""
+    return {
+        k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in values.items()
+    }
