@@ -138,7 +138,8 @@ def drive_the_paper_path(page: Any, tmp: Path) -> None:
 def page_stats(page: Any) -> dict[str, Any]:
     result: dict[str, Any] = page.evaluate(
         "(() => { const s = window.consoleApp.stats; return {frames: s.frames, "
-        "received: s.received, behind: s.behind, lag: s.lagMs.slice(-1500)}; })()"
+        "received: s.received, behind: s.behind, lag: s.lagMs.slice(-1500), "
+        "draw: s.drawMs.slice(-1500)}; })()"
     )
     return result
 
@@ -168,6 +169,7 @@ def measure_while_driving(
         "telemetry_per_s": (after["received"] - before["received"]) / elapsed,
         "behind_frames": after["behind"] - before["behind"],
         "lag_ms": after["lag"],
+        "draw_ms": after["draw"],
         "bridge_cpu_pct": 100.0 * (cpu1[0] - cpu0[0]) / elapsed,
         "console_cpu_pct": 100.0 * (cpu1[1] - cpu0[1]) / elapsed,
         "foxglove_received": got,
@@ -228,6 +230,7 @@ def main(argv: list[str] | None = None) -> int:
         f"{driving['behind_frames']} frames behind (> 5 samples waiting)"
     )
     print(f"  receive -> drawn: {percentiles(driving['lag_ms'])}")
+    print(f"  one frame's drawing (map and six plots): {percentiles(driving['draw_ms'])}")
     print(
         f"  CPU: roverctl foxglove {driving['bridge_cpu_pct']:.1f}% of a core, "
         f"roverctl console {driving['console_cpu_pct']:.1f}%"

@@ -21,13 +21,14 @@ const app = {
   view: null, lastMode: null, lastFailsafes: "",
   pending: new Map(), // id -> {command, sentAt}
   stats: { received: 0, frames: 0, drawnSeq: 0, lastLagMs: 0, lagMs: [], frameTimes: [],
-           behind: 0, estopSentAt: 0, estopLatencyMs: [], replies: 0, setpointsSent: 0 },
+           behind: 0, drawMs: [], estopSentAt: 0, estopLatencyMs: [], replies: 0, setpointsSent: 0 },
 };
 window.consoleApp = app;
 
 const $ = (id) => document.getElementById(id);
 const deg = (r) => (r * 180) / Math.PI;
 const rad = (d) => (d * Math.PI) / 180;
+const deg360 = (r) => ((deg(r) % 360) + 360) % 360;
 const wrapPi = (a) => Math.atan2(Math.sin(a), Math.cos(a));
 const fmt = (x, n = 2) => (typeof x === "number" && isFinite(x) ? x.toFixed(n) : "-");
 
@@ -111,7 +112,7 @@ function onTelemetry(t) {
   app.samples.push(t);
   if (app.samples.length > SAMPLES_MAX) app.samples.splice(0, app.samples.length - SAMPLES_MAX);
   const last = app.track[app.track.length - 1];
-  if (!last || Math.hypot(t.north_m - last[0], t.east_m - last[1]) > 0.05) {
+  if (!last || Math.hypot(t.north_m - last[0], t.east_m - last[1]) > 0.2) {
     app.track.push([t.north_m, t.east_m]);
     if (app.track.length > TRACK_MAX) app.track.splice(0, app.track.length - TRACK_MAX);
   }
@@ -445,8 +446,8 @@ function drawMap() {
 const PLOTS = [
   { id: "plot-speed", title: "speed m/s", series: [
     ["V", "#111827", (t) => t.speed_m_s], ["ref", "#2563eb", (t) => t.speed_ref_m_s], ["cmd", "#9ca3af", (t) => t.speed_cmd_m_s]] },
-  { id: "plot-heading", title: "heading deg", wrap: true, series: [
-    ["psi", "#111827", (t) => deg(t.heading_rad)], ["ref", "#2563eb", (t) => deg(t.heading_ref_rad)], ["cmd", "#9ca3af", (t) => deg(t.heading_cmd_rad)]] },
+  { id: "plot-heading", title: "heading deg (0-360)", wrap: true, series: [
+    ["psi", "#111827", (t) => deg360(t.heading_rad)], ["ref", "#2563eb", (t) => deg360(t.heading_ref_rad)], ["cmd", "#9ca3af", (t) => deg360(t.heading_cmd_rad)]] },
   { id: "plot-yaw", title: "yaw rate deg/s", series: [
     ["r", "#111827", (t) => deg(t.yaw_rate_rad_s)], ["ref", "#2563eb", (t) => deg(t.yaw_rate_ref_rad_s)]] },
   { id: "plot-inputs", title: "throttle, steering rad", series: [
@@ -485,10 +486,13 @@ function drawPlot(p, samples, t1) {
     lastX = x;
     ctx.fillStyle = ev.color; ctx.fillText(ev.label.slice(0, 24), Math.min(x + 2, W - 90), T + 10 + 10 * row);
   }
+  // at most about one sample per pixel column: the cost of a frame stays bounded
+  const stride = Math.max(1, Math.floor(samples.length / (W - L - R)));
   for (const [, color, f] of p.series) {
     ctx.strokeStyle = color; ctx.lineWidth = 1.3; ctx.beginPath();
     let prev = null;
-    for (const s of samples) {
+    for (let k = 0; k < samples.length; k += stride) {
+      const s = samples[k];
       const v = f(s); if (!isFinite(v)) { prev = null; continue; }
       const x = X(s.t_s), y = Y(v);
       if (prev === null || (p.wrap && Math.abs(v - prev) > 180)) ctx.moveTo(x, y); else ctx.lineTo(x, y);
@@ -519,8 +523,11 @@ function frame(now) {
   pollGamepad();
   if (app.dirty) {
     app.dirty = false;
+    const t0 = performance.now();
     drawMap();
     drawPlots();
+    app.stats.drawMs.push(performance.now() - t0);
+    if (app.stats.drawMs.length > 2000) app.stats.drawMs.shift();
     const t = app.telemetry;
     const s = app.stats;
     s.frames++;
