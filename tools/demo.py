@@ -9,7 +9,8 @@ children. Everything stays on 127.0.0.1; the fake rover's files go, the
 flight log and the daemon's log stay (``--log-dir``) and the demo prints
 where, with the ``roverd-report`` command for them. ``--console`` opens the
 operator's console on the demo rover (``roverctl console``) and keeps it, and
-the rover, up after the mission until Ctrl-C.
+the rover, up after the mission until Ctrl-C; ``--stay`` does that without
+the console, ``--seconds 0`` skips the mission.
 """
 
 from __future__ import annotations
@@ -253,6 +254,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--port", type=int, help="the rover's Zenoh port (default: a free one)")
     parser.add_argument("--console", action="store_true", help="open the operator's console")
+    parser.add_argument(
+        "--stay", action="store_true", help="keep the rover up after the mission, until Ctrl-C"
+    )
     parser.add_argument("--console-port", type=int, default=8080)
     args = parser.parse_args(argv)
     log_dir = args.log_dir.resolve()
@@ -273,13 +277,14 @@ def main(argv: list[str] | None = None) -> int:
                 console = start_console(rover.port, args.console_port, log_file)
                 print(f"console: http://127.0.0.1:{args.console_port}/", flush=True)
             wait_for_rover(rover.gs, 20.0)
-            drive_mission(rover.gs, args.seconds)
+            if args.seconds > 0:
+                drive_mission(rover.gs, args.seconds)
             status = rover.gs.latest("status", 3.0)
             if status:
                 print(format_status(status))
-            if console is not None:
+            if console is not None or args.stay:
                 rover.gs.release()  # so that the console's operator can take control
-                print("the console stays open on the rover; Ctrl-C ends the demo", flush=True)
+                print("the rover stays up; Ctrl-C ends the demo", flush=True)
                 wait_for_ctrl_c()
         finally:
             if console is not None:
