@@ -142,14 +142,16 @@ def foxglove_bridge(rover: FakeRover, port: int) -> Iterator[subprocess.Popen[st
             str(port),
         ],
         stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
+        stderr=subprocess.PIPE,  # read only if it fails to start (it writes little)
         text=True,
     )
     try:
         assert proc.stdout is not None
         line = proc.stdout.readline()
-        why = proc.stderr.read() if proc.stderr else ""
-        assert line.startswith("foxglove: ws://127.0.0.1:"), line + why
+        if not line.startswith("foxglove: ws://127.0.0.1:"):
+            proc.kill()
+            why = proc.stderr.read() if proc.stderr else ""
+            raise AssertionError(f"roverctl foxglove did not start: {line!r} {why}")
         yield proc
     finally:
         proc.terminate()
