@@ -209,3 +209,24 @@ def test_a_geojson_file_loads_in_the_local_frame(page: Any, tmp_path: Path) -> N
     bad.write_text("lat,lon,speed\n91,0,1\n")
     page.set_input_files("#wp-file", str(bad))
     assert "out of range" in last_reply(page, "load")
+
+
+def test_gamepad_drives_while_its_dead_man_is_held(page: Any) -> None:
+    # a gamepad as the Gamepad API reports one: left stick forward, a shoulder button held
+    page.evaluate(
+        """() => {
+        window.fakePad = {id: 'test pad', axes: [0, -1, 0, 0],
+          buttons: Array.from({length: 16}, () => ({pressed: false, value: 0}))};
+        window.fakePad.buttons[5] = {pressed: true, value: 1};
+        navigator.getGamepads = () => [window.fakePad];
+    }"""
+    )
+    wait_for(page, "window.consoleApp.telemetry", 15.0)
+    click_button(page, "arm")
+    assert "accepted" in last_reply(page, "arm")
+    click_button(page, "MANUAL")
+    _wait_mode(page, "MANUAL")
+    wait_for(page, "window.consoleApp.telemetry.speed_m_s > 0.3", 10.0)
+    assert "dead-man held" in page.text_content("#gamepad")
+    page.evaluate("window.fakePad.buttons[5] = {pressed: false, value: 0}")  # let go
+    _wait_mode(page, "HOLD", 5.0)

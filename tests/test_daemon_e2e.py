@@ -296,6 +296,9 @@ def test_roverctl_record_writes_an_mcap_of_what_it_receives(
     topics = [topic for topic, _t, _r in read_log(out)]
     assert topics.count("/telemetry") > 50  # 50 Hz for 2.5 s, with margin
     assert topics.count("/status") >= 1
+    # Foxglove's well-known pose with every telemetry message; the fix once the origin is known
+    assert topics.count("/tf") == topics.count("/pose") == topics.count("/telemetry")
+    assert topics.count("/fix") >= 1
 
 
 def test_the_readme_demo_runs_and_leaves_nothing_behind(tmp_path: Path) -> None:
