@@ -112,7 +112,9 @@ function onTelemetry(t) {
   app.samples.push(t);
   if (app.samples.length > SAMPLES_MAX) app.samples.splice(0, app.samples.length - SAMPLES_MAX);
   const last = app.track[app.track.length - 1];
-  if (!last || Math.hypot(t.north_m - last[0], t.east_m - last[1]) > 0.2) {
+  // the rover reports exactly 0, 0 while it has no trusted position: not part of the track
+  const placed = t.north_m !== 0 || t.east_m !== 0;
+  if (placed && (!last || Math.hypot(t.north_m - last[0], t.east_m - last[1]) > 0.2)) {
     app.track.push([t.north_m, t.east_m]);
     if (app.track.length > TRACK_MAX) app.track.splice(0, app.track.length - TRACK_MAX);
   }
