@@ -145,6 +145,7 @@ class PathFollower:
         self._pts_list = [(float(a), float(b)) for a, b in path.points]
         self.cross_track_m = 0.0
         self.progress_m = 0.0
+        self.target: tuple[float, float] | None = None  # the point aimed at, for displays
 
     @property
     def finished(self) -> bool:
@@ -190,6 +191,7 @@ class PathFollower:
         cum = self._cum_list
         self.progress_m = cum[seg] + frac * (cum[seg + 1] - cum[seg])
         target_n, target_e = self._point_at(self.progress_m + self.lookahead_m)
+        self.target = (target_n, target_e)
         heading = math.atan2(target_e - east_m, target_n - north_m)
         remaining = cum[-1] - self.progress_m
         speed = float(self.path.speeds_m_s[seg])

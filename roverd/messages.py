@@ -379,8 +379,27 @@ class Telemetry(_Msg):
         str, _field("why the adaptive controller is not the one running ('' when it is)")
     ] = ""
     controller: Annotated[str | None, _field("the station in control (null: nobody)")] = None
+    target_m: Annotated[
+        tuple[
+            Annotated[float, _field("north [m]")],
+            Annotated[float, _field("east [m]")],
+        ]
+        | None,
+        _field("PATH: the point the guidance aims at (null in other modes)"),
+    ] = None
 
     model_config = ConfigDict(frozen=True, extra="forbid", populate_by_name=True)
+
+
+class Origin(_Msg):
+    """The local frame's origin: north/east metres are measured from here."""
+
+    lat_deg: Annotated[float, _field("latitude of the origin [deg]")]
+    lon_deg: Annotated[float, _field("longitude of the origin [deg]")]
+    source: Annotated[
+        Literal["config", "first fix"],
+        _field("how it was chosen: nav420.origin_lat_deg/lon_deg, or the first valid fix"),
+    ]
 
 
 class Status(_Msg):
@@ -402,5 +421,9 @@ class Status(_Msg):
     ]
     controller: Annotated[str | None, _field("the station in control (null: nobody)")] = None
     counters: Annotated[dict[str, int], _field("event counters since start")]
+    origin: Annotated[
+        Origin | None,
+        _field("the local frame's origin (null until configured or a first valid fix)"),
+    ] = None
 
     model_config = ConfigDict(frozen=True, extra="forbid", populate_by_name=True)

@@ -16,8 +16,9 @@ from typing import TYPE_CHECKING, Any
 import orjson
 
 from roverd.control.types import VehicleState
-from roverd.flightlog import diagnostics_fields, state_fields
-from roverd.messages import SCHEMA_VERSION, LoopStats, Mode, Status, Telemetry
+from roverd.flightlog import POSE_EVERY_TICKS, diagnostics_fields, state_fields
+from roverd.foxglove_schemas import pose_messages
+from roverd.messages import SCHEMA_VERSION, LoopStats, Mode, Origin, Status, Telemetry
 from roverd.timing import SAMPLE_AGE_EDGES_MS, Histogram, RollingStats
 
 if TYPE_CHECKING:
@@ -47,6 +48,34 @@ class Reporter:
         recorder = self.rover.recorder
         if recorder is not None:
             recorder.log("/tick", ns(now_s), self.tick_record(now_s, dt))
+            if self.rover.ticks % POSE_EVERY_TICKS == 0:
+                self.log_pose(now_s)
+
+    def log_pose(self, now_s: float) -> None:
+        """The pose in Foxglove's well-known schemas, for its 3D and Map panels."""
+        rover, recorder = self.rover, self.rover.recorder
+        state = rover.state
+        if state is None or recorder is None:
+            return
+        origin = self.origin()
+        for topic, pose in pose_messages(
+            ns(now_s),
+            state.north_m,
+            state.east_m,
+            state.heading_rad,
+            None if origin is None else origin.model_dump(),
+        ).items():
+            recorder.log(topic, ns(now_s), pose)
+
+    def origin(self) -> Origin | None:
+        origin = self.rover.origin
+        if origin is None:
+            return None
+        return Origin(
+            lat_deg=math.degrees(origin[0]),
+            lon_deg=math.degrees(origin[1]),
+            source=self.rover.origin_source,
+        )
 
     def publish(self, now_s: float) -> None:
         rover = self.rover
@@ -111,6 +140,9 @@ class Reporter:
             "controller_active": rover.controller.active.value,
             "fallback_reason": rover.controller.fallback_reason,
             "controller": rover.authority.controller,
+            "target_m": rover.follower.target
+            if rover.follower is not None and rover.mode is Mode.PATH
+            else None,
         }
 
     def pulses_us(self) -> tuple[float, float, float, float]:
@@ -186,6 +218,7 @@ class Reporter:
             stations=rover.authority.stations.names(),
             controller=rover.authority.controller,
             counters=rover.counters.as_dict(),
+            origin=self.origin(),
         )
 
     def tick_record(self, now_s: float, dt: float) -> dict[str, Any]:

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import structlog
@@ -120,6 +120,7 @@ class Rover:
         self.authority = Authority(cfg.failsafe, cfg.security)
         self.counters = Counters()
         self._origin: tuple[float, float] | None = None
+        self.origin_source: Literal["config", "first fix"] = "config"
         if cfg.nav420.origin_lat_deg is not None and cfg.nav420.origin_lon_deg is not None:
             self._origin = (
                 math.radians(cfg.nav420.origin_lat_deg),
@@ -180,6 +181,11 @@ class Rover:
         reply's wait for that tick.
         """
         self._drain_ground_link(now_s)
+
+    @property
+    def origin(self) -> tuple[float, float] | None:
+        """The local frame's origin (latitude, longitude) [rad], once known."""
+        return self._origin
 
     @property
     def mode(self) -> Mode:
@@ -271,6 +277,7 @@ class Rover:
     def _state_from(self, s: NavSample) -> VehicleState:
         if self._origin is None:
             self._origin = (s.latitude_rad, s.longitude_rad)
+            self.origin_source = "first fix"
             log.info(
                 "nav origin set from first valid fix",
                 lat_deg=math.degrees(s.latitude_rad),
