@@ -14,10 +14,16 @@ Checks, with ``dt`` the time since the last accepted sample:
 - acceleration: ``|v_NE - v_NE_ref| <= max_accel_m_s2 * dt + velocity_tolerance_m_s``;
 - yaw acceleration: ``|r - r_ref| <= max_yaw_accel_rad_s2 * dt + yaw_rate_tolerance_rad_s``;
 - heading: the heading moves as the yaw rate says,
-  ``|wrap(psi - psi_ref - (r + r_ref) / 2 * dt)| <= heading_tolerance_rad``
+  ``|wrap(psi - psi_ref - (r + r_ref) / 2 * dt)| <= heading_tolerance_rad + a_r dt^2 / 4``
   (a heading that flips, or a yaw rate the heading does not follow, fails);
 - position: the position moves as the velocity says,
-  ``|p - p_ref - (v + v_ref) / 2 * dt| <= position_tolerance_m``.
+  ``|p - p_ref - (v + v_ref) / 2 * dt| <= position_tolerance_m + a dt^2 / 4``.
+
+The ``a dt^2 / 4`` terms are the trapezoid rule's worst error when the rate
+between the two samples changes no faster than its limit (``a_r`` the yaw
+acceleration limit, ``a`` the acceleration limit): without them a genuine gap
+in the samples (a loaded host, a sensor hiccup) during a hard turn was refused
+as implausible and stopped a HIL rover at a corner.
 
 ``dt`` is the sensor's own interval (its GPS time stamp, ms modulo 65536)
 when that is no more than the host saw plus two periods, else the host's
@@ -164,7 +170,7 @@ class NavPlausibility:
             )
         turned = 0.5 * (s.yaw_rate_rad_s + ref.yaw_rate_rad_s) * dt
         dpsi = math.remainder(s.heading_rad - ref.heading_rad - turned, math.tau)
-        if not abs(dpsi) <= lim.heading_tolerance_rad:
+        if not abs(dpsi) <= lim.heading_tolerance_rad + lim.max_yaw_accel_rad_s2 * dt * dt / 4:
             return Verdict(
                 False,
                 "heading",
@@ -174,7 +180,7 @@ class NavPlausibility:
         north -= 0.5 * (s.v_north_m_s + ref.v_north_m_s) * dt
         east -= 0.5 * (s.v_east_m_s + ref.v_east_m_s) * dt
         jump = math.hypot(north, east)
-        if not jump <= lim.position_tolerance_m:
+        if not jump <= lim.position_tolerance_m + lim.max_accel_m_s2 * dt * dt / 4:
             return Verdict(
                 False, "position", f"position jumped {jump:.4g} m beyond what the velocity explains"
             )
