@@ -8,7 +8,6 @@ import os
 import signal
 import subprocess
 import sys
-import tempfile
 import threading
 import time
 import tomllib
@@ -302,21 +301,25 @@ def test_roverctl_record_writes_an_mcap_of_what_it_receives(
 
 
 def test_the_readme_demo_runs_and_leaves_nothing_behind(tmp_path: Path) -> None:
-    before = set(Path(tempfile.gettempdir()).glob("roverd-fake-*"))
+    # a temporary folder of its own: other runs on a shared machine come and go in /tmp
+    scratch = tmp_path / "tmp"
+    scratch.mkdir()
+    logs_dir = tmp_path / "logs"
     result = subprocess.run(
-        [sys.executable, "-m", "roverd.cli", "demo", "--seconds", "12", "--log-dir", str(tmp_path)],
+        [sys.executable, "-m", "roverd.cli", "demo", "--seconds", "12", "--log-dir", str(logs_dir)],
         capture_output=True,
         text=True,
         timeout=180,
         check=False,
+        env={**os.environ, "TMPDIR": str(scratch)},
     )
     assert result.returncode == 0, result.stdout + result.stderr
     assert "> arm: accepted" in result.stdout and "> mode PATH: accepted" in result.stdout
     assert "PATH " in result.stdout  # telemetry lines while following the path
     assert "roverd exited with 0" in result.stdout
-    assert set(Path(tempfile.gettempdir()).glob("roverd-fake-*")) == before
+    assert list(scratch.iterdir()) == []
     # the flight log is kept, and the demo says where and how to draw it
-    logs = list(tmp_path.glob("*.mcap"))
+    logs = list(logs_dir.glob("*.mcap"))
     assert len(logs) == 1 and f"flight log: {logs[0]}" in result.stdout
     assert f"roverd-report {logs[0]}" in result.stdout
     assert any(topic == "/tick" for topic, _t, _r in read_log(logs[0]))
