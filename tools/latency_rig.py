@@ -436,12 +436,18 @@ class LatencyRig:
         )
 
     def close(self) -> None:
+        """Stop the operator and the daemon (whatever state they are in) and unplug."""
         self._stop.set()
-        if self._gs is not None and self._gs.pid is not None:
-            self._gs.join(timeout=15)
-            if self._gs.is_alive():
-                self._gs.kill()
-                self._gs.join()
+        try:
+            if self._gs is not None and self._gs.pid is not None:
+                self._gs.join(timeout=15)
+                if self._gs.is_alive():
+                    self._gs.kill()
+                    self._gs.join()
+        finally:
+            self._stop_daemon()
+
+    def _stop_daemon(self) -> None:
         if self.daemon is not None and self.daemon.poll() is None:
             self.daemon.send_signal(signal.SIGTERM)
             try:
