@@ -11,12 +11,18 @@ packets, one packet carries a pulse: yaw rate +0.5 rad/s and the heading
 moved as that rate says (a sample the plausibility check accepts). The
 latency of a pulse is the time from the return of the ``write`` that put the
 pulse packet's last byte on the line to the read of the first Maestro
-command whose steering moved by more than ``REACTION_US``.
+command, within 50 ms, whose steering moved against the pulse (down) by more
+than ``REACTION_US``; a pulse with no such command is counted apart. The
+operator runs in a process of its own and the rig's device I/O alone on its
+main thread (``SCHED_FIFO`` 30 when permitted): a Python thread of the rig
+preempted while holding the GIL would otherwise delay the rig's timestamps.
 
     python -m roverd.tools.latency_rig [--pulses 337] [--realtime 0] [--old-loop]
 
-prints p50/p99/max over the pulses, and the loop's own figures from its last
-status. Everything stays on 127.0.0.1; the daemon is stopped at the end.
+prints p50/p99/max over the pulses, the interval between Maestro commands,
+the loop's own figures from its last status, and the round trip of the
+operator's drive commands (query to reply, about 10 a second at random).
+Everything stays on 127.0.0.1; the daemon is stopped at the end.
 """
 
 from __future__ import annotations
