@@ -371,6 +371,13 @@ class Telemetry(_Msg):
     pulses_us: Pulses
     failsafes: Failsafes
     adapting: Annotated[bool, _field("the adaptive element is learning")]
+    controller_active: Annotated[
+        Literal["adaptive", "fixed", "baseline"],
+        _field("the controller driving: adaptive, or the one it fell back to"),
+    ] = "adaptive"
+    fallback_reason: Annotated[
+        str, _field("why the adaptive controller is not the one running ('' when it is)")
+    ] = ""
     controller: Annotated[str | None, _field("the station in control (null: nobody)")] = None
 
     model_config = ConfigDict(frozen=True, extra="forbid", populate_by_name=True)

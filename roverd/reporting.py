@@ -108,6 +108,8 @@ class Reporter:
             "pulses_us": self.pulses_us(),
             "failsafes": rover.failsafes,
             "adapting": rover.controller.adapting,
+            "controller_active": rover.controller.active.value,
+            "fallback_reason": rover.controller.fallback_reason,
             "controller": rover.authority.controller,
         }
 
@@ -172,6 +174,9 @@ class Reporter:
             adaptation={
                 "enabled": controller.adaptation_enabled,
                 "fault": controller.adaptation_fault,
+                "controller_active": controller.active.value,
+                "fallback_reason": controller.fallback_reason,
+                "fallbacks": controller.fallbacks,
                 "weight_norm_speed": controller.nn_speed.weight_norm,
                 "weight_norm_yaw": controller.nn_yaw.weight_norm,
             },
