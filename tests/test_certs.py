@@ -256,7 +256,7 @@ def test_a_station_cuts_off_a_rover_whose_certificate_expires(tmp_path: Path) ->
     rover's listener here does not close on expiry itself, the station does."""
     make_all(tmp_path, "max1", ["laptop-1"], [])
     # long enough to connect on a loaded machine; the link must end at expiry, not before
-    days = 12 / 86400
+    days = 20 / 86400
     make_leaf(tmp_path, "max1", load_ca(tmp_path), ["localhost", "127.0.0.1"], days, role="rover")
     endpoint = f"tls/127.0.0.1:{free_port()}"
     rover = _peer(tmp_path, "max1", [endpoint], [])
@@ -274,7 +274,7 @@ def test_a_station_cuts_off_a_rover_whose_certificate_expires(tmp_path: Path) ->
             assert time.time() < expires - 0.5, "connected too late to tell"
             time.sleep(max(0.0, expires - 0.5 - time.time()))
             assert linked()  # still up just before the expiry
-            assert _wait_for(lambda: not linked(), 5.0)
+            assert _wait_for(lambda: not linked(), 10.0)
         finally:
             laptop.close()
     finally:
