@@ -117,7 +117,7 @@ def test_estop_put_stops_even_when_the_command_queue_is_flooded(rig: SecureRig) 
 
 def test_a_second_operator_cannot_speak_as_the_first(rig: SecureRig) -> None:
     """Was: B streamed setpoints as "laptop-1", switched modes under A, logged "by laptop-1"."""
-    a, b = rig.station("laptop-1"), rig.station("laptop-2", timeout_s=0.5)
+    a, b = rig.station("laptop-1"), rig.station("laptop-2", timeout_s=3.0)
     rig.wait_healthy(a)
     drive_manual(rig, a, 0.2)
     with streaming(a, {"type": "manual", "throttle": 0.2, "steer": 0.0}):

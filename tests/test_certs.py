@@ -7,6 +7,8 @@ import datetime
 import json
 import os
 import stat
+import subprocess
+import sys
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -253,7 +255,34 @@ def _connects(directory: Path, server: str, client: str) -> bool:
 @pytest.mark.slow
 def test_a_station_cuts_off_a_rover_whose_certificate_expires(tmp_path: Path) -> None:
     """The station side of close_link_on_expiration (tools/ground.py's client config): the
-    rover's listener here does not close on expiry itself, the station does."""
+    rover's listener here does not close on expiry itself, the station does.
+
+    Run in an interpreter of its own: in the whole suite the link outlived the certificate
+    (twice, in clean-clone CI runs), while alone, with its own file, and with the files that
+    run before it, it ended at expiry every time. The cause is not found; a fresh process is
+    the guess (Zenoh sessions of earlier tests live in the suite's process).
+    """
+    if os.environ.get("ROVERD_TEST_ISOLATED") != "1":
+        inner = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "pytest",
+                "-q",
+                "-p",
+                "no:cacheprovider",
+                f"{__file__}::test_a_station_cuts_off_a_rover_whose_certificate_expires",
+                "--basetemp",
+                str(tmp_path / "inner"),
+            ],
+            env={**os.environ, "ROVERD_TEST_ISOLATED": "1"},
+            capture_output=True,
+            text=True,
+            timeout=180,
+            check=False,
+        )
+        assert inner.returncode == 0, inner.stdout + inner.stderr
+        return
     make_all(tmp_path, "max1", ["laptop-1"], [])
     # long enough to connect on a loaded machine; the link must end at expiry, not before
     days = 20 / 86400

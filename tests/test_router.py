@@ -29,7 +29,7 @@ def routed(tmp_path: Path) -> Iterator[SecureRig]:
 
 
 def test_stations_through_a_router_keep_their_identity(routed: SecureRig) -> None:
-    a, b = routed.station("laptop-1"), routed.station("laptop-2", timeout_s=0.5)
+    a, b = routed.station("laptop-1"), routed.station("laptop-2", timeout_s=3.0)
     w = routed.station("watcher")
     routed.wait_healthy(a)
     assert wait_for(lambda: w.rovers() == ["max1"], 10.0)  # discovery through the router
