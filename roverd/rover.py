@@ -23,9 +23,7 @@ from roverd.control.allocation import Allocator
 from roverd.control.mathutil import all_finite
 from roverd.control.types import NEUTRAL, ActuatorOutputs, Command, Diagnostics, VehicleState
 from roverd.devices import calibrations, pulse_targets
-from roverd.drivers.nav420 import NavSample
 from roverd.flightlog import FlightRecorder
-from roverd.geodesy import to_local
 from roverd.guidance import Path, PathFollower
 from roverd.hold import HoldLatch, path_complete
 from roverd.messages import (
@@ -49,7 +47,8 @@ from roverd.messages import (
     Telemetry,
 )
 from roverd.modes import DRIVING, Event, ModeMachine
-from roverd.navcheck import NavPlausibility, limits_from
+from roverd.navcheck import NavPlausibility
+from roverd.navintake import NavIntake
 from roverd.ports import GroundLink, NavSource, ServoSink
 from roverd.reporting import Reporter, ns
 from roverd.sysid import manoeuvre_setpoint
@@ -105,7 +104,7 @@ class Rover:
         clock_s: Callable[[], float] | None = None,
     ) -> None:
         self.cfg = cfg
-        self.nav = nav
+        self._nav = nav
         self.servo = servo
         self.link = link
         self.scheduler = scheduler
@@ -119,21 +118,7 @@ class Rover:
         self.cals = calibrations(cfg.maestro)
         self.authority = Authority(cfg.failsafe, cfg.security)
         self.counters = Counters()
-        self._origin: tuple[float, float] | None = None
-        self.origin_source: Literal["config", "first fix"] = "config"
-        if cfg.nav420.origin_lat_deg is not None and cfg.nav420.origin_lon_deg is not None:
-            self._origin = (
-                math.radians(cfg.nav420.origin_lat_deg),
-                math.radians(cfg.nav420.origin_lon_deg),
-            )
-        self._sample: NavSample | None = None
-        self._sample_s = -math.inf
-        self._sample_arrival_s = math.nan
-        self.samples_in_tick = 0
-        self.state: VehicleState | None = None
-        self.nav_fault = "nav420: no sample yet"
-        self.navcheck = NavPlausibility(limits_from(cfg.nav420))
-        self._nav_refused_newest = False  # the newest sample read was refused: hold, learn nothing
+        self.nav_intake = NavIntake(cfg.nav420, nav, self._nav_sample_refused)
         self.failsafes: list[str] = []
         self._held_by: list[str] = []  # the failsafe reasons of the HOLD we are in
         self._budget = IntakeBudget()
@@ -164,7 +149,7 @@ class Rover:
         self._last_tick_s = now_s
         # one reading of the servo link per tick, so every decision in it agrees (and replays)
         self._servo_connected = self.servo.health().connected
-        self._read_nav(now_s)
+        self.nav_intake.read(now_s, disarmed=self.modes.mode in (Mode.DISARMED, Mode.ESTOP))
         self._budget = IntakeBudget()  # what the network may bring until the next tick
         self._drain_ground_link(now_s)
         self._apply_failsafes(now_s)
@@ -183,9 +168,39 @@ class Rover:
         self._drain_ground_link(now_s)
 
     @property
+    def nav(self) -> NavSource:
+        return self._nav
+
+    @nav.setter
+    def nav(self, source: NavSource) -> None:
+        self._nav = self.nav_intake.source = source
+
+    @property
     def origin(self) -> tuple[float, float] | None:
         """The local frame's origin (latitude, longitude) [rad], once known."""
-        return self._origin
+        return self.nav_intake.origin
+
+    @property
+    def origin_source(self) -> Literal["config", "first fix"]:
+        return self.nav_intake.origin_source
+
+    @property
+    def state(self) -> VehicleState | None:
+        """The state from this tick's navigation, None while it is not trusted."""
+        return self.nav_intake.state
+
+    @property
+    def nav_fault(self) -> str:
+        """Why the navigation is not trusted this tick ('' when it is)."""
+        return self.nav_intake.fault
+
+    @property
+    def navcheck(self) -> NavPlausibility:
+        return self.nav_intake.navcheck
+
+    @property
+    def samples_in_tick(self) -> int:
+        return self.nav_intake.samples_in_tick
 
     @property
     def mode(self) -> Mode:
@@ -209,84 +224,17 @@ class Rover:
 
     # -- inputs --------------------------------------------------------------------------
 
-    def _read_nav(self, now_s: float) -> None:
-        samples = self.nav.poll(now_s)
-        self.samples_in_tick = len(samples)
-        if samples:
-            samples = self._plausible(samples, now_s)
-        if samples:
-            # every sample read since the last tick is decoded and in this tick's flight-log
-            # bytes; the newest is the state: each is a whole state (position, velocity,
-            # heading, rate), not an increment, so an older one has nothing the newest lacks
-            self._sample = samples[-1]
-            self._sample_s = now_s
-            self._sample_arrival_s = self.nav.last_arrival_s
-        self.nav_fault = self._nav_fault(now_s)
-        if self._sample is not None and not self.nav_fault:
-            self.state = self._state_from(self._sample)
-        elif self.nav_fault:
-            self.state = None
-
-    def _plausible(self, samples: list[NavSample], now_s: float) -> list[NavSample]:
-        """The samples that pass ``roverd/navcheck.py``, in order. A non-finite one is let
-        through: ``_nav_fault`` stops the rover on it at once, as it always has."""
-        kept = []
-        for s in samples:
-            disarmed = self.mode in (Mode.DISARMED, Mode.ESTOP)
-            verdict = (
-                self.navcheck.check(s, now_s, may_reanchor=disarmed) if _finite_sample(s) else None
-            )
-            if verdict is None or verdict.accepted:
-                kept.append(s)
-                self._nav_refused_newest = False
-            else:
-                self.counters.nav_samples_refused += 1
-                self._nav_refused_newest = True
-                self._log_throttled("nav420 sample refused", now_s, reason=verdict.reason)
-        return kept
-
     def _note_actuation(self, now_s: float) -> None:
         """The age, at the servo write, of the sample the controller acted on."""
-        if self.state is None or not math.isfinite(self._sample_arrival_s):
+        arrival_s = self.nav_intake.arrival_s
+        if self.nav_intake.state is None or not math.isfinite(arrival_s):
             return
         actuated_s = self._clock_s() if self._clock_s is not None else now_s
-        self.reporter.sample_age(max(0.0, actuated_s - self._sample_arrival_s))
+        self.reporter.sample_age(max(0.0, actuated_s - arrival_s))
 
-    def _nav_fault(self, now_s: float) -> str:
-        nav_cfg = self.cfg.nav420
-        if implausible := self.navcheck.fault(now_s):
-            return implausible
-        if self._sample is None:
-            return "nav420: no sample yet"
-        age = now_s - self._sample_s
-        if age > nav_cfg.stale_after_s:
-            return f"nav420: stale, last sample {age:.2f} s ago"
-        s = self._sample
-        if not _finite_sample(s):
-            return "nav420: non-finite sample"
-        status = s.status
-        nav440 = nav_cfg.framing == "nav440"
-        mask = nav_cfg.nav440_invalid_status_mask if nav440 else nav_cfg.invalid_status_mask
-        if status.raw & mask:
-            bits = ", ".join(status.set_bits(mask))
-            return f"nav420: invalid solution (status {status.raw:#06x}: {bits})"
-        if status.accuracy > nav_cfg.max_accuracy:
-            return f"nav420: accuracy code {status.accuracy} above {nav_cfg.max_accuracy}"
-        return ""
-
-    def _state_from(self, s: NavSample) -> VehicleState:
-        if self._origin is None:
-            self._origin = (s.latitude_rad, s.longitude_rad)
-            self.origin_source = "first fix"
-            log.info(
-                "nav origin set from first valid fix",
-                lat_deg=math.degrees(s.latitude_rad),
-                lon_deg=math.degrees(s.longitude_rad),
-            )
-        north, east = to_local(s.latitude_rad, s.longitude_rad, *self._origin)
-        return VehicleState(
-            s.speed_m_s, math.remainder(s.heading_rad, math.tau), s.yaw_rate_rad_s, north, east
-        )
+    def _nav_sample_refused(self, reason: str, now_s: float) -> None:
+        self.counters.nav_samples_refused += 1
+        self._log_throttled("nav420 sample refused", now_s, reason=reason)
 
     def _drain_ground_link(self, now_s: float) -> None:
         """Presence, ESTOP puts and commands, within what is left of this tick's budget."""
@@ -594,7 +542,7 @@ class Rover:
         return self._follow_path(state, now_s, dt)
 
     def _controlled(self, state: VehicleState, command: Command, dt: float) -> ActuatorOutputs:
-        if self._nav_refused_newest:
+        if self.nav_intake.refused_newest:
             # The newest sample was refused: the state is the last accepted one. The
             # controller has no hook to freeze adaptation alone (adaptation off also drops
             # the network's output), so it is not stepped at all: the outputs of the last
@@ -668,14 +616,3 @@ class Rover:
             log.warning(event, suppressed=self._suppressed.pop(key, 0), **fields)
         else:
             self._suppressed[key] = self._suppressed.get(key, 0) + 1
-
-
-def _finite_sample(s: NavSample) -> bool:
-    return all_finite(
-        s.heading_rad,
-        s.yaw_rate_rad_s,
-        s.v_north_m_s,
-        s.v_east_m_s,
-        s.latitude_rad,
-        s.longitude_rad,
-    )

@@ -71,7 +71,8 @@ def test_the_rover_acts_on_the_newest_of_two_samples_in_one_tick() -> None:
     assert rig.rover.samples_in_tick == 2
     assert rig.rover.counters.nav_samples_refused == 0
     assert rig.rover.state is not None
-    assert rig.rover._sample is rig.nav.sample  # the newest (an equal, older one came first)
+    # the newest (an equal, older one came first)
+    assert rig.rover.nav_intake.sample is rig.nav.sample
 
 
 @pytest.mark.skipif(sys.platform != "linux", reason="pseudo-terminals and /proc")
