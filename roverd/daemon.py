@@ -1,7 +1,10 @@
 """The process: open the devices and Zenoh, run the fixed-rate loop, shut down cleanly.
 
-Each tick runs on this (the main) thread within its budget; no other Python
-thread does work (Zenoh callbacks are plain channel puts inside Zenoh). On
+Each tick runs on this (the main) thread within its budget. What the tick
+reports is built after it on the post-tick thread (``roverd/posttick.py``:
+telemetry and status JSON, flight-log records), which the loop wakes once the
+tick is done; the recorder's and the Zenoh outbox's threads only write what
+they are handed. Zenoh callbacks are plain channel puts inside Zenoh. On
 SIGTERM or SIGINT the loop ends after the current tick and neutral pulses are
 written before the process exits; the Maestro's serial timeout covers the
 cases where the process cannot do that (``kill -9``, a crash, a hung kernel).
@@ -24,6 +27,7 @@ from roverd.drivers.maestro import MaestroEncoder, Protocol
 from roverd.drivers.maestro_link import MaestroLink
 from roverd.drivers.nav420_link import Nav420Link
 from roverd.flightlog import FlightRecorder
+from roverd.posttick import PostTick
 from roverd.realtime import prepare_process
 from roverd.rover import Rover
 from roverd.timing import Scheduler
@@ -33,6 +37,7 @@ from roverd.watchdog import Notifier
 log = structlog.get_logger("roverd")
 MAX_CONSECUTIVE_TICK_ERRORS = 100
 NEUTRAL_REPEATS = 3
+RECORDER_KICK_EVERY_TICKS = 10  # the recorder writes its batch at 10 Hz (see FlightRecorder)
 
 
 def make_devices(cfg: RoverConfig) -> tuple[Nav420Link, MaestroLink]:
@@ -105,6 +110,8 @@ class Daemon:
         self.rover = Rover(
             cfg, self.nav, self.servo, self.link, self.scheduler, self.recorder, time.monotonic
         )
+        self.post = PostTick()
+        self.rover.reporter.defer_to(self.post.submit)
         self.notifier = Notifier()
         self.tick_errors = 0
 
@@ -114,7 +121,9 @@ class Daemon:
     def run(self) -> int:
         signal.signal(signal.SIGTERM, self.request_stop)
         signal.signal(signal.SIGINT, self.request_stop)
-        helpers = [self.recorder.writer_thread_id] if self.recorder else []
+        helpers = [self.post.thread_id]
+        if self.recorder is not None:
+            helpers.append(self.recorder.writer_thread_id)
         applied = prepare_process(self.cfg.loop, [t for t in helpers if t is not None])
         log.info(
             "roverd running",
@@ -166,8 +175,11 @@ class Daemon:
                     log.critical("giving up after repeated tick failures")
                     return 1
             self.scheduler.finished(timing)
-            if self.recorder is not None:
-                self.recorder.kick()  # the writer writes while the loop waits
+            # the post-tick thread builds the reports (and every so many ticks has the
+            # recorder write its batch) while the loop waits for the next sample
+            if self.recorder is not None and self.scheduler.ticks % RECORDER_KICK_EVERY_TICKS == 0:
+                self.post.submit(_kick, self.recorder)
+            self.post.kick()
         return 0
 
     def _write_neutral(self, now_s: float) -> None:
@@ -186,7 +198,8 @@ class Daemon:
             overruns=self.scheduler.overruns,
             ticks=self.scheduler.ticks,
         )
-        closers = [self.link.close, self.servo.close, self.nav.close]
+        # the reports already handed over go out (and into the log) before their sinks close
+        closers = [self.post.close, self.link.close, self.servo.close, self.nav.close]
         if self.recorder is not None:
             closers.append(self.recorder.close)
             log.info(
@@ -200,3 +213,7 @@ class Daemon:
                 closer()
             except Exception as err:
                 log.error("close failed", error=repr(err))
+
+
+def _kick(recorder: FlightRecorder) -> None:
+    recorder.kick()

@@ -231,14 +231,17 @@ class FlightRecorder:
     """Never blocks the caller; ``close()`` finishes the files and joins the writer thread.
 
     The caller's thread encodes each record (orjson and the MCAP framing, about
-    10 us) into memory; a writer thread wakes every ``WRITER_PERIOD_S`` and only
-    writes the accumulated bytes to the file and flushes it, which releases the
-    GIL. When more than ``queue_size`` kB wait (a disk that cannot keep up),
+    10 us) into memory (in the daemon that is the post-tick thread, not the
+    loop); a writer thread wakes every ``WRITER_PERIOD_S``, or when kicked (the
+    daemon kicks it every 10th tick: one wake-up, write and flush for 10 ticks'
+    records, so a process killed outright loses up to about 100 ms of log), and
+    only writes the accumulated bytes to the file and flushes it, which releases
+    the GIL. When more than ``queue_size`` kB wait (a disk that cannot keep up),
     records are dropped and counted instead.
     """
 
     WRITER_PERIOD_S = 0.01
-    KICKED_PERIOD_S = 0.05  # once the owner kicks the writer, the timeout is only a fallback
+    KICKED_PERIOD_S = 0.5  # once the owner kicks the writer, the timeout is only a fallback
 
     def __init__(
         self,

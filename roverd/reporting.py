@@ -4,6 +4,12 @@
 behind and builds the messages from it; it decides nothing about the rover.
 It owns the cadence of publishing (telemetry and status every so many
 ticks) and the statistics the status carries (sample age).
+
+In the tick, :meth:`Reporter.after_tick` only takes a snapshot of what the
+tick did (immutable values, fresh copies); building the messages from it (the
+JSON, the status's model, the flight log's records) is a job for ``run``: at
+once by default (tests, tools), on the daemon's post-tick thread once
+:meth:`Reporter.defer_to` has been called (``roverd/posttick.py``).
 """
 
 from __future__ import annotations
@@ -11,11 +17,13 @@ from __future__ import annotations
 import base64
 import math
 import re
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import orjson
 
-from roverd.control.types import VehicleState
+from roverd.control.types import ActuatorOutputs, Command, Diagnostics, VehicleState
 from roverd.flightlog import POSE_EVERY_TICKS, diagnostics_fields, state_fields
 from roverd.foxglove_schemas import pose_messages
 from roverd.messages import SCHEMA_VERSION, LoopStats, Mode, Origin, Status, Telemetry
@@ -23,6 +31,41 @@ from roverd.timing import SAMPLE_AGE_EDGES_MS, Histogram, RollingStats
 
 if TYPE_CHECKING:
     from roverd.rover import Rover
+
+Runner = Callable[[Callable[[Any], None], Any], None]
+_NO_STATE = VehicleState(math.nan, math.nan, math.nan, math.nan, math.nan)
+
+
+def run_now(job: Callable[[Any], None], arg: Any) -> None:
+    job(arg)
+
+
+@dataclass(slots=True)
+class TickSnapshot:
+    """What one tick did, as the reports need it: values that the next tick replaces, never
+    mutates (frozen dataclasses, a fresh list and dict each tick), so another thread may read
+    them after the tick."""
+
+    t_s: float
+    tick: int
+    dt_s: float
+    mode: Mode
+    hold_stopped: bool
+    failsafes: list[str]
+    state: VehicleState | None
+    command: Command
+    diagnostics: Diagnostics
+    outputs: ActuatorOutputs
+    targets: dict[int, int]
+    adapting: bool
+    controller_active: str
+    fallback_reason: str
+    controller: str | None
+    target_m: tuple[float, float] | None
+    servo_connected: bool
+    period_error_us: float
+    exec_time_us: float
+    nav_raw: bytes
 
 
 class Reporter:
@@ -36,6 +79,12 @@ class Reporter:
         self._telemetry_every = max(1, round(rate / rover.cfg.zenoh.telemetry_hz))
         self._status_every = max(1, round(rate / rover.cfg.zenoh.status_hz))
         self._status_phase = 1 % self._status_every if self._telemetry_every > 1 else 0
+        self._run: Runner = run_now
+        self._channels = tuple(c.channel for c in rover.cals)
+
+    def defer_to(self, run: Runner) -> None:
+        """Build and hand over the messages through ``run(job, arg)`` (the post-tick thread)."""
+        self._run = run
 
     def sample_age(self, age_s: float) -> None:
         """The age at actuation of the sample a tick acted on."""
@@ -44,20 +93,86 @@ class Reporter:
 
     def after_tick(self, now_s: float, dt: float) -> None:
         """Publish what is due this tick and write the tick to the flight log."""
-        self.publish(now_s)
+        rover = self.rover
+        link, recorder, ticks = rover.link, rover.recorder, rover.ticks
+        run = self._run
+        telemetry_due = link is not None and ticks % self._telemetry_every == 0
+        if telemetry_due or recorder is not None:
+            snap = self.snapshot(now_s, dt)
+            if telemetry_due:
+                run(self._publish_telemetry, snap)
+                rover.counters.telemetry_published += 1
+            if recorder is not None:
+                run(self._log_tick, snap)
+                if ticks % POSE_EVERY_TICKS == 0 and rover.state is not None:
+                    run(self._log_pose, (now_s, rover.state, rover.origin, rover.origin_source))
+        # the status (the dearest message) goes out on a tick without telemetry when it can
+        if link is not None and ticks % self._status_every == self._status_phase:
+            run(self._publish_status, self._status_parts(now_s))
+
+    def record(self, topic: str, t_ns: int, record: dict[str, Any]) -> None:
+        """A record for the flight log (commands, presence), handed over like the tick's."""
+        if self.rover.recorder is not None:
+            self._run(self._log_record, (topic, t_ns, record))
+
+    def snapshot(self, now_s: float, dt: float) -> TickSnapshot:
+        rover = self.rover
+        sched = rover.scheduler
+        controller = rover.controller
+        follower = rover.follower
+        mode = rover.mode
+        return TickSnapshot(
+            now_s,
+            rover.ticks,
+            dt,
+            mode,
+            rover.hold_stopped,
+            rover.failsafes,
+            rover.state,
+            rover.command,
+            rover.diagnostics,
+            rover.outputs,
+            rover.targets,
+            controller.adapting,
+            controller.active.value,
+            controller.fallback_reason,
+            rover.authority.controller,
+            follower.target if follower is not None and mode is Mode.PATH else None,
+            rover.servo_connected,
+            sched.last_period_error_us if sched else 0.0,
+            sched.last_exec_time_us if sched else 0.0,
+            rover.nav.last_raw,
+        )
+
+    # -- the jobs (on the post-tick thread in the daemon) --------------------------------
+
+    def _publish_telemetry(self, snap: TickSnapshot) -> None:
+        link = self.rover.link
+        if link is not None:
+            link.publish_telemetry(self._telemetry_json(snap))
+
+    def _publish_status(self, parts: dict[str, Any]) -> None:
+        link = self.rover.link
+        if link is not None:
+            link.publish_status(self._status_from(parts).model_dump_json(by_alias=True).encode())
+
+    def _log_tick(self, snap: TickSnapshot) -> None:
         recorder = self.rover.recorder
         if recorder is not None:
-            recorder.log("/tick", ns(now_s), self.tick_record(now_s, dt))
-            if self.rover.ticks % POSE_EVERY_TICKS == 0:
-                self.log_pose(now_s)
+            recorder.log("/tick", ns(snap.t_s), self._tick_record(snap))
 
-    def log_pose(self, now_s: float) -> None:
+    def _log_record(self, item: tuple[str, int, dict[str, Any]]) -> None:
+        recorder = self.rover.recorder
+        if recorder is not None:
+            recorder.log(*item)
+
+    def _log_pose(self, item: tuple[float, VehicleState, Any, Any]) -> None:
         """The pose in Foxglove's well-known schemas, for its 3D and Map panels."""
-        rover, recorder = self.rover, self.rover.recorder
-        state = rover.state
-        if state is None or recorder is None:
+        now_s, state, latlon, source = item
+        recorder = self.rover.recorder
+        if recorder is None:
             return
-        origin = self.origin()
+        origin = _origin(latlon, source)
         for topic, pose in pose_messages(
             ns(now_s),
             state.north_m,
@@ -68,14 +183,7 @@ class Reporter:
             recorder.log(topic, ns(now_s), pose)
 
     def origin(self) -> Origin | None:
-        origin = self.rover.origin
-        if origin is None:
-            return None
-        return Origin(
-            lat_deg=math.degrees(origin[0]),
-            lon_deg=math.degrees(origin[1]),
-            source=self.rover.origin_source,
-        )
+        return _origin(self.rover.origin, self.rover.origin_source)
 
     def publish(self, now_s: float) -> None:
         rover = self.rover
@@ -92,21 +200,21 @@ class Reporter:
 
     def telemetry(self, now_s: float) -> Telemetry:
         """The telemetry message, validated (tests, tools); the loop sends ``telemetry_json``."""
-        return Telemetry.model_validate(self._telemetry_fields(now_s))
+        return Telemetry.model_validate(self._telemetry_fields(self.snapshot(now_s, 0.0)))
 
     def telemetry_json(self, now_s: float) -> bytes:
-        """The telemetry message's JSON as ``Telemetry`` would write it, without its validation.
+        """The telemetry message's JSON as ``Telemetry`` would write it (this tick's state)."""
+        return self._telemetry_json(self.snapshot(now_s, 0.0))
 
-        Every value comes from the rover's own typed state; pydantic's construction and
-        dump cost about 30 us a message, orjson about 3 us (``tests/test_reporting.py``
-        holds the two equal).
-        """
-        return orjson.dumps(self._telemetry_fields(now_s), option=orjson.OPT_SERIALIZE_NUMPY)
+    def _telemetry_json(self, snap: TickSnapshot) -> bytes:
+        """Without the model's validation: every value comes from the rover's own typed
+        state; pydantic's construction and dump cost about 30 us a message, orjson about
+        3 us (``tests/test_reporting.py`` holds the two equal)."""
+        return orjson.dumps(self._telemetry_fields(snap), option=orjson.OPT_SERIALIZE_NUMPY)
 
-    def _telemetry_fields(self, now_s: float) -> dict[str, Any]:
-        rover = self.rover
-        s = rover.state or VehicleState(math.nan, math.nan, math.nan, math.nan, math.nan)
-        d, out = rover.diagnostics, rover.outputs
+    def _telemetry_fields(self, snap: TickSnapshot) -> dict[str, Any]:
+        s = snap.state or _NO_STATE
+        d, out, cmd = snap.diagnostics, snap.outputs, snap.command
         self._telemetry_seq += 1
 
         def num(x: float) -> float:
@@ -114,17 +222,17 @@ class Reporter:
 
         return {
             "schema": SCHEMA_VERSION,
-            "t_s": now_s,
+            "t_s": snap.t_s,
             "seq": self._telemetry_seq,
-            "mode": rover.mode,
-            "hold_stopped": rover.hold_stopped,
+            "mode": snap.mode,
+            "hold_stopped": snap.hold_stopped,
             "speed_m_s": num(s.speed_m_s),
             "heading_rad": num(s.heading_rad),
             "yaw_rate_rad_s": num(s.yaw_rate_rad_s),
             "north_m": num(s.north_m),
             "east_m": num(s.east_m),
-            "speed_cmd_m_s": rover.command.speed_m_s,
-            "heading_cmd_rad": rover.command.heading_rad,
+            "speed_cmd_m_s": cmd.speed_m_s,
+            "heading_cmd_rad": cmd.heading_rad,
             "speed_ref_m_s": d.speed_ref_m_s,
             "heading_ref_rad": d.heading_ref_rad,
             "yaw_rate_ref_rad_s": d.yaw_rate_ref_rad_s,
@@ -134,21 +242,21 @@ class Reporter:
             "weight_norm_yaw": d.weight_norm_yaw,
             "throttle": (out.throttle_front, out.throttle_rear),
             "steer_rad": (out.steer_front_rad, out.steer_rear_rad),
-            "pulses_us": self.pulses_us(),
-            "failsafes": rover.failsafes,
-            "adapting": rover.controller.adapting,
-            "controller_active": rover.controller.active.value,
-            "fallback_reason": rover.controller.fallback_reason,
-            "controller": rover.authority.controller,
-            "target_m": rover.follower.target
-            if rover.follower is not None and rover.mode is Mode.PATH
-            else None,
+            "pulses_us": self._pulses_us(snap.targets),
+            "failsafes": snap.failsafes,
+            "adapting": snap.adapting,
+            "controller_active": snap.controller_active,
+            "fallback_reason": snap.fallback_reason,
+            "controller": snap.controller,
+            "target_m": snap.target_m,
         }
 
     def pulses_us(self) -> tuple[float, float, float, float]:
         """The pulse widths written this tick (front/rear throttle, front/rear steering)."""
-        targets = self.rover.targets
-        ft, rt, fs, rs = (targets.get(c.channel, 0) / 4.0 for c in self.rover.cals)
+        return self._pulses_us(self.rover.targets)
+
+    def _pulses_us(self, targets: dict[int, int]) -> tuple[float, float, float, float]:
+        ft, rt, fs, rs = (targets.get(c, 0) / 4.0 for c in self._channels)
         return (ft, rt, fs, rs)
 
     def failsafe(self, reasons: list[str]) -> None:
@@ -160,50 +268,80 @@ class Reporter:
             self.failsafes_by_reason[kind] = self.failsafes_by_reason.get(kind, 0) + 1
 
     def loop_stats(self) -> LoopStats:
-        age = self.sample_age_ms
+        return self._loop_stats(self._loop_parts())
+
+    def _loop_parts(self) -> dict[str, Any]:
+        """Copies of the loop's figures (the loop goes on adding to the originals)."""
+        sched = self.rover.scheduler
+        parts: dict[str, Any] = {
+            "sample_age": self.sample_age_ms.copy(),
+            "sample_age_hist": self.sample_age_hist_ms.message(),
+            "failsafes_by_reason": dict(self.failsafes_by_reason),
+            "ticks": self.rover.ticks,
+        }
+        if sched is not None:
+            parts.update(
+                period_error=sched.period_error_us.copy(),
+                exec_time=sched.exec_time_us.copy(),
+                period_error_hist=sched.period_error_hist.message(),
+                overruns=sched.overruns,
+                missed_periods=sched.missed_periods,
+                ticks=sched.ticks,
+                sample_ticks=sched.sample_ticks,
+            )
+        return parts
+
+    @staticmethod
+    def _loop_stats(parts: dict[str, Any]) -> LoopStats:
+        age: RollingStats = parts["sample_age"]
         common: dict[str, Any] = {
             "sample_age_ms": age.summary(),
-            "sample_age_hist_ms": self.sample_age_hist_ms.message(),
-            "failsafes_by_reason": dict(self.failsafes_by_reason),
+            "sample_age_hist_ms": parts["sample_age_hist"],
+            "failsafes_by_reason": parts["failsafes_by_reason"],
         }
-        sched = self.rover.scheduler
-        if sched is None:
+        if "period_error" not in parts:
             return LoopStats(
                 period_error_us=(0, 0, 0),
                 exec_time_us=(0, 0, 0),
                 overruns=0,
                 missed_periods=0,
-                ticks=self.rover.ticks,
+                ticks=parts["ticks"],
                 run_max={"sample_age_ms": age.max_ever},
                 **common,
             )
+        period_error: RollingStats = parts["period_error"]
+        exec_time: RollingStats = parts["exec_time"]
         return LoopStats(
-            period_error_us=sched.period_error_us.summary(),
-            exec_time_us=sched.exec_time_us.summary(),
-            overruns=sched.overruns,
-            missed_periods=sched.missed_periods,
-            ticks=sched.ticks,
+            period_error_us=period_error.summary(),
+            exec_time_us=exec_time.summary(),
+            overruns=parts["overruns"],
+            missed_periods=parts["missed_periods"],
+            ticks=parts["ticks"],
             run_max={
-                "period_error_us": sched.period_error_us.max_ever,
-                "exec_time_us": sched.exec_time_us.max_ever,
+                "period_error_us": period_error.max_ever,
+                "exec_time_us": exec_time.max_ever,
                 "sample_age_ms": age.max_ever,
             },
-            period_error_hist_us=sched.period_error_hist.message(),
-            sample_ticks=sched.sample_ticks,
+            period_error_hist_us=parts["period_error_hist"],
+            sample_ticks=parts["sample_ticks"],
             **common,
         )
 
     def status(self, now_s: float) -> Status:
+        return self._status_from(self._status_parts(now_s))
+
+    def _status_parts(self, now_s: float) -> dict[str, Any]:
+        """In the tick: what the status says, as values and copies; the model is built after."""
         rover = self.rover
         controller = rover.controller
-        return Status(
-            rover=rover.cfg.name,
-            t_s=now_s,
-            mode=rover.mode,
-            estop_latched=rover.mode is Mode.ESTOP,
-            failsafes=rover.failsafes,
-            last_transition=rover.modes.last_transition,
-            adaptation={
+        return {
+            "rover": rover.cfg.name,
+            "t_s": now_s,
+            "mode": rover.mode,
+            "estop_latched": rover.mode is Mode.ESTOP,
+            "failsafes": rover.failsafes,
+            "last_transition": rover.modes.last_transition,
+            "adaptation": {
                 "enabled": controller.adaptation_enabled,
                 "fault": controller.adaptation_fault,
                 "controller_active": controller.active.value,
@@ -212,39 +350,61 @@ class Reporter:
                 "weight_norm_speed": controller.nn_speed.weight_norm,
                 "weight_norm_yaw": controller.nn_yaw.weight_norm,
             },
-            nav420=finite_dict(slots(rover.nav.health(now_s))),
-            maestro=finite_dict(slots(rover.servo.health())),
-            loop=self.loop_stats(),
-            stations=rover.authority.stations.names(),
-            controller=rover.authority.controller,
-            counters=rover.counters.as_dict(),
-            origin=self.origin(),
+            "nav420": rover.nav.health(now_s),
+            "maestro": rover.servo.health(),
+            "loop": self._loop_parts(),
+            "stations": rover.authority.stations.names(),
+            "controller": rover.authority.controller,
+            "counters": rover.counters.as_dict(),
+            "origin": rover.origin,
+            "origin_source": rover.origin_source,
+        }
+
+    def _status_from(self, parts: dict[str, Any]) -> Status:
+        origin = parts.pop("origin")
+        source = parts.pop("origin_source")
+        return Status(
+            **parts
+            | {
+                "nav420": finite_dict(slots(parts["nav420"])),
+                "maestro": finite_dict(slots(parts["maestro"])),
+                "loop": self._loop_stats(parts["loop"]),
+                "origin": _origin(origin, source),
+            }
         )
 
     def tick_record(self, now_s: float, dt: float) -> dict[str, Any]:
         """Everything the tick did, flat, for the flight log (``roverd.flightlog.TICK_FIELDS``)."""
-        rover = self.rover
-        sched = rover.scheduler
-        raw = rover.nav.last_raw
+        return self._tick_record(self.snapshot(now_s, dt))
+
+    def _tick_record(self, snap: TickSnapshot) -> dict[str, Any]:
+        raw = snap.nav_raw
+        cmd = snap.command
         return {
-            "t_s": now_s,
-            "tick": rover.ticks,
-            "dt_s": dt,
-            "mode": str(rover.mode),
-            "hold_stopped": rover.hold_stopped,
-            "failsafes": rover.failsafes,
-            **state_fields(rover.state),
-            "speed_cmd_m_s": rover.command.speed_m_s,
-            "heading_cmd_rad": rover.command.heading_rad,
-            **diagnostics_fields(rover.diagnostics),
-            "adapting": rover.controller.adapting,
-            "outputs": list(rover.outputs.as_tuple()),
-            "pulses_us": list(self.pulses_us()),
-            "servo_connected": rover.servo_connected,
-            "period_error_us": sched.last_period_error_us if sched else 0.0,
-            "exec_time_us": sched.last_exec_time_us if sched else 0.0,
+            "t_s": snap.t_s,
+            "tick": snap.tick,
+            "dt_s": snap.dt_s,
+            "mode": str(snap.mode),
+            "hold_stopped": snap.hold_stopped,
+            "failsafes": snap.failsafes,
+            **state_fields(snap.state),
+            "speed_cmd_m_s": cmd.speed_m_s,
+            "heading_cmd_rad": cmd.heading_rad,
+            **diagnostics_fields(snap.diagnostics),
+            "adapting": snap.adapting,
+            "outputs": list(snap.outputs.as_tuple()),
+            "pulses_us": list(self._pulses_us(snap.targets)),
+            "servo_connected": snap.servo_connected,
+            "period_error_us": snap.period_error_us,
+            "exec_time_us": snap.exec_time_us,
             "nav420_raw_b64": base64.b64encode(raw).decode() if raw else "",
         }
+
+
+def _origin(latlon: tuple[float, float] | None, source: Any) -> Origin | None:
+    if latlon is None:
+        return None
+    return Origin(lat_deg=math.degrees(latlon[0]), lon_deg=math.degrees(latlon[1]), source=source)
 
 
 def failsafe_kind(reason: str) -> str:

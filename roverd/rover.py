@@ -244,12 +244,11 @@ class Rover:
         events = self.link.poll_presence(budget.presence)
         budget.presence -= len(events)
         for station, alive in events:
-            if self.recorder is not None:
-                self.recorder.log(
-                    "/presence",
-                    ns(now_s),
-                    {"t_s": now_s, "tick": self._ticks, "station": station, "alive": alive},
-                )
+            self.reporter.record(
+                "/presence",
+                ns(now_s),
+                {"t_s": now_s, "tick": self._ticks, "station": station, "alive": alive},
+            )
             self.authority.presence(station, alive)
             if alive:
                 log.info("ground station present", station=station)
@@ -290,7 +289,7 @@ class Rover:
         kept = payload
         if reply is not None and not reply.accepted and len(payload) > LOGGED_REFUSAL_BYTES:
             kept = payload[:LOGGED_REFUSAL_BYTES]
-        self.recorder.log(
+        self.reporter.record(
             "/command",
             ns(now_s),
             {

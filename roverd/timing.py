@@ -35,6 +35,14 @@ class RollingStats:
         self._n += 1
         self.max_ever = max(self.max_ever, value)
 
+    def copy(self) -> RollingStats:
+        """The same figures, apart from this one (for a reader on another thread)."""
+        out = RollingStats.__new__(RollingStats)
+        out._values = self._values.copy()
+        out._n = self._n
+        out.max_ever = self.max_ever
+        return out
+
     def summary(self) -> tuple[float, float, float]:
         """(p50, p99, max) over the window; zeros before the first value."""
         if self._n == 0:

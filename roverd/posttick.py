@@ -1,0 +1,96 @@
+"""Work a tick hands off: run by a thread of its own while the loop waits for the next one.
+
+The tick takes a snapshot of what it reports (immutable values and fresh copies)
+and submits a job that builds the messages from it: the telemetry's and the
+status's JSON, the flight log's records. :meth:`PostTick.kick` after the tick
+(a byte down a pipe) wakes the worker, which then runs while the loop waits on
+its sensor, not in the middle of a tick. Measured on this project's 2-vCPU
+machine, the same tick took 137 us back to back and 597 us after a 10 ms sleep
+(its code and data gone cold): whatever the tick does not touch, it does not
+pay for cold.
+
+The worker only encodes and hands over (the Zenoh outbox, the recorder's
+memory); nothing in it blocks on the network or the disk. A job that raises is
+counted and logged, never passed back to the loop. ``submit`` never blocks:
+beyond ``max_pending`` jobs (a worker starved of CPU) a job is dropped and
+counted.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import select
+import threading
+from collections import deque
+from collections.abc import Callable
+from typing import Any
+
+import structlog
+
+log = structlog.get_logger("roverd")
+Job = Callable[[Any], None]
+
+
+class PostTick:
+    IDLE_TIMEOUT_S = 0.5  # a kick wakes the worker; the timeout is only a fallback
+
+    def __init__(self, max_pending: int = 1024) -> None:
+        self.max_pending = max_pending
+        self.dropped = 0
+        self.errors = 0
+        self.done = 0
+        self._jobs: deque[tuple[Job, Any]] = deque()
+        self._stop = False
+        self._wake_r, self._wake_w = os.pipe()
+        os.set_blocking(self._wake_w, False)
+        self._thread = threading.Thread(target=self._run, name="post-tick", daemon=True)
+        self._thread.start()
+
+    def submit(self, job: Job, arg: Any) -> None:
+        """Queue ``job(arg)`` (never blocks; dropped and counted when too many wait)."""
+        if len(self._jobs) >= self.max_pending:
+            self.dropped += 1
+            return
+        self._jobs.append((job, arg))  # deque.append is atomic: no lock on the loop's side
+
+    def kick(self) -> None:
+        """Wake the worker (call from the loop once the tick is done)."""
+        with contextlib.suppress(BlockingIOError, OSError):
+            os.write(self._wake_w, b"k")
+
+    @property
+    def thread_id(self) -> int | None:
+        return self._thread.native_id
+
+    def _run(self) -> None:
+        while True:
+            if select.select([self._wake_r], [], [], self.IDLE_TIMEOUT_S)[0]:
+                with contextlib.suppress(BlockingIOError, OSError):
+                    os.read(self._wake_r, 4096)
+            self.drain()
+            if self._stop:
+                break
+
+    def drain(self) -> None:
+        """Run every job queued so far, oldest first."""
+        jobs = self._jobs
+        while jobs:
+            job, arg = jobs.popleft()
+            try:
+                job(arg)
+            except Exception as err:
+                self.errors += 1
+                if self.errors == 1 or self.errors % 100 == 0:
+                    log.error("post-tick job failed", error=repr(err), errors=self.errors)
+            self.done += 1
+
+    def close(self, timeout_s: float = 5.0) -> None:
+        """Run what is queued, stop the worker."""
+        self._stop = True
+        self.kick()
+        self._thread.join(timeout=timeout_s)
+        if not self._thread.is_alive():
+            for fd in (self._wake_r, self._wake_w):
+                with contextlib.suppress(OSError):
+                    os.close(fd)
