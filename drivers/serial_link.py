@@ -6,16 +6,25 @@ or EIO (an unplugged USB adapter, a closed pseudo-terminal) closes the port
 and schedules a reopen with exponential backoff; the caller keeps ticking.
 Use a stable name (``/dev/serial/by-id/...`` on a rover) so the reopen finds
 the device again.
+
+On a pyserial POSIX port (opened ``O_NONBLOCK`` by pyserial) reads and
+writes go straight to its descriptor: ``in_waiting`` and one ``os.read``, one ``os.write``.
+pyserial's own non-blocking ``write`` retries ``EAGAIN`` in a loop until the
+OS takes the bytes, so a device that stops draining its output (a full tty
+buffer) would spin the caller; here the bytes the OS does not take are
+dropped and counted. Its ``read`` added a ``select`` to each read.
 """
 
 from __future__ import annotations
 
 import contextlib
+import os
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol, cast
 
 import serial
+import serial.serialposix
 
 
 class Port(Protocol):
@@ -69,6 +78,7 @@ class ReconnectingSerial:
         self.baud = baud
         self._opener = opener
         self._handle: Port | None = None
+        self._fd: int | None = None  # a pyserial POSIX port's non-blocking descriptor
         self._backoff_initial_s = backoff_initial_s
         self._backoff_max_s = backoff_max_s
         self._backoff_s = backoff_initial_s
@@ -102,6 +112,7 @@ class ReconnectingSerial:
             return False
         self.counters.opens += 1
         self._backoff_s = self._backoff_initial_s
+        self._fd = _nonblocking_fd(self._handle)
         return True
 
     def _lost(self, now_s: float, err: BaseException | str) -> None:
@@ -114,6 +125,8 @@ class ReconnectingSerial:
         handle = self._handle
         if handle is None:
             return b""
+        if self._fd is not None:
+            return self._read_fd(handle, self._fd, now_s)
         try:
             waiting = handle.in_waiting
             data = handle.read(waiting) if waiting else b""
@@ -123,6 +136,20 @@ class ReconnectingSerial:
         self.counters.bytes_in += len(data)
         return bytes(data)
 
+    def _read_fd(self, handle: Port, fd: int, now_s: float) -> bytes:
+        # in_waiting first: its ioctl raises EIO once the device is gone, where a read of
+        # a port with VMIN 0 (pyserial's) returns b"" both for no data and for a hang-up
+        try:
+            waiting = handle.in_waiting
+            data = os.read(fd, waiting) if waiting else b""
+        except BlockingIOError:
+            data = b""
+        except (OSError, serial.SerialException) as err:
+            self._lost(now_s, err)
+            return b""
+        self.counters.bytes_in += len(data)
+        return data
+
     def write(self, data: bytes, now_s: float) -> int:
         """Write without blocking; return how many bytes the OS took."""
         handle = self._handle
@@ -130,7 +157,13 @@ class ReconnectingSerial:
             self.counters.bytes_dropped_out += len(data)
             return 0
         try:
-            written = handle.write(data)
+            if self._fd is not None:
+                try:
+                    written = os.write(self._fd, data)
+                except BlockingIOError:
+                    written = 0  # the OS buffer is full: dropped (counted below)
+            else:
+                written = handle.write(data)  # type: ignore[assignment]
         except serial.SerialTimeoutException:
             written = 0
         except (OSError, serial.SerialException) as err:
@@ -144,6 +177,18 @@ class ReconnectingSerial:
 
     def close(self) -> None:
         handle, self._handle = self._handle, None
+        self._fd = None
         if handle is not None:
             with contextlib.suppress(OSError, serial.SerialException):
                 handle.close()
+
+
+def _nonblocking_fd(handle: Port) -> int | None:
+    """The descriptor of a pyserial POSIX port (always ``O_NONBLOCK``), else None."""
+    if not isinstance(handle, serial.serialposix.Serial):
+        return None
+    try:
+        fd = handle.fileno()
+    except (AttributeError, OSError, ValueError, serial.SerialException):
+        return None
+    return fd if isinstance(fd, int) and not os.get_blocking(fd) else None
