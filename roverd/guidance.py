@@ -141,6 +141,11 @@ class PathFollower:
         self._inv_length2 = np.where(
             length2 > 0.0, 1.0 / np.where(length2 > 0.0, length2, 1.0), 0.0
         )
+        self._n_segments = len(self._ab_n)
+        self._start_n_l, self._start_e_l = self._start_n.tolist(), self._start_e.tolist()
+        self._ab_n_l, self._ab_e_l = self._ab_n.tolist(), self._ab_e.tolist()
+        self._inv_length2_l = self._inv_length2.tolist()
+        self._speeds_l = [float(v) for v in path.speeds_m_s]
         self._cum_list = [float(c) for c in self._cum]
         self._pts_list = [(float(a), float(b)) for a, b in path.points]
         self.cross_track_m = 0.0
@@ -168,21 +173,31 @@ class PathFollower:
         return (n0 + frac * (n1 - n0), e0 + frac * (e1 - e0))
 
     def _closest(self, north_m: float, east_m: float) -> tuple[int, float, float]:
-        """:func:`closest_on_segments` over the search window, on the precomputed arrays."""
+        """:func:`closest_on_segments` over the search window, on Python floats.
+
+        The same operations in the same order as the numpy version (so the same result
+        to the bit), in a plain loop: over a window of at most ``search_segments``, a
+        dozen numpy calls cost more than the arithmetic, and most in a tick that starts
+        with cold caches (the daemon's, after its wait for the sensor)."""
         lo = self._seg
-        hi = min(len(self._ab_n), lo + self._search)
-        ab_n, ab_e = self._ab_n[lo:hi], self._ab_e[lo:hi]
-        ap_n = north_m - self._start_n[lo:hi]
-        ap_e = east_m - self._start_e[lo:hi]
-        frac = (ap_n * ab_n + ap_e * ab_e) * self._inv_length2[lo:hi]
-        np.minimum(np.maximum(frac, 0.0, out=frac), 1.0, out=frac)
-        off_n = ap_n - frac * ab_n
-        off_e = ap_e - frac * ab_e
-        i = int((off_n * off_n + off_e * off_e).argmin())
-        on, oe = float(off_n[i]), float(off_e[i])
+        hi = min(self._n_segments, lo + self._search)
+        start_n, start_e, ab_n, ab_e = self._start_n_l, self._start_e_l, self._ab_n_l, self._ab_e_l
+        inv = self._inv_length2_l
+        best_i, best_d2, best_frac, best_on, best_oe = lo, math.inf, 0.0, 0.0, 0.0
+        for i in range(lo, hi):
+            an, ae = ab_n[i], ab_e[i]
+            ap_n = north_m - start_n[i]
+            ap_e = east_m - start_e[i]
+            frac = (ap_n * an + ap_e * ae) * inv[i]
+            frac = 0.0 if frac < 0.0 else (1.0 if frac > 1.0 else frac)
+            on = ap_n - frac * an
+            oe = ap_e - frac * ae
+            d2 = on * on + oe * oe
+            if d2 < best_d2:  # the first of equal minima, as argmin
+                best_i, best_d2, best_frac, best_on, best_oe = i, d2, frac, on, oe
         # NED: a point to the right of the direction of travel has a positive cross product
-        cross = float(ab_n[i]) * oe - float(ab_e[i]) * on
-        return lo + i, float(frac[i]), math.copysign(math.hypot(on, oe), cross)
+        cross = ab_n[best_i] * best_oe - ab_e[best_i] * best_on
+        return best_i, best_frac, math.copysign(math.hypot(best_on, best_oe), cross)
 
     def update(self, north_m: float, east_m: float) -> Command:
         seg, frac, offset = self._closest(north_m, east_m)
@@ -194,7 +209,7 @@ class PathFollower:
         self.target = (target_n, target_e)
         heading = math.atan2(target_e - east_m, target_n - north_m)
         remaining = cum[-1] - self.progress_m
-        speed = float(self.path.speeds_m_s[seg])
+        speed = self._speeds_l[seg]
         if remaining < self.stop_distance_m:
             speed *= max(0.0, remaining / self.stop_distance_m)
         if self.finished:

@@ -134,3 +134,35 @@ def test_the_scalar_nonlinear_plant_is_the_ode_plant() -> None:
     assert np.max(np.abs(fast.state - ode.state)) < 1e-10
     fast.set_param("mass_kg", 40.0)
     assert fast.params.mass_kg == 40.0
+
+
+def _vectorised_closest(
+    follower: PathFollower, north_m: float, east_m: float
+) -> tuple[int, float, float]:
+    """The follower's search as numpy did it before (same inverse lengths, same order)."""
+    pts = follower.path.points
+    ab = np.diff(pts, axis=0)
+    length2 = ab[:, 0] ** 2 + ab[:, 1] ** 2
+    inv = np.where(length2 > 0.0, 1.0 / np.where(length2 > 0.0, length2, 1.0), 0.0)
+    lo = follower._seg
+    hi = min(len(ab), lo + 40)
+    ab_n, ab_e = ab[lo:hi, 0], ab[lo:hi, 1]
+    ap_n, ap_e = north_m - pts[lo:hi, 0], east_m - pts[lo:hi, 1]
+    frac = np.minimum(np.maximum((ap_n * ab_n + ap_e * ab_e) * inv[lo:hi], 0.0), 1.0)
+    off_n, off_e = ap_n - frac * ab_n, ap_e - frac * ab_e
+    i = int((off_n * off_n + off_e * off_e).argmin())
+    on, oe = float(off_n[i]), float(off_e[i])
+    cross = float(ab_n[i]) * oe - float(ab_e[i]) * on
+    return lo + i, float(frac[i]), math.copysign(math.hypot(on, oe), cross)
+
+
+def test_follower_window_search_is_the_vectorised_search_to_the_bit() -> None:
+    """The follower's loop over its window finds what numpy found, bit for bit."""
+    path = rounded_rectangle(laps=2)
+    follower = PathFollower(path, lookahead_m=2.0)
+    rng = np.random.default_rng(7)
+    pts = path.points
+    for _ in range(500):
+        follower._seg = int(rng.integers(0, len(pts) - 2))
+        north, east = (pts[follower._seg] + rng.normal(0.0, 1.5, 2)).tolist()
+        assert follower._closest(north, east) == _vectorised_closest(follower, north, east)
