@@ -141,10 +141,17 @@ class PathFollower:
         self._inv_length2 = np.where(
             length2 > 0.0, 1.0 / np.where(length2 > 0.0, length2, 1.0), 0.0
         )
-        self._n_segments = len(self._ab_n)
-        self._start_n_l, self._start_e_l = self._start_n.tolist(), self._start_e.tolist()
-        self._ab_n_l, self._ab_e_l = self._ab_n.tolist(), self._ab_e.tolist()
-        self._inv_length2_l = self._inv_length2.tolist()
+        # (start north, start east, direction north, direction east, 1 / length^2) a segment
+        self._segments = list(
+            zip(
+                self._start_n.tolist(),
+                self._start_e.tolist(),
+                self._ab_n.tolist(),
+                self._ab_e.tolist(),
+                self._inv_length2.tolist(),
+                strict=True,
+            )
+        )
         self._speeds_l = [float(v) for v in path.speeds_m_s]
         self._cum_list = [float(c) for c in self._cum]
         self._pts_list = [(float(a), float(b)) for a, b in path.points]
@@ -180,23 +187,22 @@ class PathFollower:
         dozen numpy calls cost more than the arithmetic, and most in a tick that starts
         with cold caches (the daemon's, after its wait for the sensor)."""
         lo = self._seg
-        hi = min(self._n_segments, lo + self._search)
-        start_n, start_e, ab_n, ab_e = self._start_n_l, self._start_e_l, self._ab_n_l, self._ab_e_l
-        inv = self._inv_length2_l
         best_i, best_d2, best_frac, best_on, best_oe = lo, math.inf, 0.0, 0.0, 0.0
-        for i in range(lo, hi):
-            an, ae = ab_n[i], ab_e[i]
-            ap_n = north_m - start_n[i]
-            ap_e = east_m - start_e[i]
-            frac = (ap_n * an + ap_e * ae) * inv[i]
+        i = lo
+        for sn, se, an, ae, inv in self._segments[lo : lo + self._search]:
+            ap_n = north_m - sn
+            ap_e = east_m - se
+            frac = (ap_n * an + ap_e * ae) * inv
             frac = 0.0 if frac < 0.0 else (1.0 if frac > 1.0 else frac)
             on = ap_n - frac * an
             oe = ap_e - frac * ae
             d2 = on * on + oe * oe
             if d2 < best_d2:  # the first of equal minima, as argmin
                 best_i, best_d2, best_frac, best_on, best_oe = i, d2, frac, on, oe
+            i += 1
         # NED: a point to the right of the direction of travel has a positive cross product
-        cross = ab_n[best_i] * best_oe - ab_e[best_i] * best_on
+        _, _, an, ae, _ = self._segments[best_i]
+        cross = an * best_oe - ae * best_on
         return best_i, best_frac, math.copysign(math.hypot(best_on, best_oe), cross)
 
     def update(self, north_m: float, east_m: float) -> Command:
