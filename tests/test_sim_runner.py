@@ -148,3 +148,25 @@ def test_open_loop_scenario_runs_once_and_log_writes_the_path_given(
     assert sorted(p.name for p in tmp_path.glob("*.mcap")) == ["x.mcap"]
     assert "open-loop" in capsys.readouterr().out
     assert len(load_log(tmp_path / "x.mcap").ticks) == 300
+
+
+def test_every_trace_column_is_filled_from_the_ticks() -> None:
+    """The trace is built from one row a tick at the end: each column has the tick's value."""
+    from pathlib import Path  # noqa: PLC0415
+
+    import numpy as np  # noqa: PLC0415
+
+    from roverd.sim.runner import ControllerKind, run_scenario  # noqa: PLC0415
+    from roverd.sim.scenario import load_scenario  # noqa: PLC0415
+
+    scenario = load_scenario(
+        Path(__file__).resolve().parent.parent / "config/scenarios/nominal.toml"
+    ).model_copy(update={"duration_s": 5.0})
+    tr = run_scenario(scenario, ControllerKind.FIXED).trace
+    n = len(tr.t_s)
+    assert n == 500 and np.allclose(np.diff(tr.t_s), 0.01)
+    for name in ("north_m", "speed_m_s", "speed_cmd_m_s", "speed_ref_m_s", "throttle"):
+        assert np.count_nonzero(getattr(tr, name)) > n // 2, name
+    assert np.array_equal(tr.throttle, 0.5 * (tr.outputs[:, 0] + tr.outputs[:, 1]))
+    assert np.array_equal(tr.steer_rad, 0.5 * (tr.outputs[:, 2] + tr.outputs[:, 3]))
+    assert np.count_nonzero(tr.cross_track_m) > n // 2 and not tr.holding.any()

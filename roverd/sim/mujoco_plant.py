@@ -204,6 +204,10 @@ class MujocoPlant:
 
     # -- the Plant protocol -----------------------------------------------------------------
 
+    def values(self) -> list[float]:
+        values: list[float] = self.state.tolist()
+        return values
+
     @property
     def state(self) -> FloatArray:
         """[north, east, V, psi, r] in NED, then the four road-wheel angles (right positive)."""

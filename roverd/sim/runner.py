@@ -138,6 +138,15 @@ class OpenLoop:
         return StepResult(alloc.outputs, Diagnostics(throttle_cmd=throttle, steer_cmd_rad=steer))
 
 
+# the columns of a tick's row in run_scenario ("outputs" stands for four)
+TRACE_ROW = (
+    "t_s", "north_m", "east_m", "speed_m_s", "heading_rad", "yaw_rate_rad_s",
+    "speed_cmd_m_s", "heading_cmd_rad", "speed_ref_m_s", "heading_ref_rad",
+    "yaw_rate_ref_rad_s", "outputs", "_o1", "_o2", "_o3", "saturated",
+    "weight_norm_speed", "weight_norm_yaw", "cross_track_m", "holding",
+)  # fmt: skip
+
+
 @dataclass
 class Trace:
     """Per-step arrays of one run (true state, yardstick references, outputs)."""
@@ -169,6 +178,23 @@ class Trace:
         names = [f for f in cls.__dataclass_fields__ if f not in special]
         arrays: dict[str, Any] = {name: np.zeros(n) for name in names}
         return cls(outputs=np.zeros((n, 4)), holding=np.zeros(n, dtype=bool), **arrays)
+
+    @classmethod
+    def from_rows(cls, rows: list[tuple[Any, ...]], n: int) -> Trace:
+        """The trace of ``n`` ticks from one ``TRACE_ROW`` tuple a tick."""
+        tr = cls.empty(n)
+        if not rows:
+            return tr
+        cols = np.array(rows, dtype=float).T
+        for i, name in enumerate(TRACE_ROW):
+            if name not in ("outputs", "holding") and not name.startswith("_"):
+                getattr(tr, name)[:] = cols[i]
+        first = TRACE_ROW.index("outputs")
+        tr.outputs[:] = cols[first : first + 4].T
+        tr.throttle[:] = 0.5 * (cols[first] + cols[first + 1])
+        tr.steer_rad[:] = 0.5 * (cols[first + 2] + cols[first + 3])
+        tr.holding[:] = cols[TRACE_ROW.index("holding")] != 0.0
+        return tr
 
     @property
     def tracking(self) -> NDArray[np.bool_]:
@@ -363,20 +389,23 @@ def run_scenario(
 
     dt = 1.0 / scenario.rate_hz
     n = round(scenario.duration_s * scenario.rate_hz)
-    tr = Trace.empty(n)
+    # one tuple a tick (TRACE_ROW), made into the trace's arrays once at the end: a dozen
+    # numpy element writes a tick cost more than the tuple
+    rows: list[tuple[Any, ...]] = []
     wall0 = time.perf_counter()
     for k in range(n):
         t = k * dt
-        x = plant.state
+        x = plant.values()
         meas = sensor.measure(x)
+        was_holding = holding
+        cross_track = 0.0
         if holding:
             cmd = Command(0.0, hold.heading_rad)
-            tr.holding[k] = True
             result = neutral if hold.update(meas.speed_m_s, t) else ctrl.step(meas, cmd, dt)
         else:
             if follower is not None:
                 cmd = follower.update(meas.north_m, meas.east_m)
-                tr.cross_track_m[k] = follower.cross_track_m
+                cross_track = follower.cross_track_m
                 if path_complete(follower.finished, meas.speed_m_s):
                     holding = True  # as the daemon: this tick still PATH, HOLD from the next
                     hold.enter(meas.heading_rad)
@@ -385,16 +414,25 @@ def run_scenario(
             else:
                 cmd = Command(0.0, meas.heading_rad)
             result = ctrl.step(meas, cmd, dt)
-        u = np.array(result.outputs.as_tuple())
-        _record(tr, k, t, x, cmd, yard_speed, yard_heading, result)
+        out = result.outputs
+        d = result.diagnostics
+        rows.append(
+            (
+                t, *x[:5], cmd.speed_m_s, cmd.heading_rad, yard_speed.speed_m_s,
+                yard_heading.heading_rad, yard_heading.yaw_rate_rad_s, *out.as_tuple(),
+                d.throttle_saturated or d.steer_saturated, d.weight_norm_speed,
+                d.weight_norm_yaw, cross_track, was_holding,
+            )
+        )  # fmt: skip
         if recorder is not None:
-            mode = "HOLD" if tr.holding[k] else "SIM"
+            mode = "HOLD" if was_holding else "SIM"
             record = sim_tick_record(k, t, dt, meas, cmd, result, mode, hold.stopped and holding)
             recorder.log("/tick", round(t * 1e9), record)
         yard_speed.advance(cmd.speed_m_s, dt)
         yard_heading.advance(cmd.heading_rad, dt)
-        plant.step(faults.apply(t, u, plant), dt)
+        plant.step(faults.apply(t, np.array(out.as_tuple()), plant), dt)
     wall = time.perf_counter() - wall0
+    tr = Trace.from_rows(rows, n)
     if follower is not None:
         tr.path_points = follower.path.points
     metrics = compute_metrics(tr, follower is not None, window_s)
@@ -437,30 +475,3 @@ def sim_tick_record(
         "exec_time_us": 0.0,
         "nav420_raw_b64": "",
     }
-
-
-def _record(
-    tr: Trace,
-    k: int,
-    t: float,
-    x: FloatArray,
-    cmd: Command,
-    yard_speed: SpeedReference,
-    yard_heading: HeadingReference,
-    result: StepResult,
-) -> None:
-    d = result.diagnostics
-    out = result.outputs
-    tr.t_s[k] = t
-    tr.north_m[k], tr.east_m[k], tr.speed_m_s[k], tr.heading_rad[k], tr.yaw_rate_rad_s[k] = x[:5]
-    tr.speed_cmd_m_s[k] = cmd.speed_m_s
-    tr.heading_cmd_rad[k] = cmd.heading_rad
-    tr.speed_ref_m_s[k] = yard_speed.speed_m_s
-    tr.heading_ref_rad[k] = yard_heading.heading_rad
-    tr.yaw_rate_ref_rad_s[k] = yard_heading.yaw_rate_rad_s
-    tr.outputs[k] = out.as_tuple()
-    tr.throttle[k] = 0.5 * (out.throttle_front + out.throttle_rear)
-    tr.steer_rad[k] = 0.5 * (out.steer_front_rad + out.steer_rear_rad)
-    tr.saturated[k] = d.throttle_saturated or d.steer_saturated
-    tr.weight_norm_speed[k] = d.weight_norm_speed
-    tr.weight_norm_yaw[k] = d.weight_norm_yaw

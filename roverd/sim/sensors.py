@@ -9,6 +9,7 @@ the daemon computes it from a real packet.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -53,9 +54,10 @@ class NavSensor:
         self._next += 1
         return self._noise[self._next - 1]
 
-    def measure(self, x: FloatArray) -> VehicleState:
+    def measure(self, x: FloatArray | Sequence[float]) -> VehicleState:
+        """``x``: the plant's state (an array, or its ``values()``)."""
         p = self.params
-        north, east, v, psi, r = x[:5].tolist()
+        north, east, v, psi, r = x[:5].tolist() if isinstance(x, np.ndarray) else x[:5]
         noise = self._draw()
         v_north = v * math.cos(psi) + p.velocity_noise_m_s * noise[0]
         v_east = v * math.sin(psi) + p.velocity_noise_m_s * noise[1]

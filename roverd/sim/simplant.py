@@ -33,6 +33,10 @@ class Plant(Protocol):
     @property
     def state(self) -> FloatArray: ...
 
+    def values(self) -> list[float]:
+        """``state`` as Python floats (cheaper to compute with than numpy scalars)."""
+        ...
+
     def step(self, u: FloatArray, dt_s: float) -> None: ...
 
     def set_param(self, name: str, value: float) -> None: ...
@@ -51,6 +55,10 @@ class OdePlant:
     @property
     def state(self) -> FloatArray:
         return self._x
+
+    def values(self) -> list[float]:
+        values: list[float] = self._x.tolist()
+        return values
 
     def step(self, u: FloatArray, dt_s: float) -> None:
         h = dt_s / self._substeps
@@ -81,6 +89,9 @@ class NonlinearPlant:
     @property
     def state(self) -> FloatArray:
         return np.array(self._x)
+
+    def values(self) -> list[float]:
+        return list(self._x)
 
     def set_param(self, name: str, value: float) -> None:
         self.params = params_with(self.params, {name: value}, "fault")
