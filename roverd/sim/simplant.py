@@ -85,6 +85,8 @@ class NonlinearPlant:
         self._x = [float(v) for v in x0]
         self._substeps = substeps
         self.t_s = 0.0
+        self._constants_of: NonlinearParams | None = None
+        self._const: tuple[float, ...] = ()
 
     @property
     def state(self) -> FloatArray:
@@ -96,20 +98,31 @@ class NonlinearPlant:
     def set_param(self, name: str, value: float) -> None:
         self.params = params_with(self.params, {name: value}, "fault")
 
-    def step(self, u: FloatArray, dt_s: float) -> None:
+    def _constants(self) -> tuple[float, ...]:
+        """What ``step`` needs of the parameters, worked out once per parameter set."""
         p = self.params
+        if self._constants_of is not p:
+            self._constants_of = p
+            self._const = (
+                p.steer_efficiency, p.steer_max_rad, p.steer_rate_limit_rad_s,
+                0.5 * p.drive_force_n, p.mass_kg, p.viscous_drag_n_s_m,
+                p.mu * p.mass_kg * GRAVITY_M_S2, p.coulomb_smoothing_m_s,
+                1.0 / p.motor_lag_s, 1.0 / p.steer_servo_lag_s, 1.0 / p.wheelbase_m,
+                p.yaw_lag_s, p.yaw_lag_full_speed_m_s, min(STANDSTILL_YAW_LAG_S, p.yaw_lag_s),
+            )  # fmt: skip
+        return self._const
+
+    def step(self, u: FloatArray, dt_s: float) -> None:
         h = dt_s / self._substeps
-        th_f = min(max(float(u[0]), -1.0), 1.0)
-        th_r = min(max(float(u[1]), -1.0), 1.0)
-        eff, smax, rate_max = p.steer_efficiency, p.steer_max_rad, p.steer_rate_limit_rad_s
-        target_f = eff * min(max(float(u[2]), -smax), smax)
-        target_r = eff * min(max(float(u[3]), -smax), smax)
-        half_force, mass, drag = 0.5 * p.drive_force_n, p.mass_kg, p.viscous_drag_n_s_m
-        coulomb, smooth = p.mu * p.mass_kg * GRAVITY_M_S2, p.coulomb_smoothing_m_s
-        inv_motor, inv_servo = 1.0 / p.motor_lag_s, 1.0 / p.steer_servo_lag_s
-        inv_wheelbase = 1.0 / p.wheelbase_m
-        yaw_lag, full_speed = p.yaw_lag_s, p.yaw_lag_full_speed_m_s
-        standstill_lag = min(STANDSTILL_YAW_LAG_S, yaw_lag)
+        (
+            eff, smax, rate_max, half_force, mass, drag, coulomb, smooth,
+            inv_motor, inv_servo, inv_wheelbase, yaw_lag, full_speed, standstill_lag,
+        ) = self._constants()  # fmt: skip
+        u0, u1, u2, u3 = u.tolist() if isinstance(u, np.ndarray) else u
+        th_f = min(max(u0, -1.0), 1.0)
+        th_r = min(max(u1, -1.0), 1.0)
+        target_f = eff * min(max(u2, -smax), smax)
+        target_r = eff * min(max(u3, -smax), smax)
         cos, sin, tan, tanh = math.cos, math.sin, math.tan, math.tanh
 
         def deriv(
