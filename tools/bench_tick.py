@@ -8,12 +8,16 @@ sent), following a straight path in PATH mode on a NAV420 sample that moves
 own; each tick is timed with ``perf_counter_ns``; p50/p99/max. Run with the
 flight recorder off and on (to a temporary file), alternately ``--repeats``
 times, and the CPU time of the whole process (the recorder's writer thread
-included) per tick, medians of the repeats. ``--profile`` adds a cProfile
-table of the tick's callees (cProfile inflates small calls: read it for
-shares, not absolute times). No serial port, Zenoh or other process is in
-this figure: the HIL figure is ``roverd.tools.bench_loop``.
+included) per tick, medians of the repeats. The reports are built after each
+tick on the post-tick thread, as in the daemon (``--inline``: in the tick).
+``--profile`` adds a cProfile table of the tick's callees (cProfile inflates
+small calls: read it for shares, not absolute times). No serial port, Zenoh or other process is in
+this figure: the HIL figure is ``roverd.tools.bench_loop``. ``--sleep-ms 10``
+sleeps that long between ticks, as the daemon waits for its sensor: the tick
+then starts with its code and data cold (on this 2-vCPU machine a tick took
+about 4 x as long as back to back), which is the daemon's case.
 
-    python -m roverd.tools.bench_tick [--ticks 3000] [--repeats 3] [--profile]
+    python -m roverd.tools.bench_tick [--ticks 3000] [--repeats 3] [--sleep-ms 0] [--profile]
 """
 
 from __future__ import annotations
@@ -52,9 +56,14 @@ def _rover(recorder_path: Path | None) -> tuple[Any, Any]:
     return rover, recorder
 
 
-def run(ticks: int, record: bool, profile: bool = False) -> dict[str, Any]:
+def run(
+    ticks: int, record: bool, profile: bool = False, sleep_s: float = 0.0, inline: bool = False
+) -> dict[str, Any]:
+    from roverd.posttick import PostTick  # noqa: PLC0415
+
     with tempfile.TemporaryDirectory() as tmp:
         rover, recorder = _rover(Path(tmp) / "bench.mcap" if record else None)
+        post = None if inline else PostTick()
         link, nav, servo = rover.link, rover.nav, rover.servo
         link.presence.append(("laptop", True))
         t = 100.0
@@ -70,6 +79,8 @@ def run(ticks: int, record: bool, profile: bool = False) -> dict[str, Any]:
             t += 0.01
             rover.tick(t)
         assert str(rover.mode) == "PATH", rover.modes.last_transition
+        if post is not None:  # as the daemon: the reports are built after the tick
+            rover.reporter.defer_to(post.submit)
         gc.collect()
         gc.freeze()
         times = []
@@ -94,6 +105,14 @@ def run(ticks: int, record: bool, profile: bool = False) -> dict[str, Any]:
             if profiler:
                 profiler.disable()
             times.append((time.perf_counter_ns() - t0) / 1000.0)
+            if post is not None:
+                post.kick()
+                if k % 10 == 0 and recorder is not None:
+                    recorder.kick()
+            if sleep_s > 0:
+                time.sleep(sleep_s)
+        if post is not None:
+            post.close()
         cpu = time.process_time() - cpu0
         if recorder:
             recorder.close()
@@ -118,11 +137,15 @@ def main() -> int:
     parser.add_argument("--ticks", type=int, default=3000)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--profile", action="store_true")
+    parser.add_argument("--sleep-ms", type=float, default=0.0, help="sleep between ticks")
+    parser.add_argument("--inline", action="store_true", help="reports built in the tick")
     args = parser.parse_args()
     results: dict[bool, list[dict[str, Any]]] = {False: [], True: []}
     for _ in range(args.repeats):
         for record in (False, True):
-            results[record].append(run(args.ticks, record))
+            results[record].append(
+                run(args.ticks, record, sleep_s=args.sleep_ms / 1000.0, inline=args.inline)
+            )
     for record in (False, True):
         rs = results[record]
 
