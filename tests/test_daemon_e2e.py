@@ -8,9 +8,7 @@ import os
 import signal
 import subprocess
 import sys
-import threading
 import time
-import tomllib
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,12 +16,11 @@ from typing import Any
 
 import pytest
 
-from roverd.config import deep_merge
 from roverd.flightlog import read_log
-from roverd.tomlwrite import dumps
-from roverd.tools.demo import free_port
 from roverd.tools.ground import GroundStation, client_config
 from roverd.tools.hil import HilRig
+
+from .daemons import hil_daemon
 
 pytestmark = pytest.mark.slow
 
@@ -38,56 +35,26 @@ class Running:
     telemetry: dict[str, Any]
 
 
-def _start_rig_thread(rig: HilRig, stop: list[bool]) -> threading.Thread:
-    thread = threading.Thread(target=rig.run, args=(None, stop), daemon=True)
-    thread.start()
-    return thread
-
-
 @pytest.fixture
 def running(tmp_path: Path) -> Iterator[Running]:
-    rig = HilRig(tmp_path, maestro_timeout_s=0.3)
-    stop = [False]
-    thread = _start_rig_thread(rig, stop)
-    port = free_port()
-    data = deep_merge(
-        tomllib.loads(rig.config_path.read_text()),
-        {
-            "zenoh": {"listen": [f"tcp/127.0.0.1:{port}"], "connect": [], "lease_s": 1.0},
-            "loop": {"realtime_priority": 0, "lock_memory": False},
-        },
-    )
-    config = tmp_path / "daemon.toml"
-    config.write_text(dumps(data))
-    log = (tmp_path / "roverd.log").open("wb")
-    daemon = subprocess.Popen(
-        [sys.executable, "-m", "roverd.cli", "--config", str(config)], stdout=log, stderr=log
-    )
-    gs = GroundStation(
-        "max1",
-        [],
-        "test-station",
-        config=client_config([f"tcp/127.0.0.1:{port}"]),
-        take_control=True,
-    )
-    telemetry: dict[str, Any] = {}
-    gs.subscribe("telemetry", telemetry.update)
-    try:
+    with (
+        hil_daemon(tmp_path, {"zenoh": {"lease_s": 1.0}}, maestro_timeout_s=0.3) as hil,
+        GroundStation(
+            "max1",
+            [],
+            "test-station",
+            config=client_config([f"tcp/127.0.0.1:{hil.port}"]),
+            take_control=True,
+        ) as gs,
+    ):
+        telemetry: dict[str, Any] = {}
+        gs.subscribe("telemetry", telemetry.update)
         deadline = time.monotonic() + 20
         while not (telemetry and not any(f.startswith("nav420") for f in telemetry["failsafes"])):
-            assert daemon.poll() is None, (tmp_path / "roverd.log").read_text()
+            assert hil.daemon.poll() is None, hil.log()
             assert time.monotonic() < deadline, "rover did not come up"
             time.sleep(0.1)
-        yield Running(rig, daemon, gs, port, config, telemetry)
-    finally:
-        gs.close()
-        if daemon.poll() is None:
-            daemon.kill()
-        daemon.wait()
-        log.close()
-        stop[0] = True
-        thread.join(timeout=5)
-        rig.close()
+        yield Running(hil.rig, hil.daemon, gs, hil.port, hil.config, telemetry)
 
 
 def _stream(gs: GroundStation, command: dict[str, Any], seconds: float) -> None:

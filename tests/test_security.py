@@ -4,21 +4,18 @@ from __future__ import annotations
 
 import subprocess
 import sys
-import threading
 import time
-import tomllib
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
 
-from roverd.config import deep_merge
-from roverd.tomlwrite import dumps
 from roverd.tools.certs import make_all, write_secret
-from roverd.tools.demo import free_port
 from roverd.tools.ground import Credentials, GroundError, GroundStation, client_config
 from roverd.tools.hil import HilRig
+
+from .daemons import hil_daemon
 
 pytestmark = pytest.mark.slow
 
@@ -26,34 +23,8 @@ pytestmark = pytest.mark.slow
 def start_daemon(
     tmp_path: Path, security: dict[str, Any], scheme: str
 ) -> Iterator[tuple[int, subprocess.Popen[bytes], HilRig]]:
-    rig = HilRig(tmp_path)
-    stop = [False]
-    thread = threading.Thread(target=rig.run, args=(None, stop), daemon=True)
-    thread.start()
-    port = free_port()
-    data = deep_merge(
-        tomllib.loads(rig.config_path.read_text()),
-        {
-            "zenoh": {"listen": [f"{scheme}/127.0.0.1:{port}"], "connect": []},
-            "loop": {"realtime_priority": 0, "lock_memory": False},
-            "security": security,
-        },
-    )
-    config = tmp_path / "daemon.toml"
-    config.write_text(dumps(data))
-    log = (tmp_path / "roverd.log").open("wb")
-    daemon = subprocess.Popen(
-        [sys.executable, "-m", "roverd.cli", "--config", str(config)], stdout=log, stderr=log
-    )
-    try:
-        yield port, daemon, rig
-    finally:
-        daemon.terminate()
-        daemon.wait(timeout=10)
-        log.close()
-        stop[0] = True
-        thread.join(timeout=5)
-        rig.close()
+    with hil_daemon(tmp_path, {"security": security}, scheme=scheme) as running:
+        yield running.port, running.daemon, running.rig
 
 
 def station(port: int, scheme: str, name: str, creds: Credentials) -> GroundStation:

@@ -8,20 +8,16 @@ import shutil
 import socket
 import subprocess
 import sys
-import threading
 import time
-import tomllib
 from pathlib import Path
 
 import pytest
 
-from roverd.config import deep_merge
-from roverd.tomlwrite import dumps
 from roverd.tools import sandbox
-from roverd.tools.demo import free_port
 from roverd.tools.ground import GroundStation, client_config
-from roverd.tools.hil import HilRig
 from roverd.watchdog import Notifier
+
+from .daemons import hil_daemon
 
 UNIT = Path(__file__).resolve().parent.parent / "systemd/roverd.service"
 EXPOSURE_BAR = 2.5
@@ -115,54 +111,31 @@ def test_the_units_seccomp_lines_refuse_what_they_say_and_let_numpy_mujoco_zenoh
 def test_the_daemon_drives_under_the_units_seccomp_lines(tmp_path: Path) -> None:
     """The real daemon on the HIL rig, inside the unit's system-call filter, W+X ban and
     address families: it comes up, talks Zenoh, and drives."""
-    rig = HilRig(tmp_path)
-    stop = [False]
-    thread = threading.Thread(target=rig.run, args=(None, stop), daemon=True)
-    thread.start()
-    port = free_port()
-    data = deep_merge(
-        tomllib.loads(rig.config_path.read_text()),
-        {
-            "zenoh": {"listen": [f"tcp/127.0.0.1:{port}"], "connect": []},
-            "loop": {"realtime_priority": 0, "lock_memory": False},
-        },
-    )
-    config = tmp_path / "daemon.toml"
-    config.write_text(dumps(data))
-    log_path = tmp_path / "roverd.log"
-    log = log_path.open("wb")
-    command = [sys.executable, "-m", "roverd.tools.sandbox", "--"]
-    command += [sys.executable, "-m", "roverd.cli", "--config", str(config)]
-    daemon = subprocess.Popen(command, stdout=log, stderr=log)
-    gs = GroundStation("max1", [], "laptop", config=client_config([f"tcp/127.0.0.1:{port}"]))
-    try:
+    wrapper = [sys.executable, "-m", "roverd.tools.sandbox", "--"]
+    with (
+        hil_daemon(tmp_path, wrapper=wrapper) as hil,
+        GroundStation(
+            "max1", [], "laptop", config=client_config([f"tcp/127.0.0.1:{hil.port}"])
+        ) as gs,
+    ):
         end = time.monotonic() + 30
         status = None
         while time.monotonic() < end:
-            assert daemon.poll() is None, log_path.read_text()
+            assert hil.daemon.poll() is None, hil.log()
             status = gs.latest("status", 1.0)
             if status and not any(f.startswith("nav420") for f in status["failsafes"]):
                 break
-        assert status is not None, log_path.read_text()
+        assert status is not None, hil.log()
         assert gs.take().accepted
         assert gs.send({"type": "arm"}).accepted
         assert gs.send({"type": "mode", "mode": "MANUAL"}).accepted
         deadline = time.monotonic() + 5
-        while rig.fake_maestro.pulse_us(0) <= 1500.0 and time.monotonic() < deadline:
+        while hil.rig.fake_maestro.pulse_us(0) <= 1500.0 and time.monotonic() < deadline:
             gs.send({"type": "manual", "throttle": 0.3, "steer": 0.0})
             time.sleep(0.1)
-        assert rig.fake_maestro.pulse_us(0) > 1500.0
-        daemon.terminate()
-        assert daemon.wait(timeout=10) == 0
-    finally:
-        gs.close()
-        if daemon.poll() is None:
-            daemon.kill()
-        daemon.wait()
-        log.close()
-        stop[0] = True
-        thread.join(timeout=5)
-        rig.close()
+        assert hil.rig.fake_maestro.pulse_us(0) > 1500.0
+        hil.daemon.terminate()
+        assert hil.daemon.wait(timeout=10) == 0
 
 
 def test_notifier_sends_ready_and_rate_limited_watchdog(tmp_path: Path) -> None:
