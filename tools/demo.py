@@ -206,8 +206,14 @@ def fake_rover(
 DEFAULT_LOG_DIR = Path(tempfile.gettempdir()) / "roverd-demo"
 
 
-def start_console(zenoh_port: int, port: int, log: Any) -> subprocess.Popen[str]:
-    """``roverctl console`` on the demo rover; returns once it serves."""
+def start_roverctl(
+    zenoh_port: int, station: str, subcommand: list[str], stderr: Any = subprocess.DEVNULL
+) -> subprocess.Popen[str]:
+    """``roverctl --station STATION SUBCOMMAND...`` on the loopback rover; returns once it serves.
+
+    The serving subcommands (``console``, ``foxglove``) print ``<name>: <address>``
+    on their first line when they listen; anything else there means they did not start.
+    """
     proc = subprocess.Popen(
         [
             sys.executable,
@@ -216,22 +222,24 @@ def start_console(zenoh_port: int, port: int, log: Any) -> subprocess.Popen[str]
             "--connect",
             f"tcp/127.0.0.1:{zenoh_port}",
             "--station",
-            "console",
-            "console",
-            "--port",
-            str(port),
-            "--open",
+            station,
+            *subcommand,
         ],
         stdout=subprocess.PIPE,
-        stderr=log,
+        stderr=stderr,
         text=True,
     )
     assert proc.stdout is not None
     line = proc.stdout.readline()
-    if not line.startswith("console:"):
+    if not line.startswith(f"{subcommand[0]}:"):
         stop(proc)
-        raise RuntimeError(f"roverctl console did not start: {line!r}")
+        raise RuntimeError(f"roverctl {subcommand[0]} did not start: {line!r}")
     return proc
+
+
+def start_console(zenoh_port: int, port: int, log: Any) -> subprocess.Popen[str]:
+    """``roverctl console`` on the demo rover, opened in the user's browser."""
+    return start_roverctl(zenoh_port, "console", ["console", "--port", str(port), "--open"], log)
 
 
 def wait_for_ctrl_c() -> None:

@@ -56,7 +56,7 @@ from roverd.tools.console.browser import (
     last_reply,
     wait_for,
 )
-from roverd.tools.demo import fake_rover, free_port, stop, wait_for_rover
+from roverd.tools.demo import fake_rover, free_port, start_roverctl, stop, wait_for_rover
 from roverd.tools.foxglove_client import collect_sync
 from roverd.tools.hil import DEFAULT_ORIGIN_DEG
 
@@ -94,27 +94,7 @@ def percentiles(values: list[float]) -> str:
 
 
 def start_bridge(zenoh_port: int, port: int) -> subprocess.Popen[str]:
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "roverd.tools.roverctl",
-            "--connect",
-            f"tcp/127.0.0.1:{zenoh_port}",
-            "--station",
-            "foxglove",
-            "foxglove",
-            "--port",
-            str(port),
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.DEVNULL,
-        text=True,
-    )
-    assert proc.stdout is not None
-    if not proc.stdout.readline().startswith("foxglove:"):
-        raise RuntimeError("roverctl foxglove did not start")
-    return proc
+    return start_roverctl(zenoh_port, "foxglove", ["foxglove", "--port", str(port)])
 
 
 def drive_the_paper_path(page: Any, tmp: Path) -> None:
