@@ -26,6 +26,7 @@ from roverd.drivers.nav420 import (
 )
 from roverd.drivers.nav420_device import (
     Nav420CommandParser,
+    Nav440CommandParser,
     PingCommand,
     PollCommand,
     SetFieldsCommand,
@@ -55,10 +56,12 @@ class FakeNav420:
         self.baud = baud
         self.rate_hz = rate_hz
         self.framing = framing
-        self.packet_type = "N"
+        # the continuous packet, as its framing names it: 'N' (0x4E) or 'N0' (0x4E30)
+        self.nav_packet_type = "N0" if framing == "nav440" else "N"
+        self.packet_type = self.nav_packet_type
         self.faults = FakeNav420Faults()
         self._rng = random.Random(seed)
-        self._parser = Nav420CommandParser()
+        self._parser = Nav440CommandParser() if framing == "nav440" else Nav420CommandParser()
         self._sample: NavSample | None = None
         self._queue = bytearray()
         self._wire_s = 0.0  # when the first queued byte has finished on the wire, less one byte
@@ -83,7 +86,7 @@ class FakeNav420:
                 reply = encode_ping440() if self.framing == "nav440" else b"\x55\x55PK"
                 self._enqueue(reply, now_s)
             elif isinstance(command, PollCommand):
-                if command.packet_type == "N":
+                if command.packet_type == self.nav_packet_type:
                     self._enqueue_packet(now_s, polled=True)
             elif isinstance(command, SetFieldsCommand):
                 self._apply_fields(command)
@@ -94,7 +97,7 @@ class FakeNav420:
                 self.rate_hz = RATE_DIVIDERS[value]
                 self._next_packet_s = None
             elif field_id == FIELD_PACKET_TYPE:
-                self.packet_type = chr(value & 0xFF)
+                self.packet_type = _packet_type_name(value, two_bytes=self.framing == "nav440")
 
     # -- what it sends -------------------------------------------------------------------
 
@@ -132,7 +135,7 @@ class FakeNav420:
     def _enqueue_packet(self, now_s: float, polled: bool = False) -> None:
         if self._sample is None or self.faults.silent:
             return
-        if self.packet_type != "N" and not polled:
+        if self.packet_type != self.nav_packet_type and not polled:
             return
         if self.faults.garbage_pending:
             garbage = bytes(self._rng.getrandbits(8) for _ in range(self.faults.garbage_pending))
@@ -161,3 +164,8 @@ class FakeNav420:
         if not self._queue:
             self._wire_s = max(self._wire_s, now_s)  # an idle line starts sending now
         self._queue += data
+
+
+def _packet_type_name(value: int, *, two_bytes: bool) -> str:
+    """A packet-type field's value as its ASCII name: ``00 'N'`` or ``'N' '0'``."""
+    return value.to_bytes(2, "big").decode("latin-1") if two_bytes else chr(value & 0xFF)

@@ -1,6 +1,9 @@
-"""The device side of the NAV420 protocol: what the unit makes of the host's commands.
+"""The device side of the NAV420 and NAV440 protocols: what a unit makes of the host's commands.
 
-Sans-I/O like the host side (``roverd.drivers.nav420``); the fake NAV420 uses it.
+Sans-I/O like the host side (``roverd.drivers.nav420``, ``roverd.drivers.nav440``);
+the fake NAV420 uses it. Each parser understands only its own framing, as a real
+unit does: a NAV440 ignores 400-series bytes, so a host that configures it in the
+wrong framing is seen to get nothing.
 """
 
 from __future__ import annotations
@@ -9,6 +12,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 
 from roverd.drivers.nav420 import HEADER, checksum16
+from roverd.drivers.nav440 import crc16_ccitt
 
 
 @dataclass(frozen=True, slots=True)
@@ -28,6 +32,17 @@ class SetFieldsCommand:
 
 
 Nav420Command = PingCommand | PollCommand | SetFieldsCommand
+
+
+def _field_pairs(body: bytes) -> tuple[tuple[int, int], ...]:
+    """``count U1, (id U2, value U2) x count``, the set/write-fields payload of both framings."""
+    return tuple(
+        (
+            int.from_bytes(body[1 + 4 * i : 3 + 4 * i], "big"),
+            int.from_bytes(body[3 + 4 * i : 5 + 4 * i], "big"),
+        )
+        for i in range(body[0])
+    )
 
 
 class Nav420CommandParser:
@@ -78,11 +93,61 @@ class Nav420CommandParser:
             del buf[:size]
             if kind == b"GP":
                 return PollCommand(chr(body[0]))
-            pairs = tuple(
-                (
-                    int.from_bytes(body[1 + 4 * i : 3 + 4 * i], "big"),
-                    int.from_bytes(body[3 + 4 * i : 5 + 4 * i], "big"),
-                )
-                for i in range(body[0])
-            )
-            return SetFieldsCommand(pairs, permanent=kind == b"WF")
+            return SetFieldsCommand(_field_pairs(body), permanent=kind == b"WF")
+
+
+class Nav440CommandParser:
+    """Host-to-unit commands in the 440 framing (type U2, length U1, payload, CRC-16):
+    ``PK``, ``GP`` (a two-byte packet type), ``SF``/``WF``; anything else, or a frame
+    whose CRC or length is wrong, is skipped and counted."""
+
+    def __init__(self) -> None:
+        self._buf = bytearray()
+        self.rejected_bytes = 0
+
+    def feed(self, data: bytes) -> Iterator[Nav420Command]:
+        self._buf += data
+        while (command := self._next()) is not None:
+            yield command
+
+    def _drop(self, n: int) -> None:
+        del self._buf[:n]
+        self.rejected_bytes += n
+
+    def _next(self) -> Nav420Command | None:
+        buf = self._buf
+        while True:
+            start = buf.find(HEADER)
+            if start < 0:
+                self._drop(len(buf) - (1 if buf.endswith(b"\x55") else 0))
+                return None
+            self._drop(start)
+            if len(buf) < 5:
+                return None
+            kind, length = bytes(buf[2:4]), buf[4]
+            if not _plausible_440_command(kind, length):
+                self._drop(1)
+                continue
+            size = 5 + length + 2
+            if len(buf) < size:
+                return None
+            if crc16_ccitt(buf[2 : size - 2]) != int.from_bytes(buf[size - 2 : size], "big"):
+                self._drop(1)
+                continue
+            body = bytes(buf[5 : size - 2])
+            del buf[:size]
+            if kind == b"PK":
+                return PingCommand()
+            if kind == b"GP":
+                return PollCommand(body.decode("latin-1"))
+            return SetFieldsCommand(_field_pairs(body), permanent=kind == b"WF")
+
+
+def _plausible_440_command(kind: bytes, length: int) -> bool:
+    if kind == b"PK":
+        return length == 0
+    if kind == b"GP":
+        return length == 2
+    if kind in (b"SF", b"WF"):
+        return length >= 5 and (length - 1) % 4 == 0
+    return False

@@ -21,7 +21,7 @@ from roverd.drivers.nav420 import (
     encode_set_packet_type,
     encode_set_rate,
 )
-from roverd.drivers.nav440 import Nav440Decoder, nav_samples
+from roverd.drivers.nav440 import Nav440Decoder, encode_configure440, nav_samples
 from roverd.drivers.serial_link import Opener, ReconnectingSerial, open_serial
 
 RATE_WINDOW_S = 1.0
@@ -80,6 +80,9 @@ class Nav420Link:
         return self.serial.fileno()
 
     def _configure_unit(self, now_s: float) -> None:
+        if self.framing == "nav440":
+            self.serial.write(encode_configure440(self._divider), now_s)
+            return
         sequence = (
             encode_set_rate(0)
             + encode_poll("N")

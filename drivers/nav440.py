@@ -35,12 +35,16 @@ from dataclasses import dataclass, replace
 from roverd.drivers.nav420 import (
     ACCEL_SCALE,
     ANGLE_SCALE,
+    FIELD_PACKET_TYPE,
+    FIELD_RATE_DIVIDER,
     HEADER,
     POSITION_SCALE,
+    RATE_DIVIDERS,
     RATE_SCALE,
     TEMP_SCALE,
     VELOCITY_SCALE,
     HeaderSyncDecoder,
+    Nav420Error,
     NavSample,
     PingReply,
     _to_counts,
@@ -189,6 +193,42 @@ def frame440(packet_type: bytes, payload: bytes) -> bytes:
 
 def encode_ping440() -> bytes:
     return frame440(b"PK", b"")
+
+
+def encode_poll440(packet_type: bytes = b"N0") -> bytes:
+    """``GP``: ask for one packet of ``packet_type`` (its two ASCII bytes are the payload)."""
+    if len(packet_type) != 2:
+        raise Nav420Error(f"packet type {packet_type!r}: two ASCII bytes, e.g. b'N0'")
+    return frame440(b"GP", packet_type)
+
+
+def encode_set_fields440(fields: Iterable[tuple[int, int]], *, permanent: bool = False) -> bytes:
+    """``SF`` (RAM) or ``WF`` (EEPROM): the 400-series payload (count U1, then id U2,
+    value U2 pairs) in the 440 framing (length byte, CRC-16)."""
+    pairs = list(fields)
+    if not 1 <= len(pairs) <= 63:  # 1 + 4 n payload bytes must fit the length byte
+        raise Nav420Error("between 1 and 63 fields per 440-series command")
+    payload = bytearray([len(pairs)])
+    for field_id, value in pairs:
+        if not (0 <= field_id <= 0xFFFF and 0 <= value <= 0xFFFF):
+            raise Nav420Error(f"field {field_id:#x} value {value}: both must fit in U2")
+        payload += field_id.to_bytes(2, "big") + value.to_bytes(2, "big")
+    return frame440(b"WF" if permanent else b"SF", bytes(payload))
+
+
+def encode_configure440(divider: int, packet_type: bytes = b"N0") -> bytes:
+    """The start-up sequence of the 400-series driver in 440 bytes: quiet, two polls
+    (the first answer is discarded), the continuous packet type, then the rate."""
+    if divider not in RATE_DIVIDERS:
+        raise Nav420Error(f"rate divider {divider}: one of {sorted(RATE_DIVIDERS)}")
+    type_value = int.from_bytes(packet_type, "big")
+    return (
+        encode_set_fields440([(FIELD_RATE_DIVIDER, 0)])
+        + encode_poll440(packet_type)
+        + encode_poll440(packet_type)
+        + encode_set_fields440([(FIELD_PACKET_TYPE, type_value)])
+        + encode_set_fields440([(FIELD_RATE_DIVIDER, divider)])
+    )
 
 
 def encode_n0_packet(sample: NavSample) -> bytes:

@@ -167,3 +167,18 @@ def test_maestro_unplug_and_replug(maestro_device: PtyDevice) -> None:
         assert fake2.pulse_us(0) == 1575.0
     finally:
         link.close()
+
+
+def test_nav440_link_configures_a_440_unit_in_its_own_framing(nav_device: PtyDevice) -> None:
+    fake = FakeNav420(rate_hz=10.0, framing="nav440")
+    fake.packet_type = "A0"  # the unit starts in another mode; the link must change it
+    fake.set_sample(sample(3))
+    link = Nav420Link(str(nav_device.link), rate_hz=100.0, framing="nav440")
+    try:
+        got, _ = pump_nav(nav_device, fake, link, 2.0)
+        assert fake.rate_hz == 100.0 and fake.packet_type == "N0"
+        assert len(got) > 120
+        assert all(s.gps_time_ms == sample(3).gps_time_ms for s in got)
+        assert link.health(time.monotonic()).checksum_errors == 0
+    finally:
+        link.close()

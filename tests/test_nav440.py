@@ -11,7 +11,25 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from roverd.drivers.nav420 import Nav420Decoder, NavSample, PingReply, encode_nav_packet
+from roverd.drivers.fake_nav420 import FakeNav420
+from roverd.drivers.nav420 import (
+    FIELD_PACKET_TYPE,
+    FIELD_RATE_DIVIDER,
+    Nav420Decoder,
+    Nav420Error,
+    NavSample,
+    PingReply,
+    encode_nav_packet,
+    encode_poll,
+    encode_set_packet_type,
+    encode_set_rate,
+)
+from roverd.drivers.nav420_device import (
+    Nav420CommandParser,
+    Nav440CommandParser,
+    PollCommand,
+    SetFieldsCommand,
+)
 from roverd.drivers.nav440 import (
     N1_PAYLOAD,
     Nav440Decoder,
@@ -19,9 +37,12 @@ from roverd.drivers.nav440 import (
     Nav440Raw,
     Nav440Status,
     crc16_ccitt,
+    encode_configure440,
     encode_n0_packet,
     encode_n1_payload,
     encode_ping440,
+    encode_poll440,
+    encode_set_fields440,
     frame440,
     nav_samples,
 )
@@ -134,3 +155,51 @@ def test_random_bytes_raise_nothing() -> None:
         dec.decode(bytes(rng.getrandbits(8) for _ in range(2000)))
     assert dec.buffered < 300
     assert encode_nav_packet(sample())  # the 400-series encoder is unaffected
+
+
+def test_configuration_is_spoken_in_the_440_framing() -> None:
+    """The link's start-up sequence for a NAV440 is 440 frames with valid CRCs that the
+    unit side parses into quiet, two polls of 'N0', packet type 'N0' and the rate."""
+    sequence = encode_configure440(1)
+    commands = list(Nav440CommandParser().feed(sequence))
+    assert commands == [
+        SetFieldsCommand(((FIELD_RATE_DIVIDER, 0),), permanent=False),
+        PollCommand("N0"),
+        PollCommand("N0"),
+        SetFieldsCommand(((FIELD_PACKET_TYPE, 0x4E30),), permanent=False),
+        SetFieldsCommand(((FIELD_RATE_DIVIDER, 1),), permanent=False),
+    ]
+    # the first frame by hand: 55 55 'S' 'F' len=5 count=1 id=0x0001 value=0x0000 CRC
+    body = b"SF" + bytes([5, 1, 0, 1, 0, 0])
+    assert sequence.startswith(b"\x55\x55" + body + crc16_ccitt(body).to_bytes(2, "big"))
+    assert encode_set_fields440([(1, 2)], permanent=True)[2:4] == b"WF"
+    with pytest.raises(Nav420Error):
+        encode_configure440(3)  # not a divider the unit knows
+    with pytest.raises(Nav420Error):
+        encode_poll440(b"N")
+
+
+def test_each_framing_ignores_the_others_commands() -> None:
+    """A 440 unit given 400-series commands does nothing (and the other way round):
+    the fake cannot hide a host that speaks the wrong framing."""
+    nav420_commands = encode_set_rate(0) + encode_poll("N") + encode_set_packet_type("N")
+    assert list(Nav440CommandParser().feed(nav420_commands)) == []
+    assert list(Nav420CommandParser().feed(encode_configure440(2))) == []
+    fake = FakeNav420(rate_hz=100.0, framing="nav440")
+    fake.receive(nav420_commands, 0.0)
+    assert fake.rate_hz == 100.0
+    fake.receive(encode_configure440(2), 0.0)
+    assert fake.rate_hz == 50.0 and fake.packet_type == "N0"
+
+
+def test_440_command_parser_skips_garbage_and_bad_crcs() -> None:
+    good = encode_poll440(b"N1")
+    bad = bytearray(encode_ping440())
+    bad[-1] ^= 0xFF
+    parser = Nav440CommandParser()
+    stream = b"\x00\x55\x13" + bytes(bad) + good[:4]
+    assert list(parser.feed(stream)) == []
+    assert list(parser.feed(good[4:])) == [PollCommand("N1")]
+    assert parser.rejected_bytes > 0
+    rng = random.Random(4)
+    assert list(Nav440CommandParser().feed(bytes(rng.getrandbits(8) for _ in range(20000)))) == []
