@@ -2,7 +2,7 @@
 
 A station's name is the one its session authenticated with: the link tells
 the rover which ``rover/<name>/cmd/<station>`` key a command came on, and the
-access list (``roverd.bridge``) lets each certificate (or user) use only its
+access list (``roverd.zenoh_access``) lets each certificate (or user) use only its
 own key. The JSON never names the sender (an optional ``station`` field must
 agree with the key).
 

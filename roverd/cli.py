@@ -22,7 +22,7 @@ def _check(path: Path) -> int:
     except ConfigError as err:
         print(f"{err}", file=sys.stderr)
         return 2
-    from roverd.bridge import check_security  # noqa: PLC0415
+    from roverd.zenoh_session import check_security  # noqa: PLC0415
 
     try:
         check_security(cfg.zenoh, cfg.security)

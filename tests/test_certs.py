@@ -19,7 +19,6 @@ import zenoh
 from cryptography import x509
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
-from roverd.bridge import access_control, check_security
 from roverd.config import SecurityConfig, ZenohConfig
 from roverd.errors import ConfigError
 from roverd.tools.certs import (
@@ -35,6 +34,8 @@ from roverd.tools.certs import (
 from roverd.tools.demo import free_port
 from roverd.tools.ground import GroundError, client_config
 from roverd.tools.roverctl import main as roverctl
+from roverd.zenoh_access import access_control
+from roverd.zenoh_session import check_security
 
 from .test_security import cannot_command, start_daemon, station, tls_creds, wait_healthy
 

@@ -36,8 +36,7 @@ from typing import Any
 import zenoh
 
 from roverd.messages import SCHEMA_VERSION
-
-MAX_MESSAGE_BYTES = 256 * 1024  # as the rover's session (roverd.bridge)
+from roverd.zenoh_session import MAX_MESSAGE_BYTES  # the station's limit is the rover's
 
 
 class GroundError(Exception):

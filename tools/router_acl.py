@@ -15,9 +15,9 @@ import json
 import sys
 from pathlib import Path
 
-from roverd.bridge import router_access_control
 from roverd.config import load_rover_config
 from roverd.errors import ConfigError
+from roverd.zenoh_access import router_access_control
 
 
 def main(argv: list[str] | None = None) -> int:

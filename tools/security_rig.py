@@ -4,7 +4,7 @@ A real roverd on the HIL rig (pseudo-terminals, fake NAV420 and Maestro),
 mutual TLS with a fresh CA, two operators (``laptop-1``, ``laptop-2``) and an
 observer (``watcher``), all on ``tls/127.0.0.1``. With ``router=True`` a Python
 Zenoh session in mode "router" sits between the stations and the rover and
-enforces :func:`roverd.bridge.router_access_control`; the rover then connects
+enforces :func:`roverd.zenoh_access.router_access_control`; the rover then connects
 to it as a client and trusts only the router's certificate.
 
 Also here: :class:`FreezingProxy`, a TCP relay that can stop passing the
@@ -30,7 +30,6 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from roverd.bridge import MAX_MESSAGE_BYTES, router_access_control
 from roverd.config import SecurityConfig, deep_merge
 from roverd.flightlog import read_log
 from roverd.tomlwrite import dumps
@@ -38,6 +37,8 @@ from roverd.tools.certs import make_ca, make_leaf
 from roverd.tools.demo import free_port, stop
 from roverd.tools.ground import Credentials, GroundStation, client_config
 from roverd.tools.hil import HilRig
+from roverd.zenoh_access import router_access_control
+from roverd.zenoh_session import MAX_MESSAGE_BYTES
 
 OPERATORS = ["laptop-1", "laptop-2"]
 OBSERVERS = ["watcher"]
