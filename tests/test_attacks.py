@@ -26,7 +26,11 @@ pytestmark = pytest.mark.slow
 
 @pytest.fixture
 def rig(tmp_path: Path) -> Iterator[SecureRig]:
-    with SecureRig(tmp_path).running() as running:
+    # These tests are about who may command, not about operator silence: A streams at
+    # 20 Hz, and on a loaded 2-core machine a gap of 0.5 s (the default timeout) in its
+    # stream sent the rover to HOLD and failed the "still MANUAL" checks.
+    overrides = {"failsafe": {"command_timeout_s": 2.0}}
+    with SecureRig(tmp_path, overrides=overrides).running() as running:
         yield running
 
 
