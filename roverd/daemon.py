@@ -37,7 +37,9 @@ from roverd.watchdog import Notifier
 log = structlog.get_logger("roverd")
 MAX_CONSECUTIVE_TICK_ERRORS = 100
 NEUTRAL_REPEATS = 3
-RECORDER_KICK_EVERY_TICKS = 10  # the recorder writes its batch at 10 Hz (see FlightRecorder)
+# the recorder writes after every tick: a kill -9 then loses at most the tick being written
+# (tools/fault_suite.py holds it to no tick lost); every 10th tick lost up to 10
+RECORDER_KICK_EVERY_TICKS = 1
 
 
 def make_devices(cfg: RoverConfig) -> tuple[Nav420Link, MaestroLink]:

@@ -233,11 +233,11 @@ class FlightRecorder:
     The caller's thread encodes each record (orjson and the MCAP framing, about
     10 us) into memory (in the daemon that is the post-tick thread, not the
     loop); a writer thread wakes every ``WRITER_PERIOD_S``, or when kicked (the
-    daemon kicks it every 10th tick: one wake-up, write and flush for 10 ticks'
-    records, so a process killed outright loses up to about 100 ms of log), and
-    only writes the accumulated bytes to the file and flushes it, which releases
-    the GIL. When more than ``queue_size`` kB wait (a disk that cannot keep up),
-    records are dropped and counted instead.
+    daemon kicks it after each tick's records, so a process killed outright
+    loses at most the tick being written), and only writes the accumulated
+    bytes to the file and flushes it, which releases the GIL. When more than
+    ``queue_size`` kB wait (a disk that cannot keep up), records are dropped
+    and counted instead.
     """
 
     WRITER_PERIOD_S = 0.01
