@@ -40,6 +40,7 @@ from enum import StrEnum
 
 from roverd.control.allocation import Allocator
 from roverd.control.baseline import BaselineController
+from roverd.control.estimator import EffectivenessEstimator, GyroBiasObserver
 from roverd.control.inversion import (
     effective_speed,
     invert_speed,
@@ -113,6 +114,21 @@ class AdaptiveController:
             filter_tau_s=ad.training_filter_s,
             sign=adaptation_sign,
         )
+        self.est_speed = EffectivenessEstimator(
+            filter_tau_s=ad.estimator_filter_s,
+            memory_s=ad.estimator_memory_s,
+            b_bounds=ad.effectiveness_bounds,
+            d_limit=ad.speed_disturbance_limit_m_s2,
+            covariance_limit=ad.estimator_covariance_limit,
+        )
+        self.est_yaw = EffectivenessEstimator(
+            filter_tau_s=ad.estimator_filter_s,
+            memory_s=ad.estimator_memory_s,
+            b_bounds=ad.effectiveness_bounds,
+            d_limit=ad.yaw_disturbance_limit_rad_s2,
+            covariance_limit=ad.estimator_covariance_limit,
+        )
+        self.gyro_bias = GyroBiasObserver(ad.gyro_bias_bandwidth_rad_s, ad.gyro_bias_limit_rad_s)
         self.adaptation_enabled = ad.enabled
         self.fallback_reason = ""
         self.fallbacks = 0  # since the last adapt reset / adapt on
@@ -137,10 +153,16 @@ class AdaptiveController:
         self._speed_integral_m = 0.0
         self.allocator.reset(NEUTRAL)
 
-    def reset_adaptation(self) -> None:
-        """Zero the weights and leave any fall-back: adapting again from now on."""
+    def _reset_learned(self) -> None:
         self.nn_speed.reset()
         self.nn_yaw.reset()
+        self.est_speed.reset()
+        self.est_yaw.reset()
+        self.gyro_bias.reset()
+
+    def reset_adaptation(self) -> None:
+        """Zero the weights and estimates and leave any fall-back: adapting again from now on."""
+        self._reset_learned()
         self.fallbacks = 0
         self._leave_fallback()
 
@@ -185,8 +207,7 @@ class AdaptiveController:
             and self.fallbacks <= ad.fallback_max_retries
             and self._t_s - self._fallback_since_s >= ad.fallback_retry_s
         ):
-            self.nn_speed.reset()
-            self.nn_yaw.reset()
+            self._reset_learned()
             self._leave_fallback()
 
     # -- the step ---------------------------------------------------------------------
@@ -224,6 +245,11 @@ class AdaptiveController:
         cfg = self.cfg
         fb, model, ad = cfg.feedback, cfg.model, cfg.adaptation
         v, r = state.speed_m_s, state.yaw_rate_rad_s
+        adapting = self.adapting
+        use_estimator = adapting and ad.estimator
+        if adapting and ad.gyro_bias_bandwidth_rad_s > 0.0:
+            # every yaw-rate use below (error, inversion, regressor) sees the corrected rate
+            r -= self.gyro_bias.update(state.heading_rad, r, dt_s)
 
         sref = self.speed_ref.output(command.speed_m_s)
         href = self.heading_ref.output(command.heading_rad)
@@ -235,42 +261,62 @@ class AdaptiveController:
         nu0_r = href.yaw_accel_rad_s2 - fb.Kp_yaw_rate * e_r - fb.Ki_heading * e_psi
         v_eff = effective_speed(v, sref.speed_m_s, model.min_steer_speed_m_s)
 
-        adapting = self.adapting
         nn_v = nn_r = 0.0
         phi_v: list[float] = []
         phi_r: list[float] = []
-        if adapting:
+        use_network = adapting and ad.network
+        if use_network:
             phi_v = self.nn_speed.basis((v, nu0_v))
             phi_r = self.nn_yaw.basis((v, r, nu0_r))
             nn_v, nn_r = self._network_outputs(phi_v, phi_r)
             adapting = self.adapting
+            use_network = adapting
+            use_estimator = use_estimator and adapting
 
         nu_v = nu0_v - nn_v
         nu_r = nu0_r - nn_r
-        throttle_cmd = invert_speed(model, nu_v, v)
-        steer_cmd = invert_yaw(model, nu_r, r, v_eff)
+        b_v = b_r = 1.0
+        if use_estimator:
+            # invert b m + d = nu: the model acceleration to ask for
+            b_v, b_r = self.est_speed.b, self.est_yaw.b
+            g_v = self.est_speed.control_term_for(nu_v, model.Kdv * v)
+            g_r = self.est_yaw.control_term_for(nu_r, model.Kdr * r)
+            throttle_cmd = g_v / model.Kv
+            steer_cmd = g_r / (model.Kw * v_eff)
+        else:
+            throttle_cmd = invert_speed(model, nu_v, v)
+            steer_cmd = invert_yaw(model, nu_r, r, v_eff)
         if not all_finite(throttle_cmd, steer_cmd):
             return StepResult(NEUTRAL, Diagnostics(input_fault="non-finite control"))
 
         alloc = self.allocator.allocate(throttle_cmd, steer_cmd, dt_s)
         # hedge = what the model says the actuators failed to deliver
-        hedge_v = model.Kv * (throttle_cmd - alloc.throttle_effective)
-        hedge_r = model.Kw * v_eff * (steer_cmd - alloc.steer_effective_rad)
+        hedge_v = b_v * model.Kv * (throttle_cmd - alloc.throttle_effective)
+        hedge_r = b_r * model.Kw * v_eff * (steer_cmd - alloc.steer_effective_rad)
+
+        standstill = (
+            abs(v) < ad.standstill_speed_m_s and abs(sref.speed_m_s) < ad.standstill_speed_m_s
+        )
+        learn_v = not (alloc.throttle_saturated or standstill)
+        learn_r = abs(v) >= ad.min_yaw_adapt_speed_m_s and not alloc.steer_saturated
+        estimating_v = estimating_r = False
+        if use_estimator:
+            estimating_v = self.est_speed.observe(v, dt_s, learn_v)
+            estimating_r = self.est_yaw.observe(r, dt_s, learn_r)
+            # what the model says the delivered commands accelerate (true speed, not V_eff)
+            self.est_speed.applied(model.Kv * alloc.throttle_effective, model.Kdv * v)
+            self.est_yaw.applied(model.Kw * v * alloc.steer_effective_rad, model.Kdr * r)
 
         adapting_v = adapting_r = False
-        if self.adaptation_enabled:
+        if self.adaptation_enabled and ad.network:
             # the filters and noise estimates run whenever adaptation may run
             s_v = self.nn_speed.observe(self._speed_integral_m, e_v, dt_s)
             s_r = self.nn_yaw.observe(e_psi, e_r, dt_s)
-            if adapting:
-                standstill = (
-                    abs(v) < ad.standstill_speed_m_s
-                    and abs(sref.speed_m_s) < ad.standstill_speed_m_s
-                )
+            if use_network:
                 # frozen while the channel saturates: the error then says nothing of the model
-                if not (alloc.throttle_saturated or standstill):
+                if learn_v:
                     adapting_v = self.nn_speed.learn(phi_v, s_v, dt_s)
-                if abs(v) >= ad.min_yaw_adapt_speed_m_s and not alloc.steer_saturated:
+                if learn_r:
                     adapting_r = self.nn_yaw.learn(phi_r, s_r, dt_s)
 
         self._integrate_speed_error(e_v, dt_s, throttle_cmd, alloc.throttle_effective)
@@ -301,8 +347,8 @@ class AdaptiveController:
             steer_cmd_rad=steer_cmd,
             throttle_saturated=alloc.throttle_saturated,
             steer_saturated=alloc.steer_saturated,
-            adapting_speed=adapting_v,
-            adapting_yaw=adapting_r,
+            adapting_speed=adapting_v or estimating_v,
+            adapting_yaw=adapting_r or estimating_r,
             adaptation_fault=self.fallback_reason,
             controller_active=self.active.value,
             fallback_reason=self.fallback_reason,

@@ -63,6 +63,16 @@ class AdaptationConfig(_Frozen):
     """RBF network of eq. 17 and the Lyapunov update of eq. 18, with its safeguards."""
 
     enabled: bool = True
+    network: bool = True  # the paper's RBF network (direct, error-driven)
+    estimator: bool = True  # composite: estimate effectiveness b and disturbance d (estimator.py)
+    estimator_filter_s: Positive = 0.5
+    estimator_memory_s: Positive = 5.0
+    effectiveness_bounds: tuple[Positive, Positive] = (0.2, 5.0)
+    speed_disturbance_limit_m_s2: Positive = 3.0
+    yaw_disturbance_limit_rad_s2: Positive = 3.0
+    estimator_covariance_limit: Positive = 10.0
+    gyro_bias_bandwidth_rad_s: NonNegative = 0.2  # 0: no gyro-bias observer
+    gyro_bias_limit_rad_s: Positive = 0.1
     gamma_speed: NonNegative = 0.61
     gamma_yaw: NonNegative = 0.893
     centers_per_input: Annotated[int, Field(ge=1, le=7)] = 3
@@ -88,6 +98,7 @@ class AdaptationConfig(_Frozen):
     @model_validator(mode="after")
     def _ranges_are_ordered(self) -> Self:
         for name in (
+            "effectiveness_bounds",
             "speed_range_m_s",
             "yaw_rate_range_rad_s",
             "speed_pseudo_control_range_m_s2",

@@ -1,0 +1,206 @@
+"""Composite adaptation: estimate the plant, not the error (issue 10).
+
+Two faults the suite cares about are *control-effectiveness* faults: a
+doubled mass or one axle's drive lost gives half the acceleration for the
+same throttle, a steering linkage at 55% or one axle's steering stuck a
+fraction of the yaw acceleration. A fixed-gain loop then tracks every later
+change worse, for ever, and an error-driven (direct) law only learns as fast
+as the error it sees. So, per channel, this module estimates the plant
+itself (an indirect / composite law in the sense of Slotine and Li, Lavretsky):
+
+    x' = b g - k c + d,    g = the model's control term for what was actually
+                               applied (Kv u, or Kw V delta), c its damping
+                               term (Kdv V, or Kdr r),
+
+``b`` the effectiveness, ``k`` the damping's scale (``(1, 1, 0)``: the model
+is right) and ``d`` a disturbance acceleration, and the controller inverts
+``b g - k c + d = nu`` instead of ``g - c = nu``.
+
+No derivative of a noisy signal is taken: both sides go through the same
+filter ``F(z) = (1 - a) / (z - a)`` (``a = exp(-dt / filter_tau)``), and
+since LTI filters commute with differencing, ``F(dx)/dt = b F(g) - k F(c) + d F(1)``
+holds exactly for the Euler plant ``x[k+1] - x[k] = dt (b g[k] - k c[k] + d)``. The
+regressor is the applied ``(g, c)`` of the tick *before* the one that made the
+difference, so the measurement noise of the sample that ``dx`` starts from
+(which the feedback put into ``g`` and ``c``) is not in the same product: the
+closed-loop least-squares bias that would otherwise push ``b`` up.
+
+Estimator: recursive least squares with exponential forgetting (memory
+``memory_s``), the covariance's trace bounded (no wind-up while a direction
+is not excited), ``b`` projected onto ``[b_min, b_max]``, ``k`` onto ``[0, b_max]``
+and ``d`` onto ``[-d_max, d_max]``; no update while the caller says the data say nothing
+(saturated, standstill, too slow to steer). Convergence: with ``phi = [F(g),
+-F(c), F(1)]`` persistently exciting, the RLS error ``theta~`` decays like
+``lambda^k`` (Ioannou and Sun, ch. 4); without it the estimate stays where
+the data put it and the bounded covariance caps how fast noise can move it.
+
+Gyro bias (the yaw channel): a rate-sensor bias ``beta`` shifts ``c`` by
+``Kdr beta`` and leaves ``dr`` unchanged, so ``d`` would learn ``k Kdr
+beta`` and the inversion would hold ``r_measured = r_ref`` -- a true turn rate
+of ``-beta`` that the heading integral must fight. :class:`GyroBiasObserver`
+removes ``beta`` at its cause: the INS heading is not biased and ``psi' =
+r``, so the second-order observer ``psi^' = r_m - beta^ + l1 e``, ``beta^' =
+-l2 e`` (``e = wrap(psi - psi^)``) has the error dynamics ``s^2 + l1 s +
+l2`` (both roots at ``-bandwidth``) and ``beta^ -> beta``.
+
+Plain floats: a 3x3 covariance in numpy would cost more than its arithmetic.
+"""
+
+from __future__ import annotations
+
+import math
+
+from roverd.control.mathutil import clamp, wrap_angle
+
+__all__ = ["EffectivenessEstimator", "GyroBiasObserver"]
+
+
+class EffectivenessEstimator:
+    """RLS estimate of ``theta = (b, k, d)`` in ``x' = b g - k c + d`` on filtered regressors.
+
+    ``g`` is the model's control term (``Kv u`` or ``Kw V delta``), ``c`` its
+    damping term (``Kdv V`` or ``Kdr r``): ``b`` scales the control
+    effectiveness (mass, a lost drive, a weak linkage), ``k`` the damping (a
+    drag or friction that is not the model's), ``d`` is a constant
+    acceleration. ``(1, 1, 0)`` is the model.
+    """
+
+    def __init__(
+        self,
+        *,
+        filter_tau_s: float,
+        memory_s: float,
+        b_bounds: tuple[float, float],
+        d_limit: float,
+        covariance_limit: float,
+        initial_covariance: float = 1.0,
+    ) -> None:
+        self._tau = filter_tau_s
+        self._memory = memory_s
+        self._b_lo, self._b_hi = b_bounds
+        self._k_hi = b_bounds[1]
+        self._d_limit = d_limit
+        self._p_limit = covariance_limit
+        self._p0 = initial_covariance
+        self._dt = -1.0
+        self._a = 0.0
+        self._lam = 1.0
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to the model (``b = k = 1, d = 0``), nothing filtered."""
+        self.theta = [1.0, 1.0, 0.0]
+        p0 = self._p0
+        self._p = [[p0, 0.0, 0.0], [0.0, p0, 0.0], [0.0, 0.0, p0]]
+        self._x_prev: float | None = None
+        self._u_prev = (0.0, 0.0)  # (g, c) applied at the last tick
+        self._u_prev2 = (0.0, 0.0)  # the tick before
+        self._y = 0.0  # F(dx / dt)
+        self._phi = [0.0, 0.0, 0.0]  # F(g), F(-c), F(1) of the delayed regressor
+        self.residual = 0.0
+
+    @property
+    def b(self) -> float:
+        return self.theta[0]
+
+    @property
+    def k(self) -> float:
+        return self.theta[1]
+
+    @property
+    def d(self) -> float:
+        return self.theta[2]
+
+    def _set_dt(self, dt_s: float) -> None:
+        self._dt = dt_s
+        self._a = math.exp(-dt_s / self._tau)
+        self._lam = math.exp(-dt_s / self._memory)
+
+    def observe(self, x: float, dt_s: float, learn: bool) -> bool:
+        """Filter the new sample ``x``; one RLS step when ``learn``. Returns whether it learned.
+
+        Call before :meth:`applied` of this tick: the difference ``x - x_prev``
+        was made by what was applied at the previous tick; the regressor is
+        the tick before that (see the module's docstring).
+        """
+        if dt_s != self._dt:
+            self._set_dt(dt_s)
+        if self._x_prev is None:
+            self._x_prev = x
+            return False
+        dx = x - self._x_prev
+        self._x_prev = x
+        a = self._a
+        w = 1.0 - a
+        g, c = self._u_prev2
+        phi = self._phi
+        phi[0] = a * phi[0] + w * g
+        phi[1] = a * phi[1] - w * c
+        phi[2] = a * phi[2] + w
+        self._y = a * self._y + w * dx / dt_s
+        if not learn:
+            return False
+        return self._rls(phi, self._y)
+
+    def applied(self, control_term: float, damping_term: float) -> None:
+        """The model's control and damping terms of what was applied this tick."""
+        self._u_prev2 = self._u_prev
+        self._u_prev = (control_term, damping_term)
+
+    def _rls(self, phi: list[float], y: float) -> bool:
+        p = self._p
+        pf = [p[i][0] * phi[0] + p[i][1] * phi[1] + p[i][2] * phi[2] for i in range(3)]
+        lam = self._lam
+        denom = lam + phi[0] * pf[0] + phi[1] * pf[1] + phi[2] * pf[2]
+        gain = [v / denom for v in pf]
+        th = self.theta
+        err = y - (th[0] * phi[0] + th[1] * phi[1] + th[2] * phi[2])
+        new_theta = [
+            clamp(th[0] + gain[0] * err, self._b_lo, self._b_hi),
+            clamp(th[1] + gain[1] * err, 0.0, self._k_hi),
+            clamp(th[2] + gain[2] * err, -self._d_limit, self._d_limit),
+        ]
+        new_p = [[(p[i][j] - gain[i] * pf[j]) / lam for j in range(3)] for i in range(3)]
+        trace = new_p[0][0] + new_p[1][1] + new_p[2][2]
+        finite = all(map(math.isfinite, new_theta)) and math.isfinite(trace)
+        if not finite or trace <= 0.0:
+            return False  # absurd data must not poison the estimate
+        if trace > self._p_limit:
+            s = self._p_limit / trace
+            new_p = [[v * s for v in row] for row in new_p]
+        self._p = new_p
+        self.theta = new_theta
+        self.residual = err
+        return True
+
+    def control_term_for(self, nu: float, damping_term: float) -> float:
+        """The model control term ``g`` to ask for so that ``b g - k c + d = nu``."""
+        th = self.theta
+        return (nu - th[2] + th[1] * damping_term) / th[0]
+
+
+class GyroBiasObserver:
+    """Heading-aided estimate of a constant rate-sensor bias (both poles at ``-bandwidth``)."""
+
+    def __init__(self, bandwidth_rad_s: float, bias_limit_rad_s: float) -> None:
+        self._l1 = 2.0 * bandwidth_rad_s
+        self._l2 = bandwidth_rad_s * bandwidth_rad_s
+        self._limit = bias_limit_rad_s
+        self.reset()
+
+    def reset(self) -> None:
+        self.bias_rad_s = 0.0
+        self._heading: float | None = None
+
+    def update(self, heading_rad: float, yaw_rate_rad_s: float, dt_s: float) -> float:
+        """One step with the measured heading and yaw rate; returns the bias estimate."""
+        if self._heading is None:
+            self._heading = heading_rad
+            return self.bias_rad_s
+        e = wrap_angle(heading_rad - self._heading)
+        # semi-implicit Euler of the observer: the bias first, then the heading with it
+        self.bias_rad_s = clamp(self.bias_rad_s - self._l2 * e * dt_s, -self._limit, self._limit)
+        self._heading = wrap_angle(
+            self._heading + (yaw_rate_rad_s - self.bias_rad_s + self._l1 * e) * dt_s
+        )
+        return self.bias_rad_s
