@@ -116,14 +116,18 @@ class AdaptiveController:
         )
         self.est_speed = EffectivenessEstimator(
             filter_tau_s=ad.estimator_filter_s,
-            memory_s=ad.estimator_memory_s,
+            gain_bandwidth_rad_s=ad.estimator_gain_bandwidth_rad_s,
+            disturbance_bandwidth_rad_s=ad.estimator_disturbance_bandwidth_rad_s,
+            noise_density=ad.estimator_noise_density,
             b_bounds=ad.effectiveness_bounds,
             d_limit=ad.speed_disturbance_limit_m_s2,
             covariance_limit=ad.estimator_covariance_limit,
         )
         self.est_yaw = EffectivenessEstimator(
             filter_tau_s=ad.estimator_filter_s,
-            memory_s=ad.estimator_memory_s,
+            gain_bandwidth_rad_s=ad.estimator_gain_bandwidth_rad_s,
+            disturbance_bandwidth_rad_s=ad.estimator_disturbance_bandwidth_rad_s,
+            noise_density=ad.estimator_noise_density,
             b_bounds=ad.effectiveness_bounds,
             d_limit=ad.yaw_disturbance_limit_rad_s2,
             covariance_limit=ad.estimator_covariance_limit,

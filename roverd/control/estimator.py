@@ -69,14 +69,19 @@ class EffectivenessEstimator:
         self,
         *,
         filter_tau_s: float,
-        memory_s: float,
+        gain_bandwidth_rad_s: float,
+        disturbance_bandwidth_rad_s: float,
+        noise_density: float,
         b_bounds: tuple[float, float],
         d_limit: float,
         covariance_limit: float,
-        initial_covariance: float = 1.0,
+        initial_covariance: float = 0.01,
     ) -> None:
         self._tau = filter_tau_s
-        self._memory = memory_s
+        # random-walk intensities from the bandwidths: omega = sqrt(q / r) for unit regressors
+        qg = gain_bandwidth_rad_s**2 * noise_density
+        self._q = (qg, qg, disturbance_bandwidth_rad_s**2 * noise_density)
+        self._r_density = noise_density
         self._b_lo, self._b_hi = b_bounds
         self._k_hi = b_bounds[1]
         self._d_limit = d_limit
@@ -84,7 +89,7 @@ class EffectivenessEstimator:
         self._p0 = initial_covariance
         self._dt = -1.0
         self._a = 0.0
-        self._lam = 1.0
+        self._r = 1.0
         self.reset()
 
     def reset(self) -> None:
@@ -114,7 +119,7 @@ class EffectivenessEstimator:
     def _set_dt(self, dt_s: float) -> None:
         self._dt = dt_s
         self._a = math.exp(-dt_s / self._tau)
-        self._lam = math.exp(-dt_s / self._memory)
+        self._r = self._r_density / dt_s  # a sample's variance from the noise density
 
     def observe(self, x: float, dt_s: float, learn: bool) -> bool:
         """Filter the new sample ``x``; one RLS step when ``learn``. Returns whether it learned.
@@ -149,9 +154,11 @@ class EffectivenessEstimator:
 
     def _rls(self, phi: list[float], y: float) -> bool:
         p = self._p
+        dt = self._dt
+        for i in range(3):
+            p[i][i] += self._q[i] * dt  # the random walk: what may have changed since
         pf = [p[i][0] * phi[0] + p[i][1] * phi[1] + p[i][2] * phi[2] for i in range(3)]
-        lam = self._lam
-        denom = lam + phi[0] * pf[0] + phi[1] * pf[1] + phi[2] * pf[2]
+        denom = self._r + phi[0] * pf[0] + phi[1] * pf[1] + phi[2] * pf[2]
         gain = [v / denom for v in pf]
         th = self.theta
         err = y - (th[0] * phi[0] + th[1] * phi[1] + th[2] * phi[2])
@@ -160,7 +167,7 @@ class EffectivenessEstimator:
             clamp(th[1] + gain[1] * err, 0.0, self._k_hi),
             clamp(th[2] + gain[2] * err, -self._d_limit, self._d_limit),
         ]
-        new_p = [[(p[i][j] - gain[i] * pf[j]) / lam for j in range(3)] for i in range(3)]
+        new_p = [[p[i][j] - gain[i] * pf[j] for j in range(3)] for i in range(3)]
         trace = new_p[0][0] + new_p[1][1] + new_p[2][2]
         finite = all(map(math.isfinite, new_theta)) and math.isfinite(trace)
         if not finite or trace <= 0.0:

@@ -66,11 +66,13 @@ class AdaptationConfig(_Frozen):
     network: bool = True  # the paper's RBF network (direct, error-driven)
     estimator: bool = True  # composite: estimate effectiveness b and disturbance d (estimator.py)
     estimator_filter_s: Positive = 0.5
-    estimator_memory_s: Positive = 5.0
+    estimator_gain_bandwidth_rad_s: Positive = 0.1  # how fast b and k may be learned
+    estimator_disturbance_bandwidth_rad_s: Positive = 2.0  # how fast d may be learned
+    estimator_noise_density: Positive = 1e-4  # of the filtered acceleration's residual
     effectiveness_bounds: tuple[Positive, Positive] = (0.2, 5.0)
     speed_disturbance_limit_m_s2: Positive = 3.0
     yaw_disturbance_limit_rad_s2: Positive = 3.0
-    estimator_covariance_limit: Positive = 10.0
+    estimator_covariance_limit: Positive = 1.0
     gyro_bias_bandwidth_rad_s: NonNegative = 0.2  # 0: no gyro-bias observer
     gyro_bias_limit_rad_s: Positive = 0.1
     gamma_speed: NonNegative = 0.61
