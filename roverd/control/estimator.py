@@ -54,6 +54,8 @@ from roverd.control.mathutil import clamp, wrap_angle
 
 __all__ = ["EffectivenessEstimator", "GyroBiasObserver"]
 
+NOISE_TIME_CONSTANT_S = 10.0  # of the innovations' running variance (Mehra's adaptive filter)
+
 
 class EffectivenessEstimator:
     """RLS estimate of ``theta = (b, k, d)`` in ``x' = b g - k c + d`` on filtered regressors.
@@ -103,6 +105,7 @@ class EffectivenessEstimator:
         self._y = 0.0  # F(dx / dt)
         self._phi = [0.0, 0.0, 0.0]  # F(g), F(-c), F(1) of the delayed regressor
         self.residual = 0.0
+        self.noise_var = 0.0  # running mean of the squared innovation
 
     @property
     def b(self) -> float:
@@ -120,6 +123,7 @@ class EffectivenessEstimator:
         self._dt = dt_s
         self._a = math.exp(-dt_s / self._tau)
         self._r = self._r_density / dt_s  # a sample's variance from the noise density
+        self._r_alpha = min(1.0, dt_s / NOISE_TIME_CONSTANT_S)
 
     def observe(self, x: float, dt_s: float, learn: bool) -> bool:
         """Filter the new sample ``x``; one RLS step when ``learn``. Returns whether it learned.
@@ -158,10 +162,14 @@ class EffectivenessEstimator:
         for i in range(3):
             p[i][i] += self._q[i] * dt  # the random walk: what may have changed since
         pf = [p[i][0] * phi[0] + p[i][1] * phi[1] + p[i][2] * phi[2] for i in range(3)]
-        denom = self._r + phi[0] * pf[0] + phi[1] * pf[1] + phi[2] * pf[2]
+        # the sample's variance: the configured floor, or what the innovations measure
+        r = self._r if self.noise_var < self._r else self.noise_var
+        denom = r + phi[0] * pf[0] + phi[1] * pf[1] + phi[2] * pf[2]
         gain = [v / denom for v in pf]
         th = self.theta
         err = y - (th[0] * phi[0] + th[1] * phi[1] + th[2] * phi[2])
+        if math.isfinite(err):
+            self.noise_var += self._r_alpha * (err * err - self.noise_var)
         new_theta = [
             clamp(th[0] + gain[0] * err, self._b_lo, self._b_hi),
             clamp(th[1] + gain[1] * err, 0.0, self._k_hi),

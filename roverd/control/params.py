@@ -65,10 +65,12 @@ class AdaptationConfig(_Frozen):
     enabled: bool = True
     network: bool = True  # the paper's RBF network (direct, error-driven)
     estimator: bool = True  # composite: estimate effectiveness b and disturbance d (estimator.py)
-    estimator_filter_s: Positive = 0.5
-    estimator_gain_bandwidth_rad_s: Positive = 0.1  # how fast b and k may be learned
-    estimator_disturbance_bandwidth_rad_s: Positive = 2.0  # how fast d may be learned
-    estimator_noise_density: Positive = 1e-4  # of the filtered acceleration's residual
+    estimator_filter_s: Positive = 0.2
+    estimator_gain_bandwidth_rad_s: Positive = 0.3  # how fast b and k may be learned
+    estimator_disturbance_bandwidth_rad_s: Positive = 8.0  # how fast d may be learned
+    # floors of the filtered accelerations' residual noise density, (m/s^2)^2 s and (rad/s^2)^2 s
+    estimator_noise_density_speed: Positive = 1e-4
+    estimator_noise_density_yaw: Positive = 1e-5
     effectiveness_bounds: tuple[Positive, Positive] = (0.2, 5.0)
     speed_disturbance_limit_m_s2: Positive = 3.0
     yaw_disturbance_limit_rad_s2: Positive = 3.0
