@@ -25,10 +25,15 @@ HALF_STEERING = [
 
 
 def test_projection_binds_in_closed_loop_and_holds_the_bound() -> None:
-    """A bound small enough to be reached: the yaw weights ride on it, never past it."""
+    """A bound small enough to be reached: the yaw weights ride on it, never past it.
+
+    The network alone (the estimator would leave it little to learn).
+    """
     bound = 0.15
     scenario = heading_steps_scenario(
-        duration_s=90.0, faults=HALF_STEERING, controller={"adaptation": {"weight_bound": bound}}
+        duration_s=90.0,
+        faults=HALF_STEERING,
+        controller={"adaptation": {"weight_bound": bound, "estimator": False}},
     )
     ctrl = AdaptiveController(scenario.controller_config())
     result = run_scenario(scenario, controller=ctrl)

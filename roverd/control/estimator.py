@@ -78,7 +78,9 @@ class EffectivenessEstimator:
         d_limit: float,
         covariance_limit: float,
         initial_covariance: float = 0.01,
+        sign: float = 1.0,
     ) -> None:
+        self._sign = sign  # -1 only in tests: the wrong sign must be seen to fail
         self._tau = filter_tau_s
         # random-walk intensities from the bandwidths: omega = sqrt(q / r) for unit regressors
         qg = gain_bandwidth_rad_s**2 * noise_density
@@ -167,7 +169,7 @@ class EffectivenessEstimator:
         denom = r + phi[0] * pf[0] + phi[1] * pf[1] + phi[2] * pf[2]
         gain = [v / denom for v in pf]
         th = self.theta
-        err = y - (th[0] * phi[0] + th[1] * phi[1] + th[2] * phi[2])
+        err = self._sign * (y - (th[0] * phi[0] + th[1] * phi[1] + th[2] * phi[2]))
         if math.isfinite(err):
             self.noise_var += self._r_alpha * (err * err - self.noise_var)
         new_theta = [

@@ -1,0 +1,183 @@
+"""Issue 10, composite adaptation: the plant estimate (b, k, d) and the gyro-bias observer.
+
+Pure, deterministic checks of the laws' signs and discretisations on the
+discrete plant the estimator is derived for, then closed loops on the
+low-fidelity plant where a fault must be recovered and a broken variant
+(the update's sign flipped, or no estimator) must fail the same check.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+
+import numpy as np
+
+from roverd.control.adaptive import AdaptiveController
+from roverd.control.estimator import EffectivenessEstimator, GyroBiasObserver
+from roverd.control.mathutil import wrap_angle
+from roverd.sim.runner import ControllerKind, RunResult, run_scenario
+
+from .helpers import heading_steps_scenario, speed_steps_scenario
+
+DT = 0.01
+
+
+def _estimator(sign: float = 1.0) -> EffectivenessEstimator:
+    return EffectivenessEstimator(
+        filter_tau_s=0.2,
+        gain_bandwidth_rad_s=0.3,
+        disturbance_bandwidth_rad_s=8.0,
+        noise_density=1e-4,
+        b_bounds=(0.2, 5.0),
+        d_limit=3.0,
+        covariance_limit=1.0,
+        sign=sign,
+    )
+
+
+def _drive(
+    est: EffectivenessEstimator,
+    seconds: float,
+    truth: list[tuple[float, float, float, float]],
+    noise: float = 0.0,
+    seed: int = 3,
+) -> list[tuple[float, float, float, float]]:
+    """Euler plant ``x' = b g - k c + d`` under an exciting input; ``truth``: (from_s, b, k, d).
+
+    The input is what a controller of the estimated plant would apply: a
+    sinusoidal acceleration demand inverted through the estimate, plus the
+    damping it cancels, so the test sees the estimator in its own loop.
+    """
+    rng = random.Random(seed)
+    x, history = 0.5, []
+    for i in range(round(seconds / DT)):
+        t = i * DT
+        b, k, d = next((b, k, d) for t0, b, k, d in reversed(truth) if t >= t0)
+        measured = x + noise * rng.gauss(0.0, 1.0)
+        est.observe(measured, DT, learn=True)
+        demand = 0.6 * math.sin(0.7 * t) + 0.3 * math.sin(2.3 * t)
+        c = 0.8 * x
+        g = est.control_term_for(demand, c)
+        est.applied(g, c)
+        accel = b * g - k * c + d
+        predicted = est.b * g - est.k * c + est.d
+        x += DT * accel
+        history.append((est.b, est.k, est.d, predicted - accel))
+    return history
+
+
+def _rms_prediction_error(
+    history: list[tuple[float, float, float, float]], t0: float, t1: float
+) -> float:
+    window = np.array(history[round(t0 / DT) : round(t1 / DT)])
+    return float(np.sqrt(np.mean(window[:, 3] ** 2)))
+
+
+def test_effectiveness_step_is_recovered() -> None:
+    """Mass doubled at 30 s (b = k = 0.5): the model's predictions are right again within 10 s."""
+    est = _estimator()
+    history = _drive(est, 120.0, [(0.0, 1.0, 1.0, 0.0), (30.0, 0.5, 0.5, 0.0)])
+    assert abs(history[round(29.0 / DT)][0] - 1.0) < 0.05
+    # the acceleration a controller would get wrong without it: 0.5 x the demand (~0.3 m/s^2 rms)
+    assert _rms_prediction_error(history, 30.0, 31.0) > 0.15
+    assert _rms_prediction_error(history, 40.0, 60.0) < 0.08
+    assert abs(history[-1][0] - 0.5) < 0.1  # and the parameter itself converges
+
+
+def test_disturbance_step_is_recovered_within_two_seconds() -> None:
+    est = _estimator()
+    history = _drive(est, 40.0, [(0.0, 1.0, 1.0, 0.0), (20.0, 1.0, 1.0, -1.0)])
+    assert _rms_prediction_error(history, 22.0, 40.0) < 0.1  # of a 1 m/s^2 step
+    b, _, d, _ = history[round(22.0 / DT)]
+    assert d < -0.5  # the step went mostly into d,
+    assert abs(b - 1.0) < 0.15  # not into the effectiveness
+
+
+def test_flipped_update_sign_runs_away() -> None:
+    est = _estimator(sign=-1.0)
+    history = _drive(est, 30.0, [(0.0, 1.0, 1.0, 0.0), (10.0, 0.5, 0.5, 0.0)])
+    assert _rms_prediction_error(history, 20.0, 30.0) > 0.2  # wrong, and not getting better
+
+
+def test_no_drift_under_noise() -> None:
+    """Speed noise of 0.06 m/s (three times the NAV420's): the model stays the model."""
+    est = _estimator()
+    history = _drive(est, 120.0, [(0.0, 1.0, 1.0, 0.0)], noise=0.06)
+    late = np.array(history[round(60.0 / DT) :])
+    assert float(np.max(np.abs(late[:, 0] - 1.0))) < 0.25
+    assert float(np.max(np.abs(late[:, 2]))) < 0.3
+    assert abs(float(np.mean(late[:, 0])) - 1.0) < 0.1
+
+
+def test_gyro_bias_observer_converges_and_does_not_follow_turns() -> None:
+    obs = GyroBiasObserver(bandwidth_rad_s=0.2, bias_limit_rad_s=0.1)
+    bias, psi = 0.01, 0.0
+    for i in range(round(60.0 / DT)):
+        r = 0.4 * math.sin(0.3 * i * DT)  # turning both ways, across north
+        obs.update(wrap_angle(psi), r + bias, DT)
+        psi += r * DT
+    assert abs(obs.bias_rad_s - bias) < 1e-3
+
+
+def _speed_fault(controller: dict[str, object]) -> tuple[RunResult, RunResult]:
+    faults = [
+        {"at_s": 40.0, "kind": "scale", "channel": "throttle_front", "value": 0.6},
+        {"at_s": 40.0, "kind": "scale", "channel": "throttle_rear", "value": 0.6},
+    ]
+    # speeds the remaining 60% of the throttle can still hold (no controller recovers saturation)
+    base = speed_steps_scenario(
+        duration_s=120.0, controller=controller, speeds=(1.0, 1.2, 0.5, 0.8)
+    )
+    faulted = type(base).model_validate({**base.model_dump(), "faults": faults})
+    return run_scenario(faulted), run_scenario(base)
+
+
+def _late_speed_rms(result: RunResult, from_s: float) -> float:
+    tr = result.trace
+    use = tr.tracking & (tr.t_s >= from_s)
+    e = tr.speed_error_m_s()[use]
+    return float(np.sqrt(np.mean(e**2)))
+
+
+def test_lost_throttle_authority_is_recovered_and_broken_variants_are_not() -> None:
+    """60% of the throttle from 40 s: 30 s later the error is back to 1.25 x its unfaulted twin.
+
+    The check is the suite's recovery bar; the same check run on the fixed
+    loop and on the paper's network alone must fail (the flipped sign: below).
+    """
+
+    def recovered(adaptation: dict[str, object]) -> tuple[bool, float, float]:
+        faulted, clean = _speed_fault({"adaptation": adaptation})
+        late_f, late_c = _late_speed_rms(faulted, 70.0), _late_speed_rms(clean, 70.0)
+        return late_f <= 1.25 * late_c + 0.002, late_f, late_c
+
+    ok, late_f, late_c = recovered({})
+    assert ok, (late_f, late_c)
+    assert not recovered({"network": False, "estimator": False})[0]  # nothing adapts
+    assert not recovered({"estimator": False})[0]  # the paper's network alone
+
+
+def test_flipped_estimator_sign_fails_in_closed_loop() -> None:
+    scenario = speed_steps_scenario(duration_s=60.0)
+    good = run_scenario(scenario).metrics["rms_speed_error_m_s"]
+    ctrl = AdaptiveController(scenario.controller_config())
+    ctrl.est_speed._sign = -1.0  # the wrong sign, on purpose
+    bad = run_scenario(scenario, controller=ctrl).metrics["rms_speed_error_m_s"]
+    assert bad > 1.5 * good
+
+
+def test_gyro_bias_is_not_learned_as_a_yaw_disturbance() -> None:
+    """A 0.01 rad/s gyro bias: the adaptive heading offset is far below the fixed loop's."""
+    sensor = {"yaw_rate_bias_rad_s": 0.01}
+    scenario = heading_steps_scenario(duration_s=120.0)
+    scenario = type(scenario).model_validate({**scenario.model_dump(), "sensor": sensor})
+    ctrl = AdaptiveController(scenario.controller_config())
+    adaptive = run_scenario(scenario, controller=ctrl)
+    fixed = run_scenario(scenario, ControllerKind.FIXED)
+    assert abs(ctrl.gyro_bias.bias_rad_s - 0.01) < 2e-3
+    assert abs(ctrl.est_yaw.d) < 0.01  # the bias is not in the disturbance estimate
+    late = adaptive.trace.t_s >= 60.0
+    offset_a = abs(float(np.mean(adaptive.trace.heading_error_rad()[late])))
+    offset_f = abs(float(np.mean(fixed.trace.heading_error_rad()[late])))
+    assert offset_a < 0.3 * offset_f
