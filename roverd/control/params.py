@@ -70,7 +70,7 @@ class AdaptationConfig(_Frozen):
     estimator_disturbance_bandwidth_rad_s: Positive = 8.0  # how fast d may be learned
     # floors of the filtered accelerations' residual noise density, (m/s^2)^2 s and (rad/s^2)^2 s
     estimator_noise_density_speed: Positive = 1e-4
-    estimator_noise_density_yaw: Positive = 1e-5
+    estimator_noise_density_yaw: Positive = 1e-4
     effectiveness_bounds: tuple[Positive, Positive] = (0.2, 5.0)
     speed_disturbance_limit_m_s2: Positive = 3.0
     yaw_disturbance_limit_rad_s2: Positive = 3.0
