@@ -25,11 +25,6 @@ pytestmark = pytest.mark.slow
 # Measured 2026-12-16: with the baseline retuned without grid edges (speed I 7.68, was 1.0)
 # the adaptive speed error on friction-mismatch is 0.79 x (MuJoCo 0.80 x) the baseline's,
 # not 0.7 x. A known miss, said in the README; strict, so that passing again is noticed.
-RETUNED_BASELINE_MISS = pytest.mark.xfail(
-    strict=True, reason="adaptive 0.79-0.80 x the retuned baseline on friction-mismatch"
-)
-
-
 @cache
 def metrics(name: str, kind: str) -> dict[str, Any]:
     return run_scenario(load_scenario(SCENARIOS / f"{name}.toml"), ControllerKind(kind)).metrics
@@ -107,11 +102,9 @@ def test_the_no_harm_check_rejects_a_worse_controller(key: str, floor: float) ->
     ("scenario", "key"),
     [
         ("rear-steer-stuck", "rms_heading_error_rad"),
-        pytest.param("friction-mismatch", "rms_speed_error_m_s", marks=RETUNED_BASELINE_MISS),
+        ("friction-mismatch", "rms_speed_error_m_s"),  # met since the composite estimator
         ("rear-steer-stuck-mujoco", "rms_heading_error_rad"),
-        pytest.param(
-            "friction-mismatch-mujoco", "rms_speed_error_m_s", marks=RETUNED_BASELINE_MISS
-        ),
+        ("friction-mismatch-mujoco", "rms_speed_error_m_s"),
     ],
 )
 def test_adaptive_beats_the_tuned_baseline_on_the_faults(scenario: str, key: str) -> None:
