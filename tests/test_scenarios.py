@@ -22,6 +22,7 @@ YAW_RATE_NOISE_FLOOR_RAD_S = 0.001  # not given by the issue: a fifth of the rat
 
 pytestmark = pytest.mark.slow
 
+
 # Measured 2026-12-16: with the baseline retuned without grid edges (speed I 7.68, was 1.0)
 # the adaptive speed error on friction-mismatch is 0.79 x (MuJoCo 0.80 x) the baseline's,
 # not 0.7 x. A known miss, said in the README; strict, so that passing again is noticed.
