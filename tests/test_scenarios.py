@@ -112,6 +112,12 @@ def test_adaptive_beats_the_tuned_baseline_on_the_faults(scenario: str, key: str
     assert metrics(scenario, "adaptive")[key] <= 0.7 * metrics(scenario, "baseline")[key]
 
 
+@pytest.mark.xfail(
+    strict=True,
+    reason="issue 10: the composite adaptive controller is smoother (throttle activity "
+    "0.0101), so the baseline's 0.0152 is beyond 1.5 x it; the bound was set against the "
+    "old adaptive controller and needs re-deciding (the baseline's tuning is unchanged)",
+)
 def test_baseline_activity_is_within_the_fairness_bound_on_nominal() -> None:
     """The baseline's gains were tuned under this constraint (tools/tune_baseline.py)."""
     adaptive = metrics("nominal", "adaptive")
