@@ -63,6 +63,20 @@ class AdaptationConfig(_Frozen):
     """RBF network of eq. 17 and the Lyapunov update of eq. 18, with its safeguards."""
 
     enabled: bool = True
+    network: bool = True  # the paper's RBF network (direct, error-driven)
+    estimator: bool = True  # composite: estimate effectiveness b and disturbance d (estimator.py)
+    estimator_filter_s: Positive = 0.2
+    estimator_gain_bandwidth_rad_s: Positive = 0.3  # how fast b and k may be learned
+    estimator_disturbance_bandwidth_rad_s: Positive = 8.0  # how fast d may be learned
+    # floors of the filtered accelerations' residual noise density, (m/s^2)^2 s and (rad/s^2)^2 s
+    estimator_noise_density_speed: Positive = 1e-4
+    estimator_noise_density_yaw: Positive = 1e-4
+    effectiveness_bounds: tuple[Positive, Positive] = (0.2, 5.0)
+    speed_disturbance_limit_m_s2: Positive = 3.0
+    yaw_disturbance_limit_rad_s2: Positive = 3.0
+    estimator_covariance_limit: Positive = 1.0
+    gyro_bias_bandwidth_rad_s: NonNegative = 0.2  # 0: no gyro-bias observer
+    gyro_bias_limit_rad_s: Positive = 0.1
     gamma_speed: NonNegative = 0.61
     gamma_yaw: NonNegative = 0.893
     centers_per_input: Annotated[int, Field(ge=1, le=7)] = 3
@@ -88,6 +102,7 @@ class AdaptationConfig(_Frozen):
     @model_validator(mode="after")
     def _ranges_are_ordered(self) -> Self:
         for name in (
+            "effectiveness_bounds",
             "speed_range_m_s",
             "yaw_rate_range_rad_s",
             "speed_pseudo_control_range_m_s2",
