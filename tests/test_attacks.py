@@ -97,6 +97,12 @@ def test_a_flooding_operator_cannot_block_estop_nor_reset_it(rig: SecureRig) -> 
     assert wait_for(lambda: rig.hil.fake_maestro.pulse_us(0) == 1500.0, 1.0)
     # B may not reset A's ESTOP nor drive; A (in control) may reset
     reset = b.send({"type": "reset"})
+    end = time.monotonic() + 3.0
+    while reset.reason == "rate limited" and time.monotonic() < end:
+        # B's flood queries still in flight empty its bucket (seen on a loaded machine):
+        # this check is about control, so let the bucket refill
+        time.sleep(0.2)
+        reset = b.send({"type": "reset"})
     assert not reset.accepted and "controlled by laptop-1" in reset.reason
     assert b.send({"type": "mode", "mode": "MANUAL"}).mode == "ESTOP"
     assert a.send({"type": "reset"}).accepted
