@@ -25,9 +25,14 @@ difference, so the measurement noise of the sample that ``dx`` starts from
 (which the feedback put into ``g`` and ``c``) is not in the same product: the
 closed-loop least-squares bias that would otherwise push ``b`` up.
 
-Estimator: recursive least squares with exponential forgetting (memory
-``memory_s``), the covariance's trace bounded (no wind-up while a direction
-is not excited), ``b`` projected onto ``[b_min, b_max]``, ``k`` onto ``[0, b_max]``
+Estimator: a Kalman filter on a random walk of ``theta`` (recursive least
+squares whose covariance grows by ``q dt`` each step instead of exponential
+forgetting: a friction step under forgetting was explained by a collapse of
+``b`` to its bound). ``q`` comes from the configured bandwidths (``d`` may
+move faster than ``b`` and ``k``), the sample's variance is the larger of the
+configured noise floor and the innovations' running variance (Mehra), the
+covariance's trace is bounded (no wind-up while a direction is not excited),
+``b`` projected onto ``[b_min, b_max]``, ``k`` onto ``[0, b_max]``
 and ``d`` onto ``[-d_max, d_max]``; no update while the caller says the data say nothing
 (saturated, standstill, too slow to steer). Convergence: with ``phi = [F(g),
 -F(c), F(1)]`` persistently exciting, the RLS error ``theta~`` decays like
@@ -58,7 +63,7 @@ NOISE_TIME_CONSTANT_S = 10.0  # of the innovations' running variance (Mehra's ad
 
 
 class EffectivenessEstimator:
-    """RLS estimate of ``theta = (b, k, d)`` in ``x' = b g - k c + d`` on filtered regressors.
+    """Random-walk Kalman (RLS) estimate of ``theta = (b, k, d)`` in ``x' = b g - k c + d``.
 
     ``g`` is the model's control term (``Kv u`` or ``Kw V delta``), ``c`` its
     damping term (``Kdv V`` or ``Kdr r``): ``b`` scales the control
