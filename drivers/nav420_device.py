@@ -8,6 +8,7 @@ wrong framing is seen to get nothing.
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from collections.abc import Iterator
 from dataclasses import dataclass
 
@@ -49,7 +50,7 @@ NEED_MORE = None  # _frame_at_header: the frame is not complete yet
 FALSE_HEADER = (0, None)  # _frame_at_header: not a command here; skip one byte
 
 
-class _CommandParser:
+class _CommandParser(ABC):
     """Host-to-unit commands from a byte stream: garbage is skipped and counted.
 
     The framing's subclass says, for a buffer that starts with the header, how
@@ -65,8 +66,9 @@ class _CommandParser:
         while (command := self._next()) is not None:
             yield command
 
+    @abstractmethod
     def _frame_at_header(self, buf: bytearray) -> tuple[int, Nav420Command | None] | None:
-        raise NotImplementedError
+        """The command at the header: its size and meaning, NEED_MORE or FALSE_HEADER."""
 
     def _drop(self, n: int) -> None:
         del self._buf[:n]
