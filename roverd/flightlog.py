@@ -41,6 +41,7 @@ from mcap.writer import CompressionType, Writer
 from roverd.control.types import Diagnostics, VehicleState
 from roverd.foxglove_schemas import POSE_SCHEMAS
 from roverd.messages import Status, Telemetry
+from roverd.osthread import name_this_thread
 
 LOG_SCHEMA_VERSION = 1
 MESSAGE_OPCODE = 0x05
@@ -312,6 +313,7 @@ class FlightRecorder:
             )
 
     def _run(self) -> None:
+        name_this_thread(self._thread.name)
         files: dict[Path, IO[bytes]] = {}
         self._prune({self.base_path})
         while True:

@@ -28,6 +28,8 @@ from typing import Any
 
 import structlog
 
+from roverd.osthread import name_this_thread
+
 log = structlog.get_logger("roverd")
 Job = Callable[[Any], None]
 
@@ -64,6 +66,7 @@ class PostTick:
         return self._thread.native_id
 
     def _run(self) -> None:
+        name_this_thread(self._thread.name)
         while True:
             if select.select([self._wake_r], [], [], self.IDLE_TIMEOUT_S)[0]:
                 with contextlib.suppress(BlockingIOError, OSError):

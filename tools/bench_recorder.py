@@ -1,34 +1,303 @@
-"""Benchmark: what the flight recorder costs the daemon, and how fast a log replays.
+"""Benchmark: the flight recorder's cost to the daemon, thread by thread; a log's replay speed.
 
-Method:
-- recorder cost: ``roverd`` on the HIL rig following a path in PATH mode at
-  100 Hz, ``--seconds`` with ``[log] enabled = false`` and then with it on,
-  repeated ``--repeats`` times alternately; the daemon's CPU time (user +
-  system from /proc) over wall time, median of the repeats for each; the
-  added share is (on - off) / off; overruns from the daemon's own status;
-- replay speed: a 300 s flight log of ``roverd-sim`` (rear-steer-stuck,
-  adaptive) and the controller replay over it, simulated seconds per wall
-  second, and whether it matched exactly.
+Method (recorder cost):
+- the run: ``roverd-hil`` and ``roverd`` as separate processes (``roverd demo``'s
+  fake rover, real-time priority off), the rover following a straight path in
+  PATH mode at 100 Hz with telemetry at 50 Hz and one heartbeat every 0.5 s,
+  ``[log] enabled = false`` ("off") or ``true`` ("on"); after 2 s past
+  start-up, a window of ``--seconds``;
+- alternation: ``--repeats`` pairs, in the order off on, on off, off on, ...
+  (each pair reversed from the last, so a drift of the machine's load over
+  the benchmark falls on both settings alike);
+- CPU per thread: each of the daemon's threads'
+  ``/proc/<pid>/task/<tid>/schedstat`` (time on a CPU, nanoseconds) at the
+  start and the end of the window, grouped by the thread's OS name
+  (``roverd.osthread``): ``loop`` is the main thread (tid = pid), ``post-tick``
+  and ``flight-recorder`` are named so, ``python, other`` is any other Python
+  thread (the bridge's, which keep the interpreter's name), ``zenoh`` every
+  other thread (Zenoh's Rust runtime); ``exited`` is the process's user +
+  system time (``/proc/<pid>/stat``, all threads, dead ones included) less
+  the live threads' sum (threads that ended in the window);
+- per tick: each group's CPU seconds over the ticks in the window (the
+  daemon's tick rate from two of its status messages, times the window's wall
+  time), in microseconds, so the figure compares with the in-process cost of
+  one tick's records; and as a share of one core;
+- figures: per group, the median over the runs of each setting and the
+  spread (min-max); the added cost is the difference of the medians; the
+  added share is (on - off) / off of the total CPU per tick; the spread of the
+  pairs' own differences says whether the sign holds run to run.
+- checking the method: ``--burn-us N`` makes the "on" runs' recorder
+  deliberately expensive (a busy loop of N us in every ``/tick`` record, on
+  the post-tick thread where records are built: a ``sitecustomize`` on the
+  daemon's ``PYTHONPATH`` wraps ``FlightRecorder.log``; the daemon's code is
+  not changed); the benchmark must then show about N us a tick more on
+  ``post-tick`` (``tests/test_bench_recorder.py`` holds it).
 
-    python -m roverd.tools.bench_recorder [--seconds 30] [--repeats 3]
+Method (replay speed): a 300 s flight log of ``roverd-sim`` (rear-steer-stuck,
+adaptive) and the controller replay over it, simulated seconds per wall
+second, and whether it matched exactly.
+
+    python -m roverd.tools.bench_recorder [--seconds 20] [--repeats 5] [--burn-us 0] [--no-replay]
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import os
 import statistics
 import tempfile
+import textwrap
 import time
+from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from roverd.flightlog import load_log
 from roverd.replay import replay
 from roverd.sim.runner import ControllerKind, run_scenario
 from roverd.sim.scenario import load_scenario
-from roverd.tools.bench_loop import loop_figures
+from roverd.tools.demo import fake_rover, wait_for_rover
 from roverd.tools.flightlog_fixtures import sim_recorder
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "config/scenarios"
+GROUPS = ("loop", "post-tick", "flight-recorder", "python, other", "zenoh", "exited")
+WARM_UP_S = 2.0
+
+
+@dataclass
+class Run:
+    log_enabled: bool
+    wall_s: float
+    ticks: float
+    cpu_s: dict[str, float]  # per group, and "total"
+    overruns: int
+    exec_p50_us: float
+
+    def per_tick_us(self, group: str) -> float:
+        return self.cpu_s[group] / self.ticks * 1e6
+
+    def core_share(self, group: str) -> float:
+        return self.cpu_s[group] / self.wall_s
+
+
+def thread_cpu_ns(pid: int) -> dict[int, tuple[str, int]]:
+    """tid -> (OS name, nanoseconds on a CPU so far) for each live thread of ``pid``."""
+    threads: dict[int, tuple[str, int]] = {}
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            comm = (task / "comm").read_text().strip()
+            runtime_ns = int((task / "schedstat").read_text().split()[0])
+        except (OSError, ValueError, IndexError):
+            continue  # the thread ended while we looked
+        threads[int(task.name)] = (comm, runtime_ns)
+    return threads
+
+
+def process_cpu_s(pid: int) -> float:
+    """User plus system CPU time of a process so far, all threads, ended ones included."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def thread_group(pid: int, tid: int, comm: str, main_comm: str) -> str:
+    """Which of ``GROUPS`` a thread belongs to, by its id and OS name."""
+    if tid == pid:
+        return "loop"
+    if comm in ("post-tick", "flight-recorder"):
+        return comm
+    if comm == main_comm:
+        return "python, other"  # a Python thread that did not name itself
+    return "zenoh"
+
+
+def cpu_by_group(
+    pid: int,
+    before: dict[int, tuple[str, int]],
+    after: dict[int, tuple[str, int]],
+    process_s: float,
+) -> dict[str, float]:
+    """CPU seconds per group between two ``thread_cpu_ns`` readings; ``process_s`` the
+    process's own figure over the same window (what ended threads used is the rest)."""
+    main_comm = after.get(pid, before.get(pid, ("", 0)))[0]
+    cpu = dict.fromkeys(GROUPS, 0.0)
+    for tid, (comm, runtime_ns) in after.items():
+        start_ns = before.get(tid, (comm, 0))[1]
+        cpu[thread_group(pid, tid, comm, main_comm)] += (runtime_ns - start_ns) / 1e9
+    live = sum(cpu.values())
+    cpu["exited"] = max(0.0, process_s - live)
+    cpu["total"] = max(process_s, live)
+    return cpu
+
+
+def _tick_count(gs: Any) -> tuple[float, int]:
+    status = gs.latest("status", 3.0)
+    assert status is not None, "no status from the daemon"
+    return float(status["t_s"]), int(status["loop"]["ticks"])
+
+
+def _command(gs: Any, cmd: dict[str, Any]) -> None:
+    for _ in range(20):  # a loaded machine can stall the HIL past the stale limit
+        answer = gs.send(cmd)
+        if answer.accepted:
+            return
+        time.sleep(0.3)
+    raise AssertionError(f"{cmd['type']}: {answer.reason}")
+
+
+def measure_run(seconds: float, log_enabled: bool) -> Run:
+    """One HIL run driving PATH; the daemon's CPU by thread group over ``seconds``."""
+    with fake_rover({"log": {"enabled": log_enabled}}, "bench") as rover:
+        gs, pid = rover.gs, rover.daemon.pid
+        wait_for_rover(gs, 20.0)
+        _command(gs, {"type": "arm"})
+        _command(gs, {"type": "path", "points": [[0.0, 0.0, 1.0], [200.0, 0.0, 1.0]]})
+        _command(gs, {"type": "mode", "mode": "PATH"})
+        time.sleep(WARM_UP_S)
+        t_first, n_first = _tick_count(gs)
+        threads0, process0, wall0 = thread_cpu_ns(pid), process_cpu_s(pid), time.monotonic()
+        end = wall0 + seconds
+        while time.monotonic() < end:
+            gs.send({"type": "heartbeat"})
+            time.sleep(max(0.0, min(0.5, end - time.monotonic())))
+        threads1, process1, wall1 = thread_cpu_ns(pid), process_cpu_s(pid), time.monotonic()
+        t_last, n_last = _tick_count(gs)
+        status = gs.latest("status", 3.0)
+        logs = list((rover.directory / "logs").glob("*.mcap"))
+    assert bool(logs) == log_enabled, "the recorder setting did not take"
+    assert status is not None and t_last > t_first, "no second status message"
+    wall = wall1 - wall0
+    rate = (n_last - n_first) / (t_last - t_first)
+    return Run(
+        log_enabled,
+        wall,
+        rate * wall,
+        cpu_by_group(pid, threads0, threads1, process1 - process0),
+        int(status["loop"]["overruns"]),
+        float(status["loop"]["exec_time_us"][0]),
+    )
+
+
+BURN_SITECUSTOMIZE = """\
+# written by roverd.tools.bench_recorder --burn-us: a deliberately expensive recorder
+import time
+
+from roverd import flightlog
+
+_BURN_NS = {burn_ns}
+_log = flightlog.FlightRecorder.log
+
+
+def _burning_log(self, topic, t_ns, record):
+    if topic == "/tick":
+        end = time.perf_counter_ns() + _BURN_NS
+        while time.perf_counter_ns() < end:
+            pass
+    return _log(self, topic, t_ns, record)
+
+
+flightlog.FlightRecorder.log = _burning_log
+"""
+
+
+@contextlib.contextmanager
+def burning_recorder(burn_us: float) -> Iterator[None]:
+    """Child processes started inside get a recorder that burns ``burn_us`` a tick record."""
+    with tempfile.TemporaryDirectory(prefix="roverd-burn-") as tmp:
+        Path(tmp, "sitecustomize.py").write_text(
+            textwrap.dedent(BURN_SITECUSTOMIZE.format(burn_ns=round(burn_us * 1000)))
+        )
+        old = os.environ.get("PYTHONPATH")
+        os.environ["PYTHONPATH"] = tmp if not old else f"{tmp}{os.pathsep}{old}"
+        try:
+            yield
+        finally:
+            if old is None:
+                del os.environ["PYTHONPATH"]
+            else:
+                os.environ["PYTHONPATH"] = old
+
+
+def measure(seconds: float, repeats: int, burn_us: float = 0.0) -> list[Run]:
+    """``repeats`` pairs of runs, off and on, each pair in the reverse order of the last."""
+    runs: list[Run] = []
+    for k in range(repeats):
+        for enabled in (False, True) if k % 2 == 0 else (True, False):
+            if enabled and burn_us > 0:
+                with burning_recorder(burn_us):
+                    runs.append(measure_run(seconds, True))
+            else:
+                runs.append(measure_run(seconds, enabled))
+    return runs
+
+
+@dataclass
+class Summary:
+    off_us: dict[str, float]  # median CPU per tick
+    on_us: dict[str, float]
+    spread_off: dict[str, tuple[float, float]]
+    spread_on: dict[str, tuple[float, float]]
+    pair_added_share: list[float]  # each pair's (on - off) / off of the total
+    core_off: float
+    core_on: float
+
+    @property
+    def added_us(self) -> dict[str, float]:
+        return {g: self.on_us[g] - self.off_us[g] for g in self.on_us}
+
+    @property
+    def added_share(self) -> float:
+        return (self.on_us["total"] - self.off_us["total"]) / self.off_us["total"]
+
+
+def summarise(runs: list[Run]) -> Summary:
+    groups = (*GROUPS, "total")
+    off = [r for r in runs if not r.log_enabled]
+    on = [r for r in runs if r.log_enabled]
+
+    def median(rs: list[Run], g: str) -> float:
+        return statistics.median(r.per_tick_us(g) for r in rs)
+
+    def spread(rs: list[Run], g: str) -> tuple[float, float]:
+        values = [r.per_tick_us(g) for r in rs]
+        return min(values), max(values)
+
+    pairs = [
+        (a.per_tick_us("total"), b.per_tick_us("total"))
+        for a, b in zip(off, on, strict=False)  # the k-th off run beside the k-th on run
+    ]
+    return Summary(
+        {g: median(off, g) for g in groups},
+        {g: median(on, g) for g in groups},
+        {g: spread(off, g) for g in groups},
+        {g: spread(on, g) for g in groups},
+        [(b - a) / a for a, b in pairs],
+        statistics.median(r.core_share("total") for r in off),
+        statistics.median(r.core_share("total") for r in on),
+    )
+
+
+def table(summary: Summary, n: int) -> str:
+    lines = [
+        f"daemon CPU per tick by thread, us (median [min-max] of {n} runs each; on - off: "
+        "difference of the medians)",
+        f"{'thread':16} {'recorder off':>22} {'recorder on':>22} {'on - off':>9}",
+    ]
+    for g in (*GROUPS, "total"):
+        lo_off, hi_off = summary.spread_off[g]
+        lo_on, hi_on = summary.spread_on[g]
+        lines.append(
+            f"{g:16} {summary.off_us[g]:7.1f} [{lo_off:6.1f}-{hi_off:6.1f}] "
+            f"{summary.on_us[g]:7.1f} [{lo_on:6.1f}-{hi_on:6.1f}] {summary.added_us[g]:+9.1f}"
+        )
+    shares = ", ".join(f"{s * 100:+.1f}%" for s in summary.pair_added_share)
+    lines.append(
+        f"daemon CPU: {summary.core_off * 100:.1f}% of a core without the recorder, "
+        f"{summary.core_on * 100:.1f}% with it; added {summary.added_share * 100:+.1f}% "
+        f"(pairs: {shares})"
+    )
+    return "\n".join(lines)
 
 
 def replay_figures() -> tuple[float, bool, int]:
@@ -49,28 +318,31 @@ def replay_figures() -> tuple[float, bool, int]:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--seconds", type=float, default=30.0)
-    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--seconds", type=float, default=20.0, help="the window of each run")
+    parser.add_argument("--repeats", type=int, default=5, help="pairs of runs, off and on")
+    parser.add_argument(
+        "--burn-us", type=float, default=0.0, help="a recorder made this much dearer a tick"
+    )
+    parser.add_argument("--no-replay", action="store_true", help="skip the replay figure")
     args = parser.parse_args()
-    off, on, overruns = [], [], []
-    for _ in range(args.repeats):
-        a = loop_figures(args.seconds, log_enabled=False)
-        b = loop_figures(args.seconds, log_enabled=True)
-        off.append(a["cpu_fraction"])
-        on.append(b["cpu_fraction"])
-        overruns.append((a["overruns"], b["overruns"]))
-    cpu_off, cpu_on = statistics.median(off), statistics.median(on)
-    print(
-        f"daemon CPU at 100 Hz: {cpu_off * 100:.1f}% of a core without the recorder, "
-        f"{cpu_on * 100:.1f}% with it (median of {args.repeats}); added "
-        f"{(cpu_on - cpu_off) / cpu_off * 100:+.1f}%"
-    )
-    print(f"  overruns (without, with) per run: {overruns}")
-    factor, identical, ticks = replay_figures()
-    print(
-        f"replay of a 300 s log ({ticks} ticks): {factor:.0f} x real time, "
-        f"{'identical' if identical else 'DIFFERENT'} outputs"
-    )
+    runs = measure(args.seconds, args.repeats, args.burn_us)
+    for r in runs:
+        print(
+            f"  recorder {'on ' if r.log_enabled else 'off'}: {r.ticks:.0f} ticks in "
+            f"{r.wall_s:.1f} s, {r.per_tick_us('total'):.0f} us a tick, "
+            f"{r.core_share('total') * 100:.1f}% of a core, overruns {r.overruns}, "
+            f"tick p50 {r.exec_p50_us:.0f} us"
+        )
+    if args.burn_us > 0:
+        print(f"(the 'on' runs' recorder burns {args.burn_us:.0f} us in each /tick record)")
+    print(table(summarise(runs), args.repeats))
+    print("load average at the end: " + " ".join(f"{x:.2f}" for x in os.getloadavg()))
+    if not args.no_replay:
+        factor, identical, ticks = replay_figures()
+        print(
+            f"replay of a 300 s log ({ticks} ticks): {factor:.0f} x real time, "
+            f"{'identical' if identical else 'DIFFERENT'} outputs"
+        )
     return 0
 
 
