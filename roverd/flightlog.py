@@ -27,13 +27,15 @@ import os
 import select
 import struct
 import threading
+import time
 from collections import deque
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
 import orjson
+import structlog
 from mcap.exceptions import EndOfFile, McapError
 from mcap.reader import NonSeekingReader
 from mcap.writer import CompressionType, Writer
@@ -42,6 +44,8 @@ from roverd.control.types import Diagnostics, VehicleState
 from roverd.foxglove_schemas import POSE_SCHEMAS
 from roverd.messages import Status, Telemetry
 from roverd.osthread import name_this_thread
+
+log = structlog.get_logger("roverd")
 
 LOG_SCHEMA_VERSION = 1
 MESSAGE_OPCODE = 0x05
@@ -153,6 +157,8 @@ class RecorderStats:
     files: int = 0
     bytes_written: int = 0
     pruned: int = 0  # old log files deleted to keep the directory under its cap
+    slow_writes: int = 0  # kicked writes slower than FlightRecorder.SLOW_WRITE_S
+    write_errors: int = 0  # writes the disk refused (their bytes lost)
 
 
 class _Pending:
@@ -172,10 +178,10 @@ class _Pending:
     def tell(self) -> int:
         return self._offset
 
-    def take(self) -> bytes:
+    def take(self) -> bytearray:
         with self._lock:
             data, self._data = self._data, bytearray()
-        return bytes(data)
+        return data
 
     def __len__(self) -> int:
         return len(self._data)
@@ -233,16 +239,31 @@ class FlightRecorder:
 
     The caller's thread encodes each record (orjson and the MCAP framing, about
     10 us) into memory (in the daemon that is the post-tick thread, not the
-    loop); a writer thread wakes every ``WRITER_PERIOD_S``, or when kicked (the
-    daemon kicks it after each tick's records, so a process killed outright
-    loses at most the tick being written), and only writes the accumulated
-    bytes to the file and flushes it, which releases the GIL. When more than
-    ``queue_size`` kB wait (a disk that cannot keep up), records are dropped
-    and counted instead.
+    loop). Who writes the bytes to the file:
+
+    - before anyone calls :meth:`kick`: a writer thread, every ``WRITER_PERIOD_S``
+      (the simulator, ``roverctl record``);
+    - once the owner calls :meth:`kick` after each tick's records (the daemon, on
+      its post-tick thread): the kicking thread itself, there and then, with one
+      ``os.write`` per tick (the GIL released; the bytes land in the page cache,
+      which a process killed outright does not lose, so a kill -9 loses no
+      tick). Waking a writer thread for it cost the daemon about 48 us of CPU a
+      tick (``bench_recorder``), against about 17 us for the write itself;
+    - after one such write took longer than ``SLOW_WRITE_S`` (a disk that
+      stalls writers: dirty-page throttling, a journal commit on a slow card):
+      the writer thread again, kicked every tick, for the rest of the run, so
+      that a stalling disk holds up the kicking thread (in the daemon: the
+      telemetry it builds) at most once; the loop is never held up either way.
+
+    Pruning old logs is the writer thread's. When more than ``queue_size`` kB
+    wait (a disk that cannot keep up), records are dropped and counted instead.
+    A write the disk refuses (full, an I/O error) is counted and logged, and its
+    bytes are lost; the recorder goes on.
     """
 
     WRITER_PERIOD_S = 0.01
-    KICKED_PERIOD_S = 0.5  # once the owner kicks the writer, the timeout is only a fallback
+    KICKED_PERIOD_S = 0.5  # once the owner kicks, the writer's timeout is only a fallback
+    SLOW_WRITE_S = 0.05  # a page-cache write takes microseconds; this is a disk stalling
 
     def __init__(
         self,
@@ -268,13 +289,13 @@ class FlightRecorder:
         self.stats.files = 1
         self.paths = [path]
         self._stop = threading.Event()
-        # the loop kicks the writer right after a tick (a byte down a pipe, ~2 us): the
-        # writer then takes the GIL while the loop waits, not in the middle of a tick, as a
-        # writer on its own 10 ms clock does for long stretches (its phase drifts past the
-        # loop's)
+        self._write_lock = threading.Lock()  # one thread writes at a time, in order
+        self._fds: dict[Path, int] = {}
+        self._kicked = False  # the owner kicks after each tick's records
+        self._handed_over = False  # a kicked write was slow: the writer thread writes
+        self._prune_due = False
         self._wake_r, self._wake_w = os.pipe()
         os.set_blocking(self._wake_w, False)
-        self._kicked = False
         self._thread = threading.Thread(target=self._run, name="flight-recorder", daemon=True)
         self._thread.start()
 
@@ -305,6 +326,82 @@ class FlightRecorder:
         self.stats.files += 1
         self._segments.append(_Segment(path, self._header))
 
+    def kick(self) -> None:
+        """Write what was logged so far to the file now, on this thread (see the class).
+
+        For the thread that logs, once its records for a tick are in (the daemon's
+        post-tick thread), never the loop's: the write is a system call into the
+        page cache. Once a write has been slow, this only wakes the writer thread.
+        """
+        self._kicked = True
+        if self._handed_over:
+            self._wake_writer()
+            return
+        t0 = time.monotonic()
+        self._write_out()
+        took_s = time.monotonic() - t0
+        if took_s > self.SLOW_WRITE_S:
+            self._handed_over = True
+            self.stats.slow_writes += 1
+            log.warning(
+                "flight log: a write took long; the recorder's own thread writes from now on",
+                took_ms=round(took_s * 1000.0, 1),
+                path=str(self._segments[0].path),
+            )
+        if self._prune_due or self._handed_over:
+            self._wake_writer()
+
+    def _wake_writer(self) -> None:
+        with contextlib.suppress(BlockingIOError, OSError):
+            os.write(self._wake_w, b"k")
+
+    def _write_out(self) -> None:
+        """Every segment's waiting bytes to its file, oldest first; finished files closed."""
+        with self._write_lock:
+            while True:
+                segment = self._segments[0]
+                data = segment.pending.take()
+                fd = self._fds.get(segment.path)
+                if fd is None:
+                    fd = self._open(segment.path)
+                if data and fd is not None:
+                    self._write_all(fd, data)
+                if segment.finished and len(self._segments) > 1:
+                    if fd is not None:
+                        os.close(fd)
+                        del self._fds[segment.path]
+                    self._segments.popleft()
+                    self._prune_due = True
+                    continue
+                break
+
+    def _open(self, path: Path) -> int | None:
+        try:
+            fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_CLOEXEC, 0o644)
+        except OSError as err:
+            self._write_failed(err, path)
+            return None
+        self._fds[path] = fd
+        return fd
+
+    def _write_all(self, fd: int, data: bytearray) -> None:
+        view = memoryview(data)
+        try:
+            while view:
+                view = view[os.write(fd, view) :]
+        except OSError as err:
+            self._write_failed(err, self._segments[0].path)
+
+    def _write_failed(self, err: OSError, path: Path) -> None:
+        self.stats.write_errors += 1
+        if self.stats.write_errors == 1 or self.stats.write_errors % 100 == 0:
+            log.error(
+                "flight log: write failed; its bytes are lost",
+                error=repr(err),
+                path=str(path),
+                errors=self.stats.write_errors,
+            )
+
     def _prune(self, open_paths: set[Path]) -> None:
         """Writer thread: delete the directory's oldest logs beyond ``max_total_bytes``."""
         if self.max_total_bytes is not None:
@@ -314,40 +411,25 @@ class FlightRecorder:
 
     def _run(self) -> None:
         name_this_thread(self._thread.name)
-        files: dict[Path, IO[bytes]] = {}
         self._prune({self.base_path})
         while True:
-            # select on the kick pipe, not Event.wait(timeout), which allocates a lock and
+            # select on the wake pipe, not Event.wait(timeout), which allocates a lock and
             # does Python-level bookkeeping on each of its 100 wake-ups a second
             timeout = self.KICKED_PERIOD_S if self._kicked else self.WRITER_PERIOD_S
             if select.select([self._wake_r], [], [], timeout)[0]:
                 os.read(self._wake_r, 4096)
             stopping = self._stop.is_set()
-            while True:
-                segment = self._segments[0]
-                fh = files.get(segment.path)
-                if fh is None:
-                    fh = files[segment.path] = segment.path.open("wb")
-                fh.write(segment.pending.take())
-                fh.flush()
-                if segment.finished and len(self._segments) > 1:
-                    fh.close()
-                    del files[segment.path]
-                    self._segments.popleft()
-                    self._prune({s.path for s in self._segments})
-                    continue
-                break
+            if stopping or self._handed_over or not self._kicked:
+                self._write_out()
+            if self._prune_due:
+                self._prune_due = False
+                self._prune({s.path for s in self._segments})
             if stopping:
                 break
-        for fh in files.values():
-            fh.write(self._segments[0].pending.take())
-            fh.close()
-
-    def kick(self) -> None:
-        """Have the writer write now (call from the loop after a tick; never blocks)."""
-        self._kicked = True
-        with contextlib.suppress(BlockingIOError):
-            os.write(self._wake_w, b"k")
+        with self._write_lock:
+            for fd in self._fds.values():
+                os.close(fd)
+            self._fds.clear()
 
     @property
     def writer_thread_id(self) -> int | None:
@@ -358,8 +440,7 @@ class FlightRecorder:
         if not self._segments[-1].finished:
             self._segments[-1].finish()
         self._stop.set()
-        with contextlib.suppress(BlockingIOError, OSError):
-            os.write(self._wake_w, b"k")
+        self._wake_writer()
         self._thread.join(timeout=timeout_s)
         if not self._thread.is_alive():
             for fd in (self._wake_r, self._wake_w):

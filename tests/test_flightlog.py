@@ -190,3 +190,43 @@ def test_a_file_cut_short_reads_to_its_last_complete_record(tmp_path: Path) -> N
     cut.write_bytes(data[:-60])  # as kill -9 leaves it: no footer, no summary
     ticks = [r["tick"] for topic, _t, r in read_log(cut) if topic == "/tick"]
     assert ticks == list(range(len(ticks))) and len(ticks) >= 45
+
+
+def test_kick_writes_the_records_on_the_calling_thread_there_and_then(tmp_path: Path) -> None:
+    """The daemon's post-tick thread kicks after each tick's records: they are in the file
+    (the page cache, which a kill -9 does not lose) when kick returns, with no writer wake-up."""
+    path = tmp_path / "k.mcap"
+    rec = _recorder(path)
+    for i in range(20):
+        rec.log("/tick", i, {"t_s": i / 100, "tick": i})
+        rec.kick()
+        ticks = [r["tick"] for topic, _t, r in read_log(path) if topic == "/tick"]
+        assert ticks == list(range(i + 1))
+    rec.close()
+    assert rec.stats.slow_writes == 0 and rec.stats.write_errors == 0
+    assert [r["tick"] for _t, _s, r in read_log(path) if _t == "/tick"] == list(range(20))
+
+
+def test_a_slow_write_hands_the_writing_to_the_writer_thread(tmp_path: Path) -> None:
+    """A disk that stalls a write holds the kicking thread up once; then the writer writes."""
+    path = tmp_path / "s.mcap"
+    rec = _recorder(path, max_bytes=4_000)  # rotations too, so the hand-over crosses files
+    rec.SLOW_WRITE_S = -1.0  # every write is "slow": the first one hands over
+    for i in range(300):
+        rec.log("/tick", i, {"t_s": i / 100, "tick": i, "pad": "x" * 40})
+        rec.kick()
+    assert rec.stats.slow_writes == 1
+    rec.close()
+    ticks = [r["tick"] for p in rec.paths for topic, _t, r in read_log(p) if topic == "/tick"]
+    assert ticks == list(range(300)) and len(rec.paths) >= 3
+
+
+def test_a_disk_that_refuses_writes_is_counted_not_raised(tmp_path: Path) -> None:
+    path = tmp_path / "full.mcap"
+    path.symlink_to("/dev/full")  # every write: ENOSPC
+    rec = _recorder(path)
+    for i in range(10):
+        assert rec.log("/tick", i, {"t_s": i / 100, "tick": i})
+        rec.kick()
+    rec.close()
+    assert rec.stats.write_errors >= 10
