@@ -147,7 +147,10 @@ def to_json(record: dict[str, Any]) -> bytes:
     orjson, not the standard library: at 1.2 us a tick record instead of 10 us,
     it is what keeps the recorder inside its CPU budget at 100 Hz.
     """
-    return orjson.dumps(record, option=orjson.OPT_SERIALIZE_NUMPY | orjson.OPT_NON_STR_KEYS)
+    try:
+        return orjson.dumps(record, option=orjson.OPT_SERIALIZE_NUMPY)
+    except TypeError:  # a key that is not a string (the same bytes otherwise; this is dearer)
+        return orjson.dumps(record, option=orjson.OPT_SERIALIZE_NUMPY | orjson.OPT_NON_STR_KEYS)
 
 
 @dataclass
@@ -174,6 +177,14 @@ class _Pending:
             self._data += data
         self._offset += len(data)
         return len(data)
+
+    def write_record(self, header: bytes, data: bytes) -> None:
+        """``write(header + data)`` without building the concatenation."""
+        with self._lock:
+            buffer = self._data
+            buffer += header
+            buffer += data
+        self._offset += len(header) + len(data)
 
     def tell(self) -> int:
         return self._offset
@@ -226,7 +237,7 @@ class _Segment:
         header = MESSAGE_HEADER.pack(
             MESSAGE_OPCODE, MESSAGE_FIXED + len(data), self.channels[topic], 0, t_ns, t_ns
         )
-        self.pending.write(header + data)
+        self.pending.write_record(header, data)
         self.data_bytes += len(data)
 
     def finish(self) -> None:
@@ -360,13 +371,17 @@ class FlightRecorder:
         with self._write_lock:
             while True:
                 segment = self._segments[0]
+                # read before the take: a segment finished by then gets no more bytes, so
+                # the take holds all of its tail (read after, it could drop the bytes logged
+                # between the take and the rotation)
+                done = segment.finished and len(self._segments) > 1
                 data = segment.pending.take()
                 fd = self._fds.get(segment.path)
                 if fd is None:
                     fd = self._open(segment.path)
                 if data and fd is not None:
                     self._write_all(fd, data)
-                if segment.finished and len(self._segments) > 1:
+                if done:
                     if fd is not None:
                         os.close(fd)
                         del self._fds[segment.path]

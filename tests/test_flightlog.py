@@ -230,3 +230,43 @@ def test_a_disk_that_refuses_writes_is_counted_not_raised(tmp_path: Path) -> Non
         rec.kick()
     rec.close()
     assert rec.stats.write_errors >= 10
+
+
+def test_the_daemons_flat_tick_record_is_the_composed_one() -> None:
+    """Reporter builds /tick as one literal (cheaper cold); the simulator composes it from
+    state_fields and diagnostics_fields: the two must be the same record, key for key."""
+    from roverd.flightlog import diagnostics_fields, state_fields  # noqa: PLC0415
+
+    from .test_posttick import _drive  # noqa: PLC0415
+    from .test_rover import Rig  # noqa: PLC0415
+
+    rig = Rig()
+    _drive(rig)
+    reporter = rig.rover.reporter
+    for state in (rig.rover.state, None):
+        snap = reporter.snapshot(rig.t, 0.01)
+        snap.state = state
+        snap.nav_raw = b"\x55\x55raw"
+        composed = {
+            "t_s": snap.t_s,
+            "tick": snap.tick,
+            "dt_s": snap.dt_s,
+            "mode": str(snap.mode),
+            "hold_stopped": snap.hold_stopped,
+            "failsafes": snap.failsafes,
+            **state_fields(snap.state),
+            "speed_cmd_m_s": snap.command.speed_m_s,
+            "heading_cmd_rad": snap.command.heading_rad,
+            **diagnostics_fields(snap.diagnostics),
+            "adapting": snap.adapting,
+            "outputs": list(snap.outputs.as_tuple()),
+            "pulses_us": list(reporter._pulses_us(snap.targets)),
+            "servo_connected": snap.servo_connected,
+            "period_error_us": snap.period_error_us,
+            "exec_time_us": snap.exec_time_us,
+            "nav420_raw_b64": "VVVyYXc=",
+        }
+        flat = reporter._tick_record(snap)
+        assert list(flat) == list(composed) and set(flat) == set(TICK_FIELDS)
+        assert flat == composed
+        assert flat["state_valid"] is (state is not None)
