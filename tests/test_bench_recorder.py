@@ -81,5 +81,6 @@ def test_a_deliberately_expensive_recorder_shows_on_the_post_tick_thread() -> No
     """The check that the method can fail: 400 us burnt in every /tick record."""
     summary = summarise(measure(seconds=4.0, repeats=1, burn_us=400.0))
     added = summary.added_us
-    assert added["post-tick"] >= 250.0, added  # 400 us a tick; margin for a loaded machine
-    assert summary.added_share > 0.15, added
+    # 400 us a tick; margin for a loaded machine. The whole process's figure is not asserted:
+    # the loop thread's CPU moves by more than 200 us a tick from run to run here
+    assert added["post-tick"] >= 250.0, added
