@@ -37,21 +37,18 @@ from __future__ import annotations
 
 from dataclasses import replace
 from enum import StrEnum
+from math import isfinite
 
 from roverd.control.allocation import Allocator
 from roverd.control.baseline import BaselineController
 from roverd.control.estimator import EffectivenessEstimator, GyroBiasObserver
-from roverd.control.inversion import (
-    effective_speed,
-    invert_speed,
-    invert_yaw,
-)
 from roverd.control.mathutil import all_finite, clamp, wrap_angle
-from roverd.control.params import ControllerConfig
+from roverd.control.params import AdaptationConfig, ControllerConfig
 from roverd.control.rbf import AdaptiveChannel, RbfBasis
 from roverd.control.reference import HeadingReference, SpeedReference
 from roverd.control.types import (
     NEUTRAL,
+    ActuatorOutputs,
     Command,
     Diagnostics,
     StepResult,
@@ -80,57 +77,23 @@ class AdaptiveController:
         self.speed_ref = SpeedReference(cfg.reference)
         self.heading_ref = HeadingReference(cfg.reference)
         self.allocator = Allocator(cfg.actuators)
-        speed_basis = RbfBasis(
+        self.nn_speed = _channel(
+            ad,
             [ad.speed_range_m_s, ad.speed_pseudo_control_range_m_s2],
-            ad.centers_per_input,
-            ad.rbf_width,
+            (fb.Kp_speed, fb.Ki_speed, cfg.model.Kdv, ad.gamma_speed, ad.dead_zone_speed),
+            adaptation_sign,
         )
-        yaw_basis = RbfBasis(
+        self.nn_yaw = _channel(
+            ad,
             [ad.speed_range_m_s, ad.yaw_rate_range_rad_s, ad.yaw_pseudo_control_range_rad_s2],
-            ad.centers_per_input,
-            ad.rbf_width,
+            (fb.Kp_yaw_rate, fb.Ki_heading, cfg.model.Kdr, ad.gamma_yaw, ad.dead_zone_yaw),
+            adaptation_sign,
         )
-        self.nn_speed = AdaptiveChannel(
-            speed_basis,
-            kp=fb.Kp_speed,
-            ki=fb.Ki_speed,
-            damping=cfg.model.Kdv,
-            gamma=ad.gamma_speed,
-            weight_bound=ad.weight_bound,
-            dead_zone=ad.dead_zone_speed,
-            noise_sigmas=ad.noise_dead_zone_sigmas,
-            filter_tau_s=ad.training_filter_s,
-            sign=adaptation_sign,
+        self.est_speed = _estimator(
+            ad, ad.estimator_noise_density_speed, ad.speed_disturbance_limit_m_s2
         )
-        self.nn_yaw = AdaptiveChannel(
-            yaw_basis,
-            kp=fb.Kp_yaw_rate,
-            ki=fb.Ki_heading,
-            damping=cfg.model.Kdr,
-            gamma=ad.gamma_yaw,
-            weight_bound=ad.weight_bound,
-            dead_zone=ad.dead_zone_yaw,
-            noise_sigmas=ad.noise_dead_zone_sigmas,
-            filter_tau_s=ad.training_filter_s,
-            sign=adaptation_sign,
-        )
-        self.est_speed = EffectivenessEstimator(
-            filter_tau_s=ad.estimator_filter_s,
-            gain_bandwidth_rad_s=ad.estimator_gain_bandwidth_rad_s,
-            disturbance_bandwidth_rad_s=ad.estimator_disturbance_bandwidth_rad_s,
-            noise_density=ad.estimator_noise_density_speed,
-            b_bounds=ad.effectiveness_bounds,
-            d_limit=ad.speed_disturbance_limit_m_s2,
-            covariance_limit=ad.estimator_covariance_limit,
-        )
-        self.est_yaw = EffectivenessEstimator(
-            filter_tau_s=ad.estimator_filter_s,
-            gain_bandwidth_rad_s=ad.estimator_gain_bandwidth_rad_s,
-            disturbance_bandwidth_rad_s=ad.estimator_disturbance_bandwidth_rad_s,
-            noise_density=ad.estimator_noise_density_yaw,
-            b_bounds=ad.effectiveness_bounds,
-            d_limit=ad.yaw_disturbance_limit_rad_s2,
-            covariance_limit=ad.estimator_covariance_limit,
+        self.est_yaw = _estimator(
+            ad, ad.estimator_noise_density_yaw, ad.yaw_disturbance_limit_rad_s2
         )
         self.gyro_bias = GyroBiasObserver(ad.gyro_bias_bandwidth_rad_s, ad.gyro_bias_limit_rad_s)
         self.adaptation_enabled = ad.enabled
@@ -141,6 +104,14 @@ class AdaptiveController:
         self._baseline: BaselineController | None = None
         self._speed_integral_m = 0.0
         self._initialised = False
+        # what the step reads of the (frozen) configuration, looked up once
+        model = cfg.model
+        self._fallback_active = ActiveController(ad.fallback).value
+        self._to_baseline = ad.fallback == ActiveController.BASELINE.value
+        self._gains = (fb.Kp_speed, fb.Ki_speed, fb.Kp_yaw_rate, fb.Ki_heading)
+        self._model = (model.Kdv, model.Kv, model.Kdr, model.Kw, model.min_steer_speed_m_s)
+        self._switches = (ad.estimator, ad.network, ad.gyro_bias_bandwidth_rad_s > 0.0, ad.hedging)
+        self._learning_speeds = (ad.standstill_speed_m_s, ad.min_yaw_adapt_speed_m_s)
 
     # -- life cycle -----------------------------------------------------------------
 
@@ -222,7 +193,7 @@ class AdaptiveController:
             return StepResult(NEUTRAL, Diagnostics(input_fault="non-finite input or bad dt"))
         dt_s = min(dt_s, MAX_DT_S)
         self._supervise(dt_s)
-        if self.active is ActiveController.BASELINE:
+        if self.fallback_reason and self._to_baseline:
             return self._baseline_step(state, command, dt_s)
         if not self._initialised or dt_s >= MAX_DT_S:
             self.reset(state)
@@ -246,73 +217,80 @@ class AdaptiveController:
         return StepResult(result.outputs, d)
 
     def _step(self, state: VehicleState, command: Command, dt_s: float) -> StepResult:
-        cfg = self.cfg
-        fb, model, ad = cfg.feedback, cfg.model, cfg.adaptation
-        v, r = state.speed_m_s, state.yaw_rate_rad_s
-        adapting = self.adapting
-        use_estimator = adapting and ad.estimator
-        if adapting and ad.gyro_bias_bandwidth_rad_s > 0.0:
+        # Issue 11's step budget: configuration read once (``__init__``), the references
+        # and the allocator as plain tuples, the inversion written out. The arithmetic is
+        # the same, in the same order, as the calls it replaces (pinned by
+        # tests/test_controller_trace.py).
+        kp_v, ki_v, kp_r, ki_psi = self._gains
+        kdv, kv, kdr, kw, min_steer = self._model
+        estimator_on, network_on, gyro_on, hedging = self._switches
+        v, psi, r = state.speed_m_s, state.heading_rad, state.yaw_rate_rad_s
+        adapting = self.adaptation_enabled and not self.fallback_reason
+        use_estimator = adapting and estimator_on
+        if adapting and gyro_on:
             # every yaw-rate use below (error, inversion, regressor) sees the corrected rate
-            r -= self.gyro_bias.update(state.heading_rad, r, dt_s)
+            r -= self.gyro_bias.update(psi, r, dt_s)
 
-        sref = self.speed_ref.output(command.speed_m_s)
-        href = self.heading_ref.output(command.heading_rad)
-        e_v = v - sref.speed_m_s
-        e_psi = wrap_angle(state.heading_rad - href.heading_rad)
-        e_r = r - href.yaw_rate_rad_s
+        v_ref, accel_ref = self.speed_ref.output_values(command.speed_m_s)
+        psi_ref, r_ref, r_accel_ref = self.heading_ref.output_values(command.heading_rad)
+        e_v = v - v_ref
+        e_psi = wrap_angle(psi - psi_ref)
+        e_r = r - r_ref
 
-        nu0_v = sref.accel_m_s2 - fb.Kp_speed * e_v - fb.Ki_speed * self._speed_integral_m
-        nu0_r = href.yaw_accel_rad_s2 - fb.Kp_yaw_rate * e_r - fb.Ki_heading * e_psi
-        v_eff = effective_speed(v, sref.speed_m_s, model.min_steer_speed_m_s)
+        nu0_v = accel_ref - kp_v * e_v - ki_v * self._speed_integral_m
+        nu0_r = r_accel_ref - kp_r * e_r - ki_psi * e_psi
+        # effective_speed(v, v_ref, min_steer): the reference's direction below min_steer
+        slow_direction = -min_steer if v_ref < -min_steer / 2.0 else min_steer
+        v_eff = v if abs(v) >= min_steer else slow_direction
 
         nn_v = nn_r = 0.0
         phi_v: list[float] = []
         phi_r: list[float] = []
-        use_network = adapting and ad.network
+        use_network = adapting and network_on
         if use_network:
             phi_v = self.nn_speed.basis((v, nu0_v))
             phi_r = self.nn_yaw.basis((v, r, nu0_r))
             nn_v, nn_r = self._network_outputs(phi_v, phi_r)
-            adapting = self.adapting
-            use_network = adapting
+            adapting = use_network = not self.fallback_reason
             use_estimator = use_estimator and adapting
 
         nu_v = nu0_v - nn_v
         nu_r = nu0_r - nn_r
         b_v = b_r = 1.0
         if use_estimator:
-            # invert b m + d = nu: the model acceleration to ask for
-            b_v, b_r = self.est_speed.b, self.est_yaw.b
-            g_v = self.est_speed.control_term_for(nu_v, model.Kdv * v)
-            g_r = self.est_yaw.control_term_for(nu_r, model.Kdr * r)
-            throttle_cmd = g_v / model.Kv
-            steer_cmd = g_r / (model.Kw * v_eff)
+            # invert b m + d = nu: the model acceleration to ask for (control_term_for)
+            th_v, th_r = self.est_speed.theta, self.est_yaw.theta
+            b_v, b_r = th_v[0], th_r[0]
+            throttle_cmd = (nu_v - th_v[2] + th_v[1] * (kdv * v)) / th_v[0] / kv
+            steer_cmd = (nu_r - th_r[2] + th_r[1] * (kdr * r)) / th_r[0] / (kw * v_eff)
         else:
-            throttle_cmd = invert_speed(model, nu_v, v)
-            steer_cmd = invert_yaw(model, nu_r, r, v_eff)
-        if not all_finite(throttle_cmd, steer_cmd):
+            throttle_cmd = (nu_v + kdv * v) / kv  # invert_speed
+            steer_cmd = (nu_r + kdr * r) / (kw * v_eff)  # invert_yaw
+        if not (isfinite(throttle_cmd) and isfinite(steer_cmd)):
             return StepResult(NEUTRAL, Diagnostics(input_fault="non-finite control"))
 
-        alloc = self.allocator.allocate(throttle_cmd, steer_cmd, dt_s)
-        # hedge = what the model says the actuators failed to deliver
-        hedge_v = b_v * model.Kv * (throttle_cmd - alloc.throttle_effective)
-        hedge_r = b_r * model.Kw * v_eff * (steer_cmd - alloc.steer_effective_rad)
-
-        standstill = (
-            abs(v) < ad.standstill_speed_m_s and abs(sref.speed_m_s) < ad.standstill_speed_m_s
+        th_f, th_r_out, st_f, st_r, throttle_eff, steer_eff, throttle_sat, steer_sat = (
+            self.allocator.allocate_values(throttle_cmd, steer_cmd, dt_s)
         )
-        learn_v = not (alloc.throttle_saturated or standstill)
-        learn_r = abs(v) >= ad.min_yaw_adapt_speed_m_s and not alloc.steer_saturated
+        # hedge = what the model says the actuators failed to deliver
+        hedge_v = b_v * kv * (throttle_cmd - throttle_eff)
+        hedge_r = b_r * kw * v_eff * (steer_cmd - steer_eff)
+
+        standstill_speed, min_yaw_speed = self._learning_speeds
+        standstill = abs(v) < standstill_speed and abs(v_ref) < standstill_speed
+        learn_v = not (throttle_sat or standstill)
+        learn_r = abs(v) >= min_yaw_speed and not steer_sat
         estimating_v = estimating_r = False
         if use_estimator:
-            estimating_v = self.est_speed.observe(v, dt_s, learn_v)
-            estimating_r = self.est_yaw.observe(r, dt_s, learn_r)
+            est_v, est_r = self.est_speed, self.est_yaw
+            estimating_v = est_v.observe(v, dt_s, learn_v)
+            estimating_r = est_r.observe(r, dt_s, learn_r)
             # what the model says the delivered commands accelerate (true speed, not V_eff)
-            self.est_speed.applied(model.Kv * alloc.throttle_effective, model.Kdv * v)
-            self.est_yaw.applied(model.Kw * v * alloc.steer_effective_rad, model.Kdr * r)
+            est_v.applied(kv * throttle_eff, kdv * v)
+            est_r.applied(kw * v * steer_eff, kdr * r)
 
         adapting_v = adapting_r = False
-        if self.adaptation_enabled and ad.network:
+        if self.adaptation_enabled and network_on:
             # the filters and noise estimates run whenever adaptation may run
             s_v = self.nn_speed.observe(self._speed_integral_m, e_v, dt_s)
             s_r = self.nn_yaw.observe(e_psi, e_r, dt_s)
@@ -323,18 +301,26 @@ class AdaptiveController:
                 if learn_r:
                     adapting_r = self.nn_yaw.learn(phi_r, s_r, dt_s)
 
-        self._integrate_speed_error(e_v, dt_s, throttle_cmd, alloc.throttle_effective)
-        if not ad.hedging:
+        self._integrate_speed_error(e_v, dt_s, throttle_cmd, throttle_eff)
+        if not hedging:
             hedge_v = hedge_r = 0.0
         self.speed_ref.advance(command.speed_m_s, dt_s, hedge_v)
         self.heading_ref.advance(command.heading_rad, dt_s, hedge_r)
 
+        fallback = self.fallback_reason
+        active = (
+            self._fallback_active
+            if fallback
+            else ActiveController.ADAPTIVE.value
+            if self.adaptation_enabled
+            else ActiveController.FIXED.value
+        )
         diagnostics = Diagnostics(
-            speed_ref_m_s=sref.speed_m_s,
-            speed_ref_accel_m_s2=sref.accel_m_s2,
-            heading_ref_rad=href.heading_rad,
-            yaw_rate_ref_rad_s=href.yaw_rate_rad_s,
-            yaw_accel_ref_rad_s2=href.yaw_accel_rad_s2,
+            speed_ref_m_s=v_ref,
+            speed_ref_accel_m_s2=accel_ref,
+            heading_ref_rad=psi_ref,
+            yaw_rate_ref_rad_s=r_ref,
+            yaw_accel_ref_rad_s2=r_accel_ref,
             speed_error_m_s=e_v,
             heading_error_rad=e_psi,
             yaw_rate_error_rad_s=e_r,
@@ -349,15 +335,15 @@ class AdaptiveController:
             hedge_yaw_rad_s2=hedge_r,
             throttle_cmd=throttle_cmd,
             steer_cmd_rad=steer_cmd,
-            throttle_saturated=alloc.throttle_saturated,
-            steer_saturated=alloc.steer_saturated,
+            throttle_saturated=throttle_sat,
+            steer_saturated=steer_sat,
             adapting_speed=adapting_v or estimating_v,
             adapting_yaw=adapting_r or estimating_r,
-            adaptation_fault=self.fallback_reason,
-            controller_active=self.active.value,
-            fallback_reason=self.fallback_reason,
+            adaptation_fault=fallback,
+            controller_active=active,
+            fallback_reason=fallback,
         )
-        return StepResult(alloc.outputs, diagnostics)
+        return StepResult(ActuatorOutputs(th_f, th_r_out, st_f, st_r), diagnostics)
 
     def _network_outputs(self, phi_v: list[float], phi_r: list[float]) -> tuple[float, float]:
         """Network outputs, or zeros; a non-finite or out-of-bound output falls back."""
@@ -385,3 +371,40 @@ class AdaptiveController:
             return
         limit = self.cfg.feedback.speed_integral_limit_m
         self._speed_integral_m = clamp(self._speed_integral_m + e_v * dt_s, -limit, limit)
+
+
+def _channel(
+    ad: AdaptationConfig,
+    ranges: list[tuple[float, float]],
+    gains: tuple[float, float, float, float, float],
+    sign: float,
+) -> AdaptiveChannel:
+    """One channel's network: ``gains`` = (Kp, Ki, the damping inverted, gamma, dead-zone)."""
+    kp, ki, damping, gamma, dead_zone = gains
+    return AdaptiveChannel(
+        RbfBasis(ranges, ad.centers_per_input, ad.rbf_width),
+        kp=kp,
+        ki=ki,
+        damping=damping,
+        gamma=gamma,
+        weight_bound=ad.weight_bound,
+        dead_zone=dead_zone,
+        noise_sigmas=ad.noise_dead_zone_sigmas,
+        filter_tau_s=ad.training_filter_s,
+        sign=sign,
+    )
+
+
+def _estimator(
+    ad: AdaptationConfig, noise_density: float, d_limit: float
+) -> EffectivenessEstimator:
+    """One channel's effectiveness estimator; the two differ in noise floor and ``d`` bound."""
+    return EffectivenessEstimator(
+        filter_tau_s=ad.estimator_filter_s,
+        gain_bandwidth_rad_s=ad.estimator_gain_bandwidth_rad_s,
+        disturbance_bandwidth_rad_s=ad.estimator_disturbance_bandwidth_rad_s,
+        noise_density=noise_density,
+        b_bounds=ad.effectiveness_bounds,
+        d_limit=d_limit,
+        covariance_limit=ad.estimator_covariance_limit,
+    )

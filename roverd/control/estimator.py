@@ -164,34 +164,52 @@ class EffectivenessEstimator:
         self._u_prev = (control_term, damping_term)
 
     def _rls(self, phi: list[float], y: float) -> bool:
-        p = self._p
+        # Written out on floats (issue 11's step budget): the same operations in the same
+        # order as the loops over rows it replaces, so the same bits. The covariance is
+        # kept whole, not as its upper triangle: ``p - gain pf^T`` is symmetric only up to
+        # rounding, and the triangle would round differently.
+        (p00, p01, p02), (p10, p11, p12), (p20, p21, p22) = self._p
         dt = self._dt
-        for i in range(3):
-            p[i][i] += self._q[i] * dt  # the random walk: what may have changed since
-        pf = [p[i][0] * phi[0] + p[i][1] * phi[1] + p[i][2] * phi[2] for i in range(3)]
+        q0, q1, q2 = self._q
+        p00 += q0 * dt  # the random walk: what may have changed since
+        p11 += q1 * dt
+        p22 += q2 * dt
+        f0, f1, f2 = phi
+        pf0 = p00 * f0 + p01 * f1 + p02 * f2
+        pf1 = p10 * f0 + p11 * f1 + p12 * f2
+        pf2 = p20 * f0 + p21 * f1 + p22 * f2
         # the sample's variance: the configured floor, or what the innovations measure
         r = self._r if self.noise_var < self._r else self.noise_var
-        denom = r + phi[0] * pf[0] + phi[1] * pf[1] + phi[2] * pf[2]
-        gain = [v / denom for v in pf]
-        th = self.theta
-        err = self._sign * (y - (th[0] * phi[0] + th[1] * phi[1] + th[2] * phi[2]))
-        if math.isfinite(err):
+        denom = r + f0 * pf0 + f1 * pf1 + f2 * pf2
+        g0, g1, g2 = pf0 / denom, pf1 / denom, pf2 / denom
+        th0, th1, th2 = self.theta
+        err = self._sign * (y - (th0 * f0 + th1 * f1 + th2 * f2))
+        isfinite = math.isfinite
+        if isfinite(err):
             self.noise_var += self._r_alpha * (err * err - self.noise_var)
-        new_theta = [
-            clamp(th[0] + gain[0] * err, self._b_lo, self._b_hi),
-            clamp(th[1] + gain[1] * err, 0.0, self._k_hi),
-            clamp(th[2] + gain[2] * err, -self._d_limit, self._d_limit),
-        ]
-        new_p = [[p[i][j] - gain[i] * pf[j] for j in range(3)] for i in range(3)]
-        trace = new_p[0][0] + new_p[1][1] + new_p[2][2]
-        finite = all(map(math.isfinite, new_theta)) and math.isfinite(trace)
+        b_lo, b_hi, d_lim = self._b_lo, self._b_hi, self._d_limit
+        b = th0 + g0 * err
+        b = b_lo if b < b_lo else b_hi if b > b_hi else b
+        k = th1 + g1 * err
+        k = 0.0 if k < 0.0 else self._k_hi if k > self._k_hi else k
+        d = th2 + g2 * err
+        d = -d_lim if d < -d_lim else d_lim if d > d_lim else d
+        n00, n01, n02 = p00 - g0 * pf0, p01 - g0 * pf1, p02 - g0 * pf2
+        n10, n11, n12 = p10 - g1 * pf0, p11 - g1 * pf1, p12 - g1 * pf2
+        n20, n21, n22 = p20 - g2 * pf0, p21 - g2 * pf1, p22 - g2 * pf2
+        trace = n00 + n11 + n22
+        finite = isfinite(b) and isfinite(k) and isfinite(d) and isfinite(trace)
         if not finite or trace <= 0.0:
-            return False  # absurd data must not poison the estimate
+            # absurd data must not poison the estimate; the random walk's growth stays
+            self._p = [[p00, p01, p02], [p10, p11, p12], [p20, p21, p22]]
+            return False
         if trace > self._p_limit:
             s = self._p_limit / trace
-            new_p = [[v * s for v in row] for row in new_p]
-        self._p = new_p
-        self.theta = new_theta
+            n00, n01, n02 = n00 * s, n01 * s, n02 * s
+            n10, n11, n12 = n10 * s, n11 * s, n12 * s
+            n20, n21, n22 = n20 * s, n21 * s, n22 * s
+        self._p = [[n00, n01, n02], [n10, n11, n12], [n20, n21, n22]]
+        self.theta = [b, k, d]
         self.residual = err
         return True
 

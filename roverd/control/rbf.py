@@ -75,23 +75,24 @@ class RbfBasis:
         self.size = 1 + self._n_inputs + len(self._axis) ** self._n_inputs
 
     def __call__(self, inputs: Sequence[float]) -> list[float]:
+        k, axis, exp = self._k, self._axis, math.exp
         xs = []
         factors = []
-        k, axis = self._k, self._axis
         for value, mid, half in zip(inputs, self._mid, self._half, strict=True):
             x = (value - mid) / half
             x = -2.0 if x < -2.0 else 2.0 if x > 2.0 else x
             xs.append(x)
-            factors.append([math.exp(-k * (x - a) * (x - a)) for a in axis])
+            factors.append([exp(-k * (x - a) * (x - a)) for a in axis])
+        if len(factors) == 2:
+            f0, f1 = factors
+            return [1.0, *xs, *[a * b for a in f0 for b in f1]]
+        if len(factors) == 3:
+            # (a b) c as itertools.product's a * b * c, each a * b made once
+            f0, f1, f2 = factors
+            return [1.0, *xs, *[ab * c for ab in [a * b for a in f0 for b in f1] for c in f2]]
         if len(factors) == 1:
-            grid = factors[0]
-        elif len(factors) == 2:
-            grid = [a * b for a, b in itertools.product(*factors)]
-        elif len(factors) == 3:
-            grid = [a * b * c for a, b, c in itertools.product(*factors)]
-        else:
-            grid = [math.prod(f) for f in itertools.product(*factors)]
-        return [1.0, *xs, *grid]
+            return [1.0, *xs, *factors[0]]
+        return [1.0, *xs, *[math.prod(f) for f in itertools.product(*factors)]]
 
 
 def training_ratio(kp: float, ki: float, damping: float) -> float:
@@ -133,6 +134,8 @@ class AdaptiveChannel:
         self.noise_var = 0.0  # running variance of what the filter took out
         self.dead_zone = dead_zone
         self.at_bound = False
+        self._alpha_dt = -1.0  # the dt the filter's two gains below are for
+        self._alpha = self._noise_alpha = 0.0
 
     def output(self, phi: Sequence[float]) -> float:
         return float(sum(map(operator.mul, self.weights, phi)))
@@ -143,15 +146,17 @@ class AdaptiveChannel:
 
     def observe(self, z_integral: float, z_error: float, dt_s: float) -> float:
         """Filter ``s``, update the noise estimate and the dead-zone; return ``s`` past it."""
-        s = self.training_signal(z_integral, z_error)
+        s = z_error + self.rho * z_integral  # training_signal, inline
         if not math.isfinite(s):
             return 0.0
-        alpha = min(1.0, dt_s / self._filter_tau_s)
+        if dt_s != self._alpha_dt:
+            self._alpha_dt = dt_s
+            self._alpha = min(1.0, dt_s / self._filter_tau_s)
+            self._noise_alpha = min(1.0, dt_s / NOISE_TIME_CONSTANT_S)
+        alpha = self._alpha
         self.filtered += alpha * (s - self.filtered)
         residual = s - self.filtered
-        self.noise_var += min(1.0, dt_s / NOISE_TIME_CONSTANT_S) * (
-            residual * residual - self.noise_var
-        )
+        self.noise_var += self._noise_alpha * (residual * residual - self.noise_var)
         # a white noise of variance v leaves v * alpha / (2 - alpha) after the filter
         filtered_sigma = math.sqrt(self.noise_var * alpha / (2.0 - alpha))
         self.dead_zone = max(self._dead_zone_min, self._noise_sigmas * filtered_sigma)

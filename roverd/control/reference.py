@@ -55,8 +55,13 @@ class SpeedReference:
 
     def output(self, command_m_s: float) -> SpeedRef:
         """Reference speed now and its un-hedged acceleration toward ``command_m_s``."""
+        return SpeedRef(*self.output_values(command_m_s))
+
+    def output_values(self, command_m_s: float) -> tuple[float, float]:
+        """:meth:`output` as a plain tuple (the controller's step: no object a tick)."""
         accel = (command_m_s - self._speed_m_s) / self._tau_s
-        return SpeedRef(self._speed_m_s, clamp(accel, -self._accel_limit, self._accel_limit))
+        limit = self._accel_limit
+        return self._speed_m_s, -limit if accel < -limit else limit if accel > limit else accel
 
     def advance(self, command_m_s: float, dt_s: float, hedge_m_s2: float = 0.0) -> None:
         """Propagate one step; the hedge acts after the acceleration limit.
@@ -111,11 +116,15 @@ class HeadingReference:
         return -(self._wn**2) * error - 2.0 * self._zeta * self._wn * self._rate_rad_s
 
     def output(self, command_rad: float) -> HeadingRef:
+        return HeadingRef(*self.output_values(command_rad))
+
+    def output_values(self, command_rad: float) -> tuple[float, float, float]:
+        """:meth:`output` as a plain tuple: heading, rate and acceleration of the reference."""
         accel = clamp(self._unlimited_accel(command_rad), -self._accel_limit, self._accel_limit)
-        at_rate_limit = abs(self._rate_rad_s) >= self._rate_limit
-        if at_rate_limit and accel * self._rate_rad_s > 0.0:
+        rate = self._rate_rad_s
+        if accel * rate > 0.0 and abs(rate) >= self._rate_limit:  # at the rate limit
             accel = 0.0
-        return HeadingRef(self._heading_rad, self._rate_rad_s, accel)
+        return self._heading_rad, rate, accel
 
     def _transition(self, dt_s: float) -> None:
         wn, zeta = self._wn, self._zeta
