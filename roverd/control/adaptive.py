@@ -315,34 +315,17 @@ class AdaptiveController:
             if self.adaptation_enabled
             else ActiveController.FIXED.value
         )
+        # positional, in the field order of Diagnostics (keywords cost 0.7 us a tick more;
+        # a field out of place fails tests/test_controller_trace.py, which reads by name)
         diagnostics = Diagnostics(
-            speed_ref_m_s=v_ref,
-            speed_ref_accel_m_s2=accel_ref,
-            heading_ref_rad=psi_ref,
-            yaw_rate_ref_rad_s=r_ref,
-            yaw_accel_ref_rad_s2=r_accel_ref,
-            speed_error_m_s=e_v,
-            heading_error_rad=e_psi,
-            yaw_rate_error_rad_s=e_r,
-            speed_integral_m=self._speed_integral_m,
-            pseudo_control_speed_m_s2=nu_v,
-            pseudo_control_yaw_rad_s2=nu_r,
-            nn_speed_m_s2=nn_v,
-            nn_yaw_rad_s2=nn_r,
-            weight_norm_speed=self.nn_speed.weight_norm,
-            weight_norm_yaw=self.nn_yaw.weight_norm,
-            hedge_speed_m_s2=hedge_v,
-            hedge_yaw_rad_s2=hedge_r,
-            throttle_cmd=throttle_cmd,
-            steer_cmd_rad=steer_cmd,
-            throttle_saturated=throttle_sat,
-            steer_saturated=steer_sat,
-            adapting_speed=adapting_v or estimating_v,
-            adapting_yaw=adapting_r or estimating_r,
-            adaptation_fault=fallback,
-            controller_active=active,
-            fallback_reason=fallback,
-        )
+            v_ref, accel_ref, psi_ref, r_ref, r_accel_ref,  # the references
+            e_v, e_psi, e_r, self._speed_integral_m,  # errors and the speed integral
+            nu_v, nu_r, nn_v, nn_r,  # pseudo-controls and network outputs
+            self.nn_speed.weight_norm, self.nn_yaw.weight_norm,
+            hedge_v, hedge_r, throttle_cmd, steer_cmd, throttle_sat, steer_sat,
+            adapting_v or estimating_v, adapting_r or estimating_r,
+            fallback, "", active, fallback,  # adaptation_fault, input_fault, active, fallback
+        )  # fmt: skip
         return StepResult(ActuatorOutputs(th_f, th_r_out, st_f, st_r), diagnostics)
 
     def _network_outputs(self, phi_v: list[float], phi_r: list[float]) -> tuple[float, float]:

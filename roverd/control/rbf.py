@@ -75,24 +75,47 @@ class RbfBasis:
         self.size = 1 + self._n_inputs + len(self._axis) ** self._n_inputs
 
     def __call__(self, inputs: Sequence[float]) -> list[float]:
+        if self._n_inputs == 2:
+            return self._two(inputs)
+        if self._n_inputs == 3:
+            return self._three(inputs)
         k, axis, exp = self._k, self._axis, math.exp
-        xs = []
-        factors = []
-        for value, mid, half in zip(inputs, self._mid, self._half, strict=True):
-            x = (value - mid) / half
-            x = -2.0 if x < -2.0 else 2.0 if x > 2.0 else x
-            xs.append(x)
-            factors.append([exp(-k * (x - a) * (x - a)) for a in axis])
-        if len(factors) == 2:
-            f0, f1 = factors
-            return [1.0, *xs, *[a * b for a in f0 for b in f1]]
-        if len(factors) == 3:
-            # (a b) c as itertools.product's a * b * c, each a * b made once
-            f0, f1, f2 = factors
-            return [1.0, *xs, *[ab * c for ab in [a * b for a in f0 for b in f1] for c in f2]]
-        if len(factors) == 1:
-            return [1.0, *xs, *factors[0]]
+        xs = [self._normalised(value, i) for i, value in enumerate(inputs)]
+        factors = [[exp(-k * (x - a) * (x - a)) for a in axis] for x in xs]
         return [1.0, *xs, *[math.prod(f) for f in itertools.product(*factors)]]
+
+    def _normalised(self, value: float, i: int) -> float:
+        x = (value - self._mid[i]) / self._half[i]
+        return -2.0 if x < -2.0 else 2.0 if x > 2.0 else x
+
+    # The two shapes the controller uses, written out (issue 11's step budget): the same
+    # operations as the general case, (a b) c in itertools.product's order, a b made once.
+    def _two(self, inputs: Sequence[float]) -> list[float]:
+        k, axis, exp = self._k, self._axis, math.exp
+        v0, v1 = inputs
+        (m0, m1), (h0, h1) = self._mid, self._half
+        x0 = (v0 - m0) / h0
+        x0 = -2.0 if x0 < -2.0 else 2.0 if x0 > 2.0 else x0
+        x1 = (v1 - m1) / h1
+        x1 = -2.0 if x1 < -2.0 else 2.0 if x1 > 2.0 else x1
+        f0 = [exp(-k * (x0 - a) * (x0 - a)) for a in axis]
+        f1 = [exp(-k * (x1 - a) * (x1 - a)) for a in axis]
+        return [1.0, x0, x1, *[a * b for a in f0 for b in f1]]
+
+    def _three(self, inputs: Sequence[float]) -> list[float]:
+        k, axis, exp = self._k, self._axis, math.exp
+        v0, v1, v2 = inputs
+        (m0, m1, m2), (h0, h1, h2) = self._mid, self._half
+        x0 = (v0 - m0) / h0
+        x0 = -2.0 if x0 < -2.0 else 2.0 if x0 > 2.0 else x0
+        x1 = (v1 - m1) / h1
+        x1 = -2.0 if x1 < -2.0 else 2.0 if x1 > 2.0 else x1
+        x2 = (v2 - m2) / h2
+        x2 = -2.0 if x2 < -2.0 else 2.0 if x2 > 2.0 else x2
+        f0 = [exp(-k * (x0 - a) * (x0 - a)) for a in axis]
+        f1 = [exp(-k * (x1 - a) * (x1 - a)) for a in axis]
+        f2 = [exp(-k * (x2 - a) * (x2 - a)) for a in axis]
+        return [1.0, x0, x1, x2, *[ab * c for ab in [a * b for a in f0 for b in f1] for c in f2]]
 
 
 def training_ratio(kp: float, ki: float, damping: float) -> float:
