@@ -31,6 +31,7 @@ an order of magnitude on yaw, which is a fine test of adaptation too.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, fields, replace
 
 import mujoco
@@ -219,7 +220,7 @@ class MujocoPlant:
         steer = [-q[i] for i in self._steer_q]
         return np.array([q[0], -q[1], speed, -yaw, -omega_world[2], *steer])
 
-    def step(self, u: FloatArray, dt_s: float) -> None:
+    def step(self, u: FloatArray | Sequence[float], dt_s: float) -> None:
         p = self.params
         h = p.timestep_s
         th_f, th_r, st_f, st_r = (float(x) for x in u)

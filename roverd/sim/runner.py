@@ -414,12 +414,12 @@ def run_scenario(
             else:
                 cmd = Command(0.0, meas.heading_rad)
             result = ctrl.step(meas, cmd, dt)
-        out = result.outputs
+        outputs = result.outputs.as_tuple()
         d = result.diagnostics
         rows.append(
             (
                 t, *x[:5], cmd.speed_m_s, cmd.heading_rad, yard_speed.speed_m_s,
-                yard_heading.heading_rad, yard_heading.yaw_rate_rad_s, *out.as_tuple(),
+                yard_heading.heading_rad, yard_heading.yaw_rate_rad_s, *outputs,
                 d.throttle_saturated or d.steer_saturated, d.weight_norm_speed,
                 d.weight_norm_yaw, cross_track, was_holding,
             )
@@ -430,7 +430,7 @@ def run_scenario(
             recorder.log("/tick", round(t * 1e9), record)
         yard_speed.advance(cmd.speed_m_s, dt)
         yard_heading.advance(cmd.heading_rad, dt)
-        plant.step(faults.apply(t, np.array(out.as_tuple()), plant), dt)
+        plant.step(faults.apply(t, outputs, plant), dt)
     wall = time.perf_counter() - wall0
     tr = Trace.from_rows(rows, n)
     if follower is not None:

@@ -63,18 +63,19 @@ class NavSensor:
         v_east = v * math.sin(psi) + p.velocity_noise_m_s * noise[1]
         heading = wrap_angle(psi + p.heading_noise_rad * noise[2])
         rate = r + p.yaw_rate_bias_rad_s + p.yaw_rate_noise_rad_s * noise[3]
-        if p.quantise:
-            v_north = _quantise(v_north, VELOCITY_LSB_M_S)
-            v_east = _quantise(v_east, VELOCITY_LSB_M_S)
-            heading = wrap_angle(_quantise(heading, HEADING_LSB_RAD))
-            rate = _quantise(rate, RATE_LSB_RAD_S)
+        if p.quantise:  # _quantise, inline (the lockstep loop's budget)
+            v_north = round(v_north / VELOCITY_LSB_M_S) * VELOCITY_LSB_M_S
+            v_east = round(v_east / VELOCITY_LSB_M_S) * VELOCITY_LSB_M_S
+            heading = wrap_angle(round(heading / HEADING_LSB_RAD) * HEADING_LSB_RAD)
+            rate = round(rate / RATE_LSB_RAD_S) * RATE_LSB_RAD_S
         speed = v_north * math.cos(heading) + v_east * math.sin(heading)
+        # speed, heading, yaw rate, north, east (positional: cheaper than keywords)
         return VehicleState(
-            speed_m_s=speed,
-            heading_rad=heading,
-            yaw_rate_rad_s=rate,
-            north_m=north + p.position_noise_m * noise[4],
-            east_m=east + p.position_noise_m * noise[5],
+            speed,
+            heading,
+            rate,
+            north + p.position_noise_m * noise[4],
+            east + p.position_noise_m * noise[5],
         )
 
 

@@ -7,6 +7,7 @@ plant does not know about clocks (``step`` advances it by the ``dt`` given).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Any, Protocol
 
 import numpy as np
@@ -26,6 +27,9 @@ from roverd.sim.plants import (
 )
 from roverd.sim.scenario import FaultKind, FaultSpec, InitialState, PlantKind, PlantSpec
 
+# the four actuator channels: an array, or plain floats (cheaper in the lockstep loop)
+PlantInput = FloatArray | Sequence[float]
+
 
 class Plant(Protocol):
     """Any plant a runner can step. ``state[:5]`` is north, east, V, psi, r."""
@@ -37,7 +41,7 @@ class Plant(Protocol):
         """``state`` as Python floats (cheaper to compute with than numpy scalars)."""
         ...
 
-    def step(self, u: FloatArray, dt_s: float) -> None: ...
+    def step(self, u: PlantInput, dt_s: float) -> None: ...
 
     def set_param(self, name: str, value: float) -> None: ...
 
@@ -60,8 +64,9 @@ class OdePlant:
         values: list[float] = self._x.tolist()
         return values
 
-    def step(self, u: FloatArray, dt_s: float) -> None:
+    def step(self, u: PlantInput, dt_s: float) -> None:
         h = dt_s / self._substeps
+        u = np.asarray(u, dtype=float)
         for _ in range(self._substeps):
             self._x = rk4_step(self._f, self.t_s, self._x, u, self.params, h)
             self.t_s += h
@@ -112,7 +117,7 @@ class NonlinearPlant:
             )  # fmt: skip
         return self._const
 
-    def step(self, u: FloatArray, dt_s: float) -> None:
+    def step(self, u: PlantInput, dt_s: float) -> None:
         h = dt_s / self._substeps
         (
             eff, smax, rate_max, half_force, mass, drag, coulomb, smooth,
@@ -124,52 +129,90 @@ class NonlinearPlant:
         target_f = eff * min(max(u2, -smax), smax)
         target_r = eff * min(max(u3, -smax), smax)
         cos, sin, tan, tanh = math.cos, math.sin, math.tan, math.tanh
-
-        def deriv(
-            v: float, psi: float, r: float, mf: float, mr: float, sf: float, sr: float
-        ) -> tuple[float, float, float, float, float, float, float, float, float]:
-            return (
-                v * cos(psi),
-                v * sin(psi),
-                (half_force * (mf + mr) - coulomb * tanh(v / smooth) - drag * v) / mass,
-                r,
-                (v * (tan(sf) + tan(sr)) * inv_wheelbase - r)
-                / (
-                    yaw_lag
-                    if abs(v) >= full_speed
-                    else max(yaw_lag * (abs(v) / full_speed), standstill_lag)
-                ),
-                (th_f - mf) * inv_motor,
-                (th_r - mr) * inv_motor,
-                min(max((target_f - sf) * inv_servo, -rate_max), rate_max),
-                min(max((target_r - sr) * inv_servo, -rate_max), rate_max),
-            )
-
         n, e, v, psi, r, mf, mr, sf, sr = self._x
         h2, h6 = 0.5 * h, h / 6.0
+        # The four RK4 stages written out (no call, no tuple a stage: issue 11's 200x bar).
+        # Each stage is nonlinear_dynamics at (v, psi, r, mf, mr, sf, sr) + h' k, in the
+        # same operations as the function it replaces, so the same bits; the clamps are
+        # min(max(x, -m), m) as comparisons, which give the same value.
         for _ in range(self._substeps):
-            a1 = deriv(v, psi, r, mf, mr, sf, sr)
-            a2 = deriv(
-                v + h2 * a1[2], psi + h2 * a1[3], r + h2 * a1[4], mf + h2 * a1[5],
-                mr + h2 * a1[6], sf + h2 * a1[7], sr + h2 * a1[8],
-            )  # fmt: skip
-            a3 = deriv(
-                v + h2 * a2[2], psi + h2 * a2[3], r + h2 * a2[4], mf + h2 * a2[5],
-                mr + h2 * a2[6], sf + h2 * a2[7], sr + h2 * a2[8],
-            )  # fmt: skip
-            a4 = deriv(
-                v + h * a3[2], psi + h * a3[3], r + h * a3[4], mf + h * a3[5],
-                mr + h * a3[6], sf + h * a3[7], sr + h * a3[8],
-            )  # fmt: skip
-            n += h6 * (a1[0] + 2.0 * a2[0] + 2.0 * a3[0] + a4[0])
-            e += h6 * (a1[1] + 2.0 * a2[1] + 2.0 * a3[1] + a4[1])
-            v += h6 * (a1[2] + 2.0 * a2[2] + 2.0 * a3[2] + a4[2])
-            psi += h6 * (a1[3] + 2.0 * a2[3] + 2.0 * a3[3] + a4[3])
-            r += h6 * (a1[4] + 2.0 * a2[4] + 2.0 * a3[4] + a4[4])
-            mf += h6 * (a1[5] + 2.0 * a2[5] + 2.0 * a3[5] + a4[5])
-            mr += h6 * (a1[6] + 2.0 * a2[6] + 2.0 * a3[6] + a4[6])
-            sf += h6 * (a1[7] + 2.0 * a2[7] + 2.0 * a3[7] + a4[7])
-            sr += h6 * (a1[8] + 2.0 * a2[8] + 2.0 * a3[8] + a4[8])
+            # stage 1, at the state
+            av = abs(v)
+            lag = yaw_lag if av >= full_speed else max(yaw_lag * (av / full_speed), standstill_lag)
+            n1, e1 = v * cos(psi), v * sin(psi)
+            v1 = (half_force * (mf + mr) - coulomb * tanh(v / smooth) - drag * v) / mass
+            p1, r1 = r, (v * (tan(sf) + tan(sr)) * inv_wheelbase - r) / lag
+            mf1, mr1 = (th_f - mf) * inv_motor, (th_r - mr) * inv_motor
+            x = (target_f - sf) * inv_servo
+            sf1 = -rate_max if x < -rate_max else rate_max if x > rate_max else x
+            x = (target_r - sr) * inv_servo
+            sr1 = -rate_max if x < -rate_max else rate_max if x > rate_max else x
+            # stage 2, at the state + h/2 stage 1
+            sv, spsi, sr_, smf, smr = (
+                v + h2 * v1,
+                psi + h2 * p1,
+                r + h2 * r1,
+                mf + h2 * mf1,
+                mr + h2 * mr1,
+            )
+            ssf, ssr = sf + h2 * sf1, sr + h2 * sr1
+            av = abs(sv)
+            lag = yaw_lag if av >= full_speed else max(yaw_lag * (av / full_speed), standstill_lag)
+            n2, e2 = sv * cos(spsi), sv * sin(spsi)
+            v2 = (half_force * (smf + smr) - coulomb * tanh(sv / smooth) - drag * sv) / mass
+            p2, r2 = sr_, (sv * (tan(ssf) + tan(ssr)) * inv_wheelbase - sr_) / lag
+            mf2, mr2 = (th_f - smf) * inv_motor, (th_r - smr) * inv_motor
+            x = (target_f - ssf) * inv_servo
+            sf2 = -rate_max if x < -rate_max else rate_max if x > rate_max else x
+            x = (target_r - ssr) * inv_servo
+            sr2 = -rate_max if x < -rate_max else rate_max if x > rate_max else x
+            # stage 3, at the state + h/2 stage 2
+            sv, spsi, sr_, smf, smr = (
+                v + h2 * v2,
+                psi + h2 * p2,
+                r + h2 * r2,
+                mf + h2 * mf2,
+                mr + h2 * mr2,
+            )
+            ssf, ssr = sf + h2 * sf2, sr + h2 * sr2
+            av = abs(sv)
+            lag = yaw_lag if av >= full_speed else max(yaw_lag * (av / full_speed), standstill_lag)
+            n3, e3 = sv * cos(spsi), sv * sin(spsi)
+            v3 = (half_force * (smf + smr) - coulomb * tanh(sv / smooth) - drag * sv) / mass
+            p3, r3 = sr_, (sv * (tan(ssf) + tan(ssr)) * inv_wheelbase - sr_) / lag
+            mf3, mr3 = (th_f - smf) * inv_motor, (th_r - smr) * inv_motor
+            x = (target_f - ssf) * inv_servo
+            sf3 = -rate_max if x < -rate_max else rate_max if x > rate_max else x
+            x = (target_r - ssr) * inv_servo
+            sr3 = -rate_max if x < -rate_max else rate_max if x > rate_max else x
+            # stage 4, at the state + h stage 3
+            sv, spsi, sr_, smf, smr = (
+                v + h * v3,
+                psi + h * p3,
+                r + h * r3,
+                mf + h * mf3,
+                mr + h * mr3,
+            )
+            ssf, ssr = sf + h * sf3, sr + h * sr3
+            av = abs(sv)
+            lag = yaw_lag if av >= full_speed else max(yaw_lag * (av / full_speed), standstill_lag)
+            n4, e4 = sv * cos(spsi), sv * sin(spsi)
+            v4 = (half_force * (smf + smr) - coulomb * tanh(sv / smooth) - drag * sv) / mass
+            p4, r4 = sr_, (sv * (tan(ssf) + tan(ssr)) * inv_wheelbase - sr_) / lag
+            mf4, mr4 = (th_f - smf) * inv_motor, (th_r - smr) * inv_motor
+            x = (target_f - ssf) * inv_servo
+            sf4 = -rate_max if x < -rate_max else rate_max if x > rate_max else x
+            x = (target_r - ssr) * inv_servo
+            sr4 = -rate_max if x < -rate_max else rate_max if x > rate_max else x
+            n += h6 * (n1 + 2.0 * n2 + 2.0 * n3 + n4)
+            e += h6 * (e1 + 2.0 * e2 + 2.0 * e3 + e4)
+            v += h6 * (v1 + 2.0 * v2 + 2.0 * v3 + v4)
+            psi += h6 * (p1 + 2.0 * p2 + 2.0 * p3 + p4)
+            r += h6 * (r1 + 2.0 * r2 + 2.0 * r3 + r4)
+            mf += h6 * (mf1 + 2.0 * mf2 + 2.0 * mf3 + mf4)
+            mr += h6 * (mr1 + 2.0 * mr2 + 2.0 * mr3 + mr4)
+            sf += h6 * (sf1 + 2.0 * sf2 + 2.0 * sf3 + sf4)
+            sr += h6 * (sr1 + 2.0 * sr2 + 2.0 * sr3 + sr4)
             self.t_s += h
         self._x = [n, e, v, math.remainder(psi, math.tau), r, mf, mr, sf, sr]
 
@@ -209,13 +252,17 @@ class FaultSchedule:
             if f.kind is not FaultKind.PARAM
         ]
 
-    def apply(self, t_s: float, u: FloatArray, plant: Plant) -> FloatArray:
+    def apply(self, t_s: float, u: PlantInput, plant: Plant) -> PlantInput:
+        """``u`` with the channel faults active at ``t_s``; due parameter faults applied.
+
+        ``u`` is not modified: a faulted copy is returned (a list, or an array for an array).
+        """
         while self._pending_params and self._pending_params[0].at_s <= t_s:
             fault = self._pending_params.pop(0)
             plant.set_param(fault.param or "", fault.value)
         if not self._channel_faults:
             return u
-        out = u.copy()
+        out = u.copy() if isinstance(u, np.ndarray) else list(u)
         for at_s, index, kind, value in self._channel_faults:
             if t_s >= at_s:
                 out[index] = value if kind is FaultKind.STUCK else out[index] * value
