@@ -1,17 +1,18 @@
 """The rewritten controller reproduces the trace recorded from the one before it.
 
 Tolerance: relative 1e-9 (absolute 1e-12 for values near zero). The rewrite
-keeps the order of operations where it can, so on the machine that
-recorded the trace the replay is bit for bit but for the few places the
-report names; the margin is
-for what may differ on another machine with the same code: libm's ``exp``,
-``tanh`` and ``remainder`` are not correctly rounded everywhere, and from
-Python 3.12 on ``sum()`` of floats is compensated (Neumaier), so a dot
-product or a norm can differ in its last bit. Such a difference stays near
-1e-16 in an open-loop replay (the inputs are recorded, so it cannot grow
-through the plant); a changed sign, gain or term moves the outputs by far
-more than 1e-9 within a few steps (checked by flipping terms by hand, and
-below by the adaptation's sign).
+keeps the order of operations, so the replay was bit for bit, with one
+exception made last: the heading reference's transition matrix is now in
+closed form where it was a series ``expm`` (the two agree to 1e-12 in the
+reference's range, tests/test_reference_transition.py). That difference in
+the last bits of a matrix moved the replay's values by at most 5e-11
+relative (the integrators and the learning carry it along). The margin above
+that is for another machine with the same code: libm's ``exp``, ``tanh`` and
+``remainder`` are not correctly rounded everywhere, and from Python 3.12 on
+``sum()`` of floats is compensated (Neumaier), so a dot product or a norm
+can differ in its last bit. A changed sign, gain or term moves the outputs
+by far more than 1e-9 within a few steps (checked by flipping terms by hand,
+and below by the adaptation's sign).
 """
 
 from __future__ import annotations

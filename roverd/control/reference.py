@@ -17,9 +17,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numpy as np
-
-from roverd.control.mathutil import clamp, expm, wrap_angle
+from roverd.control.mathutil import clamp, wrap_angle
 from roverd.control.params import ReferenceConfig
 
 
@@ -96,7 +94,7 @@ class HeadingReference:
         self._heading_rad = 0.0
         self._rate_rad_s = 0.0
         self._phi_dt = -1.0
-        self._phi: tuple[tuple[float, ...], ...] = ((1.0, 0.0), (0.0, 1.0))
+        self._phi = ((1.0, 0.0), (0.0, 1.0))
         self._gamma = (0.0, 0.0)
 
     @property
@@ -127,32 +125,95 @@ class HeadingReference:
         return self._heading_rad, rate, accel
 
     def _transition(self, dt_s: float) -> None:
-        wn, zeta = self._wn, self._zeta
-        augmented = np.array([[0.0, 1.0, 0.0], [-(wn**2), -2.0 * zeta * wn, 1.0], [0.0, 0.0, 0.0]])
-        exp = expm(augmented * dt_s)
-        # plain floats: numpy scalars would make every step of the yaw channel slower
-        self._phi = tuple(tuple(float(v) for v in row) for row in exp[:2, :2])
-        self._gamma = (float(exp[0, 2]), float(exp[1, 2]))
+        self._phi, self._gamma = second_order_transition(self._wn, self._zeta, dt_s)
         self._phi_dt = dt_s
 
     def advance(self, command_rad: float, dt_s: float, hedge_rad_s2: float = 0.0) -> None:
         """Propagate one step; as for speed, the hedge acts after the limits."""
         if dt_s != self._phi_dt:
-            self._transition(dt_s)
-        phi, gamma = self._phi, self._gamma
+            self._transition(dt_s)  # the daemon's measured dt: every tick
+        (p00, p01), (p10, p11) = self._phi
+        g0, g1 = self._gamma
         error = wrap_angle(self._heading_rad - command_rad)
         rate = self._rate_rad_s
-        next_error = phi[0][0] * error + phi[0][1] * rate
-        next_rate = phi[1][0] * error + phi[1][1] * rate
+        next_error = p00 * error + p01 * rate
+        next_rate = p10 * error + p11 * rate
         max_change = self._accel_limit * dt_s
-        limited_rate = clamp(next_rate, rate - max_change, rate + max_change)
-        limited_rate = clamp(limited_rate, -self._rate_limit, self._rate_limit)
+        rate_limit = self._rate_limit
+        # clamp to the acceleration limit, then to the rate limit (clamp(), inline)
+        lo, hi = rate - max_change, rate + max_change
+        limited_rate = lo if next_rate < lo else hi if next_rate > hi else next_rate
+        if limited_rate < -rate_limit:
+            limited_rate = -rate_limit
+        elif limited_rate > rate_limit:
+            limited_rate = rate_limit
         if limited_rate != next_rate:
             # a limit is active: integrate the limited rate (trapezoid) instead
             heading = self._heading_rad + 0.5 * (rate + limited_rate) * dt_s
         else:
             heading = command_rad + next_error
-        self._heading_rad = wrap_angle(heading - gamma[0] * hedge_rad_s2)
-        self._rate_rad_s = clamp(
-            limited_rate - gamma[1] * hedge_rad_s2, -self._rate_limit, self._rate_limit
+        self._heading_rad = wrap_angle(heading - g0 * hedge_rad_s2)
+        rate = limited_rate - g1 * hedge_rad_s2
+        self._rate_rad_s = (
+            -rate_limit if rate < -rate_limit else rate_limit if rate > rate_limit else rate
         )
+
+
+def second_order_transition(
+    wn: float, zeta: float, dt_s: float
+) -> tuple[tuple[tuple[float, float], tuple[float, float]], tuple[float, float]]:
+    """Exact zero-order-hold discretisation of ``x'' = -wn^2 x - 2 zeta wn x' + u``.
+
+    Returns ``(Phi, Gamma)``: ``Phi = exp(A dt)`` for ``A = [[0, 1], [-wn^2, -2 zeta
+    wn]]`` and ``Gamma = integral_0^dt exp(A s) ds [0, 1]``. In closed form (the
+    daemon's ``dt`` is measured, so this runs every tick: the series ``expm`` of the
+    3x3 augmented matrix in numpy took 54 us). With ``mu = -zeta wn`` and ``q^2 =
+    wn^2 (zeta^2 - 1)``, Cayley-Hamilton gives ``exp(A t) = e^(mu t) (C I + S (A - mu
+    I))``, ``C = cosh(q t)`` and ``S = sinh(q t) / q`` (``cos``/``sin`` of ``|q| t``
+    when underdamped; ``1`` and ``t`` when critically damped). Then ``Gamma_1 =
+    Phi_01`` (as ``Phi_01' = Phi_11``) and, from the second row of ``Phi' = A Phi``,
+    ``Gamma_0 = (1 - Phi_11 - 2 zeta wn Phi_01) / wn^2``. Agrees with
+    :func:`roverd.control.mathutil.expm` to 1e-12 (tests/test_reference.py).
+    """
+    t = dt_s
+    q2 = wn * wn * ((zeta - 1.0) * (zeta + 1.0))
+    x = math.sqrt(abs(q2)) * t
+    if x == 0.0:
+        c, s = 1.0, t
+    elif q2 > 0.0:
+        c, s = math.cosh(x), t * math.sinh(x) / x
+    else:
+        c, s = math.cos(x), t * math.sin(x) / x
+    decay = math.exp(-zeta * wn * t)
+    zw = zeta * wn
+    p00 = decay * (c + zw * s)
+    p01 = decay * s
+    p10 = -decay * wn * wn * s
+    p11 = decay * (c - zw * s)
+    if wn * t >= SERIES_BELOW:
+        g0 = (1.0 - p11 - 2.0 * zw * p01) / (wn * wn)
+    else:
+        g0 = _gamma0_series(wn, zeta, t)
+    return ((p00, p01), (p10, p11)), (g0, p01)
+
+
+SERIES_BELOW = 0.1  # wn dt below which Gamma_0's closed form would cancel (error ~ eps / (wn dt)^2)
+
+
+def _gamma0_series(wn: float, zeta: float, t: float) -> float:
+    """``Gamma_0 = sum_k (A^k b)_0 t^(k+1) / (k+1)!`` (no cancellation for small ``wn t``).
+
+    ``T_k = A^k b t^(k+1) / (k+1)!`` obeys ``T_(k+1) = A T_k t / (k+2)`` from ``T_0 = (0,
+    t)``; the terms fall at least as fast as ``(|A| t)^k / k!`` with ``|A| t`` at most
+    ``(1 + 2 zeta) wn t``, so a few dozen at most reach the last bit.
+    """
+    a, b = 0.0, t
+    total = 0.0
+    w2, two_zw = wn * wn, 2.0 * zeta * wn
+    for k in range(60):
+        f = t / (k + 2)
+        a, b = b * f, (-w2 * a - two_zw * b) * f
+        total += a
+        if abs(a) + abs(b) <= 1e-17 * abs(total):
+            break
+    return total
