@@ -333,7 +333,7 @@ class AdaptiveController:
         ad = self.cfg.adaptation
         nn_v = self.nn_speed.output(phi_v)
         nn_r = self.nn_yaw.output(phi_r)
-        if not all_finite(nn_v, nn_r):
+        if not (isfinite(nn_v) and isfinite(nn_r)):
             self._fall_back("network output not finite")
         elif abs(nn_v) > ad.output_limit_speed_m_s2:
             self._fall_back(f"speed network output {nn_v:.3g} m/s^2 beyond its bound")

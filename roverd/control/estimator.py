@@ -55,7 +55,7 @@ from __future__ import annotations
 
 import math
 
-from roverd.control.mathutil import clamp, wrap_angle
+from roverd.control.mathutil import wrap_angle
 
 __all__ = ["EffectivenessEstimator", "GyroBiasObserver"]
 
@@ -239,8 +239,7 @@ class GyroBiasObserver:
             return self.bias_rad_s
         e = wrap_angle(heading_rad - self._heading)
         # semi-implicit Euler of the observer: the bias first, then the heading with it
-        self.bias_rad_s = clamp(self.bias_rad_s - self._l2 * e * dt_s, -self._limit, self._limit)
-        self._heading = wrap_angle(
-            self._heading + (yaw_rate_rad_s - self.bias_rad_s + self._l1 * e) * dt_s
-        )
-        return self.bias_rad_s
+        bias, limit = self.bias_rad_s - self._l2 * e * dt_s, self._limit
+        self.bias_rad_s = bias = -limit if bias < -limit else limit if bias > limit else bias
+        self._heading = wrap_angle(self._heading + (yaw_rate_rad_s - bias + self._l1 * e) * dt_s)
+        return bias
