@@ -2,16 +2,18 @@
 
 The trace was recorded from the controller as it was before issue 11's
 rewrite for speed (``python -m tests.controller_trace --write``, main at
-3f687e7): two closed-loop runs on the nonlinear plant with sensor noise, a
+3f687e7, the tree checked out apart and run with this file): closed-loop
+runs on the nonlinear plant with sensor noise, a
 gyro bias, a stuck rear steering and a halved rear throttle (both channels
 saturate), speed steps up to beyond the throttle's authority, reverse and
 standstill, a loop period that jitters as the daemon's measured ``dt`` does,
 a gap longer than ``MAX_DT_S``, a non-finite sample, adaptation switched
 off and on, a tripped fall-back (to the fixed law, and in the second run to
-the baseline) with its retry, and an ``adapt reset``.
+the baseline) with its retry, and an ``adapt reset``; a third run holds one
+steering channel and one drive channel at fixed values (the partner makes up).
 
-What is stored: every step's inputs (state, command, ``dt``) and the events
-applied before it; every step's four outputs, commanded throttle and
+What is stored: every step's inputs (state, command, ``dt``; the events
+before a step are in ``RUNS``); every step's four outputs, commanded throttle and
 steering, flags and the active controller; every ``SAMPLE_EVERY``-th step
 every float of the diagnostics and of the estimators' state; the weights and
 the estimators' covariances every ``CHECKPOINT_EVERY`` steps.
@@ -79,6 +81,17 @@ RUNS: tuple[tuple[str, dict[str, Any], int, dict[int, list[str]]], ...] = (
         },
         800,
         {600: ["reset"]},
+    ),
+    (
+        "held-channels",  # the allocator's other paths: a channel held, its partner making up
+        {
+            "actuators": {
+                "rear_steer": {"status": "fixed", "fixed_value": 0.1},
+                "front_throttle": {"status": "fixed", "fixed_value": 0.25},
+            }
+        },
+        600,
+        {},
     ),
 )
 
