@@ -67,6 +67,9 @@ class ActiveController(StrEnum):
     BASELINE = "baseline"
 
 
+_ADAPTIVE, _FIXED = ActiveController.ADAPTIVE.value, ActiveController.FIXED.value
+
+
 class AdaptiveController:
     """Stateful controller object; ``step`` is deterministic given its inputs."""
 
@@ -176,10 +179,11 @@ class AdaptiveController:
     def _supervise(self, dt_s: float) -> None:
         """The way back: after ``fallback_retry_s`` on the fall-back, adapt again from zero."""
         self._t_s += dt_s
+        if not self.fallback_reason:
+            return
         ad = self.cfg.adaptation
         if (
-            self.fallback_reason
-            and self.fallbacks <= ad.fallback_max_retries
+            self.fallbacks <= ad.fallback_max_retries
             and self._t_s - self._fallback_since_s >= ad.fallback_retry_s
         ):
             self._reset_learned()
@@ -191,7 +195,7 @@ class AdaptiveController:
         if not valid_inputs(state, command, dt_s):
             # nothing is trusted: neutral out, no internal state touched
             return StepResult(NEUTRAL, Diagnostics(input_fault="non-finite input or bad dt"))
-        dt_s = min(dt_s, MAX_DT_S)
+        dt_s = MAX_DT_S if dt_s > MAX_DT_S else dt_s  # min(), without the call
         self._supervise(dt_s)
         if self.fallback_reason and self._to_baseline:
             return self._baseline_step(state, command, dt_s)
@@ -247,9 +251,10 @@ class AdaptiveController:
         phi_v: list[float] = []
         phi_r: list[float] = []
         use_network = adapting and network_on
+        nn_speed, nn_yaw = self.nn_speed, self.nn_yaw
         if use_network:
-            phi_v = self.nn_speed.basis((v, nu0_v))
-            phi_r = self.nn_yaw.basis((v, r, nu0_r))
+            phi_v = nn_speed.basis((v, nu0_v))
+            phi_r = nn_yaw.basis((v, r, nu0_r))
             nn_v, nn_r = self._network_outputs(phi_v, phi_r)
             adapting = use_network = not self.fallback_reason
             use_estimator = use_estimator and adapting
@@ -292,14 +297,14 @@ class AdaptiveController:
         adapting_v = adapting_r = False
         if self.adaptation_enabled and network_on:
             # the filters and noise estimates run whenever adaptation may run
-            s_v = self.nn_speed.observe(self._speed_integral_m, e_v, dt_s)
-            s_r = self.nn_yaw.observe(e_psi, e_r, dt_s)
+            s_v = nn_speed.observe(self._speed_integral_m, e_v, dt_s)
+            s_r = nn_yaw.observe(e_psi, e_r, dt_s)
             if use_network:
                 # frozen while the channel saturates: the error then says nothing of the model
                 if learn_v:
-                    adapting_v = self.nn_speed.learn(phi_v, s_v, dt_s)
+                    adapting_v = nn_speed.learn(phi_v, s_v, dt_s)
                 if learn_r:
-                    adapting_r = self.nn_yaw.learn(phi_r, s_r, dt_s)
+                    adapting_r = nn_yaw.learn(phi_r, s_r, dt_s)
 
         self._integrate_speed_error(e_v, dt_s, throttle_cmd, throttle_eff)
         if not hedging:
@@ -309,11 +314,7 @@ class AdaptiveController:
 
         fallback = self.fallback_reason
         active = (
-            self._fallback_active
-            if fallback
-            else ActiveController.ADAPTIVE.value
-            if self.adaptation_enabled
-            else ActiveController.FIXED.value
+            self._fallback_active if fallback else _ADAPTIVE if self.adaptation_enabled else _FIXED
         )
         # positional, in the field order of Diagnostics (keywords cost 0.7 us a tick more;
         # a field out of place fails tests/test_controller_trace.py, which reads by name)
@@ -321,7 +322,7 @@ class AdaptiveController:
             v_ref, accel_ref, psi_ref, r_ref, r_accel_ref,  # the references
             e_v, e_psi, e_r, self._speed_integral_m,  # errors and the speed integral
             nu_v, nu_r, nn_v, nn_r,  # pseudo-controls and network outputs
-            self.nn_speed.weight_norm, self.nn_yaw.weight_norm,
+            nn_speed.weight_norm, nn_yaw.weight_norm,
             hedge_v, hedge_r, throttle_cmd, steer_cmd, throttle_sat, steer_sat,
             adapting_v or estimating_v, adapting_r or estimating_r,
             fallback, "", active, fallback,  # adaptation_fault, input_fault, active, fallback
