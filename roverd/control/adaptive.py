@@ -115,6 +115,8 @@ class AdaptiveController:
         self._model = (model.Kdv, model.Kv, model.Kdr, model.Kw, model.min_steer_speed_m_s)
         self._switches = (ad.estimator, ad.network, ad.gyro_bias_bandwidth_rad_s > 0.0, ad.hedging)
         self._learning_speeds = (ad.standstill_speed_m_s, ad.min_yaw_adapt_speed_m_s)
+        self._output_limits = (ad.output_limit_speed_m_s2, ad.output_limit_yaw_rad_s2)
+        self._integral_limit = fb.speed_integral_limit_m
 
     # -- life cycle -----------------------------------------------------------------
 
@@ -331,14 +333,14 @@ class AdaptiveController:
 
     def _network_outputs(self, phi_v: list[float], phi_r: list[float]) -> tuple[float, float]:
         """Network outputs, or zeros; a non-finite or out-of-bound output falls back."""
-        ad = self.cfg.adaptation
+        limit_v, limit_r = self._output_limits
         nn_v = self.nn_speed.output(phi_v)
         nn_r = self.nn_yaw.output(phi_r)
         if not (isfinite(nn_v) and isfinite(nn_r)):
             self._fall_back("network output not finite")
-        elif abs(nn_v) > ad.output_limit_speed_m_s2:
+        elif abs(nn_v) > limit_v:
             self._fall_back(f"speed network output {nn_v:.3g} m/s^2 beyond its bound")
-        elif abs(nn_r) > ad.output_limit_yaw_rad_s2:
+        elif abs(nn_r) > limit_r:
             self._fall_back(f"yaw network output {nn_r:.3g} rad/s^2 beyond its bound")
         if self.fallback_reason:
             return 0.0, 0.0
@@ -353,7 +355,7 @@ class AdaptiveController:
         # nu_V holds -Ki * integral: e < 0 (too slow) grows the throttle
         if (saturated_high and e_v < 0.0) or (saturated_low and e_v > 0.0):
             return
-        limit = self.cfg.feedback.speed_integral_limit_m
+        limit = self._integral_limit
         self._speed_integral_m = clamp(self._speed_integral_m + e_v * dt_s, -limit, limit)
 
 

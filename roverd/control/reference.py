@@ -89,6 +89,8 @@ class HeadingReference:
     def __init__(self, cfg: ReferenceConfig) -> None:
         self._wn = cfg.heading_wn_rad_s
         self._zeta = cfg.heading_zeta
+        self._neg_wn2 = -(self._wn**2)  # the terms of the acceleration, as they were computed
+        self._two_zeta_wn = 2.0 * self._zeta * self._wn
         self._rate_limit = cfg.turn_rate_limit_rad_s
         self._accel_limit = cfg.turn_accel_limit_rad_s2
         self._heading_rad = 0.0
@@ -111,7 +113,7 @@ class HeadingReference:
 
     def _unlimited_accel(self, command_rad: float) -> float:
         error = wrap_angle(self._heading_rad - command_rad)
-        return -(self._wn**2) * error - 2.0 * self._zeta * self._wn * self._rate_rad_s
+        return self._neg_wn2 * error - self._two_zeta_wn * self._rate_rad_s
 
     def output(self, command_rad: float) -> HeadingRef:
         return HeadingRef(*self.output_values(command_rad))
