@@ -215,7 +215,7 @@ def record_closed_loop(
         inputs.append([*state, *cmd, dt])
         result = ctrl.step(VehicleState(*state), Command(*cmd), dt)
         rec.record(k, ctrl, result)
-        plant.step(_faults(k, list(result.outputs.as_tuple())), dt)  # type: ignore[arg-type]
+        plant.step(_faults(k, list(result.outputs.as_tuple())), dt)
     return {f"{name}/inputs": np.array(inputs), **rec.arrays(name)}
 
 

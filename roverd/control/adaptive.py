@@ -53,6 +53,7 @@ from roverd.control.types import (
     Diagnostics,
     StepResult,
     VehicleState,
+    diagnostics_of,
     valid_inputs,
 )
 
@@ -318,9 +319,10 @@ class AdaptiveController:
         active = (
             self._fallback_active if fallback else _ADAPTIVE if self.adaptation_enabled else _FIXED
         )
-        # positional, in the field order of Diagnostics (keywords cost 0.7 us a tick more;
-        # a field out of place fails tests/test_controller_trace.py, which reads by name)
-        diagnostics = Diagnostics(
+        # every field, in the order of Diagnostics (diagnostics_of: half the cost of its
+        # __init__; a field out of place fails tests/test_controller_trace.py, which reads
+        # them by name)
+        diagnostics = diagnostics_of(
             v_ref, accel_ref, psi_ref, r_ref, r_accel_ref,  # the references
             e_v, e_psi, e_r, self._speed_integral_m,  # errors and the speed integral
             nu_v, nu_r, nn_v, nn_r,  # pseudo-controls and network outputs
@@ -328,6 +330,7 @@ class AdaptiveController:
             hedge_v, hedge_r, throttle_cmd, steer_cmd, throttle_sat, steer_sat,
             adapting_v or estimating_v, adapting_r or estimating_r,
             fallback, "", active, fallback,  # adaptation_fault, input_fault, active, fallback
+            (),  # flags
         )  # fmt: skip
         return StepResult(ActuatorOutputs(th_f, th_r_out, st_f, st_r), diagnostics)
 

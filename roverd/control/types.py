@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from collections.abc import Callable
+from dataclasses import dataclass, field, fields
+from typing import Any
 
 
 @dataclass(frozen=True, slots=True)
@@ -78,6 +80,29 @@ class Diagnostics:
     controller_active: str = "adaptive"  # "adaptive" | "fixed" | "baseline"
     fallback_reason: str = ""  # why the adaptive controller is not the one running
     flags: tuple[str, ...] = field(default_factory=tuple)
+
+
+def _frozen_constructor(cls: type[Any]) -> Callable[..., Any]:
+    """A constructor of the frozen slots dataclass ``cls`` from all its fields, positionally.
+
+    A frozen dataclass's ``__init__`` sets each field with ``object.__setattr__``
+    (about 0.1 us a field): for the 28 of :class:`Diagnostics`, 3 us of a 20 us
+    controller step. This sets each slot through its member descriptor instead,
+    half the cost, and the instance is the same (equal, frozen, hashable). Generated
+    from the fields as dataclasses generates ``__init__``, so it cannot miss one.
+    """
+    names = [f.name for f in fields(cls)]
+    namespace: dict[str, Any] = {f"_set_{n}": cls.__dict__[n].__set__ for n in names}
+    namespace.update(_new=object.__new__, _cls=cls)
+    body = "".join(f"    _set_{n}(obj, {n})\n" for n in names)
+    source = f"def make({', '.join(names)}):\n    obj = _new(_cls)\n{body}    return obj\n"
+    exec(source, namespace)  # the source is made here, from the field names alone
+    make: Callable[..., Any] = namespace["make"]
+    return make
+
+
+# every field of Diagnostics, in order: the controller's step builds one a tick
+diagnostics_of: Callable[..., Diagnostics] = _frozen_constructor(Diagnostics)
 
 
 @dataclass(frozen=True, slots=True)
