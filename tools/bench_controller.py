@@ -9,12 +9,16 @@ Method:
   in the daemon. The adaptive controller adapts on both channels during the
   timed steps (the trajectory keeps it above the yaw adaptation's minimum
   speed); ``adapting`` is the fraction of timed steps in which a weight moved.
+- ``--dt-jitter-us S``: each step's ``dt`` is 10 ms plus a normal draw of
+  standard deviation S us (seeded), as the daemon's measured ``dt`` is: every
+  step then has a ``dt`` it has not seen (what is worked out once per ``dt``
+  is worked out every step). 0, the default: 10 ms exactly.
 - scenario speed: each 300 s+ scenario is run ``--repeats`` times with the
   adaptive controller; the realtime factor (simulated seconds per wall
   second, whole run including plant, sensor and guidance) is the median.
 Figures vary on these shared machines: compare medians and ratios.
 
-    python -m roverd.tools.bench_controller [--steps 20000] [--repeats 3]
+    python -m roverd.tools.bench_controller [--steps 20000] [--repeats 3] [--dt-jitter-us 50]
 """
 
 from __future__ import annotations
@@ -50,16 +54,20 @@ def _trajectory(n: int) -> list[tuple[VehicleState, Command]]:
 
 
 def time_steps(
-    ctrl: Controller, samples: list[tuple[VehicleState, Command]], warmup: int
+    ctrl: Controller,
+    samples: list[tuple[VehicleState, Command]],
+    warmup: int,
+    dt_jitter_s: float = 0.0,
 ) -> tuple[list[int], float]:
     """Per-step cost [ns] of the timed steps, and the fraction in which a weight moved."""
-    dt = 0.01
-    for state, cmd in samples[:warmup]:
+    rng = np.random.default_rng(0)
+    dts = (0.01 + dt_jitter_s * rng.standard_normal(len(samples))).tolist()
+    for (state, cmd), dt in zip(samples[:warmup], dts, strict=False):
         ctrl.step(state, cmd, dt)
     clock = time.perf_counter_ns
     costs = []
     adapting = 0
-    for state, cmd in samples[warmup:]:
+    for (state, cmd), dt in zip(samples[warmup:], dts[warmup:], strict=True):
         t0 = clock()
         d = ctrl.step(state, cmd, dt).diagnostics
         costs.append(clock() - t0)
@@ -71,6 +79,9 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--steps", type=int, default=20000)
     parser.add_argument("--repeats", type=int, default=3, help="0: skip the scenario speeds")
+    parser.add_argument(
+        "--dt-jitter-us", type=float, default=0.0, help="dt's standard deviation (daemon-like)"
+    )
     args = parser.parse_args()
     print(f"python {platform.python_version()} on {platform.machine()}, numpy {np.__version__}")
     warmup = 2000
@@ -79,7 +90,7 @@ def main() -> int:
     print("controller step cost [us]      median      p90      p99   adapting")
     for kind in ControllerKind:
         ctrl = make_controller(kind, cfg)
-        raw, adapting = time_steps(ctrl, samples, warmup)
+        raw, adapting = time_steps(ctrl, samples, warmup, args.dt_jitter_us * 1e-6)
         costs = np.array(raw) / 1000.0
         p50, p90, p99 = np.percentile(costs, [50, 90, 99])
         print(f"  {kind.value:28} {p50:8.1f} {p90:8.1f} {p99:8.1f}   {adapting:8.2f}")
