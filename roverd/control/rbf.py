@@ -78,7 +78,7 @@ class RbfBasis:
         if self._n_inputs == 2:
             return self._two(inputs)
         if self._n_inputs == 3:
-            return self._three(inputs)
+            return self._three_by_three(inputs) if len(self._axis) == 3 else self._three(inputs)
         k, axis, exp = self._k, self._axis, math.exp
         xs = [self._normalised(value, i) for i, value in enumerate(inputs)]
         factors = [[exp(-k * (x - a) * (x - a)) for a in axis] for x in xs]
@@ -116,6 +116,39 @@ class RbfBasis:
         f1 = [exp(-k * (x1 - a) * (x1 - a)) for a in axis]
         f2 = [exp(-k * (x2 - a) * (x2 - a)) for a in axis]
         return [1.0, x0, x1, x2, *[ab * c for ab in [a * b for a in f0 for b in f1] for c in f2]]
+
+    def _three_by_three(self, inputs: Sequence[float]) -> list[float]:
+        """:meth:`_three` for three centres an input (the default, the yaw channel's 31):
+        the exponentials and the innermost product written out, 1 us less a call."""
+        k, exp = self._k, math.exp
+        a0, a1, a2 = self._axis
+        v0, v1, v2 = inputs
+        (m0, m1, m2), (h0, h1, h2) = self._mid, self._half
+        x0 = (v0 - m0) / h0
+        x0 = -2.0 if x0 < -2.0 else 2.0 if x0 > 2.0 else x0
+        x1 = (v1 - m1) / h1
+        x1 = -2.0 if x1 < -2.0 else 2.0 if x1 > 2.0 else x1
+        x2 = (v2 - m2) / h2
+        x2 = -2.0 if x2 < -2.0 else 2.0 if x2 > 2.0 else x2
+        f0 = (
+            exp(-k * (x0 - a0) * (x0 - a0)),
+            exp(-k * (x0 - a1) * (x0 - a1)),
+            exp(-k * (x0 - a2) * (x0 - a2)),
+        )
+        f1 = (
+            exp(-k * (x1 - a0) * (x1 - a0)),
+            exp(-k * (x1 - a1) * (x1 - a1)),
+            exp(-k * (x1 - a2) * (x1 - a2)),
+        )
+        c0 = exp(-k * (x2 - a0) * (x2 - a0))
+        c1 = exp(-k * (x2 - a1) * (x2 - a1))
+        c2 = exp(-k * (x2 - a2) * (x2 - a2))
+        out = [1.0, x0, x1, x2]
+        for a in f0:
+            for b in f1:
+                ab = a * b
+                out += (ab * c0, ab * c1, ab * c2)
+        return out
 
 
 def training_ratio(kp: float, ki: float, damping: float) -> float:
