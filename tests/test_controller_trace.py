@@ -2,11 +2,13 @@
 
 Tolerance: relative 1e-9 (absolute 1e-12 for values near zero). The rewrite
 keeps the order of operations, so the replay was bit for bit, with one
-exception made last: the heading reference's transition matrix is now in
-closed form where it was a series ``expm`` (the two agree to 1e-12 in the
-reference's range, tests/test_reference_transition.py). That difference in
-the last bits of a matrix moved the replay's values by at most 5e-11
-relative (the integrators and the learning carry it along). The margin above
+exception made last: the heading reference's transition matrix for a
+``dt`` other than the first one seen is now in closed form where it was a
+series ``expm`` (the two agree to 1e-12, tests/test_reference_transition.py;
+the first ``dt`` keeps the series). In the trace's stretches of jittering
+``dt`` that difference in the last bits of a matrix moved the replay's
+values by at most 5e-12 relative (the integrators and the learning carry it
+along). The margin above
 that is for another machine with the same code: libm's ``exp``, ``tanh`` and
 ``remainder`` are not correctly rounded everywhere, and from Python 3.12 on
 ``sum()`` of floats is compensated (Neumaier), so a dot product or a norm

@@ -17,7 +17,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from roverd.control.mathutil import clamp, wrap_angle
+import numpy as np
+
+from roverd.control.mathutil import clamp, expm, wrap_angle
 from roverd.control.params import ReferenceConfig
 
 
@@ -97,6 +99,7 @@ class HeadingReference:
         self._rate_rad_s = 0.0
         self._phi_dt = -1.0
         self._phi = ((1.0, 0.0), (0.0, 1.0))
+        self._nominal: tuple[float, Transition, tuple[float, float]] | None = None
         self._gamma = (0.0, 0.0)
 
     @property
@@ -127,7 +130,23 @@ class HeadingReference:
         return self._heading_rad, rate, accel
 
     def _transition(self, dt_s: float) -> None:
-        self._phi, self._gamma = second_order_transition(self._wn, self._zeta, dt_s)
+        """The transition for ``dt_s``: the first ``dt`` seen by the series, others closed form.
+
+        Both are the exact discretisation (they agree to 1e-12). The first ``dt`` (the
+        nominal period: the lockstep simulator's only one, the daemon's first tick) keeps
+        the series ``expm`` it always had, worked out once and kept, so that every
+        constant-``dt`` run keeps its results to the bit (a closed loop carries a
+        last-bit difference into 1e-3 of a scenario's metrics, and a strict xfail of the
+        suite sits within 3e-7 of its bound). Any other ``dt`` -- the daemon's measured
+        one, new every tick -- is in closed form: 2 us, where the series took 54 us.
+        """
+        if self._nominal is None:
+            self._nominal = (dt_s, *_series_transition(self._wn, self._zeta, dt_s))
+        nominal_dt, phi, gamma = self._nominal
+        if dt_s == nominal_dt:
+            self._phi, self._gamma = phi, gamma
+        else:
+            self._phi, self._gamma = second_order_transition(self._wn, self._zeta, dt_s)
         self._phi_dt = dt_s
 
     def advance(self, command_rad: float, dt_s: float, hedge_rad_s2: float = 0.0) -> None:
@@ -161,9 +180,23 @@ class HeadingReference:
         )
 
 
+Transition = tuple[tuple[float, float], tuple[float, float]]
+
+
+def _series_transition(
+    wn: float, zeta: float, dt_s: float
+) -> tuple[Transition, tuple[float, float]]:
+    """``(Phi, Gamma)`` from the series ``expm`` of the 3 x 3 augmented matrix (numpy)."""
+    augmented = np.array([[0.0, 1.0, 0.0], [-(wn**2), -2.0 * zeta * wn, 1.0], [0.0, 0.0, 0.0]])
+    exp = expm(augmented * dt_s)
+    # plain floats: numpy scalars would make every step of the yaw channel slower
+    phi = ((float(exp[0, 0]), float(exp[0, 1])), (float(exp[1, 0]), float(exp[1, 1])))
+    return phi, (float(exp[0, 2]), float(exp[1, 2]))
+
+
 def second_order_transition(
     wn: float, zeta: float, dt_s: float
-) -> tuple[tuple[tuple[float, float], tuple[float, float]], tuple[float, float]]:
+) -> tuple[Transition, tuple[float, float]]:
     """Exact zero-order-hold discretisation of ``x'' = -wn^2 x - 2 zeta wn x' + u``.
 
     Returns ``(Phi, Gamma)``: ``Phi = exp(A dt)`` for ``A = [[0, 1], [-wn^2, -2 zeta
