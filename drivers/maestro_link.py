@@ -92,6 +92,10 @@ class MaestroLink:
     def go_home(self, now_s: float) -> None:
         self.serial.write(self.encoder.go_home(), now_s)
 
+    @property
+    def connected(self) -> bool:
+        return self.serial.connected
+
     def health(self) -> MaestroHealth:
         counters = self.serial.counters
         return MaestroHealth(

@@ -167,6 +167,12 @@ class ZenohLink:
 
     # -- presence ----------------------------------------------------------------------
 
+    @property
+    def thread_ids(self) -> list[int]:
+        """Native ids of the link's Python threads so far (the publisher's, the repliers')."""
+        threads = [self._outbox.thread, *(w.thread for w in self._workers.values())]
+        return [t.native_id for t in threads if t.native_id is not None]
+
     def poll_presence(self, limit: int) -> list[tuple[str, bool]]:
         """The latest liveliness change of each station, from rings Zenoh fills in Rust."""
         events: list[tuple[str, bool]] = []

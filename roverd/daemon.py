@@ -123,7 +123,9 @@ class Daemon:
     def run(self) -> int:
         signal.signal(signal.SIGTERM, self.request_stop)
         signal.signal(signal.SIGINT, self.request_stop)
-        helpers = [self.post.thread_id]
+        # every Python thread that can hold the GIL while the loop wants it; a station's
+        # reply thread starts later, from the loop thread, and inherits its priority
+        helpers = [self.post.thread_id, *self.link.thread_ids]
         if self.recorder is not None:
             helpers.append(self.recorder.writer_thread_id)
         applied = prepare_process(self.cfg.loop, [t for t in helpers if t is not None])

@@ -23,6 +23,11 @@ class NavSource(Protocol):
 
 
 class ServoSink(Protocol):
+    @property
+    def connected(self) -> bool:
+        """The link is up (read every tick; ``health`` builds the whole report)."""
+        ...
+
     def write_targets(self, targets: Mapping[int, int], now_s: float) -> bool: ...
 
     def service(self, now_s: float) -> None: ...

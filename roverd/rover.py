@@ -148,7 +148,7 @@ class Rover:
         dt = 0.0 if self._last_tick_s is None else now_s - self._last_tick_s
         self._last_tick_s = now_s
         # one reading of the servo link per tick, so every decision in it agrees (and replays)
-        self._servo_connected = self.servo.health().connected
+        self._servo_connected = self.servo.connected
         self.nav_intake.read(now_s, disarmed=self.modes.mode in (Mode.DISARMED, Mode.ESTOP))
         self._budget = IntakeBudget()  # what the network may bring until the next tick
         self._drain_ground_link(now_s)

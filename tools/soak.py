@@ -1,13 +1,15 @@
 """Soak: the HIL daemon for a long time with telemetry, recording and a ground station.
 
-    python -m roverd.tools.soak --seconds 3600 [--keep DIR] [--out result.json]
+    python -m roverd.tools.soak --seconds 3600 [--realtime 20] [--keep DIR] [--out result.json]
 
 The rover drives laps of the paper's path in PATH mode, re-armed and re-started
 each lap, with a ground station streaming heartbeats at 10 Hz and subscribed
 to telemetry, and the flight recorder on. Prints the daemon's loop statistics
 (rolling percentiles and the whole run's maxima, histograms and failsafes by
 reason, from its last status), its RSS once a minute (/proc), and its counters.
-When anything happened (an overrun, a failsafe, a tick error in the daemon's
+``--realtime N`` runs the daemon's loop at ``SCHED_FIFO`` priority N with its
+memory locked, as the shipped configuration does (needs CAP_SYS_NICE and
+CAP_IPC_LOCK; default 0: normal priority, memory not locked, as CI can). When anything happened (an overrun, a failsafe, a tick error in the daemon's
 log), the flight log and the daemon's log are copied to ``--keep`` first.
 """
 
@@ -72,11 +74,20 @@ def main() -> int:
     parser.add_argument(
         "--keep", type=Path, default=Path("soak-logs"), help="where a flight log is kept"
     )
+    parser.add_argument(
+        "--realtime", type=int, default=0, help="the daemon's SCHED_FIFO priority (0: off)"
+    )
     args = parser.parse_args()
+    # --realtime: the shipped [loop] settings (SCHED_FIFO, memory locked)
+    overrides = (
+        {"loop": {"realtime_priority": args.realtime, "lock_memory": True}}
+        if args.realtime
+        else None
+    )
     points = demo_path_points()
     log_path = Path(tempfile.mkstemp(prefix="roverd-soak-", suffix=".log")[1])
     rss: list[float] = []
-    with log_path.open("w") as daemon_out, fake_rover(None, "soak", None, daemon_out) as rover:
+    with log_path.open("w") as daemon_out, fake_rover(overrides, "soak", None, daemon_out) as rover:
         gs, daemon = rover.gs, rover.daemon
         telemetry_count = [0]
         gs.subscribe("telemetry", lambda _m: telemetry_count.__setitem__(0, telemetry_count[0] + 1))
@@ -123,6 +134,7 @@ def main() -> int:
             shutil.copy2(log_path, kept / "roverd.log")
     result = {
         "seconds": args.seconds,
+        "realtime_priority": args.realtime,
         "laps": laps,
         "ticks": loop.get("ticks"),
         "sample_ticks": loop.get("sample_ticks"),
