@@ -9,7 +9,15 @@ to telemetry, and the flight recorder on. Prints the daemon's loop statistics
 reason, from its last status), its RSS once a minute (/proc), and its counters.
 ``--realtime N`` runs the daemon's loop at ``SCHED_FIFO`` priority N with its
 memory locked, as the shipped configuration does (needs CAP_SYS_NICE and
-CAP_IPC_LOCK; default 0: normal priority, memory not locked, as CI can). When anything happened (an overrun, a failsafe, a tick error in the daemon's
+CAP_IPC_LOCK; default 0: normal priority, memory not locked, as CI can).
+
+Beside the daemon runs a stall witness (``roverd.tools.stall_witness``: a
+process that only sleeps to 100 Hz deadlines, at the loop's priority). Every
+tick of the flight log that started more than half a period late or ran
+longer than a period is a stall; each is judged "the machine's" when the
+witness was late at the same moment, else "the daemon's own".
+
+When anything happened (an overrun, a failsafe, a tick error in the daemon's
 log), the flight log and the daemon's log are copied to ``--keep`` first.
 """
 
@@ -18,14 +26,17 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
+import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 from typing import Any
 
+from roverd.flightlog import read_log
 from roverd.tools.demo import demo_path_points, fake_rover, wait_for_rover
 from roverd.tools.ground import GroundError
+from roverd.tools.stall_witness import coincident
 
 
 def rss_mb(pid: int) -> float:
@@ -35,6 +46,7 @@ def rss_mb(pid: int) -> float:
     return float("nan")
 
 
+RATE_HZ = 100.0  # the fake rover's loop rate (config/rover.toml)
 EXPECTED_WARNING = "security off"  # the fake rover listens on loopback without security
 
 
@@ -67,6 +79,56 @@ def anything_happened(loop: dict[str, Any], levels: dict[str, int]) -> list[str]
     return events
 
 
+def log_stalls(log_dir: Path, rate_hz: float) -> list[tuple[float, float]]:
+    """(start, end) [s, monotonic] of each tick that started more than half a period
+    late or ran longer than a period, from the flight log's ``/tick`` records."""
+    period = 1.0 / rate_hz
+    stalls = []
+    for mcap in sorted(log_dir.glob("*.mcap")):
+        for _topic, _t, rec in read_log(mcap, topics=["/tick"]):
+            t, dt, exec_s = rec["t_s"], rec["dt_s"], rec["exec_time_us"] / 1e6
+            if dt > 1.5 * period:
+                stalls.append((t - dt + period, t + exec_s))
+            elif exec_s > period:
+                stalls.append((t, t + exec_s))
+    return stalls
+
+
+def start_witness(seconds: float, realtime: int, out: Path) -> subprocess.Popen[bytes]:
+    return subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "roverd.tools.stall_witness",
+            "--seconds",
+            str(seconds),
+            "--realtime",
+            str(realtime),
+            "--out",
+            str(out),
+        ]
+    )
+
+
+def witness_verdict(witness_out: Path, stalls: list[tuple[float, float]]) -> dict[str, Any]:
+    witness = json.loads(witness_out.read_text()) if witness_out.exists() else {}
+    events = [(float(t), float(late)) for t, late in witness.get("events", [])]
+    both = coincident(stalls, events)
+    return {
+        "witness_late_wakeups": witness.get("late"),
+        "witness_max_late_ms": witness.get("max_late_ms"),
+        "witness_realtime": witness.get("realtime"),
+        "steal_s": witness.get("steal_s"),
+        "daemon_stalls": len(stalls),
+        "stalls_with_the_witness_late": sum(both),
+        "stalls_the_daemons_own": [
+            [round(a, 3), round((b - a) * 1000, 1)]
+            for (a, b), w in zip(stalls, both, strict=True)
+            if not w
+        ][:50],
+    }
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--seconds", type=float, default=300.0)
@@ -87,11 +149,13 @@ def main() -> int:
     points = demo_path_points()
     log_path = Path(tempfile.mkstemp(prefix="roverd-soak-", suffix=".log")[1])
     rss: list[float] = []
+    witness_out = log_path.with_suffix(".witness.json")
     with log_path.open("w") as daemon_out, fake_rover(overrides, "soak", None, daemon_out) as rover:
         gs, daemon = rover.gs, rover.daemon
         telemetry_count = [0]
         gs.subscribe("telemetry", lambda _m: telemetry_count.__setitem__(0, telemetry_count[0] + 1))
         wait_for_rover(gs, 30.0)
+        witness = start_witness(args.seconds + 5.0, args.realtime, witness_out)
         start = time.monotonic()
         next_rss = start + 60.0
         laps = 0
@@ -118,6 +182,8 @@ def main() -> int:
                 rss.append(round(rss_mb(daemon.pid), 1))
                 next_rss += 60.0
         rss_end = rss_mb(daemon.pid)
+        witness.terminate()
+        witness.wait(10.0)
         final = gs.latest("status", 3.0) or {}
         loop = final.get("loop", {})
         daemon_out.flush()
@@ -125,6 +191,8 @@ def main() -> int:
         events = anything_happened(loop, levels)
         if unanswered:
             events.append(f"{len(unanswered)} commands unanswered (at s {unanswered[:20]})")
+        stalls = log_stalls(rover.directory / "logs", RATE_HZ)
+        verdict = witness_verdict(witness_out, stalls)
         kept = None
         if events:
             kept = args.keep / time.strftime("soak-%Y%m%dT%H%M%SZ", time.gmtime())
@@ -153,10 +221,12 @@ def main() -> int:
         "counters": final.get("counters"),
         "daemon_log_lines": levels,
         "unanswered_commands": unanswered,
+        "stalls": verdict,
         "events": events,
         "kept": str(kept) if kept else None,
     }
     log_path.unlink()
+    witness_out.unlink(missing_ok=True)
     print(json.dumps(result, indent=2))
     if args.out:
         args.out.write_text(json.dumps(result, indent=2))

@@ -1,0 +1,131 @@
+"""A witness of the machine's stalls: a tiny periodic process beside the daemon.
+
+    python -m roverd.tools.stall_witness --seconds 3600 [--realtime 20] [--out stalls.json]
+
+It sleeps to absolute deadlines at ``--rate-hz`` (100: the loop's rate), at the
+same ``SCHED_FIFO`` priority as the loop, memory locked, with no other thread,
+no GIL to share and next to no work; every wake-up later than
+``--threshold-ms`` is written down with its ``CLOCK_MONOTONIC`` time (the
+clock the daemon's flight log uses). When the daemon and the witness are late
+at the same moment, the machine stalled them both (the hypervisor took the
+vCPU, the kernel ran something above them); when the daemon alone is late,
+the cause is in the daemon. The machine's steal time over the run (``/proc/stat``)
+is reported beside it. Ends on ``--seconds`` or SIGTERM, and writes its
+result (JSON) to ``--out`` or standard output.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from types import FrameType
+
+from roverd.realtime import lock_memory
+
+MAX_EVENTS = 100_000
+
+
+def steal_s() -> float:
+    """The machine's steal time so far, all CPUs (``/proc/stat``; 0 where not kept)."""
+    try:
+        fields = Path("/proc/stat").read_text().splitlines()[0].split()
+    except OSError:
+        return 0.0
+    steal = int(fields[8]) if len(fields) > 8 else 0
+    return steal / os.sysconf("SC_CLK_TCK")
+
+
+@dataclass
+class WitnessResult:
+    rate_hz: float
+    threshold_ms: float
+    realtime: bool
+    wakeups: int = 0
+    late: int = 0  # wake-ups later than the threshold
+    max_late_ms: float = 0.0
+    steal_s: float = 0.0
+    # (monotonic time of the wake-up [s], how late [ms]), oldest first
+    events: list[tuple[float, float]] = field(default_factory=list)
+
+
+def run_witness(
+    seconds: float, rate_hz: float, threshold_ms: float, realtime: int, stop: list[bool]
+) -> WitnessResult:
+    is_rt = False
+    if realtime > 0:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(realtime))
+            is_rt = True
+        except (PermissionError, OSError):
+            pass
+        lock_memory()
+    result = WitnessResult(rate_hz, threshold_ms, is_rt)
+    period_ns = round(1e9 / rate_hz)
+    threshold_ns = threshold_ms * 1e6
+    steal0 = steal_s()
+    start = time.monotonic_ns()
+    deadline = start + period_ns
+    end = start + round(seconds * 1e9)
+    while not stop[0] and deadline < end:
+        delay = deadline - time.monotonic_ns()
+        if delay > 0:
+            time.sleep(delay / 1e9)
+        woke = time.monotonic_ns()
+        late = woke - deadline
+        result.wakeups += 1
+        if late > threshold_ns:
+            result.late += 1
+            result.max_late_ms = max(result.max_late_ms, late / 1e6)
+            if len(result.events) < MAX_EVENTS:
+                result.events.append((woke / 1e9, round(late / 1e6, 3)))
+        # absolute deadlines; a wake-up late by whole periods skips them, as the loop does
+        deadline += period_ns * max(1, (woke - deadline) // period_ns + 1)
+    result.steal_s = round(steal_s() - steal0, 3)
+    return result
+
+
+def coincident(
+    stalls: list[tuple[float, float]], events: list[tuple[float, float]], slack_s: float = 0.005
+) -> list[bool]:
+    """For each stall (start, end) [s], whether a witness wake-up late by enough to
+    overlap it happened within ``slack_s`` of it (the witness's own lateness spans
+    ``[woke - late, woke]``)."""
+    spans = sorted((t - late_ms / 1000.0, t) for t, late_ms in events)
+    out = []
+    for start, end in stalls:
+        out.append(any(a <= end + slack_s and b >= start - slack_s for a, b in spans))
+    return out
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--seconds", type=float, default=60.0)
+    parser.add_argument("--rate-hz", type=float, default=100.0)
+    parser.add_argument("--threshold-ms", type=float, default=2.0)
+    parser.add_argument("--realtime", type=int, default=0, help="SCHED_FIFO priority (0: off)")
+    parser.add_argument("--out", type=Path)
+    args = parser.parse_args()
+    stop = [False]
+
+    def request_stop(signum: int, frame: FrameType | None) -> None:
+        stop[0] = True
+
+    signal.signal(signal.SIGTERM, request_stop)
+    signal.signal(signal.SIGINT, request_stop)
+    result = run_witness(args.seconds, args.rate_hz, args.threshold_ms, args.realtime, stop)
+    text = json.dumps(asdict(result))
+    if args.out:
+        args.out.write_text(text)
+    else:
+        print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
