@@ -239,6 +239,8 @@ class LoopConfig(_Frozen):
     lock_memory: bool = True
     gc_freeze: bool = True
     switch_interval_s: Annotated[float, Field(gt=0.0, le=0.1)] = 0.0005
+    # the loop thread runs on this CPU only (sched_setaffinity); None: wherever the kernel puts it
+    cpu: Annotated[int, Field(ge=0, le=1023)] | None = None
     # the NAV420's packets start the ticks (deadlines still bound them); false: the loop
     # sleeps to its own deadlines and takes whatever bytes arrived (before issue 11)
     sensor_driven: bool = True

@@ -35,6 +35,17 @@ def set_realtime_priority(priority: int, thread_id: int = 0) -> bool:
     return True
 
 
+def pin_to_cpu(cpu: int) -> bool:
+    """Run the calling thread on ``cpu`` only; False (logged) where this machine lacks it."""
+    allowed = os.sched_getaffinity(0)
+    if cpu not in allowed:
+        log.warning("loop.cpu not pinned: no such CPU here", cpu=cpu, allowed=sorted(allowed))
+        return False
+    os.sched_setaffinity(0, {cpu})
+    log.info("loop thread pinned", cpu=cpu)
+    return True
+
+
 def lock_memory() -> bool:
     libc_name = ctypes.util.find_library("c")
     if libc_name is None:
@@ -67,6 +78,7 @@ def prepare_process(cfg: LoopConfig, helper_threads: Sequence[int] = ()) -> dict
         for thread_id in helper_threads:
             set_realtime_priority(max(1, cfg.realtime_priority - 1), thread_id)
     applied = {
+        "cpu_pinned": pin_to_cpu(cfg.cpu) if cfg.cpu is not None else False,
         "realtime": realtime,
         "memory_locked": lock_memory() if cfg.lock_memory else False,
         "gc_frozen": False,

@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import os
+import threading
+
+from roverd.realtime import pin_to_cpu
 from roverd.tools.stall_witness import coincident, run_witness
 
 
@@ -23,3 +27,22 @@ def test_the_witness_counts_its_wakeups_and_logs_each_late_one() -> None:
     assert times == sorted(times)
     none = run_witness(0.2, 100.0, threshold_ms=1000.0, realtime=0, stop=[False])
     assert none.late == 0 and none.events == []
+
+
+def test_the_loop_thread_is_pinned_only_to_a_cpu_this_machine_has() -> None:
+    cpu = min(os.sched_getaffinity(0))
+    seen: dict[str, object] = {}
+
+    def in_a_thread() -> None:  # affinity is per thread: keep the test process's own
+        seen["absent"] = pin_to_cpu(100_000)
+        seen["after_absent"] = os.sched_getaffinity(0)
+        seen["present"] = pin_to_cpu(cpu)
+        seen["after_present"] = os.sched_getaffinity(0)
+
+    before = os.sched_getaffinity(0)
+    thread = threading.Thread(target=in_a_thread)
+    thread.start()
+    thread.join()
+    assert seen["absent"] is False and seen["after_absent"] == before
+    assert seen["present"] is True and seen["after_present"] == {cpu}
+    assert os.sched_getaffinity(0) == before

@@ -12,7 +12,8 @@ memory locked, as the shipped configuration does (needs CAP_SYS_NICE and
 CAP_IPC_LOCK; default 0: normal priority, memory not locked, as CI can).
 
 Beside the daemon runs a stall witness (``roverd.tools.stall_witness``: a
-process that only sleeps to 100 Hz deadlines, at the loop's priority). Every
+process that only sleeps to 100 Hz deadlines, at the loop's priority, on the
+loop's CPU with ``--cpu N``, which pins both). Every
 tick of the flight log that started more than half a period late or ran
 longer than a period is a stall; each is judged "the machine's" when the
 witness was late at the same moment, else "the daemon's own".
@@ -94,7 +95,10 @@ def log_stalls(log_dir: Path, rate_hz: float) -> list[tuple[float, float]]:
     return stalls
 
 
-def start_witness(seconds: float, realtime: int, out: Path) -> subprocess.Popen[bytes]:
+def start_witness(
+    seconds: float, realtime: int, out: Path, cpu: int | None
+) -> subprocess.Popen[bytes]:
+    pin = ["--cpu", str(cpu)] if cpu is not None else []
     return subprocess.Popen(
         [
             sys.executable,
@@ -106,6 +110,7 @@ def start_witness(seconds: float, realtime: int, out: Path) -> subprocess.Popen[
             str(realtime),
             "--out",
             str(out),
+            *pin,
         ]
     )
 
@@ -139,13 +144,17 @@ def main() -> int:
     parser.add_argument(
         "--realtime", type=int, default=0, help="the daemon's SCHED_FIFO priority (0: off)"
     )
+    parser.add_argument(
+        "--cpu", type=int, help="pin the daemon's loop thread and the witness to this CPU"
+    )
     args = parser.parse_args()
     # --realtime: the shipped [loop] settings (SCHED_FIFO, memory locked)
-    overrides = (
-        {"loop": {"realtime_priority": args.realtime, "lock_memory": True}}
-        if args.realtime
-        else None
-    )
+    loop_cfg: dict[str, Any] = {}
+    if args.realtime:
+        loop_cfg.update(realtime_priority=args.realtime, lock_memory=True)
+    if args.cpu is not None:
+        loop_cfg["cpu"] = args.cpu
+    overrides = {"loop": loop_cfg} if loop_cfg else None
     points = demo_path_points()
     log_path = Path(tempfile.mkstemp(prefix="roverd-soak-", suffix=".log")[1])
     rss: list[float] = []
@@ -155,7 +164,7 @@ def main() -> int:
         telemetry_count = [0]
         gs.subscribe("telemetry", lambda _m: telemetry_count.__setitem__(0, telemetry_count[0] + 1))
         wait_for_rover(gs, 30.0)
-        witness = start_witness(args.seconds + 5.0, args.realtime, witness_out)
+        witness = start_witness(args.seconds + 5.0, args.realtime, witness_out, args.cpu)
         start = time.monotonic()
         next_rss = start + 60.0
         laps = 0
@@ -203,6 +212,7 @@ def main() -> int:
     result = {
         "seconds": args.seconds,
         "realtime_priority": args.realtime,
+        "cpu": args.cpu,
         "laps": laps,
         "ticks": loop.get("ticks"),
         "sample_ticks": loop.get("sample_ticks"),

@@ -1,6 +1,6 @@
 """A witness of the machine's stalls: a tiny periodic process beside the daemon.
 
-    python -m roverd.tools.stall_witness --seconds 3600 [--realtime 20] [--out stalls.json]
+    python -m roverd.tools.stall_witness --seconds 3600 [--realtime 20] [--cpu 1] [--out stalls.json]
 
 It sleeps to absolute deadlines at ``--rate-hz`` (100: the loop's rate), at the
 same ``SCHED_FIFO`` priority as the loop, memory locked, with no other thread,
@@ -9,7 +9,10 @@ no GIL to share and next to no work; every wake-up later than
 clock the daemon's flight log uses). When the daemon and the witness are late
 at the same moment, the machine stalled them both (the hypervisor took the
 vCPU, the kernel ran something above them); when the daemon alone is late,
-the cause is in the daemon. The machine's steal time over the run (``/proc/stat``)
+the cause is in the daemon. A hypervisor stalls one vCPU at a time, so the
+witness must share the loop's CPU to see what the loop saw: pin both
+(``--cpu`` here, ``loop.cpu`` there); unpinned, a "daemon's own" stall may be
+the machine's on the other vCPU. The machine's steal time over the run (``/proc/stat``)
 is reported beside it. Ends on ``--seconds`` or SIGTERM, and writes its
 result (JSON) to ``--out`` or standard output.
 """
@@ -46,6 +49,7 @@ class WitnessResult:
     rate_hz: float
     threshold_ms: float
     realtime: bool
+    cpu: int | None = None
     wakeups: int = 0
     late: int = 0  # wake-ups later than the threshold
     max_late_ms: float = 0.0
@@ -55,8 +59,15 @@ class WitnessResult:
 
 
 def run_witness(
-    seconds: float, rate_hz: float, threshold_ms: float, realtime: int, stop: list[bool]
+    seconds: float,
+    rate_hz: float,
+    threshold_ms: float,
+    realtime: int,
+    stop: list[bool],
+    cpu: int | None = None,
 ) -> WitnessResult:
+    if cpu is not None:
+        os.sched_setaffinity(0, {cpu})
     is_rt = False
     if realtime > 0:
         try:
@@ -65,7 +76,7 @@ def run_witness(
         except (PermissionError, OSError):
             pass
         lock_memory()
-    result = WitnessResult(rate_hz, threshold_ms, is_rt)
+    result = WitnessResult(rate_hz, threshold_ms, is_rt, cpu)
     period_ns = round(1e9 / rate_hz)
     threshold_ns = threshold_ms * 1e6
     steal0 = steal_s()
@@ -109,6 +120,7 @@ def main() -> int:
     parser.add_argument("--rate-hz", type=float, default=100.0)
     parser.add_argument("--threshold-ms", type=float, default=2.0)
     parser.add_argument("--realtime", type=int, default=0, help="SCHED_FIFO priority (0: off)")
+    parser.add_argument("--cpu", type=int, help="run on this CPU only (the loop's)")
     parser.add_argument("--out", type=Path)
     args = parser.parse_args()
     stop = [False]
@@ -118,7 +130,9 @@ def main() -> int:
 
     signal.signal(signal.SIGTERM, request_stop)
     signal.signal(signal.SIGINT, request_stop)
-    result = run_witness(args.seconds, args.rate_hz, args.threshold_ms, args.realtime, stop)
+    result = run_witness(
+        args.seconds, args.rate_hz, args.threshold_ms, args.realtime, stop, args.cpu
+    )
     text = json.dumps(asdict(result))
     if args.out:
         args.out.write_text(text)
