@@ -118,6 +118,9 @@ def start_witness(
 def witness_verdict(witness_out: Path, stalls: list[tuple[float, float]]) -> dict[str, Any]:
     witness = json.loads(witness_out.read_text()) if witness_out.exists() else {}
     events = [(float(t), float(late)) for t, late in witness.get("events", [])]
+    # only while the witness watched (the log goes on until the daemon stops)
+    watched = witness.get("started_s", 0.0), witness.get("ended_s", float("inf"))
+    stalls = [s for s in stalls if watched[0] <= s[0] and s[1] <= watched[1]]
     both = coincident(stalls, events)
     return {
         "witness_late_wakeups": witness.get("late"),

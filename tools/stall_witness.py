@@ -1,6 +1,6 @@
 """A witness of the machine's stalls: a tiny periodic process beside the daemon.
 
-    python -m roverd.tools.stall_witness --seconds 3600 [--realtime 20] [--cpu 1] [--out stalls.json]
+    python -m roverd.tools.stall_witness --seconds 3600 [--realtime 20] [--cpu 1] [--out F]
 
 It sleeps to absolute deadlines at ``--rate-hz`` (100: the loop's rate), at the
 same ``SCHED_FIFO`` priority as the loop, memory locked, with no other thread,
@@ -54,6 +54,8 @@ class WitnessResult:
     late: int = 0  # wake-ups later than the threshold
     max_late_ms: float = 0.0
     steal_s: float = 0.0
+    started_s: float = 0.0  # CLOCK_MONOTONIC span watched
+    ended_s: float = 0.0
     # (monotonic time of the wake-up [s], how late [ms]), oldest first
     events: list[tuple[float, float]] = field(default_factory=list)
 
@@ -81,6 +83,7 @@ def run_witness(
     threshold_ns = threshold_ms * 1e6
     steal0 = steal_s()
     start = time.monotonic_ns()
+    result.started_s = start / 1e9
     deadline = start + period_ns
     end = start + round(seconds * 1e9)
     while not stop[0] and deadline < end:
@@ -97,6 +100,7 @@ def run_witness(
                 result.events.append((woke / 1e9, round(late / 1e6, 3)))
         # absolute deadlines; a wake-up late by whole periods skips them, as the loop does
         deadline += period_ns * max(1, (woke - deadline) // period_ns + 1)
+    result.ended_s = time.monotonic_ns() / 1e9
     result.steal_s = round(steal_s() - steal0, 3)
     return result
 
