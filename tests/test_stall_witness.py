@@ -5,7 +5,10 @@ from __future__ import annotations
 import os
 import threading
 
+import pytest
+
 from roverd.realtime import pin_to_cpu
+from roverd.tools.hil import _place
 from roverd.tools.stall_witness import coincident, run_witness
 
 
@@ -46,3 +49,20 @@ def test_the_loop_thread_is_pinned_only_to_a_cpu_this_machine_has() -> None:
     assert seen["absent"] is False and seen["after_absent"] == before
     assert seen["present"] is True and seen["after_present"] == {cpu}
     assert os.sched_getaffinity(0) == before
+
+
+def test_the_fake_rover_reports_a_placement_it_cannot_have_and_runs_on(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    before = os.sched_getaffinity(0)
+    done: list[bool] = []
+
+    def in_a_thread() -> None:
+        _place(0, 100_000)  # no such CPU; priority 0 asks for none
+        done.append(os.sched_getaffinity(0) == before)
+
+    thread = threading.Thread(target=in_a_thread)
+    thread.start()
+    thread.join()
+    assert done == [True]
+    assert "--cpu 100000 not applied" in capsys.readouterr().err

@@ -26,7 +26,7 @@ import tempfile
 import threading
 import time
 import tomllib
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -46,9 +46,9 @@ def free_port() -> int:
 
 
 def start_hil(
-    directory: Path, scenario: Path | None
+    directory: Path, scenario: Path | None, extra_args: Sequence[str] = ()
 ) -> tuple[subprocess.Popen[str], dict[str, str]]:
-    cmd = [sys.executable, "-m", "roverd.tools.hil", "--dir", str(directory)]
+    cmd = [sys.executable, "-m", "roverd.tools.hil", "--dir", str(directory), *extra_args]
     if scenario:
         cmd += ["--scenario", str(scenario)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
@@ -161,8 +161,11 @@ def fake_rover(
     daemon_output: Any = subprocess.DEVNULL,
     port: int | None = None,
     take_control: bool = True,
+    hil_args: Sequence[str] = (),
 ) -> Iterator[FakeRover]:
     """roverd-hil and roverd as child processes, Zenoh on a loopback port; all cleaned up.
+
+    ``hil_args`` go to ``roverd-hil`` (``--realtime N``, ``--cpu N``).
 
     ``overrides`` may name the rover (``{"name": "max2"}``) or keep its flight log
     (``{"log": {"directory": ...}}``: outside the folder removed at the end).
@@ -171,7 +174,7 @@ def fake_rover(
     procs: list[subprocess.Popen[Any]] = []
     name = str((overrides or {}).get("name", "max1"))
     try:
-        hil, info = start_hil(directory, scenario)
+        hil, info = start_hil(directory, scenario, hil_args)
         procs.append(hil)
         port = port or free_port()
         config = write_daemon_config(

@@ -15,6 +15,7 @@ import argparse
 import contextlib
 import json
 import math
+import os
 import shutil
 import signal
 import sys
@@ -189,7 +190,29 @@ def _parser() -> argparse.ArgumentParser:
         default=0.5,
         help="the fake Maestro's serial timeout [s] (0: off)",
     )
+    parser.add_argument(
+        "--realtime",
+        type=int,
+        default=0,
+        help="SCHED_FIFO priority of the rig (0: off): it stands in for devices whose clocks "
+        "no other process delays",
+    )
+    parser.add_argument("--cpu", type=int, help="run the rig on this CPU only")
     return parser
+
+
+def _place(realtime: int, cpu: int | None) -> None:
+    """The rig's scheduling (its own thread, before the ptys exist); failures are reported."""
+    if cpu is not None:
+        try:
+            os.sched_setaffinity(0, {cpu})
+        except OSError as err:
+            print(f"roverd-hil: --cpu {cpu} not applied: {err}", file=sys.stderr)
+    if realtime > 0:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(realtime))
+        except OSError as err:
+            print(f"roverd-hil: --realtime {realtime} not applied: {err}", file=sys.stderr)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -210,6 +233,7 @@ def main(argv: list[str] | None = None) -> int:
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
+    _place(args.realtime, args.cpu)
     rig = HilRig(directory, scenario, rover, args.maestro_timeout or None)
     try:
         print(

@@ -13,7 +13,10 @@ CAP_IPC_LOCK; default 0: normal priority, memory not locked, as CI can).
 
 Beside the daemon runs a stall witness (``roverd.tools.stall_witness``: a
 process that only sleeps to 100 Hz deadlines, at the loop's priority, on the
-loop's CPU with ``--cpu N``, which pins both). Every
+loop's CPU with ``--cpu N``, which pins both). The fake rover (``roverd-hil``)
+stands in for devices whose clocks nothing on the rover's CPU delays: with
+``--realtime`` it runs at ``SCHED_FIFO`` 5 below the loop, and with ``--cpu``
+on another CPU, so a late packet is rarely the simulator's. Every
 tick of the flight log that started more than half a period late or ran
 longer than a period is a stall; each is judged "the machine's" when the
 witness was late at the same moment, else "the daemon's own".
@@ -26,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -158,11 +162,23 @@ def main() -> int:
     if args.cpu is not None:
         loop_cfg["cpu"] = args.cpu
     overrides = {"loop": loop_cfg} if loop_cfg else None
+    # the fake rover stands in for devices with clocks of their own: at --realtime it runs
+    # just below the loop, on the other CPU when the loop is pinned
+    hil_args: list[str] = []
+    if args.realtime:
+        hil_args += ["--realtime", str(max(1, args.realtime - 5))]
+    if args.cpu is not None:
+        others = sorted(os.sched_getaffinity(0) - {args.cpu})
+        if others:
+            hil_args += ["--cpu", str(others[0])]
     points = demo_path_points()
     log_path = Path(tempfile.mkstemp(prefix="roverd-soak-", suffix=".log")[1])
     rss: list[float] = []
     witness_out = log_path.with_suffix(".witness.json")
-    with log_path.open("w") as daemon_out, fake_rover(overrides, "soak", None, daemon_out) as rover:
+    with (
+        log_path.open("w") as daemon_out,
+        fake_rover(overrides, "soak", None, daemon_out, hil_args=hil_args) as rover,
+    ):
         gs, daemon = rover.gs, rover.daemon
         telemetry_count = [0]
         gs.subscribe("telemetry", lambda _m: telemetry_count.__setitem__(0, telemetry_count[0] + 1))
