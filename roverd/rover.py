@@ -26,6 +26,7 @@ from roverd.devices import calibrations, pulse_targets
 from roverd.flightlog import FlightRecorder
 from roverd.guidance import Path, PathFollower
 from roverd.hold import HoldLatch, path_complete
+from roverd.intake import GroundIntake
 from roverd.messages import (
     Adapt,
     Arm,
@@ -50,30 +51,14 @@ from roverd.modes import DRIVING, Event, ModeMachine
 from roverd.navcheck import NavPlausibility
 from roverd.navintake import NavIntake
 from roverd.ports import GroundLink, NavSource, ServoSink
-from roverd.reporting import Reporter, ns
+from roverd.reporting import Reporter
 from roverd.sysid import manoeuvre_setpoint
 from roverd.timing import Scheduler
 
 log = structlog.get_logger("roverd")
 
-# Per tick: the loop's share of what the network may bring. Beyond these the rest
-# waits in the link's bounded per-station queues (or is dropped there), never here.
-MAX_COMMANDS_PER_TICK = 16
-MAX_COMMAND_BYTES_PER_TICK = 200_000  # one full path upload, or many small commands
-MAX_PRESENCE_PER_TICK = 16
 HELD_PREFIX = "in HOLD after: "  # a failsafe's reason once its cause has cleared
-LOGGED_REFUSAL_BYTES = 256  # refused payloads are cut to this in the flight log
-ESTOP_PUT_REPLY = b'{"accepted": true, "via": "estop key"}'
 LOG_REPEAT_S = 1.0
-
-
-@dataclass
-class IntakeBudget:
-    """What one tick period may take from the network, between ticks included."""
-
-    commands: int = MAX_COMMANDS_PER_TICK
-    bytes: int = MAX_COMMAND_BYTES_PER_TICK
-    presence: int = MAX_PRESENCE_PER_TICK
 
 
 @dataclass
@@ -121,7 +106,7 @@ class Rover:
         self.nav_intake = NavIntake(cfg.nav420, nav, self._nav_sample_refused)
         self.failsafes: list[str] = []
         self._held_by: list[str] = []  # the failsafe reasons of the HOLD we are in
-        self._budget = IntakeBudget()
+        self.intake = GroundIntake(self)
         self._last_tick_s: float | None = None
         self._last_operator_s = -math.inf
         self._drive = Command(0.0, 0.0)
@@ -150,8 +135,8 @@ class Rover:
         # one reading of the servo link per tick, so every decision in it agrees (and replays)
         self._servo_connected = self.servo.connected
         self.nav_intake.read(now_s, disarmed=self.modes.mode in (Mode.DISARMED, Mode.ESTOP))
-        self._budget = IntakeBudget()  # what the network may bring until the next tick
-        self._drain_ground_link(now_s)
+        self.intake.new_period()
+        self.intake.drain(now_s)
         self._apply_failsafes(now_s)
         outputs = self._control(now_s, dt)
         self._write_servos(outputs, now_s)
@@ -165,7 +150,7 @@ class Rover:
         Their effects reach the servos at the next tick, as before; what this saves is the
         reply's wait for that tick.
         """
-        self._drain_ground_link(now_s)
+        self.intake.drain(now_s)
 
     @property
     def nav(self) -> NavSource:
@@ -235,73 +220,6 @@ class Rover:
     def _nav_sample_refused(self, reason: str, now_s: float) -> None:
         self.counters.nav_samples_refused += 1
         self._log_throttled("nav420 sample refused", now_s, reason=reason)
-
-    def _drain_ground_link(self, now_s: float) -> None:
-        """Presence, ESTOP puts and commands, within what is left of this tick's budget."""
-        if self.link is None:
-            return
-        budget = self._budget
-        events = self.link.poll_presence(budget.presence)
-        budget.presence -= len(events)
-        for station, alive in events:
-            self.reporter.record(
-                "/presence",
-                ns(now_s),
-                {"t_s": now_s, "tick": self._ticks, "station": station, "alive": alive},
-            )
-            self.authority.presence(station, alive)
-            if alive:
-                log.info("ground station present", station=station)
-            else:
-                log.warning("ground station gone", station=station)
-        # the ESTOP key: a put, drained whole every tick, needs no reply and no parsing
-        for station in self.link.poll_estops():
-            self.emergency_stop(station, now_s)
-            self._log_command(now_s, station, b"", ESTOP_PUT_REPLY, via="put")
-        incoming_commands = (
-            self.link.poll_commands(budget.commands, budget.bytes)
-            if budget.commands > 0 and budget.bytes > 0
-            else []
-        )
-        budget.commands -= len(incoming_commands)
-        budget.bytes -= sum(len(i.payload) for i in incoming_commands)
-        for incoming in incoming_commands:
-            reply = self.handle_command(incoming.payload, now_s, incoming.station)
-            encoded = reply.model_dump_json(by_alias=True).encode()
-            incoming.reply(encoded)
-            self._log_command(now_s, incoming.station, incoming.payload, encoded, reply=reply)
-        dropped = self.authority.expire_lease(now_s)
-        if dropped:
-            log.warning(dropped)
-
-    def _log_command(
-        self,
-        now_s: float,
-        station: str,
-        payload: bytes,
-        encoded: bytes,
-        reply: CommandReply | None = None,
-        via: str = "query",
-    ) -> None:
-        """To the flight log; a refused payload is cut to LOGGED_REFUSAL_BYTES (length kept)."""
-        if self.recorder is None:
-            return
-        kept = payload
-        if reply is not None and not reply.accepted and len(payload) > LOGGED_REFUSAL_BYTES:
-            kept = payload[:LOGGED_REFUSAL_BYTES]
-        self.reporter.record(
-            "/command",
-            ns(now_s),
-            {
-                "t_s": now_s,
-                "tick": self._ticks,
-                "station": station,
-                "via": via,
-                "payload": kept.decode("utf-8", "replace"),
-                "payload_bytes": len(payload),
-                "reply": encoded.decode(),
-            },
-        )
 
     def emergency_stop(self, station: str, now_s: float) -> None:
         """ESTOP from any operator's key: always, whatever the mode, whoever is in control."""

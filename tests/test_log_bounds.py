@@ -8,7 +8,8 @@ import time
 from pathlib import Path
 
 from roverd.flightlog import FlightRecorder, read_log
-from roverd.rover import LOGGED_REFUSAL_BYTES, Rover
+from roverd.intake import LOGGED_REFUSAL_BYTES
+from roverd.rover import Rover
 
 from .fakes import FakeLink
 from .test_rover import Rig

@@ -205,7 +205,7 @@ def test_command_flood_is_rate_limited_per_station() -> None:
                 json.dumps({"schema": 1, "seq": i, "command": {"type": "heartbeat"}}).encode(),
             )
         )
-    rig.run(0.2)  # at most MAX_COMMANDS_PER_TICK (16) a tick
+    rig.run(0.2)  # at most intake.MAX_COMMANDS_PER_TICK (16) a tick
     assert rig.rover.counters.commands_rate_limited > 150
     assert rig.send({"type": "arm"}, station="laptop")["accepted"]  # others are not starved
 
