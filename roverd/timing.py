@@ -23,17 +23,22 @@ WINDOW = 2000  # ticks kept for percentiles (20 s at 100 Hz)
 
 
 class RollingStats:
-    """The last ``WINDOW`` values of one figure; percentiles on demand (not per tick)."""
+    """The last ``WINDOW`` values of one figure; percentiles on demand (not per tick).
+
+    A plain list, not a numpy array: ``add`` runs in the tick, whose code starts cold
+    after each wait, and a list's store touches none of numpy's machinery.
+    """
 
     def __init__(self, window: int = WINDOW) -> None:
-        self._values = np.zeros(window)
+        self._values = [0.0] * window
         self._n = 0
         self.max_ever = 0.0
 
     def add(self, value: float) -> None:
         self._values[self._n % len(self._values)] = value
         self._n += 1
-        self.max_ever = max(self.max_ever, value)
+        if value > self.max_ever:
+            self.max_ever = value
 
     def copy(self) -> RollingStats:
         """The same figures, apart from this one (for a reader on another thread)."""
@@ -47,7 +52,7 @@ class RollingStats:
         """(p50, p99, max) over the window; zeros before the first value."""
         if self._n == 0:
             return (0.0, 0.0, 0.0)
-        values = self._values[: min(self._n, len(self._values))]
+        values = np.array(self._values[: min(self._n, len(self._values))])
         # np.percentile's linear interpolation from one partition: ~10 us instead of ~50 us
         # for each of the three figures a status carries (its tick must stay in budget)
         last = len(values) - 1
