@@ -1,0 +1,68 @@
+"""The stall witness beside the soak: its lateness log and how stalls are matched to it."""
+
+from __future__ import annotations
+
+import os
+import threading
+
+import pytest
+
+from roverd.realtime import pin_to_cpu
+from roverd.tools.hil import _place
+from roverd.tools.stall_witness import coincident, run_witness
+
+
+def test_a_stall_overlapping_a_late_wakeup_is_the_machines() -> None:
+    # the witness woke at 10.020 s, 15 ms late: it was stalled over [10.005, 10.020]
+    events = [(10.020, 15.0)]
+    stalls = [(10.010, 10.030), (10.100, 10.120), (9.990, 10.004)]
+    assert coincident(stalls, events, slack_s=0.002) == [True, False, True]
+    assert coincident(stalls, [], slack_s=0.002) == [False, False, False]
+
+
+def test_the_witness_counts_its_wakeups_and_logs_each_late_one() -> None:
+    every = run_witness(0.3, 100.0, threshold_ms=0.0, realtime=0, stop=[False])
+    assert 15 <= every.wakeups <= 31
+    # every wake-up is some nanoseconds late: at a zero threshold each is logged
+    assert every.late == every.wakeups == len(every.events)
+    assert all(late > 0.0 for _t, late in every.events)
+    times = [t for t, _late in every.events]
+    assert times == sorted(times)
+    none = run_witness(0.2, 100.0, threshold_ms=1000.0, realtime=0, stop=[False])
+    assert none.late == 0 and none.events == []
+
+
+def test_the_loop_thread_is_pinned_only_to_a_cpu_this_machine_has() -> None:
+    cpu = min(os.sched_getaffinity(0))
+    seen: dict[str, object] = {}
+
+    def in_a_thread() -> None:  # affinity is per thread: keep the test process's own
+        seen["absent"] = pin_to_cpu(100_000)
+        seen["after_absent"] = os.sched_getaffinity(0)
+        seen["present"] = pin_to_cpu(cpu)
+        seen["after_present"] = os.sched_getaffinity(0)
+
+    before = os.sched_getaffinity(0)
+    thread = threading.Thread(target=in_a_thread)
+    thread.start()
+    thread.join()
+    assert seen["absent"] is False and seen["after_absent"] == before
+    assert seen["present"] is True and seen["after_present"] == {cpu}
+    assert os.sched_getaffinity(0) == before
+
+
+def test_the_fake_rover_reports_a_placement_it_cannot_have_and_runs_on(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    before = os.sched_getaffinity(0)
+    done: list[bool] = []
+
+    def in_a_thread() -> None:
+        _place(0, 100_000)  # no such CPU; priority 0 asks for none
+        done.append(os.sched_getaffinity(0) == before)
+
+    thread = threading.Thread(target=in_a_thread)
+    thread.start()
+    thread.join()
+    assert done == [True]
+    assert "--cpu 100000 not applied" in capsys.readouterr().err
