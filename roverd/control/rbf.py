@@ -75,23 +75,80 @@ class RbfBasis:
         self.size = 1 + self._n_inputs + len(self._axis) ** self._n_inputs
 
     def __call__(self, inputs: Sequence[float]) -> list[float]:
-        xs = []
-        factors = []
-        k, axis = self._k, self._axis
-        for value, mid, half in zip(inputs, self._mid, self._half, strict=True):
-            x = (value - mid) / half
-            x = -2.0 if x < -2.0 else 2.0 if x > 2.0 else x
-            xs.append(x)
-            factors.append([math.exp(-k * (x - a) * (x - a)) for a in axis])
-        if len(factors) == 1:
-            grid = factors[0]
-        elif len(factors) == 2:
-            grid = [a * b for a, b in itertools.product(*factors)]
-        elif len(factors) == 3:
-            grid = [a * b * c for a, b, c in itertools.product(*factors)]
-        else:
-            grid = [math.prod(f) for f in itertools.product(*factors)]
-        return [1.0, *xs, *grid]
+        if self._n_inputs == 2:
+            return self._two(inputs)
+        if self._n_inputs == 3:
+            return self._three_by_three(inputs) if len(self._axis) == 3 else self._three(inputs)
+        k, axis, exp = self._k, self._axis, math.exp
+        xs = [self._normalised(value, i) for i, value in enumerate(inputs)]
+        factors = [[exp(-k * (x - a) * (x - a)) for a in axis] for x in xs]
+        return [1.0, *xs, *[math.prod(f) for f in itertools.product(*factors)]]
+
+    def _normalised(self, value: float, i: int) -> float:
+        x = (value - self._mid[i]) / self._half[i]
+        return -2.0 if x < -2.0 else 2.0 if x > 2.0 else x
+
+    # The two shapes the controller uses, written out (issue 11's step budget): the same
+    # operations as the general case, (a b) c in itertools.product's order, a b made once.
+    def _two(self, inputs: Sequence[float]) -> list[float]:
+        k, axis, exp = self._k, self._axis, math.exp
+        v0, v1 = inputs
+        (m0, m1), (h0, h1) = self._mid, self._half
+        x0 = (v0 - m0) / h0
+        x0 = -2.0 if x0 < -2.0 else 2.0 if x0 > 2.0 else x0
+        x1 = (v1 - m1) / h1
+        x1 = -2.0 if x1 < -2.0 else 2.0 if x1 > 2.0 else x1
+        f0 = [exp(-k * (x0 - a) * (x0 - a)) for a in axis]
+        f1 = [exp(-k * (x1 - a) * (x1 - a)) for a in axis]
+        return [1.0, x0, x1, *[a * b for a in f0 for b in f1]]
+
+    def _three(self, inputs: Sequence[float]) -> list[float]:
+        k, axis, exp = self._k, self._axis, math.exp
+        v0, v1, v2 = inputs
+        (m0, m1, m2), (h0, h1, h2) = self._mid, self._half
+        x0 = (v0 - m0) / h0
+        x0 = -2.0 if x0 < -2.0 else 2.0 if x0 > 2.0 else x0
+        x1 = (v1 - m1) / h1
+        x1 = -2.0 if x1 < -2.0 else 2.0 if x1 > 2.0 else x1
+        x2 = (v2 - m2) / h2
+        x2 = -2.0 if x2 < -2.0 else 2.0 if x2 > 2.0 else x2
+        f0 = [exp(-k * (x0 - a) * (x0 - a)) for a in axis]
+        f1 = [exp(-k * (x1 - a) * (x1 - a)) for a in axis]
+        f2 = [exp(-k * (x2 - a) * (x2 - a)) for a in axis]
+        return [1.0, x0, x1, x2, *[ab * c for ab in [a * b for a in f0 for b in f1] for c in f2]]
+
+    def _three_by_three(self, inputs: Sequence[float]) -> list[float]:
+        """:meth:`_three` for three centres an input (the default, the yaw channel's 31):
+        the exponentials and the innermost product written out, 1 us less a call."""
+        k, exp = self._k, math.exp
+        a0, a1, a2 = self._axis
+        v0, v1, v2 = inputs
+        (m0, m1, m2), (h0, h1, h2) = self._mid, self._half
+        x0 = (v0 - m0) / h0
+        x0 = -2.0 if x0 < -2.0 else 2.0 if x0 > 2.0 else x0
+        x1 = (v1 - m1) / h1
+        x1 = -2.0 if x1 < -2.0 else 2.0 if x1 > 2.0 else x1
+        x2 = (v2 - m2) / h2
+        x2 = -2.0 if x2 < -2.0 else 2.0 if x2 > 2.0 else x2
+        f0 = (
+            exp(-k * (x0 - a0) * (x0 - a0)),
+            exp(-k * (x0 - a1) * (x0 - a1)),
+            exp(-k * (x0 - a2) * (x0 - a2)),
+        )
+        f1 = (
+            exp(-k * (x1 - a0) * (x1 - a0)),
+            exp(-k * (x1 - a1) * (x1 - a1)),
+            exp(-k * (x1 - a2) * (x1 - a2)),
+        )
+        c0 = exp(-k * (x2 - a0) * (x2 - a0))
+        c1 = exp(-k * (x2 - a1) * (x2 - a1))
+        c2 = exp(-k * (x2 - a2) * (x2 - a2))
+        out = [1.0, x0, x1, x2]
+        for a in f0:
+            for b in f1:
+                ab = a * b
+                out += (ab * c0, ab * c1, ab * c2)
+        return out
 
 
 def training_ratio(kp: float, ki: float, damping: float) -> float:
@@ -133,6 +190,8 @@ class AdaptiveChannel:
         self.noise_var = 0.0  # running variance of what the filter took out
         self.dead_zone = dead_zone
         self.at_bound = False
+        self._alpha_dt = -1.0  # the dt the filter's two gains below are for
+        self._alpha = self._noise_alpha = 0.0
 
     def output(self, phi: Sequence[float]) -> float:
         return float(sum(map(operator.mul, self.weights, phi)))
@@ -143,15 +202,17 @@ class AdaptiveChannel:
 
     def observe(self, z_integral: float, z_error: float, dt_s: float) -> float:
         """Filter ``s``, update the noise estimate and the dead-zone; return ``s`` past it."""
-        s = self.training_signal(z_integral, z_error)
+        s = z_error + self.rho * z_integral  # training_signal, inline
         if not math.isfinite(s):
             return 0.0
-        alpha = min(1.0, dt_s / self._filter_tau_s)
+        if dt_s != self._alpha_dt:
+            self._alpha_dt = dt_s
+            self._alpha = min(1.0, dt_s / self._filter_tau_s)
+            self._noise_alpha = min(1.0, dt_s / NOISE_TIME_CONSTANT_S)
+        alpha = self._alpha
         self.filtered += alpha * (s - self.filtered)
         residual = s - self.filtered
-        self.noise_var += min(1.0, dt_s / NOISE_TIME_CONSTANT_S) * (
-            residual * residual - self.noise_var
-        )
+        self.noise_var += self._noise_alpha * (residual * residual - self.noise_var)
         # a white noise of variance v leaves v * alpha / (2 - alpha) after the filter
         filtered_sigma = math.sqrt(self.noise_var * alpha / (2.0 - alpha))
         self.dead_zone = max(self._dead_zone_min, self._noise_sigmas * filtered_sigma)
