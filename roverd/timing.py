@@ -37,8 +37,7 @@ class RollingStats:
     def add(self, value: float) -> None:
         self._values[self._n % len(self._values)] = value
         self._n += 1
-        if value > self.max_ever:
-            self.max_ever = value
+        self.max_ever = max(self.max_ever, value)
 
     def copy(self) -> RollingStats:
         """The same figures, apart from this one (for a reader on another thread)."""
