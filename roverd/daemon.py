@@ -3,10 +3,12 @@
 Each tick runs on this (the main) thread within its budget. What the tick
 reports is built after it on the post-tick thread (``roverd/posttick.py``:
 telemetry and status JSON, flight-log records), which the loop wakes once the
-tick is done; the recorder's and the Zenoh outbox's threads only write what
-they are handed. Zenoh callbacks are plain channel puts inside Zenoh. On
-SIGTERM or SIGINT the loop ends after the current tick and neutral pulses are
-written before the process exits; the Maestro's serial timeout covers the
+tick is done, and which writes the tick's flight-log records to the file
+(one write into the page cache; the recorder's own thread takes over after
+a slow write); the Zenoh outbox's thread only puts what it is handed. Zenoh
+callbacks are plain channel puts inside Zenoh. On SIGTERM or SIGINT the loop
+ends after the current tick and neutral pulses are written before the process
+exits; the Maestro's serial timeout covers the
 cases where the process cannot do that (``kill -9``, a crash, a hung kernel).
 """
 
@@ -179,8 +181,8 @@ class Daemon:
                     log.critical("giving up after repeated tick failures")
                     return 1
             self.scheduler.finished(timing)
-            # the post-tick thread builds the reports (and every so many ticks has the
-            # recorder write its batch) while the loop waits for the next sample
+            # the post-tick thread builds the reports and writes the tick's flight-log
+            # records while the loop waits for the next sample
             if self.recorder is not None and self.scheduler.ticks % RECORDER_KICK_EVERY_TICKS == 0:
                 self.post.submit(_kick, self.recorder)
             self.post.kick()
