@@ -115,6 +115,11 @@ def test_estop_put_stops_even_when_the_command_queue_is_flooded(rig: SecureRig) 
     """ESTOP on its own key needs no query reply: B's estop put stops A's drive."""
     a, b = rig.station("laptop-1"), rig.station("laptop-2")
     rig.wait_healthy(a)
+    # B's session must be up before its put: Zenoh does not queue a put made before the
+    # session knows the rover's subscriber. This is the likely cause of two failures in
+    # full-suite runs (not proven); an operator's console shows the rover's status
+    # before its ESTOP is pressed, so waiting for it tests what an operator does
+    rig.wait_healthy(b)
     drive_manual(rig, a, 0.4)
     with streaming(a, {"type": "manual", "throttle": 0.4, "steer": 0.0}):
         assert wait_for(lambda: rig.hil.fake_maestro.pulse_us(0) > 1600.0, 5.0)
