@@ -30,7 +30,7 @@ from roverd.drivers.maestro_link import MaestroLink
 from roverd.drivers.nav420_link import Nav420Link
 from roverd.flightlog import FlightRecorder
 from roverd.posttick import PostTick
-from roverd.realtime import prepare_process
+from roverd.realtime import ProcessSettings, prepare_process
 from roverd.rover import Rover
 from roverd.timing import Scheduler
 from roverd.tomlwrite import dumps
@@ -118,6 +118,7 @@ class Daemon:
         self.rover.reporter.defer_to(self.post.submit)
         self.notifier = Notifier()
         self.tick_errors = 0
+        self.process_settings = ProcessSettings()
 
     def request_stop(self, signum: int, frame: FrameType | None) -> None:
         self.stop_requested = True
@@ -130,7 +131,9 @@ class Daemon:
         helpers = [self.post.thread_id, *self.link.thread_ids]
         if self.recorder is not None:
             helpers.append(self.recorder.writer_thread_id)
-        applied = prepare_process(self.cfg.loop, [t for t in helpers if t is not None])
+        self.process_settings = prepare_process(
+            self.cfg.loop, [t for t in helpers if t is not None]
+        )
         log.info(
             "roverd running",
             rover=self.cfg.name,
@@ -139,7 +142,7 @@ class Daemon:
             maestro=self.cfg.maestro.port,
             listen=self.cfg.zenoh.listen,
             connect=self.cfg.zenoh.connect,
-            **applied,
+            **self.process_settings.applied,
         )
         self.notifier.ready()
         code = 0
@@ -214,6 +217,7 @@ class Daemon:
                 written=self.recorder.stats.written,
                 dropped=self.recorder.stats.dropped,
             )
+        closers.append(self.process_settings.release)
         for closer in closers:
             try:
                 closer()

@@ -6,8 +6,11 @@ import ctypes
 import ctypes.util
 import gc
 import os
+import struct
 import sys
 from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
 
 import structlog
 
@@ -15,6 +18,7 @@ from roverd.config import LoopConfig
 
 log = structlog.get_logger("roverd")
 MCL_CURRENT, MCL_FUTURE = 1, 2
+CPU_DMA_LATENCY = Path("/dev/cpu_dma_latency")
 
 
 def set_realtime_priority(priority: int, thread_id: int = 0) -> bool:
@@ -64,7 +68,71 @@ def lock_memory() -> bool:
     return True
 
 
-def prepare_process(cfg: LoopConfig, helper_threads: Sequence[int] = ()) -> dict[str, bool]:
+class PmQosRequest:
+    """A CPU wake-up latency bound held for as long as its descriptor is open (PM QoS).
+
+    The kernel keeps every CPU out of idle states whose exit latency exceeds the
+    smallest value any process holds open on ``/dev/cpu_dma_latency`` (a 32-bit
+    integer, microseconds; Documentation/power/pm_qos_interface.rst); 0 leaves only
+    polling. Measured here (``bench_tick --sleep-ms 10``): a tick that waited 10 ms
+    in the halted idle state ran at 304-359 us p50, with the request held at 0 at
+    99-176 us, since the halted vCPU loses its caches to whatever the host runs
+    meanwhile. The price is a CPU that never sleeps: power, and on a shared host
+    its whole time. The request ends when the descriptor closes, so a crashed
+    daemon leaves nothing behind.
+    """
+
+    def __init__(self, fd: int, latency_us: int) -> None:
+        self._fd: int | None = fd
+        self.latency_us = latency_us
+
+    @classmethod
+    def hold(cls, latency_us: int, path: Path = CPU_DMA_LATENCY) -> PmQosRequest | None:
+        """Open and write the request; None (logged, with the way to allow it) if refused."""
+        try:
+            fd = os.open(path, os.O_WRONLY | os.O_CLOEXEC)
+        except OSError as err:
+            log.info(
+                "CPU wake-up latency not bounded (loop.cpu_dma_latency_us)",
+                reason=str(err),
+                hint="let the daemon's group write /dev/cpu_dma_latency "
+                "(systemd/60-roverd-cpu-dma-latency.rules) or run it with CAP_DAC_OVERRIDE",
+            )
+            return None
+        try:
+            os.write(fd, struct.pack("=i", latency_us))
+        except OSError as err:
+            os.close(fd)
+            log.info("CPU wake-up latency not bounded", reason=str(err), path=str(path))
+            return None
+        log.info("CPU wake-up latency bounded (PM QoS)", latency_us=latency_us, path=str(path))
+        return cls(fd, latency_us)
+
+    @property
+    def held(self) -> bool:
+        return self._fd is not None
+
+    def close(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+
+@dataclass
+class ProcessSettings:
+    """What :func:`prepare_process` made take effect, and the request it holds."""
+
+    applied: dict[str, bool] = field(default_factory=dict)
+    pm_qos: PmQosRequest | None = None
+
+    def release(self) -> None:
+        if self.pm_qos is not None:
+            self.pm_qos.close()
+
+
+def prepare_process(
+    cfg: LoopConfig, helper_threads: Sequence[int] = (), pm_qos_path: Path = CPU_DMA_LATENCY
+) -> ProcessSettings:
     """Apply the [loop] settings; return what took effect (for the status message).
 
     ``helper_threads`` (native ids) get the priority below the loop's: a Python thread
@@ -83,10 +151,14 @@ def prepare_process(cfg: LoopConfig, helper_threads: Sequence[int] = ()) -> dict
         "memory_locked": lock_memory() if cfg.lock_memory else False,
         "gc_frozen": False,
     }
+    pm_qos = None
+    if cfg.cpu_dma_latency_us is not None:
+        pm_qos = PmQosRequest.hold(cfg.cpu_dma_latency_us, pm_qos_path)
+    applied["cpu_latency_bounded"] = pm_qos is not None
     if cfg.gc_freeze:
         # everything allocated at start-up is moved out of the collector's sight, so a
         # collection during a tick walks only what the loop itself allocates
         gc.collect()
         gc.freeze()
         applied["gc_frozen"] = True
-    return applied
+    return ProcessSettings(applied, pm_qos)

@@ -35,9 +35,15 @@ def process_cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def loop_figures(seconds: float, log_enabled: bool = False, realtime: int = 0) -> dict[str, Any]:
+def loop_figures(
+    seconds: float,
+    log_enabled: bool = False,
+    realtime: int = 0,
+    cpu_dma_latency_us: int | None = None,
+) -> dict[str, Any]:
     """Drive PATH on the HIL for ``seconds``; the daemon's loop stats and CPU use."""
-    overrides = {"log": {"enabled": log_enabled}, "loop": {"realtime_priority": realtime}}
+    loop = {"realtime_priority": realtime, "cpu_dma_latency_us": cpu_dma_latency_us}
+    overrides = {"log": {"enabled": log_enabled}, "loop": loop}
     with fake_rover(overrides, "bench") as rover:
         gs = rover.gs
         wait_for_rover(gs, 20.0)
@@ -98,8 +104,18 @@ def main() -> int:
     parser.add_argument("--seconds", type=float, default=30.0)
     parser.add_argument("--realtime", type=int, default=0, help="the daemon's SCHED_FIFO priority")
     parser.add_argument("--no-log", action="store_true", help="flight recorder off")
+    parser.add_argument(
+        "--cpu-dma-latency-us",
+        type=int,
+        help="hold /dev/cpu_dma_latency at this value in the daemon (loop.cpu_dma_latency_us)",
+    )
     args = parser.parse_args()
-    loop = loop_figures(args.seconds, log_enabled=not args.no_log, realtime=args.realtime)
+    loop = loop_figures(
+        args.seconds,
+        log_enabled=not args.no_log,
+        realtime=args.realtime,
+        cpu_dma_latency_us=args.cpu_dma_latency_us,
+    )
     pe, ex, age = loop["period_error_us"], loop["exec_time_us"], loop["sample_age_ms"]
     print(
         f"loop at 100 Hz over {loop['ticks']} ticks: period error p50 {pe[0]:.0f} us, "
@@ -112,6 +128,7 @@ def main() -> int:
     print(f"  overruns {loop['overruns']}, missed periods {loop['missed_periods']}")
     print(
         f"  recorder {'off' if args.no_log else 'on'}, realtime priority {args.realtime}, "
+        f"cpu_dma_latency_us {args.cpu_dma_latency_us}, "
         f"daemon CPU {loop['cpu_fraction'] * 100:.1f}% of a core, "
         f"sample ticks {loop.get('sample_ticks')} of {loop['ticks']}"
     )

@@ -227,6 +227,7 @@ class LatencyRig:
         sensor_driven: bool = True,
         seed: int = 0,
         rig_priority: int = 30,
+        cpu_dma_latency_us: int | None = None,
     ) -> None:
         self.directory = directory
         self.rig_priority = rig_priority
@@ -241,6 +242,7 @@ class LatencyRig:
         self.commands: list[tuple[int, dict[int, float]]] = []
         self.packets_sent = 0
         self.config = directory / "roverd.toml"
+        self.cpu_dma_latency_us = cpu_dma_latency_us
         self.config.write_text(dumps(self._config(loop_rate_hz, realtime_priority, sensor_driven)))
         self.daemon: subprocess.Popen[bytes] | None = None
         self._mp = multiprocessing.get_context("spawn")
@@ -273,6 +275,7 @@ class LatencyRig:
                 "realtime_priority": priority,
                 "lock_memory": False,
                 "sensor_driven": sensor_driven,
+                "cpu_dma_latency_us": self.cpu_dma_latency_us,
             },
             "log": {"directory": str(self.directory / "logs")},
         }
@@ -484,10 +487,18 @@ def main() -> int:
     parser.add_argument("--old-loop", action="store_true", help="loop.sensor_driven = false")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", type=Path, help="write the latencies and round trips here")
+    parser.add_argument(
+        "--cpu-dma-latency-us",
+        type=int,
+        help="the daemon holds /dev/cpu_dma_latency at this (loop.cpu_dma_latency_us)",
+    )
     args = parser.parse_args()
     sys.setswitchinterval(0.0005)
     with latency_rig(
-        realtime_priority=args.realtime, sensor_driven=not args.old_loop, seed=args.seed
+        realtime_priority=args.realtime,
+        sensor_driven=not args.old_loop,
+        seed=args.seed,
+        cpu_dma_latency_us=args.cpu_dma_latency_us,
     ) as rig:
         rig.run(pulses=args.pulses)
         result = rig.result()

@@ -154,11 +154,18 @@ def main() -> int:
     parser.add_argument(
         "--cpu", type=int, help="pin the daemon's loop thread and the witness to this CPU"
     )
+    parser.add_argument(
+        "--cpu-dma-latency-us",
+        type=int,
+        help="the daemon holds /dev/cpu_dma_latency at this (loop.cpu_dma_latency_us)",
+    )
     args = parser.parse_args()
     # --realtime: the shipped [loop] settings (SCHED_FIFO, memory locked)
     loop_cfg: dict[str, Any] = {}
     if args.realtime:
         loop_cfg.update(realtime_priority=args.realtime, lock_memory=True)
+    if args.cpu_dma_latency_us is not None:
+        loop_cfg["cpu_dma_latency_us"] = args.cpu_dma_latency_us
     if args.cpu is not None:
         loop_cfg["cpu"] = args.cpu
     overrides = {"loop": loop_cfg} if loop_cfg else None

@@ -92,6 +92,11 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--seconds", type=float, default=30.0)
     parser.add_argument("--realtime", type=int, default=0, help="the daemon's SCHED_FIFO priority")
+    parser.add_argument(
+        "--cpu-dma-latency-us",
+        type=int,
+        help="the daemon holds /dev/cpu_dma_latency at this (loop.cpu_dma_latency_us)",
+    )
     args = parser.parse_args()
     with tempfile.TemporaryDirectory(prefix="roverd-sections-") as tmp:
         site = Path(tmp) / "site"
@@ -104,7 +109,12 @@ def main() -> int:
         )
         from roverd.tools.bench_loop import loop_figures  # noqa: PLC0415
 
-        loop = loop_figures(args.seconds, log_enabled=True, realtime=args.realtime)
+        loop = loop_figures(
+            args.seconds,
+            log_enabled=True,
+            realtime=args.realtime,
+            cpu_dma_latency_us=args.cpu_dma_latency_us,
+        )
         dumps = sorted(Path(tmp).glob("sections-*.json"))
         if not dumps:
             print("no tick was timed (the wrappers did not reach the daemon)")
