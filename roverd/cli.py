@@ -61,6 +61,9 @@ def _run(path: Path) -> int:
         print(f"roverd: {err}", file=sys.stderr)
         return 2
     configure_logging()
+    from roverd.realtime import limit_footprint  # noqa: PLC0415
+
+    limit_footprint()  # before Zenoh, numpy or the daemon start a thread
     from roverd.daemon import Daemon  # noqa: PLC0415 (zenoh and serial only to run)
 
     try:

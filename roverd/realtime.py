@@ -8,6 +8,7 @@ import gc
 import os
 import struct
 import sys
+import threading
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,6 +20,9 @@ from roverd.config import LoopConfig
 log = structlog.get_logger("roverd")
 MCL_CURRENT, MCL_FUTURE = 1, 2
 CPU_DMA_LATENCY = Path("/dev/cpu_dma_latency")
+M_ARENA_MAX = -8  # glibc's mallopt parameter (malloc.h)
+# CPython's own thread stack where a platform's default is small (musl): ample for Python
+THREAD_STACK_BYTES = 1 << 20
 
 
 def set_realtime_priority(priority: int, thread_id: int = 0) -> bool:
@@ -66,6 +70,31 @@ def lock_memory() -> bool:
         return False
     log.info("memory locked (mlockall)")
     return True
+
+
+def limit_footprint(arenas: int = 1, stack_bytes: int = THREAD_STACK_BYTES) -> dict[str, bool]:
+    """Before the daemon starts any thread: fewer malloc arenas, smaller thread stacks.
+
+    With ``lock_memory`` every mapping is made resident, and two glibc defaults then
+    cost real memory: an arena of 64 MB for each thread that allocates while another
+    holds the main one, and an 8 MB stack (``ulimit -s``) for each Python thread.
+    Measured with memory locked (the HIL daemon, ``/proc/<pid>/smaps``): 437 MB
+    resident, of them two 64 MB arenas and six 8 MB stacks, against the unit's
+    ``MemoryMax=512M``. The loop's threads take turns on the GIL, so one arena
+    costs them no contention worth having; Zenoh's Rust threads allocate too and
+    share it. numpy's OpenBLAS starts a pool of threads (one per further CPU, each with
+    an 8 MB stack and its own buffers) that the loop's 3x3 algebra never needs: it is
+    held to the calling thread, if numpy is not imported yet.
+    """
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    threading.stack_size(stack_bytes)
+    libc_name = ctypes.util.find_library("c")
+    arenas_set = False
+    if libc_name is not None:
+        libc = ctypes.CDLL(libc_name, use_errno=True)
+        mallopt = getattr(libc, "mallopt", None)  # glibc's; absent from musl
+        arenas_set = bool(mallopt is not None and mallopt(M_ARENA_MAX, arenas) == 1)
+    return {"malloc_arenas_limited": arenas_set, "thread_stack_limited": True}
 
 
 class PmQosRequest:

@@ -27,6 +27,7 @@ from roverd.flightlog import FlightRecorder
 from roverd.guidance import Path, PathFollower
 from roverd.hold import HoldLatch, path_complete
 from roverd.intake import GroundIntake
+from roverd.manoeuvres import manoeuvre_setpoint
 from roverd.messages import (
     Adapt,
     Arm,
@@ -52,7 +53,6 @@ from roverd.navcheck import NavPlausibility
 from roverd.navintake import NavIntake
 from roverd.ports import GroundLink, NavSource, ServoSink
 from roverd.reporting import Reporter
-from roverd.sysid import manoeuvre_setpoint
 from roverd.timing import Scheduler
 
 log = structlog.get_logger("roverd")

@@ -6,7 +6,9 @@ Method: the run of ``roverd.tools.bench_loop`` (``roverd-hil`` and ``roverd``
 as separate processes, PATH driving at 100 Hz, telemetry at 50 Hz, the
 flight recorder on), with the daemon's ``Rover.tick`` and the calls it makes
 (the NAV420 intake, the ground link's intake, the failsafes, the controller
-with the path follower, the servo write, the reporter's snapshot) each timed
+with the path follower, the servo write, the reporter's snapshot; and inside
+them the path follower, the adaptive step, the Maestro link's write and its
+service of replies, printed indented and left out of the shares) each timed
 with ``perf_counter_ns`` by wrappers that a ``sitecustomize`` on the daemon's
 ``PYTHONPATH`` puts around them: the daemon's code is not changed. The ground
 link's intake between ticks is not counted. Prints p50/p90/p99 of each part
@@ -31,6 +33,13 @@ PARTS = (
     ("controller and path follower", "roverd.rover", "Rover", "_control"),
     ("servo write", "roverd.rover", "Rover", "_write_servos"),
     ("reporter snapshot", "roverd.reporting", "Reporter", "after_tick"),
+)
+# parts of the parts above (printed indented, left out of the shares)
+SUBPARTS = (
+    ("  path follower", "roverd.guidance", "PathFollower", "update"),
+    ("  adaptive controller step", "roverd.control.adaptive", "AdaptiveController", "step"),
+    ("  Maestro targets write", "roverd.drivers.maestro_link", "MaestroLink", "write_targets"),
+    ("  Maestro replies, error poll", "roverd.drivers.maestro_link", "MaestroLink", "service"),
 )
 
 SITECUSTOMIZE = """
@@ -101,7 +110,7 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix="roverd-sections-") as tmp:
         site = Path(tmp) / "site"
         site.mkdir()
-        parts = [list(p) for p in PARTS]
+        parts = [list(p) for p in PARTS + SUBPARTS]
         (site / "sitecustomize.py").write_text(SITECUSTOMIZE.format(parts=parts))
         os.environ["ROVERD_TICK_SECTIONS_DIR"] = tmp
         os.environ["PYTHONPATH"] = os.pathsep.join(
@@ -126,18 +135,19 @@ def main() -> int:
     )
     medians = {}
     print(f"{'part of the tick':32s} {'p50 us':>8s} {'p90 us':>8s} {'p99 us':>8s}  share")
-    names = [name for name, *_ in PARTS] + ["whole tick"]
+    names = [name for name, *_ in PARTS + SUBPARTS] + ["whole tick"]
     for name in names:
         values = [v / 1000.0 for v in rows[name][500:]]
         if not values:
             continue
         medians[name] = statistics.median(values)
-    parts_total = sum(v for k, v in medians.items() if k != "whole tick")
+    top = {name for name, *_ in PARTS}
+    parts_total = sum(v for k, v in medians.items() if k in top)
     for name in names:
         values = [v / 1000.0 for v in rows[name][500:]]
         if not values:
             continue
-        share = "" if name == "whole tick" else f"{100.0 * medians[name] / parts_total:5.1f}%"
+        share = f"{100.0 * medians[name] / parts_total:5.1f}%" if name in top else ""
         print(
             f"{name:32s} {medians[name]:8.1f} {percentile(values, 0.9):8.1f} "
             f"{percentile(values, 0.99):8.1f}  {share}"
