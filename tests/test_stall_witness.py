@@ -66,3 +66,20 @@ def test_the_fake_rover_reports_a_placement_it_cannot_have_and_runs_on(
     thread.join()
     assert done == [True]
     assert "--cpu 100000 not applied" in capsys.readouterr().err
+
+
+def test_a_stale_failsafe_while_the_witness_was_late_is_the_machines() -> None:
+    from roverd.tools.soak import failsafe_verdicts  # noqa: PLC0415
+
+    stale = ["nav420: stale, last sample 0.11 s ago"]
+    onsets = [
+        (100.0, 99.89, stale),  # the witness woke 40 ms late at 99.95: the machine stalled
+        (200.0, 199.89, stale),  # the witness was on time: nothing explains it
+        (300.0, 299.89, ["maestro: link down"]),  # not the sensor's silence
+    ]
+    events = [(99.95, 40.0), (199.5, 30.0), (300.0, 50.0)]
+    verdicts = failsafe_verdicts(onsets, events)
+    assert [v["verdict"] for v in verdicts] == ["the machine's", "unexplained", "unexplained"]
+    assert verdicts[0]["witness_late_ms"] == 40.0
+    assert verdicts[0]["nav420_silent_ms"] == 110.0
+    assert verdicts[1]["witness_late_ms"] == 0.0

@@ -21,6 +21,11 @@ tick of the flight log that started more than half a period late or ran
 longer than a period is a stall; each is judged "the machine's" when the
 witness was late at the same moment, else "the daemon's own".
 
+Each failsafe is judged too: one that says the NAV420 went stale while the
+witness was late between the last NAV420 bytes the daemon read and the
+failsafe is "the machine's" (the fake rover's process did not run either);
+any other is "unexplained" and counted so.
+
 When anything happened (an overrun, a failsafe, a tick error in the daemon's
 log), the flight log and the daemon's log are copied to ``--keep`` first.
 """
@@ -29,6 +34,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import shutil
 import subprocess
@@ -84,6 +90,51 @@ def anything_happened(loop: dict[str, Any], levels: dict[str, int]) -> list[str]
     return events
 
 
+def failsafe_onsets(log_dir: Path) -> list[tuple[float, float, list[str]]]:
+    """(time [s, monotonic], time of the last tick that read NAV420 bytes, reasons) of
+    each tick of the flight log whose failsafes say more than the tick before's."""
+    onsets: list[tuple[float, float, list[str]]] = []
+    before: set[str] = set()
+    last_bytes_s = float("nan")
+    for mcap in sorted(log_dir.glob("*.mcap")):
+        for _topic, _t, rec in read_log(mcap, topics=["/tick"]):
+            reasons = {r for r in rec.get("failsafes") or [] if not r.startswith("held")}
+            new = sorted(reasons - before)
+            if new and rec["mode"] == "HOLD":
+                onsets.append((rec["t_s"], last_bytes_s, new))
+            before = reasons
+            if rec.get("nav420_raw_b64"):
+                last_bytes_s = rec["t_s"]
+    return onsets
+
+
+def failsafe_verdicts(
+    onsets: list[tuple[float, float, list[str]]], events: list[tuple[float, float]]
+) -> list[dict[str, Any]]:
+    """Each failsafe with what the witness saw between the last NAV420 bytes and it.
+
+    A stale NAV420 while the witness (which only sleeps, at the loop's priority) was
+    late too is the machine's: the fake rover's process did not run either. Any
+    other failsafe is left "unexplained" for a reader of the kept flight log.
+    """
+    verdicts = []
+    for t, last_bytes_s, reasons in onsets:
+        start = t - 0.2 if math.isnan(last_bytes_s) else last_bytes_s
+        overlap = [late for woke, late in events if woke >= start and woke - late / 1000 <= t]
+        stale = all(r.startswith("nav420: stale") for r in reasons)
+        judged = "the machine's" if stale and overlap else "unexplained"
+        verdicts.append(
+            {
+                "t_s": round(t, 3),
+                "reasons": reasons,
+                "nav420_silent_ms": round((t - start) * 1000, 1),
+                "witness_late_ms": max(overlap, default=0.0),
+                "verdict": judged,
+            }
+        )
+    return verdicts
+
+
 def log_stalls(log_dir: Path, rate_hz: float) -> list[tuple[float, float]]:
     """(start, end) [s, monotonic] of each tick that started more than half a period
     late or ran longer than a period, from the flight log's ``/tick`` records."""
@@ -119,9 +170,13 @@ def start_witness(
     )
 
 
-def witness_verdict(witness_out: Path, stalls: list[tuple[float, float]]) -> dict[str, Any]:
+def witness_events(witness_out: Path) -> tuple[dict[str, Any], list[tuple[float, float]]]:
     witness = json.loads(witness_out.read_text()) if witness_out.exists() else {}
-    events = [(float(t), float(late)) for t, late in witness.get("events", [])]
+    return witness, [(float(t), float(late)) for t, late in witness.get("events", [])]
+
+
+def witness_verdict(witness_out: Path, stalls: list[tuple[float, float]]) -> dict[str, Any]:
+    witness, events = witness_events(witness_out)
     # only while the witness watched (the log goes on until the daemon stops)
     watched = witness.get("started_s", 0.0), witness.get("ended_s", float("inf"))
     stalls = [s for s in stalls if watched[0] <= s[0] and s[1] <= watched[1]]
@@ -228,6 +283,9 @@ def main() -> int:
             events.append(f"{len(unanswered)} commands unanswered (at s {unanswered[:20]})")
         stalls = log_stalls(rover.directory / "logs", RATE_HZ)
         verdict = witness_verdict(witness_out, stalls)
+        failsafes = failsafe_verdicts(
+            failsafe_onsets(rover.directory / "logs"), witness_events(witness_out)[1]
+        )
         kept = None
         if events:
             kept = args.keep / time.strftime("soak-%Y%m%dT%H%M%SZ", time.gmtime())
@@ -249,6 +307,8 @@ def main() -> int:
         "period_error_hist_us": loop.get("period_error_hist_us"),
         "sample_age_hist_ms": loop.get("sample_age_hist_ms"),
         "failsafes_by_reason": loop.get("failsafes_by_reason"),
+        "failsafes_judged": failsafes,
+        "failsafes_unexplained": sum(f["verdict"] == "unexplained" for f in failsafes),
         "overruns": loop.get("overruns"),
         "missed_periods": loop.get("missed_periods"),
         "rss_mb_each_minute": rss,
