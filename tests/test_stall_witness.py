@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import threading
+from pathlib import Path
 
 import pytest
 
@@ -83,3 +84,31 @@ def test_a_stale_failsafe_while_the_witness_was_late_is_the_machines() -> None:
     assert verdicts[0]["witness_late_ms"] == 40.0
     assert verdicts[0]["nav420_silent_ms"] == 110.0
     assert verdicts[1]["witness_late_ms"] == 0.0
+
+
+def test_failsafe_onsets_are_read_from_the_flight_log(tmp_path: Path) -> None:
+    from roverd.config import RoverConfig  # noqa: PLC0415
+    from roverd.flightlog import FlightRecorder  # noqa: PLC0415
+    from roverd.tomlwrite import dumps  # noqa: PLC0415
+    from roverd.tools.soak import failsafe_onsets  # noqa: PLC0415
+
+    directory = tmp_path / "logs"
+    directory.mkdir()
+    recorder = FlightRecorder(
+        directory / "a.mcap",
+        {"source": "test", "rate_hz": 100.0},
+        dumps(RoverConfig().model_dump(mode="json")),
+    )
+    stale = "nav420: stale, last sample 0.11 s ago"
+    ticks = [
+        (1.00, "PATH", [], "AAAA"),
+        (1.01, "PATH", [], ""),  # no NAV420 bytes from here on
+        (1.11, "HOLD", [stale], ""),  # the onset: a driving rover sent to HOLD
+        (1.12, "HOLD", ["in HOLD after: " + stale], "AAAA"),  # held, not a new one
+        (2.00, "HOLD", ["ground station lost"], ""),  # already in HOLD: no onset
+    ]
+    for k, (t, mode, failsafes, raw) in enumerate(ticks):
+        record = {"t_s": t, "tick": k, "mode": mode, "failsafes": failsafes}
+        assert recorder.log("/tick", int(t * 1e9), {**record, "nav420_raw_b64": raw})
+    recorder.close()
+    assert failsafe_onsets(directory) == [(1.11, 1.00, [stale])]

@@ -45,6 +45,8 @@ from pathlib import Path
 from typing import Any
 
 from roverd.flightlog import read_log
+from roverd.modes import DRIVING
+from roverd.rover import HELD_PREFIX
 from roverd.tools.demo import demo_path_points, fake_rover, wait_for_rover
 from roverd.tools.ground import GroundError
 from roverd.tools.stall_witness import coincident
@@ -57,6 +59,7 @@ def rss_mb(pid: int) -> float:
     return float("nan")
 
 
+DRIVING_MODES = {str(mode) for mode in DRIVING}
 RATE_HZ = 100.0  # the fake rover's loop rate (config/rover.toml)
 EXPECTED_WARNING = "security off"  # the fake rover listens on loopback without security
 
@@ -92,17 +95,16 @@ def anything_happened(loop: dict[str, Any], levels: dict[str, int]) -> list[str]
 
 def failsafe_onsets(log_dir: Path) -> list[tuple[float, float, list[str]]]:
     """(time [s, monotonic], time of the last tick that read NAV420 bytes, reasons) of
-    each tick of the flight log whose failsafes say more than the tick before's."""
+    each tick of the flight log in which a failsafe took a driving rover to HOLD."""
     onsets: list[tuple[float, float, list[str]]] = []
-    before: set[str] = set()
+    mode_before = ""
     last_bytes_s = float("nan")
     for mcap in sorted(log_dir.glob("*.mcap")):
         for _topic, _t, rec in read_log(mcap, topics=["/tick"]):
-            reasons = {r for r in rec.get("failsafes") or [] if not r.startswith("held")}
-            new = sorted(reasons - before)
-            if new and rec["mode"] == "HOLD":
-                onsets.append((rec["t_s"], last_bytes_s, new))
-            before = reasons
+            reasons = [r for r in rec.get("failsafes") or [] if not r.startswith(HELD_PREFIX)]
+            if reasons and rec["mode"] == "HOLD" and mode_before in DRIVING_MODES:
+                onsets.append((rec["t_s"], last_bytes_s, reasons))
+            mode_before = rec["mode"]
             if rec.get("nav420_raw_b64"):
                 last_bytes_s = rec["t_s"]
     return onsets
