@@ -248,8 +248,9 @@ class LoopConfig(_Frozen):
     command_poll_s: Annotated[float, Field(ge=0.0, le=0.1)] = 0.002
     # a PM QoS request (/dev/cpu_dma_latency) held while the daemon runs: the CPUs enter no
     # idle state slower to leave than this; 0 keeps them polling when idle (what cyclictest
-    # asks). None: the machine's own idle states (a deep one flushes the caches the tick needs)
-    cpu_dma_latency_us: Annotated[int, Field(ge=0, le=2_000_000_000)] | None = None
+    # asks; it costs power). -1: the machine's own idle states (a halted or deep one
+    # loses the caches the tick needs). Refused (no write access): logged, and off
+    cpu_dma_latency_us: Annotated[int, Field(ge=-1, le=2_000_000_000)] = 0
 
 
 class LogConfig(_Frozen):

@@ -181,7 +181,7 @@ def prepare_process(
         "gc_frozen": False,
     }
     pm_qos = None
-    if cfg.cpu_dma_latency_us is not None:
+    if cfg.cpu_dma_latency_us >= 0:
         pm_qos = PmQosRequest.hold(cfg.cpu_dma_latency_us, pm_qos_path)
     applied["cpu_latency_bounded"] = pm_qos is not None
     if cfg.gc_freeze:

@@ -67,7 +67,7 @@ def hil_daemon(
         tomllib.loads(rig.config_path.read_text()),
         {
             "zenoh": {"listen": [f"{scheme}/127.0.0.1:{port}"], "connect": []},
-            "loop": {"realtime_priority": 0, "lock_memory": False},
+            "loop": {"realtime_priority": 0, "lock_memory": False, "cpu_dma_latency_us": -1},
         },
     )
     config = tmp_path / "daemon.toml"

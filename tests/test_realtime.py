@@ -12,6 +12,7 @@ from roverd.config import ConfigError, LoopConfig, load_rover_config, parse_rove
 from roverd.realtime import PmQosRequest, prepare_process
 
 NO_PRIVILEGES = {"realtime_priority": 0, "lock_memory": False, "gc_freeze": False}
+OFF = -1  # the machine's own idle states
 
 
 def _open_fds() -> set[int]:
@@ -42,7 +43,7 @@ def test_a_refused_device_is_logged_and_the_daemon_goes_on(tmp_path: Path) -> No
 def test_prepare_process_holds_the_request_only_when_configured(tmp_path: Path) -> None:
     device = tmp_path / "cpu_dma_latency"
     device.write_bytes(b"")
-    off = prepare_process(LoopConfig(**NO_PRIVILEGES), pm_qos_path=device)
+    off = prepare_process(LoopConfig(**NO_PRIVILEGES, cpu_dma_latency_us=OFF), pm_qos_path=device)
     assert off.pm_qos is None and off.applied["cpu_latency_bounded"] is False
     assert device.read_bytes() == b""
     on = prepare_process(LoopConfig(**NO_PRIVILEGES, cpu_dma_latency_us=0), pm_qos_path=device)
@@ -57,7 +58,7 @@ def test_prepare_process_holds_the_request_only_when_configured(tmp_path: Path) 
 
 def test_a_negative_latency_is_a_start_up_error_naming_the_key() -> None:
     with pytest.raises(ConfigError, match="cpu_dma_latency_us"):
-        parse_rover_config({"loop": {"cpu_dma_latency_us": -1}}, "<test>")
+        parse_rover_config({"loop": {"cpu_dma_latency_us": -2}}, "<test>")
 
 
 def test_the_shipped_config_keeps_idle_cpus_polling() -> None:

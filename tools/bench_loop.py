@@ -39,7 +39,7 @@ def loop_figures(
     seconds: float,
     log_enabled: bool = False,
     realtime: int = 0,
-    cpu_dma_latency_us: int | None = None,
+    cpu_dma_latency_us: int = -1,
 ) -> dict[str, Any]:
     """Drive PATH on the HIL for ``seconds``; the daemon's loop stats and CPU use."""
     loop = {"realtime_priority": realtime, "cpu_dma_latency_us": cpu_dma_latency_us}
@@ -107,6 +107,7 @@ def main() -> int:
     parser.add_argument(
         "--cpu-dma-latency-us",
         type=int,
+        default=-1,
         help="hold /dev/cpu_dma_latency at this value in the daemon (loop.cpu_dma_latency_us)",
     )
     args = parser.parse_args()

@@ -150,7 +150,7 @@ class FakeRover:
     gs: GroundStation
 
 
-NO_PRIVILEGES = {"loop": {"realtime_priority": 0, "lock_memory": False}}
+NO_PRIVILEGES = {"loop": {"realtime_priority": 0, "lock_memory": False, "cpu_dma_latency_us": -1}}
 
 
 @contextmanager

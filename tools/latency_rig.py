@@ -227,7 +227,7 @@ class LatencyRig:
         sensor_driven: bool = True,
         seed: int = 0,
         rig_priority: int = 30,
-        cpu_dma_latency_us: int | None = None,
+        cpu_dma_latency_us: int = -1,
     ) -> None:
         self.directory = directory
         self.rig_priority = rig_priority
@@ -490,6 +490,7 @@ def main() -> int:
     parser.add_argument(
         "--cpu-dma-latency-us",
         type=int,
+        default=-1,
         help="the daemon holds /dev/cpu_dma_latency at this (loop.cpu_dma_latency_us)",
     )
     args = parser.parse_args()

@@ -214,6 +214,7 @@ def main() -> int:
     parser.add_argument(
         "--cpu-dma-latency-us",
         type=int,
+        default=-1,
         help="the daemon holds /dev/cpu_dma_latency at this (loop.cpu_dma_latency_us)",
     )
     args = parser.parse_args()
@@ -221,7 +222,7 @@ def main() -> int:
     loop_cfg: dict[str, Any] = {}
     if args.realtime:
         loop_cfg.update(realtime_priority=args.realtime, lock_memory=True)
-    if args.cpu_dma_latency_us is not None:
+    if args.cpu_dma_latency_us >= 0:
         loop_cfg["cpu_dma_latency_us"] = args.cpu_dma_latency_us
     if args.cpu is not None:
         loop_cfg["cpu"] = args.cpu

@@ -104,6 +104,7 @@ def main() -> int:
     parser.add_argument(
         "--cpu-dma-latency-us",
         type=int,
+        default=-1,
         help="the daemon holds /dev/cpu_dma_latency at this (loop.cpu_dma_latency_us)",
     )
     args = parser.parse_args()
