@@ -8,7 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from roverd.config import ConfigError, LoopConfig, load_rover_config, parse_rover_config
+from roverd.config import LoopConfig, load_rover_config, parse_rover_config
+from roverd.errors import ConfigError
 from roverd.realtime import PmQosRequest, prepare_process
 
 NO_PRIVILEGES = {"realtime_priority": 0, "lock_memory": False, "gc_freeze": False}
@@ -26,12 +27,13 @@ def test_request_writes_the_latency_as_a_32_bit_integer_and_holds_it_open(
     device.write_bytes(b"")
     before = _open_fds()
     request = PmQosRequest.hold(7, device)
-    assert request is not None and request.held
+    assert request is not None
+    held_while_open = request.held
     assert struct.unpack("=i", device.read_bytes()) == (7,)
     # the kernel keeps the bound only while the descriptor is open
     assert len(_open_fds() - before) == 1
     request.close()
-    assert not request.held
+    assert (held_while_open, request.held) == (True, False)
     assert _open_fds() == before
     request.close()  # twice is harmless
 
@@ -49,7 +51,8 @@ def test_prepare_process_holds_the_request_only_when_configured(tmp_path: Path) 
     on = prepare_process(LoopConfig(**NO_PRIVILEGES, cpu_dma_latency_us=0), pm_qos_path=device)
     try:
         assert on.applied["cpu_latency_bounded"] is True
-        assert on.pm_qos is not None and on.pm_qos.held
+        assert on.pm_qos is not None
+        assert on.pm_qos.held
         assert struct.unpack("=i", device.read_bytes()) == (0,)
     finally:
         on.release()
