@@ -103,11 +103,13 @@ def test_a_sensor_at_half_or_twice_the_loop_rate(nav_hz: int, loop_hz: float) ->
         mode = result.status["mode"]
     assert mode == Mode.AUTO  # no stale-sensor failsafe at either rate
     loop, nav = result.status["loop"], result.status["nav420"]
-    # every packet sent was decoded: a few may still be on their way when the status was
-    # taken (up to 0.1 s of them on a loaded machine); a rover that dropped one packet in
-    # two or in ten would be hundreds or dozens short
-    in_flight = 5 + nav_hz // 10
-    assert result.packets_sent - in_flight <= nav["packets"] <= result.packets_sent
+    # every packet sent was decoded: all those written 50 ms before the status's tick (the
+    # status is up to a second old when the rig's station last saw it, so the count is
+    # taken against the status's own time); a rover that dropped one packet in two or in
+    # ten would be a hundred or dozens short
+    sent_by_then = result.packets_sent_before(result.status["t_s"] - 0.05)
+    assert sent_by_then > 2.0 * nav_hz  # the run was long enough to say anything
+    assert sent_by_then <= nav["packets"] <= result.packets_sent
     assert nav["checksum_errors"] == 0
     intervals = result.command_intervals_ms()
     # the loop keeps its own rate either way

@@ -28,6 +28,7 @@ Everything stays on 127.0.0.1; the daemon is stopped at the end.
 from __future__ import annotations
 
 import argparse
+import bisect
 import contextlib
 import itertools
 import json
@@ -153,6 +154,11 @@ class RigResult:
     status: dict[str, Any] = field(default_factory=dict)
     driving_ns: int = 0
     round_trips_ms: list[float] = field(default_factory=list)
+    packet_times_ns: list[int] = field(default_factory=list)  # each whole packet's write
+
+    def packets_sent_before(self, t_s: float) -> int:
+        """Whole packets whose write had returned by ``t_s`` (monotonic, the daemon's clock)."""
+        return bisect.bisect_right(self.packet_times_ns, round(t_s * 1e9))
 
     @property
     def latencies_ms(self) -> list[float]:
@@ -241,6 +247,7 @@ class LatencyRig:
         self.pulses: list[Pulse] = []
         self.commands: list[tuple[int, dict[int, float]]] = []
         self.packets_sent = 0
+        self.packet_times_ns: list[int] = []
         self.config = directory / "roverd.toml"
         self.cpu_dma_latency_us = cpu_dma_latency_us
         self.config.write_text(dumps(self._config(loop_rate_hz, realtime_priority, sensor_driven)))
@@ -393,7 +400,9 @@ class LatencyRig:
         except BlockingIOError:
             sent = 0
         written = time.monotonic_ns()  # the write of the last byte has returned
-        self.packets_sent += sent == len(packet)
+        if sent == len(packet):
+            self.packets_sent += 1
+            self.packet_times_ns.append(written)
         if pulse:
             self.pulses.append(Pulse(written))
         self._k += 1
@@ -442,6 +451,7 @@ class LatencyRig:
             got.get("status", {}),
             self.driving_ns,
             list(got.get("round_trips_ms", [])),
+            list(self.packet_times_ns),
         )
 
     def close(self) -> None:
