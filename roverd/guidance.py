@@ -116,6 +116,48 @@ def closest_on_segments(
     return i, float(frac[i]), math.copysign(math.sqrt(float(dist2[i])), cross)
 
 
+# The window search may stop after each of its first STOP_CHECKS segments (a rover on its
+# path needs two or three); past those it scans the window to its end, as it always did.
+STOP_CHECKS = 8
+# Rounding margins of that stop: a clearance is rounded down by 1e-9 of itself and 1 um,
+# the point's distance to the vertex grown by 1e-9 of itself. A segment's computed
+# distance is off by some 1e-16 of the coordinates.
+_GROW = 1.0 + 1e-9
+_CLEARANCE_PAD_M = 1e-6
+
+
+def _vertex_to_segment(starts: FloatArray, ab: FloatArray, m: int) -> FloatArray:
+    """Distance from vertex ``i`` to segment ``i + m``, for every ``i`` that has one."""
+    n = len(ab)
+    vertex, seg, d = starts[: n - m], starts[m:], ab[m:]
+    length2 = np.einsum("ij,ij->i", d, d)
+    t = np.einsum("ij,ij->i", vertex - seg, d) / np.where(length2 > 0.0, length2, 1.0)
+    offset = vertex - (seg + np.clip(t, 0.0, 1.0)[:, None] * d)
+    distance: FloatArray = np.hypot(offset[:, 0], offset[:, 1])
+    return distance
+
+
+def window_clearances(points: FloatArray, search: int, checks: int) -> list[tuple[float, ...]]:
+    """Per window start ``i``: how near segments ``i + k`` to the window's end come to vertex ``i``.
+
+    Entry ``k - 1`` (``k = 1 .. checks``) is the least distance from ``points[i]`` to
+    the segments ``i + k .. min(i + search, n) - 1``, rounded down by a margin
+    (infinite when there are none). By the triangle inequality, a point at distance
+    ``r`` from ``points[i]`` is at least ``clearance - r`` from each of those segments.
+    """
+    starts = points[:-1]
+    ab = np.diff(points, axis=0)
+    n = len(ab)
+    nearest = np.full(n, np.inf)  # over the segments i + m .. of each window, m falling
+    out = np.full((n, checks), np.inf)
+    for m in range(min(search, n) - 1, 0, -1):
+        nearest[: n - m] = np.minimum(nearest[: n - m], _vertex_to_segment(starts, ab, m))
+        if m <= checks:
+            out[:, m - 1] = nearest
+    safe = out * (1.0 - 1e-9) - _CLEARANCE_PAD_M
+    return [tuple(row) for row in safe.tolist()]
+
+
 class PathFollower:
     """Stateful only in its progress along the path (segment index)."""
 
@@ -152,6 +194,8 @@ class PathFollower:
                 strict=True,
             )
         )
+        self._vertices = [(float(a), float(b)) for a, b in path.points[:-1]]
+        self._beyond = window_clearances(path.points, search_segments, STOP_CHECKS)
         self._speeds_l = [float(v) for v in path.speeds_m_s]
         self._cum_list = [float(c) for c in self._cum]
         self._pts_list = [(float(a), float(b)) for a, b in path.points]
@@ -185,11 +229,27 @@ class PathFollower:
         The same operations in the same order as the numpy version (so the same result
         to the bit), in a plain loop: over a window of at most ``search_segments``, a
         dozen numpy calls cost more than the arithmetic, and most in a tick that starts
-        with cold caches (the daemon's, after its wait for the sensor)."""
+        with cold caches (the daemon's, after its wait for the sensor).
+
+        The scan starts at the last tick's segment and stops as soon as the rest of the
+        window is proven farther than the best segment so far: every segment from the
+        ``k``-th on comes no nearer to the window's first vertex than its clearance
+        (:func:`window_clearances`), so no nearer to the point than that clearance less
+        the point's distance to the vertex. Those segments could not have been the first
+        of the minima the full scan finds; the result is the same, bit for bit. A rover
+        on its path stops the scan after two or three segments of the forty.
+        """
         lo = self._seg
+        segments = self._segments
+        hi = min(lo + self._search, len(segments))
+        vertex_n, vertex_e = self._vertices[lo]
+        # grown by 1e-9 of itself: the clearances are rounded down by more than this
+        reach = math.hypot(north_m - vertex_n, east_m - vertex_e) * _GROW
+        clearances = self._beyond[lo]
+        checks = len(clearances)
         best_i, best_d2, best_frac, best_on, best_oe = lo, math.inf, 0.0, 0.0, 0.0
         i = lo
-        for sn, se, an, ae, inv in self._segments[lo : lo + self._search]:
+        for sn, se, an, ae, inv in segments[lo:hi]:
             ap_n = north_m - sn
             ap_e = east_m - se
             frac = (ap_n * an + ap_e * ae) * inv
@@ -200,8 +260,13 @@ class PathFollower:
             if d2 < best_d2:  # the first of equal minima, as argmin
                 best_i, best_d2, best_frac, best_on, best_oe = i, d2, frac, on, oe
             i += 1
+            k = i - lo
+            if k <= checks:
+                gap = clearances[k - 1] - reach  # the rest of the window is at least this far
+                if gap > 0.0 and gap * gap > best_d2:  # false for NaN: the scan goes on
+                    break
         # NED: a point to the right of the direction of travel has a positive cross product
-        _, _, an, ae, _ = self._segments[best_i]
+        _, _, an, ae, _ = segments[best_i]
         cross = an * best_oe - ae * best_on
         return best_i, best_frac, math.copysign(math.hypot(best_on, best_oe), cross)
 

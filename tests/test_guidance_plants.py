@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from roverd.control.mathutil import FloatArray
-from roverd.guidance import Path, PathFollower, rounded_rectangle
+from roverd.guidance import Path, PathFollower, rounded_rectangle, window_clearances
 from roverd.sim.plants import (
     Dynamics,
     LowFiParams,
@@ -145,7 +145,7 @@ def _vectorised_closest(
     length2 = ab[:, 0] ** 2 + ab[:, 1] ** 2
     inv = np.where(length2 > 0.0, 1.0 / np.where(length2 > 0.0, length2, 1.0), 0.0)
     lo = follower._seg
-    hi = min(len(ab), lo + 40)
+    hi = min(len(ab), lo + follower._search)
     ab_n, ab_e = ab[lo:hi, 0], ab[lo:hi, 1]
     ap_n, ap_e = north_m - pts[lo:hi, 0], east_m - pts[lo:hi, 1]
     frac = np.minimum(np.maximum((ap_n * ab_n + ap_e * ab_e) * inv[lo:hi], 0.0), 1.0)
@@ -166,3 +166,89 @@ def test_follower_window_search_is_the_vectorised_search_to_the_bit() -> None:
         follower._seg = int(rng.integers(0, len(pts) - 2))
         north, east = (pts[follower._seg] + rng.normal(0.0, 1.5, 2)).tolist()
         assert follower._closest(north, east) == _vectorised_closest(follower, north, east)
+
+
+def _full_window_scan(
+    follower: PathFollower, north_m: float, east_m: float
+) -> tuple[int, float, float]:
+    """The follower's loop before it learned to stop early: every segment of the window."""
+    lo = follower._seg
+    segments = follower._segments
+    best_i, best_d2, best_frac, best_on, best_oe = lo, math.inf, 0.0, 0.0, 0.0
+    for i, (sn, se, an, ae, inv) in enumerate(segments[lo : lo + follower._search], lo):
+        ap_n, ap_e = north_m - sn, east_m - se
+        frac = (ap_n * an + ap_e * ae) * inv
+        frac = 0.0 if frac < 0.0 else (1.0 if frac > 1.0 else frac)
+        on, oe = ap_n - frac * an, ap_e - frac * ae
+        d2 = on * on + oe * oe
+        if d2 < best_d2:
+            best_i, best_d2, best_frac, best_on, best_oe = i, d2, frac, on, oe
+    _, _, an, ae, _ = segments[best_i]
+    cross = an * best_oe - ae * best_on
+    return best_i, best_frac, math.copysign(math.hypot(best_on, best_oe), cross)
+
+
+def _random_path(rng: np.random.Generator) -> Path:
+    """A random walk that doubles back, crosses itself, repeats vertices and stalls."""
+    n = int(rng.integers(2, 300))
+    steps = rng.choice([0.0, 1e-3, 0.25, 0.25, 0.25, 2.0, 7.0], size=n - 1)
+    turns = rng.choice([0.0, 0.1, -0.1, 0.5, math.pi, rng.uniform(-3, 3)], size=n - 1)
+    heading = np.cumsum(turns)
+    moves = np.stack([steps * np.cos(heading), steps * np.sin(heading)], axis=1)
+    origin = rng.choice([0.0, 1e4, -3e5]) * np.ones(2)
+    points = origin + np.concatenate([[[0.0, 0.0]], np.cumsum(moves, axis=0)])
+    if rng.random() < 0.3:  # a closed loop driven twice, as the shipped paths are
+        points = np.concatenate([points, points[1:], points[:1]])
+    return Path(points=points, speeds_m_s=np.full(len(points) - 1, 1.0))
+
+
+def test_follower_search_that_stops_early_finds_what_the_full_scan_finds() -> None:
+    """Bit for bit, on random paths, windows, starting segments and points near and far."""
+    rng = np.random.default_rng(11)
+    for _ in range(60):
+        path = _random_path(rng)
+        follower = PathFollower(path, search_segments=int(rng.choice([1, 2, 5, 40, 40, 120])))
+        pts = path.points
+        for _ in range(100):
+            follower._seg = int(rng.integers(0, len(pts) - 1))
+            kind = rng.random()
+            if kind < 0.1:  # a vertex exactly
+                north, east = pts[int(rng.integers(0, len(pts)))].tolist()
+            else:
+                sigma = rng.choice([1e-3, 0.05, 0.5, 3.0, 1e3])
+                north, east = (pts[follower._seg] + rng.normal(0.0, sigma, 2)).tolist()
+            found = follower._closest(north, east)
+            assert found == _full_window_scan(follower, north, east)
+            assert found == _vectorised_closest(follower, north, east)
+    follower = PathFollower(rounded_rectangle(laps=2))
+    for north, east in ((math.nan, 0.0), (0.0, math.inf), (math.inf, -math.inf)):
+        follower._seg = 7
+        got, want = follower._closest(north, east), _full_window_scan(follower, north, east)
+        assert got[0] == want[0] == 7
+        assert str(got) == str(want)  # NaN as NaN
+
+
+def test_window_clearances_bound_the_rest_of_each_window_from_below() -> None:
+    """Each clearance is at most the true distance from the window's vertex, and near it."""
+    rng = np.random.default_rng(12)
+    for _ in range(20):
+        path = _random_path(rng)
+        pts, search = path.points, int(rng.choice([1, 3, 40]))
+        clearances = window_clearances(pts, search, 8)
+        n = len(pts) - 1
+        assert len(clearances) == n
+        for i in rng.integers(0, n, size=min(n, 30)).tolist():
+            for k in range(1, 9):
+                rest = range(i + k, min(i + search, n))
+                if not rest:
+                    assert clearances[i][k - 1] == math.inf
+                    continue
+                true = min(_point_to_segment(pts[i], pts[j], pts[j + 1]) for j in rest)
+                assert true - 1e-5 - 1e-8 * true <= clearances[i][k - 1] < true
+
+
+def _point_to_segment(p: FloatArray, a: FloatArray, b: FloatArray) -> float:
+    ab, ap = b - a, p - a
+    length2 = float(ab @ ab)
+    t = 0.0 if length2 == 0.0 else min(max(float(ap @ ab) / length2, 0.0), 1.0)
+    return float(np.hypot(*(ap - t * ab)))
