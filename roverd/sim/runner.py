@@ -392,11 +392,16 @@ def run_scenario(
     # one tuple a tick (TRACE_ROW), made into the trace's arrays once at the end: a dozen
     # numpy element writes a tick cost more than the tuple
     rows: list[tuple[Any, ...]] = []
+    # the calls of every tick, looked up once (issue 11's 200 x bar: 50 us a tick)
+    append_row, measure = rows.append, sensor.measure
+    plant_values, step_plant = plant.values, plant.step
+    advance_speed, advance_heading = yard_speed.advance, yard_heading.advance
+    apply_faults = faults.apply if faults.scheduled else None
     wall0 = time.perf_counter()
     for k in range(n):
         t = k * dt
-        x = plant.values()
-        meas = sensor.measure(x)
+        x = plant_values()
+        meas = measure(x)
         was_holding = holding
         cross_track = 0.0
         if holding:
@@ -416,10 +421,12 @@ def run_scenario(
             result = ctrl.step(meas, cmd, dt)
         outputs = result.outputs.as_tuple()
         d = result.diagnostics
-        rows.append(
+        speed_cmd, heading_cmd = cmd.speed_m_s, cmd.heading_rad
+        append_row(
             (
-                t, *x[:5], cmd.speed_m_s, cmd.heading_rad, yard_speed.speed_m_s,
-                yard_heading.heading_rad, yard_heading.yaw_rate_rad_s, *outputs,
+                t, x[0], x[1], x[2], x[3], x[4], speed_cmd, heading_cmd, yard_speed.speed_m_s,
+                yard_heading.heading_rad, yard_heading.yaw_rate_rad_s,
+                outputs[0], outputs[1], outputs[2], outputs[3],
                 d.throttle_saturated or d.steer_saturated, d.weight_norm_speed,
                 d.weight_norm_yaw, cross_track, was_holding,
             )
@@ -428,9 +435,9 @@ def run_scenario(
             mode = "HOLD" if was_holding else "SIM"
             record = sim_tick_record(k, t, dt, meas, cmd, result, mode, hold.stopped and holding)
             recorder.log("/tick", round(t * 1e9), record)
-        yard_speed.advance(cmd.speed_m_s, dt)
-        yard_heading.advance(cmd.heading_rad, dt)
-        plant.step(faults.apply(t, outputs, plant), dt)
+        advance_speed(speed_cmd, dt)
+        advance_heading(heading_cmd, dt)
+        step_plant(outputs if apply_faults is None else apply_faults(t, outputs, plant), dt)
     wall = time.perf_counter() - wall0
     tr = Trace.from_rows(rows, n)
     if follower is not None:

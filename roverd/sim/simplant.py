@@ -252,6 +252,11 @@ class FaultSchedule:
             if f.kind is not FaultKind.PARAM
         ]
 
+    @property
+    def scheduled(self) -> bool:
+        """Whether there are any faults at all (without, :meth:`apply` returns ``u``)."""
+        return bool(self._pending_params or self._channel_faults)
+
     def apply(self, t_s: float, u: PlantInput, plant: Plant) -> PlantInput:
         """``u`` with the channel faults active at ``t_s``; due parameter faults applied.
 
