@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from roverd.control.mathutil import FloatArray
-from roverd.control.types import Command
+from roverd.control.types import Command, command_of
 
 
 @dataclass(frozen=True)
@@ -285,4 +285,4 @@ class PathFollower:
             speed *= max(0.0, remaining / self.stop_distance_m)
         if self.finished:
             speed = 0.0
-        return Command(speed_m_s=speed, heading_rad=heading)
+        return command_of(speed, heading)  # Command(speed_m_s, heading_rad), cheaper

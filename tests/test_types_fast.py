@@ -1,13 +1,26 @@
-"""diagnostics_of builds the same frozen Diagnostics as its __init__, field for field."""
+"""The generated constructors (diagnostics_of and the tick's value types) build the same
+frozen objects as the dataclasses' __init__, field for field."""
 
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from typing import Any
 
 import pytest
 
-from roverd.control.types import Diagnostics, diagnostics_of
+from roverd.control.types import (
+    ActuatorOutputs,
+    Command,
+    Diagnostics,
+    StepResult,
+    VehicleState,
+    command_of,
+    diagnostics_of,
+    outputs_of,
+    step_result_of,
+    vehicle_state_of,
+)
 
 
 def test_diagnostics_of_equals_the_dataclass_constructor_for_every_field() -> None:
@@ -30,3 +43,27 @@ def test_diagnostics_of_equals_the_dataclass_constructor_for_every_field() -> No
         made.speed_ref_m_s = 1.0  # type: ignore[misc]
     with pytest.raises(TypeError):
         diagnostics_of(*values[:-1])  # every field, none by default
+
+
+@pytest.mark.parametrize(
+    ("make", "cls", "values"),
+    [
+        (vehicle_state_of, VehicleState, [0.5, 1.5, 2.5, 3.5, 4.5]),
+        (command_of, Command, [0.5, 1.5]),
+        (outputs_of, ActuatorOutputs, [0.5, 1.5, 2.5, 3.5]),
+        (step_result_of, StepResult, [ActuatorOutputs(0.1), Diagnostics(nn_yaw_rad_s2=2.0)]),
+    ],
+)
+def test_the_tick_constructors_equal_their_dataclass_constructors(
+    make: Callable[..., Any], cls: type[Any], values: list[Any]
+) -> None:
+    """The lockstep loop's value types, made by the generated constructor: the same objects."""
+    made = make(*values)
+    assert type(made) is cls
+    assert made == cls(*values)
+    assert [getattr(made, f.name) for f in dataclasses.fields(cls)] == values
+    assert hash(made) == hash(cls(*values))
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        setattr(made, dataclasses.fields(cls)[0].name, 1.0)
+    with pytest.raises(TypeError):
+        make(*values[:-1])  # every field, none by default

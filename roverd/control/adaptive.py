@@ -48,12 +48,13 @@ from roverd.control.rbf import AdaptiveChannel, RbfBasis
 from roverd.control.reference import HeadingReference, SpeedReference
 from roverd.control.types import (
     NEUTRAL,
-    ActuatorOutputs,
     Command,
     Diagnostics,
     StepResult,
     VehicleState,
     diagnostics_of,
+    outputs_of,
+    step_result_of,
     valid_inputs,
 )
 
@@ -332,7 +333,7 @@ class AdaptiveController:
             fallback, "", active, fallback,  # adaptation_fault, input_fault, active, fallback
             (),  # flags
         )  # fmt: skip
-        return StepResult(ActuatorOutputs(th_f, th_r_out, st_f, st_r), diagnostics)
+        return step_result_of(outputs_of(th_f, th_r_out, st_f, st_r), diagnostics)
 
     def _network_outputs(self, phi_v: list[float], phi_r: list[float]) -> tuple[float, float]:
         """Network outputs, or zeros; a non-finite or out-of-bound output falls back."""

@@ -111,6 +111,21 @@ class StepResult:
     diagnostics: Diagnostics
 
 
+# The value types made every tick of the lockstep loop (issue 11's 200 x bar: 50 us a
+# tick), by the same generated constructor: all fields, positionally, in field order;
+# 0.1-0.25 us less each than their __init__.
+vehicle_state_of: Callable[[float, float, float, float, float], VehicleState] = _frozen_constructor(
+    VehicleState
+)
+command_of: Callable[[float, float], Command] = _frozen_constructor(Command)
+outputs_of: Callable[[float, float, float, float], ActuatorOutputs] = _frozen_constructor(
+    ActuatorOutputs
+)
+step_result_of: Callable[[ActuatorOutputs, Diagnostics], StepResult] = _frozen_constructor(
+    StepResult
+)
+
+
 # beyond these a sample is not a rover's, whatever the sensor says
 PLAUSIBLE_SPEED_M_S = 50.0
 PLAUSIBLE_YAW_RATE_RAD_S = 20.0

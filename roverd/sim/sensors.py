@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from roverd.control.mathutil import FloatArray, wrap_angle
-from roverd.control.types import VehicleState
+from roverd.control.types import VehicleState, vehicle_state_of
 
 HEADING_LSB_RAD = 2.0 * math.pi / 65536.0
 RATE_LSB_RAD_S = 7.0 * math.pi / 65536.0
@@ -69,8 +69,8 @@ class NavSensor:
             heading = wrap_angle(round(heading / HEADING_LSB_RAD) * HEADING_LSB_RAD)
             rate = round(rate / RATE_LSB_RAD_S) * RATE_LSB_RAD_S
         speed = v_north * math.cos(heading) + v_east * math.sin(heading)
-        # speed, heading, yaw rate, north, east (positional: cheaper than keywords)
-        return VehicleState(
+        # a VehicleState: speed, heading, yaw rate, north, east (every field, in order)
+        return vehicle_state_of(
             speed,
             heading,
             rate,
