@@ -76,7 +76,7 @@ class RbfBasis:
 
     def __call__(self, inputs: Sequence[float]) -> list[float]:
         if self._n_inputs == 2:
-            return self._two(inputs)
+            return self._two_by_three(inputs) if len(self._axis) == 3 else self._two(inputs)
         if self._n_inputs == 3:
             return self._three_by_three(inputs) if len(self._axis) == 3 else self._three(inputs)
         k, axis, exp = self._k, self._axis, math.exp
@@ -119,7 +119,7 @@ class RbfBasis:
 
     def _three_by_three(self, inputs: Sequence[float]) -> list[float]:
         """:meth:`_three` for three centres an input (the default, the yaw channel's 31):
-        the exponentials and the innermost product written out, 1 us less a call."""
+        the exponentials and the products written out."""
         k, exp = self._k, math.exp
         a0, a1, a2 = self._axis
         v0, v1, v2 = inputs
@@ -130,25 +130,50 @@ class RbfBasis:
         x1 = -2.0 if x1 < -2.0 else 2.0 if x1 > 2.0 else x1
         x2 = (v2 - m2) / h2
         x2 = -2.0 if x2 < -2.0 else 2.0 if x2 > 2.0 else x2
-        f0 = (
-            exp(-k * (x0 - a0) * (x0 - a0)),
-            exp(-k * (x0 - a1) * (x0 - a1)),
-            exp(-k * (x0 - a2) * (x0 - a2)),
-        )
-        f1 = (
-            exp(-k * (x1 - a0) * (x1 - a0)),
-            exp(-k * (x1 - a1) * (x1 - a1)),
-            exp(-k * (x1 - a2) * (x1 - a2)),
-        )
+        f0 = exp(-k * (x0 - a0) * (x0 - a0))
+        f1 = exp(-k * (x0 - a1) * (x0 - a1))
+        f2 = exp(-k * (x0 - a2) * (x0 - a2))
+        g0 = exp(-k * (x1 - a0) * (x1 - a0))
+        g1 = exp(-k * (x1 - a1) * (x1 - a1))
+        g2 = exp(-k * (x1 - a2) * (x1 - a2))
         c0 = exp(-k * (x2 - a0) * (x2 - a0))
         c1 = exp(-k * (x2 - a1) * (x2 - a1))
         c2 = exp(-k * (x2 - a2) * (x2 - a2))
-        out = [1.0, x0, x1, x2]
-        for a in f0:
-            for b in f1:
-                ab = a * b
-                out += (ab * c0, ab * c1, ab * c2)
-        return out
+        # the products in itertools.product's order, (a b) c with a b made once, as one
+        # list display (in Python 3.11 a comprehension runs as a call of its own)
+        ab00, ab01, ab02 = f0 * g0, f0 * g1, f0 * g2
+        ab10, ab11, ab12 = f1 * g0, f1 * g1, f1 * g2
+        ab20, ab21, ab22 = f2 * g0, f2 * g1, f2 * g2
+        return [
+            1.0, x0, x1, x2,
+            ab00 * c0, ab00 * c1, ab00 * c2, ab01 * c0, ab01 * c1, ab01 * c2,
+            ab02 * c0, ab02 * c1, ab02 * c2, ab10 * c0, ab10 * c1, ab10 * c2,
+            ab11 * c0, ab11 * c1, ab11 * c2, ab12 * c0, ab12 * c1, ab12 * c2,
+            ab20 * c0, ab20 * c1, ab20 * c2, ab21 * c0, ab21 * c1, ab21 * c2,
+            ab22 * c0, ab22 * c1, ab22 * c2,
+        ]  # fmt: skip
+
+    def _two_by_three(self, inputs: Sequence[float]) -> list[float]:
+        """:meth:`_two` for three centres an input (the default, the speed channel's 12),
+        written out as :meth:`_three_by_three` is."""
+        k, exp = self._k, math.exp
+        a0, a1, a2 = self._axis
+        v0, v1 = inputs
+        (m0, m1), (h0, h1) = self._mid, self._half
+        x0 = (v0 - m0) / h0
+        x0 = -2.0 if x0 < -2.0 else 2.0 if x0 > 2.0 else x0
+        x1 = (v1 - m1) / h1
+        x1 = -2.0 if x1 < -2.0 else 2.0 if x1 > 2.0 else x1
+        f0 = exp(-k * (x0 - a0) * (x0 - a0))
+        f1 = exp(-k * (x0 - a1) * (x0 - a1))
+        f2 = exp(-k * (x0 - a2) * (x0 - a2))
+        g0 = exp(-k * (x1 - a0) * (x1 - a0))
+        g1 = exp(-k * (x1 - a1) * (x1 - a1))
+        g2 = exp(-k * (x1 - a2) * (x1 - a2))
+        return [
+            1.0, x0, x1,
+            f0 * g0, f0 * g1, f0 * g2, f1 * g0, f1 * g1, f1 * g2, f2 * g0, f2 * g1, f2 * g2,
+        ]  # fmt: skip
 
 
 def training_ratio(kp: float, ki: float, damping: float) -> float:
