@@ -180,11 +180,8 @@ class AdaptiveController:
         if was_baseline:
             self._initialised = False  # references start again from the rover's state
 
-    def _supervise(self, dt_s: float) -> None:
+    def _supervise(self) -> None:
         """The way back: after ``fallback_retry_s`` on the fall-back, adapt again from zero."""
-        self._t_s += dt_s
-        if not self.fallback_reason:
-            return
         ad = self.cfg.adaptation
         if (
             self.fallbacks <= ad.fallback_max_retries
@@ -200,7 +197,9 @@ class AdaptiveController:
             # nothing is trusted: neutral out, no internal state touched
             return StepResult(NEUTRAL, Diagnostics(input_fault="non-finite input or bad dt"))
         dt_s = MAX_DT_S if dt_s > MAX_DT_S else dt_s  # min(), without the call
-        self._supervise(dt_s)
+        self._t_s += dt_s
+        if self.fallback_reason:
+            self._supervise()
         if self.fallback_reason and self._to_baseline:
             return self._baseline_step(state, command, dt_s)
         if not self._initialised or dt_s >= MAX_DT_S:

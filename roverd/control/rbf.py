@@ -240,7 +240,9 @@ class AdaptiveChannel:
         self.noise_var += self._noise_alpha * (residual * residual - self.noise_var)
         # a white noise of variance v leaves v * alpha / (2 - alpha) after the filter
         filtered_sigma = math.sqrt(self.noise_var * alpha / (2.0 - alpha))
-        self.dead_zone = max(self._dead_zone_min, self._noise_sigmas * filtered_sigma)
+        noise_zone = self._noise_sigmas * filtered_sigma
+        # max(self._dead_zone_min, noise_zone), without the call (the same for NaN: the first)
+        self.dead_zone = noise_zone if noise_zone > self._dead_zone_min else self._dead_zone_min
         f = self.filtered
         if abs(f) <= self.dead_zone:
             return 0.0

@@ -75,7 +75,8 @@ class SpeedReference:
             self._decay = math.exp(-dt_s / self._tau_s)
         exact = command_m_s + (self._speed_m_s - command_m_s) * self._decay
         max_step = self._accel_limit * dt_s
-        step = clamp(exact - self._speed_m_s, -max_step, max_step)
+        step = exact - self._speed_m_s  # clamped to the step's limit (clamp(), inline)
+        step = -max_step if step < -max_step else max_step if step > max_step else step
         # exact zero-order-hold response to a constant hedge over the step
         step -= self._tau_s * hedge_m_s2 * (1.0 - self._decay)
         self._speed_m_s += step
@@ -114,17 +115,17 @@ class HeadingReference:
         self._heading_rad = wrap_angle(heading_rad)
         self._rate_rad_s = clamp(yaw_rate_rad_s, -self._rate_limit, self._rate_limit)
 
-    def _unlimited_accel(self, command_rad: float) -> float:
-        error = wrap_angle(self._heading_rad - command_rad)
-        return self._neg_wn2 * error - self._two_zeta_wn * self._rate_rad_s
-
     def output(self, command_rad: float) -> HeadingRef:
         return HeadingRef(*self.output_values(command_rad))
 
     def output_values(self, command_rad: float) -> tuple[float, float, float]:
         """:meth:`output` as a plain tuple: heading, rate and acceleration of the reference."""
-        accel = clamp(self._unlimited_accel(command_rad), -self._accel_limit, self._accel_limit)
+        # the unlimited acceleration toward the command, clamped to its limit (inline: every tick)
         rate = self._rate_rad_s
+        error = wrap_angle(self._heading_rad - command_rad)
+        accel = self._neg_wn2 * error - self._two_zeta_wn * rate
+        limit = self._accel_limit
+        accel = -limit if accel < -limit else limit if accel > limit else accel
         if accel * rate > 0.0 and abs(rate) >= self._rate_limit:  # at the rate limit
             accel = 0.0
         return self._heading_rad, rate, accel
