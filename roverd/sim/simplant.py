@@ -124,10 +124,11 @@ class NonlinearPlant:
             inv_motor, inv_servo, inv_wheelbase, yaw_lag, full_speed, standstill_lag,
         ) = self._constants()  # fmt: skip
         u0, u1, u2, u3 = u.tolist() if isinstance(u, np.ndarray) else u
-        th_f = min(max(u0, -1.0), 1.0)
-        th_r = min(max(u1, -1.0), 1.0)
-        target_f = eff * min(max(u2, -smax), smax)
-        target_r = eff * min(max(u3, -smax), smax)
+        # min(max(u, -m), m) as comparisons: the same value, NaN and signed zeros included
+        th_f = -1.0 if u0 < -1.0 else 1.0 if u0 > 1.0 else u0
+        th_r = -1.0 if u1 < -1.0 else 1.0 if u1 > 1.0 else u1
+        target_f = eff * (-smax if u2 < -smax else smax if u2 > smax else u2)
+        target_r = eff * (-smax if u3 < -smax else smax if u3 > smax else u3)
         cos, sin, tan, tanh = math.cos, math.sin, math.tan, math.tanh
         n, e, v, psi, r, mf, mr, sf, sr = self._x
         h2, h6 = 0.5 * h, h / 6.0
