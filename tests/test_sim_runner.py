@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Any
 
@@ -21,8 +22,9 @@ from roverd.sim.runner import (
     recovery_time_s,
     run_scenario,
 )
-from roverd.sim.scenario import Scenario, parse_scenario
+from roverd.sim.scenario import Scenario, load_scenario, parse_scenario
 from roverd.tools import flightlog_fixtures
+from roverd.tools.bench_sim import LOOP_PIECES, timed_loop
 from roverd.tools.sim_cli import main as sim_main
 
 SQUARE = [[0.0, 0.0, 1.0], [8.0, 0.0, 1.0], [8.0, 8.0, 1.0], [0.0, 8.0, 1.0], [0.0, 0.0, 1.0]]
@@ -170,3 +172,29 @@ def test_every_trace_column_is_filled_from_the_ticks() -> None:
     assert np.array_equal(tr.throttle, 0.5 * (tr.outputs[:, 0] + tr.outputs[:, 1]))
     assert np.array_equal(tr.steer_rad, 0.5 * (tr.outputs[:, 2] + tr.outputs[:, 3]))
     assert np.count_nonzero(tr.cross_track_m) > n // 2 and not tr.holding.any()
+
+
+SCENARIOS = Path(__file__).resolve().parent.parent / "config/scenarios"
+
+
+@pytest.mark.parametrize(
+    "scenario",
+    [
+        load_scenario(SCENARIOS / "nominal.toml"),
+        load_scenario(SCENARIOS / "suite/drive-lost-rear-nonlinear.toml"),  # a fault
+        short_path(30.0),  # into HOLD
+    ],
+    ids=["nominal", "drive-lost-rear", "short-path"],
+)
+def test_bench_sims_timed_loop_is_the_runners_loop(scenario: Scenario) -> None:
+    """bench_sim --loop times a copy of run_scenario's loop: its trace must be the runner's
+    (to the bit), through a fault and into HOLD, or its figures time something else."""
+    controller = make_controller(ControllerKind.ADAPTIVE, scenario.controller_config())
+    pieces, copied = timed_loop(scenario, controller)
+    ran = run_scenario(scenario, ControllerKind.ADAPTIVE).trace
+    assert set(pieces) == set(LOOP_PIECES) and all(us > 0.0 for us in pieces.values())
+    for field in dataclasses.fields(Trace):
+        if field.name != "path_points":
+            got, want = getattr(copied, field.name), getattr(ran, field.name)
+            assert got.tobytes() == want.tobytes(), field.name
+    assert ran.holding.any() or scenario.name == "nominal"  # the others end in HOLD
