@@ -51,6 +51,8 @@ LOG_SCHEMA_VERSION = 1
 MESSAGE_OPCODE = 0x05
 MESSAGE_HEADER = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequence, times
 MESSAGE_FIXED = 2 + 4 + 8 + 8  # record bytes before the data
+_pack_header = MESSAGE_HEADER.pack
+_DUMPS_OPTION = orjson.OPT_SERIALIZE_NUMPY
 _NUMBER = {"type": "number"}
 _STRING = {"type": "string"}
 _BOOL = {"type": "boolean"}
@@ -138,7 +140,7 @@ SCHEMAS: dict[str, dict[str, Any]] = {
     "/status": {"title": "roverd.Status", **Status.model_json_schema(by_alias=True)},
     **POSE_SCHEMAS,  # Foxglove's well-known schemas: the same as the live bridge
 }
-POSE_EVERY_TICKS = 10  # 10 Hz at 100 Hz: enough for a panel, a small share of the log's cost
+POSE_EVERY_TICKS = 20  # 5 Hz at 100 Hz: enough for the 3D and Map panels; 10 Hz cost ~5 us a tick
 
 
 def to_json(record: dict[str, Any]) -> bytes:
@@ -165,37 +167,34 @@ class RecorderStats:
 
 
 class _Pending:
-    """An in-memory stream the MCAP writer writes into; the writer thread takes it."""
+    """An in-memory stream the MCAP writer writes into; the writer thread takes it.
+
+    ``FlightRecorder.log`` appends to ``data`` under ``lock`` itself (one Python call
+    fewer a record: on the post-tick thread the code runs cold, where each call costs
+    several times its warm price).
+    """
 
     def __init__(self) -> None:
-        self._lock = threading.Lock()
-        self._data = bytearray()
-        self._offset = 0  # bytes written since the start of the file (MCAP needs it)
+        self.lock = threading.Lock()
+        self.data = bytearray()
+        self.offset = 0  # bytes written since the start of the file (MCAP needs it)
 
     def write(self, data: bytes) -> int:
-        with self._lock:
-            self._data += data
-        self._offset += len(data)
+        with self.lock:
+            self.data += data
+        self.offset += len(data)
         return len(data)
 
-    def write_record(self, header: bytes, data: bytes) -> None:
-        """``write(header + data)`` without building the concatenation."""
-        with self._lock:
-            buffer = self._data
-            buffer += header
-            buffer += data
-        self._offset += len(header) + len(data)
-
     def tell(self) -> int:
-        return self._offset
+        return self.offset
 
     def take(self) -> bytearray:
-        with self._lock:
-            data, self._data = self._data, bytearray()
+        with self.lock:
+            data, self.data = self.data, bytearray()
         return data
 
     def __len__(self) -> int:
-        return len(self._data)
+        return len(self.data)
 
 
 class _Segment:
@@ -216,6 +215,7 @@ class _Segment:
         self.writer.start(profile="", library="roverd")
         self.data_bytes = 0
         self.finished = False
+        self.fd: int | None = None  # opened by the first write
         self.channels: dict[str, int] = {}
         for topic, schema in SCHEMAS.items():
             schema_id = self.writer.register_schema(
@@ -234,10 +234,15 @@ class _Segment:
         # An MCAP Message record framed here rather than by mcap's add_message, whose
         # Python record builder costs several times the JSON encoding (the CPU budget
         # of the recorder at 100 Hz is tens of microseconds a tick). Same bytes.
-        header = MESSAGE_HEADER.pack(
+        header = _pack_header(
             MESSAGE_OPCODE, MESSAGE_FIXED + len(data), self.channels[topic], 0, t_ns, t_ns
         )
-        self.pending.write_record(header, data)
+        pending = self.pending
+        with pending.lock:
+            buffer = pending.data
+            buffer += header
+            buffer += data
+        pending.offset += MESSAGE_HEADER.size + len(data)
         self.data_bytes += len(data)
 
     def finish(self) -> None:
@@ -301,7 +306,6 @@ class FlightRecorder:
         self.paths = [path]
         self._stop = threading.Event()
         self._write_lock = threading.Lock()  # one thread writes at a time, in order
-        self._fds: dict[Path, int] = {}
         self._kicked = False  # the owner kicks after each tick's records
         self._handed_over = False  # a kicked write was slow: the writer thread writes
         self._prune_due = False
@@ -311,19 +315,37 @@ class FlightRecorder:
         self._thread.start()
 
     def log(self, topic: str, t_ns: int, record: dict[str, Any]) -> bool:
-        """Encode a record into memory; False (and counted) when too much is waiting."""
+        """Encode a record into memory; False (and counted) when too much is waiting.
+
+        ``to_json`` and ``_Segment.add`` written out here: this runs cold on the
+        post-tick thread every tick, where each Python call saved is worth a few us.
+        """
         segment = self._segments[-1]
-        if segment.finished or len(segment.pending) >= self._limit_bytes:
+        pending = segment.pending
+        if segment.finished or len(pending.data) >= self._limit_bytes:
             self.stats.dropped += 1
             return False
         try:
-            data = to_json(record)
-        except (TypeError, ValueError, orjson.JSONEncodeError):
-            self.stats.dropped += 1  # a record that cannot be written must not stop the log
-            return False
-        segment.add(topic, t_ns, data)
-        self.stats.written += 1
-        self.stats.bytes_written += len(data)
+            data = orjson.dumps(record, option=_DUMPS_OPTION)
+        except TypeError:  # a key that is not a string, or a value orjson cannot encode
+            try:
+                data = to_json(record)
+            except (TypeError, ValueError):
+                self.stats.dropped += 1  # a record that cannot be written must not stop the log
+                return False
+        n = len(data)
+        header = _pack_header(
+            MESSAGE_OPCODE, MESSAGE_FIXED + n, segment.channels[topic], 0, t_ns, t_ns
+        )
+        with pending.lock:
+            buffer = pending.data
+            buffer += header
+            buffer += data
+        pending.offset += MESSAGE_HEADER.size + n
+        segment.data_bytes += n
+        stats = self.stats
+        stats.written += 1
+        stats.bytes_written += n
         if segment.data_bytes > self.max_bytes:
             self._rotate()
         return True
@@ -348,9 +370,9 @@ class FlightRecorder:
         if self._handed_over:
             self._wake_writer()
             return
-        t0 = time.monotonic()
+        t0 = time.monotonic_ns()
         self._write_out()
-        took_s = time.monotonic() - t0
+        took_s = (time.monotonic_ns() - t0) * 1e-9
         if took_s > self.SLOW_WRITE_S:
             self._handed_over = True
             self.stats.slow_writes += 1
@@ -376,34 +398,34 @@ class FlightRecorder:
                 # between the take and the rotation)
                 done = segment.finished and len(self._segments) > 1
                 data = segment.pending.take()
-                fd = self._fds.get(segment.path)
-                if fd is None:
-                    fd = self._open(segment.path)
+                fd = segment.fd if segment.fd is not None else self._open(segment)
                 if data and fd is not None:
                     self._write_all(fd, data)
                 if done:
                     if fd is not None:
                         os.close(fd)
-                        del self._fds[segment.path]
+                        segment.fd = None
                     self._segments.popleft()
                     self._prune_due = True
                     continue
                 break
 
-    def _open(self, path: Path) -> int | None:
+    def _open(self, segment: _Segment) -> int | None:
         try:
-            fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_CLOEXEC, 0o644)
+            fd = os.open(segment.path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_CLOEXEC, 0o644)
         except OSError as err:
-            self._write_failed(err, path)
+            self._write_failed(err, segment.path)
             return None
-        self._fds[path] = fd
+        segment.fd = fd
         return fd
 
     def _write_all(self, fd: int, data: bytearray) -> None:
-        view = memoryview(data)
         try:
-            while view:
-                view = view[os.write(fd, view) :]
+            written = os.write(fd, data)  # all of it, nearly always (a page-cache write)
+            if written < len(data):
+                view = memoryview(data)[written:]
+                while view:
+                    view = view[os.write(fd, view) :]
         except OSError as err:
             self._write_failed(err, self._segments[0].path)
 
@@ -442,9 +464,10 @@ class FlightRecorder:
             if stopping:
                 break
         with self._write_lock:
-            for fd in self._fds.values():
-                os.close(fd)
-            self._fds.clear()
+            for segment in self._segments:
+                if segment.fd is not None:
+                    os.close(segment.fd)
+                    segment.fd = None
 
     @property
     def writer_thread_id(self) -> int | None:

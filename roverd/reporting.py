@@ -14,7 +14,7 @@ once by default (tests, tools), on the daemon's post-tick thread once
 
 from __future__ import annotations
 
-import base64
+import binascii
 import math
 import re
 from collections.abc import Callable
@@ -178,10 +178,12 @@ class Reporter:
             origin = _origin(latlon, source)
             self._pose_origin = None if origin is None else origin.model_dump()
             self._pose_origin_key = (latlon, source)
+        t_ns = ns(now_s)
+        log = recorder.log
         for topic, pose in pose_messages(
-            ns(now_s), state.north_m, state.east_m, state.heading_rad, self._pose_origin
+            t_ns, state.north_m, state.east_m, state.heading_rad, self._pose_origin
         ).items():
-            recorder.log(topic, ns(now_s), pose)
+            log(topic, t_ns, pose)
 
     def origin(self) -> Origin | None:
         return _origin(self.rover.origin, self.rover.origin_source)
@@ -433,7 +435,8 @@ class Reporter:
             "servo_connected": snap.servo_connected,
             "period_error_us": snap.period_error_us,
             "exec_time_us": snap.exec_time_us,
-            "nav420_raw_b64": base64.b64encode(raw).decode() if raw else "",
+            # binascii, not base64.b64encode (a Python wrapper round it: a call more, cold)
+            "nav420_raw_b64": binascii.b2a_base64(raw, newline=False).decode() if raw else "",
         }
 
 
