@@ -33,17 +33,33 @@ Method (recorder cost):
   not changed); the benchmark must then show about N us a tick more on
   ``post-tick`` (``tests/test_bench_recorder.py`` holds it).
 
+Method (where the recorder's time goes, ``--parts``): one run as above with
+the recorder on, and the record side's calls on the post-tick thread each
+timed in place with ``perf_counter_ns`` by wrappers that a ``sitecustomize``
+on the daemon's ``PYTHONPATH`` puts around them (the daemon's code is not
+changed; a wrapper adds about a microsecond, cold): the tick record's dict
+(``Reporter._tick_record``), its encoding and framing
+(``FlightRecorder.log`` of ``/tick``), the whole ``/tick`` job
+(``Reporter._log_tick``, the two before included), the pose records
+(``Reporter._log_pose``, every ``POSE_EVERY_TICKS``), the write
+(``FlightRecorder.kick``), and for scale the telemetry job. Per part: the
+median and p90 of a call over the calls after the first 500, and the
+median's share of a tick (times calls a tick). These are the parts' cost as
+the daemon runs them, cold (the thread runs once a tick, after the loop).
+
 Method (replay speed): a 300 s flight log of ``roverd-sim`` (rear-steer-stuck,
 adaptive) and the controller replay over it, simulated seconds per wall
 second, and whether it matched exactly.
 
     python -m roverd.tools.bench_recorder [--seconds 20] [--repeats 5] [--burn-us 0] [--no-replay]
+    python -m roverd.tools.bench_recorder --parts [--seconds 20]
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import json
 import os
 import statistics
 import tempfile
@@ -219,6 +235,96 @@ def burning_recorder(burn_us: float) -> Iterator[None]:
                 os.environ["PYTHONPATH"] = old
 
 
+PARTS = (
+    ("tick record: the dict", "roverd.reporting", "Reporter", "_tick_record"),
+    ("tick record: encode and frame", "roverd.flightlog", "FlightRecorder", "log"),
+    ("tick record: whole job", "roverd.reporting", "Reporter", "_log_tick"),
+    ("pose records: whole job", "roverd.reporting", "Reporter", "_log_pose"),
+    ("write (kick)", "roverd.flightlog", "FlightRecorder", "kick"),
+    ("telemetry job (not the recorder)", "roverd.reporting", "Reporter", "_publish_telemetry"),
+)
+
+PARTS_SITECUSTOMIZE = """\
+# written by roverd.tools.bench_recorder --parts: the record side's calls timed in place
+import atexit, importlib, json, os, time
+
+_OUT = os.environ["ROVERD_RECORDER_PARTS_DIR"]
+_PARTS = {parts!r}
+_rows = {{name: [] for name, *_ in _PARTS}}
+_pc = time.perf_counter_ns
+
+
+def _timed(name, fn, tick_only):
+    rows = _rows[name]
+
+    def wrapper(self, *args):
+        if tick_only and args[0] != "/tick":
+            return fn(self, *args)
+        t0 = _pc()
+        try:
+            return fn(self, *args)
+        finally:
+            rows.append(_pc() - t0)
+
+    return wrapper
+
+
+for _name, _module, _cls, _method in _PARTS:
+    _klass = getattr(importlib.import_module(_module), _cls)
+    setattr(_klass, _method, _timed(_name, getattr(_klass, _method), _method == "log"))
+
+
+def _dump():
+    with open(os.path.join(_OUT, "parts-%d.json" % os.getpid()), "w") as fh:
+        json.dump(_rows, fh)
+
+
+atexit.register(_dump)
+"""
+
+
+def measure_parts(seconds: float) -> tuple[dict[str, list[int]], Run]:
+    """One run with the recorder on and its calls timed in place (see the module)."""
+    with tempfile.TemporaryDirectory(prefix="roverd-parts-") as tmp:
+        parts = [list(p) for p in PARTS]
+        Path(tmp, "sitecustomize.py").write_text(PARTS_SITECUSTOMIZE.format(parts=parts))
+        old = {k: os.environ.get(k) for k in ("PYTHONPATH", "ROVERD_RECORDER_PARTS_DIR")}
+        os.environ["ROVERD_RECORDER_PARTS_DIR"] = tmp
+        os.environ["PYTHONPATH"] = os.pathsep.join(filter(None, [tmp, old["PYTHONPATH"]]))
+        try:
+            run = measure_run(seconds, True)
+        finally:
+            for k, v in old.items():
+                if v is None:
+                    os.environ.pop(k, None)
+                else:
+                    os.environ[k] = v
+        dumps = sorted(Path(tmp).glob("parts-*.json"))
+        if not dumps:
+            raise SystemExit("no part was timed (the wrappers did not reach the daemon)")
+        rows: dict[str, list[int]] = json.loads(dumps[0].read_text())
+    return rows, run
+
+
+def parts_table(rows: dict[str, list[int]], ticks: int) -> str:
+    lines = [
+        f"{'part (post-tick thread)':34} {'calls':>7} {'p50 us':>7} {'p90 us':>7} {'a tick':>7}"
+    ]
+    for name, *_ in PARTS:
+        values = sorted(v / 1000.0 for v in rows[name][500:])
+        if not values:
+            continue
+        p50 = values[len(values) // 2]
+        p90 = values[min(len(values) - 1, round(0.9 * (len(values) - 1)))]
+        per_tick = p50 * len(rows[name]) / max(1, ticks)
+        lines.append(f"{name:34} {len(rows[name]):7d} {p50:7.1f} {p90:7.1f} {per_tick:7.1f}")
+    lines.append(
+        "(a tick: the median call times the calls a tick; the whole /tick job includes "
+        "the dict and the encoding)"
+    )
+    return "\n".join(lines)
+
+
 def measure(seconds: float, repeats: int, burn_us: float = 0.0) -> list[Run]:
     """``repeats`` pairs of runs, off and on, each pair in the reverse order of the last."""
     runs: list[Run] = []
@@ -324,7 +430,18 @@ def main() -> int:
         "--burn-us", type=float, default=0.0, help="a recorder made this much dearer a tick"
     )
     parser.add_argument("--no-replay", action="store_true", help="skip the replay figure")
+    parser.add_argument("--parts", action="store_true", help="time the record side's calls")
     args = parser.parse_args()
+    if args.parts:
+        rows, run = measure_parts(args.seconds)
+        ticks = max(len(rows["tick record: whole job"]), 1)
+        print(parts_table(rows, ticks))
+        print(
+            f"the run: {run.per_tick_us('post-tick'):.0f} us of post-tick CPU a tick, "
+            f"{run.per_tick_us('total'):.0f} us in all; load average "
+            + " ".join(f"{x:.2f}" for x in os.getloadavg())
+        )
+        return 0
     runs = measure(args.seconds, args.repeats, args.burn_us)
     for r in runs:
         print(
