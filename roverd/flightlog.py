@@ -370,9 +370,26 @@ class FlightRecorder:
         if self._handed_over:
             self._wake_writer()
             return
-        t0 = time.monotonic_ns()
-        self._write_out()
-        took_s = (time.monotonic_ns() - t0) * 1e-9
+        segments = self._segments
+        segment = segments[0]
+        fd = segment.fd
+        if fd is not None and len(segments) == 1:
+            # the common case, written out (it runs cold every tick): one open file, its
+            # waiting bytes in one write
+            pending = segment.pending
+            with self._write_lock:
+                with pending.lock:
+                    data, pending.data = pending.data, bytearray()
+                if not data:
+                    return
+                t0 = time.monotonic_ns()
+                self._write_all(fd, data)
+                took_ns = time.monotonic_ns() - t0
+        else:
+            t0 = time.monotonic_ns()
+            self._write_out()
+            took_ns = time.monotonic_ns() - t0
+        took_s = took_ns * 1e-9
         if took_s > self.SLOW_WRITE_S:
             self._handed_over = True
             self.stats.slow_writes += 1

@@ -161,7 +161,8 @@ class Reporter:
     def _log_tick(self, snap: TickSnapshot) -> None:
         recorder = self.rover.recorder
         if recorder is not None:
-            recorder.log("/tick", ns(snap.t_s), self._tick_record(snap))
+            t_ns = round(snap.t_s * 1e9)  # ns() written out: a call fewer, cold
+            recorder.log("/tick", t_ns if t_ns > 0 else 0, self._tick_record(snap))
 
     def _log_record(self, item: tuple[str, int, dict[str, Any]]) -> None:
         recorder = self.rover.recorder

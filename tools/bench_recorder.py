@@ -43,7 +43,7 @@ changed; a wrapper adds about a microsecond, cold): the tick record's dict
 (``Reporter._log_tick``, the two before included), the pose records
 (``Reporter._log_pose``, every ``POSE_EVERY_TICKS``), the write
 (``FlightRecorder.kick``), and for scale the telemetry job. Per part: the
-median and p90 of a call over the calls after the first 500, and the
+median and p90 of a call over its calls after the first fifth (start-up), and the
 median's share of a tick (times calls a tick). These are the parts' cost as
 the daemon runs them, cold (the thread runs once a tick, after the loop).
 
@@ -302,7 +302,10 @@ def measure_parts(seconds: float) -> tuple[dict[str, list[int]], Run]:
         dumps = sorted(Path(tmp).glob("parts-*.json"))
         if not dumps:
             raise SystemExit("no part was timed (the wrappers did not reach the daemon)")
-        rows: dict[str, list[int]] = json.loads(dumps[0].read_text())
+        # every Python process started imports the sitecustomize (the HIL too): the daemon's
+        # dump is the one with records in it
+        found = [json.loads(d.read_text()) for d in dumps]
+        rows: dict[str, list[int]] = max(found, key=lambda r: len(r["tick record: whole job"]))
     return rows, run
 
 
@@ -311,7 +314,8 @@ def parts_table(rows: dict[str, list[int]], ticks: int) -> str:
         f"{'part (post-tick thread)':34} {'calls':>7} {'p50 us':>7} {'p90 us':>7} {'a tick':>7}"
     ]
     for name, *_ in PARTS:
-        values = sorted(v / 1000.0 for v in rows[name][500:])
+        skip = len(rows[name]) // 5  # start-up's calls out
+        values = sorted(v / 1000.0 for v in rows[name][skip:])
         if not values:
             continue
         p50 = values[len(values) // 2]
