@@ -253,9 +253,10 @@ class _Segment:
 class FlightRecorder:
     """Never blocks the caller; ``close()`` finishes the files and joins the writer thread.
 
-    The caller's thread encodes each record (orjson and the MCAP framing, about
-    10 us) into memory (in the daemon that is the post-tick thread, not the
-    loop). Who writes the bytes to the file:
+    The caller's thread encodes each record (orjson and the MCAP framing: about
+    20 us for a tick record in the daemon, where the code runs cold,
+    ``bench_recorder --parts``) into memory (in the daemon that is the post-tick
+    thread, not the loop). Who writes the bytes to the file:
 
     - before anyone calls :meth:`kick`: a writer thread, every ``WRITER_PERIOD_S``
       (the simulator, ``roverctl record``);
@@ -264,7 +265,9 @@ class FlightRecorder:
       ``os.write`` per tick (the GIL released; the bytes land in the page cache,
       which a process killed outright does not lose, so a kill -9 loses no
       tick). Waking a writer thread for it cost the daemon about 48 us of CPU a
-      tick (``bench_recorder``), against about 17 us for the write itself;
+      tick (``bench_recorder``); the write itself, cold, is 44-58 us of the
+      post-tick thread's time a tick (``bench_recorder --parts``; an ``os.write``
+      of 1.1 kB alone is 28-42 us on this project's VM);
     - after one such write took longer than ``SLOW_WRITE_S`` (a disk that
       stalls writers: dirty-page throttling, a journal commit on a slow card):
       the writer thread again, kicked every tick, for the rest of the run, so

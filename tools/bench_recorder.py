@@ -46,6 +46,8 @@ changed; a wrapper adds about a microsecond, cold): the tick record's dict
 median and p90 of a call over its calls after the first fifth (start-up), and the
 median's share of a tick (times calls a tick). These are the parts' cost as
 the daemon runs them, cold (the thread runs once a tick, after the loop).
+Then, for the write's floor, one ``os.write`` of a tick's 1140 bytes appended
+every 10 ms to a file in the temporary directory, alone (400 writes).
 
 Method (replay speed): a 300 s flight log of ``roverd-sim`` (rear-steer-stuck,
 adaptive) and the controller replay over it, simulated seconds per wall
@@ -329,6 +331,25 @@ def parts_table(rows: dict[str, list[int]], ticks: int) -> str:
     return "\n".join(lines)
 
 
+def write_floor(n: int = 400, size: int = 1140) -> tuple[float, float]:
+    """p50 and p90 (us) of one ``os.write`` of ``size`` bytes appended every 10 ms to a file
+    in the temporary directory (where the benchmark's daemon logs): the kick's floor."""
+    times: list[int] = []
+    data = bytes(size)
+    with tempfile.TemporaryDirectory(prefix="roverd-write-") as tmp:
+        fd = os.open(Path(tmp) / "floor.bin", os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        try:
+            for _ in range(n):
+                time.sleep(0.01)
+                t0 = time.perf_counter_ns()
+                os.write(fd, data)
+                times.append(time.perf_counter_ns() - t0)
+        finally:
+            os.close(fd)
+    times.sort()
+    return times[n // 2] / 1000.0, times[(9 * n) // 10] / 1000.0
+
+
 def measure(seconds: float, repeats: int, burn_us: float = 0.0) -> list[Run]:
     """``repeats`` pairs of runs, off and on, each pair in the reverse order of the last."""
     runs: list[Run] = []
@@ -440,6 +461,8 @@ def main() -> int:
         rows, run = measure_parts(args.seconds)
         ticks = max(len(rows["tick record: whole job"]), 1)
         print(parts_table(rows, ticks))
+        p50, p90 = write_floor()
+        print(f"one os.write of 1140 bytes every 10 ms, alone: p50 {p50:.1f} us, p90 {p90:.1f} us")
         print(
             f"the run: {run.per_tick_us('post-tick'):.0f} us of post-tick CPU a tick, "
             f"{run.per_tick_us('total'):.0f} us in all; load average "
