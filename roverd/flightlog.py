@@ -373,14 +373,15 @@ class FlightRecorder:
         if self._handed_over:
             self._wake_writer()
             return
-        segments = self._segments
-        segment = segments[0]
-        fd = segment.fd
-        if fd is not None and len(segments) == 1:
-            # the common case, written out (it runs cold every tick): one open file, its
-            # waiting bytes in one write
-            pending = segment.pending
-            with self._write_lock:
+        took_ns = -1
+        with self._write_lock:  # the fd read under it: the writer thread closes it under it
+            segments = self._segments
+            segment = segments[0]
+            fd = segment.fd
+            if fd is not None and len(segments) == 1:
+                # the common case, written out (it runs cold every tick): one open file,
+                # its waiting bytes in one write
+                pending = segment.pending
                 with pending.lock:
                     data, pending.data = pending.data, bytearray()
                 if not data:
@@ -388,7 +389,7 @@ class FlightRecorder:
                 t0 = time.monotonic_ns()
                 self._write_all(fd, data)
                 took_ns = time.monotonic_ns() - t0
-        else:
+        if took_ns < 0:  # a file to open or to finish: the general way
             t0 = time.monotonic_ns()
             self._write_out()
             took_ns = time.monotonic_ns() - t0
