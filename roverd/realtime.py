@@ -6,8 +6,12 @@ import ctypes
 import ctypes.util
 import gc
 import os
+import struct
 import sys
+import threading
 from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
 
 import structlog
 
@@ -15,6 +19,10 @@ from roverd.config import LoopConfig
 
 log = structlog.get_logger("roverd")
 MCL_CURRENT, MCL_FUTURE = 1, 2
+CPU_DMA_LATENCY = Path("/dev/cpu_dma_latency")
+M_ARENA_MAX = -8  # glibc's mallopt parameter (malloc.h)
+# CPython's own thread stack where a platform's default is small (musl): ample for Python
+THREAD_STACK_BYTES = 1 << 20
 
 
 def set_realtime_priority(priority: int, thread_id: int = 0) -> bool:
@@ -64,7 +72,96 @@ def lock_memory() -> bool:
     return True
 
 
-def prepare_process(cfg: LoopConfig, helper_threads: Sequence[int] = ()) -> dict[str, bool]:
+def limit_footprint(arenas: int = 1, stack_bytes: int = THREAD_STACK_BYTES) -> dict[str, bool]:
+    """Before the daemon starts any thread: fewer malloc arenas, smaller thread stacks.
+
+    With ``lock_memory`` every mapping is made resident, and two glibc defaults then
+    cost real memory: an arena of 64 MB for each thread that allocates while another
+    holds the main one, and an 8 MB stack (``ulimit -s``) for each Python thread.
+    Measured with memory locked (the HIL daemon, ``/proc/<pid>/smaps``): 437 MB
+    resident, of them two 64 MB arenas and six 8 MB stacks, against the unit's
+    ``MemoryMax=512M``. The loop's threads take turns on the GIL, so one arena
+    costs them no contention worth having; Zenoh's Rust threads allocate too and
+    share it. numpy's OpenBLAS starts a pool of threads (one per further CPU, each with
+    an 8 MB stack and its own buffers) that the loop's 3x3 algebra never needs: it is
+    held to the calling thread, if numpy is not imported yet.
+    """
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    threading.stack_size(stack_bytes)
+    libc_name = ctypes.util.find_library("c")
+    arenas_set = False
+    if libc_name is not None:
+        libc = ctypes.CDLL(libc_name, use_errno=True)
+        mallopt = getattr(libc, "mallopt", None)  # glibc's; absent from musl
+        arenas_set = bool(mallopt is not None and mallopt(M_ARENA_MAX, arenas) == 1)
+    return {"malloc_arenas_limited": arenas_set, "thread_stack_limited": True}
+
+
+class PmQosRequest:
+    """A CPU wake-up latency bound held for as long as its descriptor is open (PM QoS).
+
+    The kernel keeps every CPU out of idle states whose exit latency exceeds the
+    smallest value any process holds open on ``/dev/cpu_dma_latency`` (a 32-bit
+    integer, microseconds; Documentation/power/pm_qos_interface.rst); 0 leaves only
+    polling. Measured here (``bench_tick --sleep-ms 10``): a tick that waited 10 ms
+    in the halted idle state ran at 304-359 us p50, with the request held at 0 at
+    99-176 us, since the halted vCPU loses its caches to whatever the host runs
+    meanwhile. The price is a CPU that never sleeps: power, and on a shared host
+    its whole time. The request ends when the descriptor closes, so a crashed
+    daemon leaves nothing behind.
+    """
+
+    def __init__(self, fd: int, latency_us: int) -> None:
+        self._fd: int | None = fd
+        self.latency_us = latency_us
+
+    @classmethod
+    def hold(cls, latency_us: int, path: Path = CPU_DMA_LATENCY) -> PmQosRequest | None:
+        """Open and write the request; None (logged, with the way to allow it) if refused."""
+        try:
+            fd = os.open(path, os.O_WRONLY | os.O_CLOEXEC)
+        except OSError as err:
+            log.info(
+                "CPU wake-up latency not bounded (loop.cpu_dma_latency_us)",
+                reason=str(err),
+                hint="let the daemon's group write /dev/cpu_dma_latency "
+                "(systemd/60-roverd-cpu-dma-latency.rules) or run it with CAP_DAC_OVERRIDE",
+            )
+            return None
+        try:
+            os.write(fd, struct.pack("=i", latency_us))
+        except OSError as err:
+            os.close(fd)
+            log.info("CPU wake-up latency not bounded", reason=str(err), path=str(path))
+            return None
+        log.info("CPU wake-up latency bounded (PM QoS)", latency_us=latency_us, path=str(path))
+        return cls(fd, latency_us)
+
+    @property
+    def held(self) -> bool:
+        return self._fd is not None
+
+    def close(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+
+@dataclass
+class ProcessSettings:
+    """What :func:`prepare_process` made take effect, and the request it holds."""
+
+    applied: dict[str, bool] = field(default_factory=dict)
+    pm_qos: PmQosRequest | None = None
+
+    def release(self) -> None:
+        if self.pm_qos is not None:
+            self.pm_qos.close()
+
+
+def prepare_process(
+    cfg: LoopConfig, helper_threads: Sequence[int] = (), pm_qos_path: Path = CPU_DMA_LATENCY
+) -> ProcessSettings:
     """Apply the [loop] settings; return what took effect (for the status message).
 
     ``helper_threads`` (native ids) get the priority below the loop's: a Python thread
@@ -83,10 +180,14 @@ def prepare_process(cfg: LoopConfig, helper_threads: Sequence[int] = ()) -> dict
         "memory_locked": lock_memory() if cfg.lock_memory else False,
         "gc_frozen": False,
     }
+    pm_qos = None
+    if cfg.cpu_dma_latency_us >= 0:
+        pm_qos = PmQosRequest.hold(cfg.cpu_dma_latency_us, pm_qos_path)
+    applied["cpu_latency_bounded"] = pm_qos is not None
     if cfg.gc_freeze:
         # everything allocated at start-up is moved out of the collector's sight, so a
         # collection during a tick walks only what the loop itself allocates
         gc.collect()
         gc.freeze()
         applied["gc_frozen"] = True
-    return applied
+    return ProcessSettings(applied, pm_qos)

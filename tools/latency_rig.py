@@ -28,6 +28,7 @@ Everything stays on 127.0.0.1; the daemon is stopped at the end.
 from __future__ import annotations
 
 import argparse
+import bisect
 import contextlib
 import itertools
 import json
@@ -153,6 +154,11 @@ class RigResult:
     status: dict[str, Any] = field(default_factory=dict)
     driving_ns: int = 0
     round_trips_ms: list[float] = field(default_factory=list)
+    packet_times_ns: list[int] = field(default_factory=list)  # each whole packet's write
+
+    def packets_sent_before(self, t_s: float) -> int:
+        """Whole packets whose write had returned by ``t_s`` (monotonic, the daemon's clock)."""
+        return bisect.bisect_right(self.packet_times_ns, round(t_s * 1e9))
 
     @property
     def latencies_ms(self) -> list[float]:
@@ -227,6 +233,7 @@ class LatencyRig:
         sensor_driven: bool = True,
         seed: int = 0,
         rig_priority: int = 30,
+        cpu_dma_latency_us: int = -1,
     ) -> None:
         self.directory = directory
         self.rig_priority = rig_priority
@@ -240,7 +247,9 @@ class LatencyRig:
         self.pulses: list[Pulse] = []
         self.commands: list[tuple[int, dict[int, float]]] = []
         self.packets_sent = 0
+        self.packet_times_ns: list[int] = []
         self.config = directory / "roverd.toml"
+        self.cpu_dma_latency_us = cpu_dma_latency_us
         self.config.write_text(dumps(self._config(loop_rate_hz, realtime_priority, sensor_driven)))
         self.daemon: subprocess.Popen[bytes] | None = None
         self._mp = multiprocessing.get_context("spawn")
@@ -273,6 +282,7 @@ class LatencyRig:
                 "realtime_priority": priority,
                 "lock_memory": False,
                 "sensor_driven": sensor_driven,
+                "cpu_dma_latency_us": self.cpu_dma_latency_us,
             },
             "log": {"directory": str(self.directory / "logs")},
         }
@@ -390,7 +400,9 @@ class LatencyRig:
         except BlockingIOError:
             sent = 0
         written = time.monotonic_ns()  # the write of the last byte has returned
-        self.packets_sent += sent == len(packet)
+        if sent == len(packet):
+            self.packets_sent += 1
+            self.packet_times_ns.append(written)
         if pulse:
             self.pulses.append(Pulse(written))
         self._k += 1
@@ -439,6 +451,7 @@ class LatencyRig:
             got.get("status", {}),
             self.driving_ns,
             list(got.get("round_trips_ms", [])),
+            list(self.packet_times_ns),
         )
 
     def close(self) -> None:
@@ -484,10 +497,19 @@ def main() -> int:
     parser.add_argument("--old-loop", action="store_true", help="loop.sensor_driven = false")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", type=Path, help="write the latencies and round trips here")
+    parser.add_argument(
+        "--cpu-dma-latency-us",
+        type=int,
+        default=-1,
+        help="the daemon holds /dev/cpu_dma_latency at this (loop.cpu_dma_latency_us)",
+    )
     args = parser.parse_args()
     sys.setswitchinterval(0.0005)
     with latency_rig(
-        realtime_priority=args.realtime, sensor_driven=not args.old_loop, seed=args.seed
+        realtime_priority=args.realtime,
+        sensor_driven=not args.old_loop,
+        seed=args.seed,
+        cpu_dma_latency_us=args.cpu_dma_latency_us,
     ) as rig:
         rig.run(pulses=args.pulses)
         result = rig.result()
