@@ -14,7 +14,7 @@ once by default (tests, tools), on the daemon's post-tick thread once
 
 from __future__ import annotations
 
-import base64
+import binascii
 import math
 import re
 from collections.abc import Callable
@@ -161,7 +161,8 @@ class Reporter:
     def _log_tick(self, snap: TickSnapshot) -> None:
         recorder = self.rover.recorder
         if recorder is not None:
-            recorder.log("/tick", ns(snap.t_s), self._tick_record(snap))
+            t_ns = round(snap.t_s * 1e9)  # ns() written out: a call fewer, cold
+            recorder.log("/tick", t_ns if t_ns > 0 else 0, self._tick_record(snap))
 
     def _log_record(self, item: tuple[str, int, dict[str, Any]]) -> None:
         recorder = self.rover.recorder
@@ -178,10 +179,12 @@ class Reporter:
             origin = _origin(latlon, source)
             self._pose_origin = None if origin is None else origin.model_dump()
             self._pose_origin_key = (latlon, source)
+        t_ns = ns(now_s)
+        log = recorder.log
         for topic, pose in pose_messages(
-            ns(now_s), state.north_m, state.east_m, state.heading_rad, self._pose_origin
+            t_ns, state.north_m, state.east_m, state.heading_rad, self._pose_origin
         ).items():
-            recorder.log(topic, ns(now_s), pose)
+            log(topic, t_ns, pose)
 
     def origin(self) -> Origin | None:
         return _origin(self.rover.origin, self.rover.origin_source)
@@ -433,7 +436,8 @@ class Reporter:
             "servo_connected": snap.servo_connected,
             "period_error_us": snap.period_error_us,
             "exec_time_us": snap.exec_time_us,
-            "nav420_raw_b64": base64.b64encode(raw).decode() if raw else "",
+            # binascii, not base64.b64encode (a Python wrapper round it: a call more, cold)
+            "nav420_raw_b64": binascii.b2a_base64(raw, newline=False).decode() if raw else "",
         }
 
 
