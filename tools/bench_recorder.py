@@ -2,7 +2,8 @@
 
 Method (recorder cost):
 - the run: ``roverd-hil`` and ``roverd`` as separate processes (``roverd demo``'s
-  fake rover, real-time priority off), the rover following a straight path in
+  fake rover, real-time priority off unless ``--realtime N``, the CPU wake-up
+  latency request off unless ``--cpu-dma-latency-us N``), the rover following a straight path in
   PATH mode at 100 Hz with telemetry at 50 Hz and one heartbeat every 0.5 s,
   ``[log] enabled = false`` ("off") or ``true`` ("on"); after 2 s past
   start-up, a window of ``--seconds``;
@@ -54,6 +55,7 @@ adaptive) and the controller replay over it, simulated seconds per wall
 second, and whether it matched exactly.
 
     python -m roverd.tools.bench_recorder [--seconds 20] [--repeats 5] [--burn-us 0] [--no-replay]
+        [--realtime 20] [--cpu-dma-latency-us 0]
     python -m roverd.tools.bench_recorder --parts [--seconds 20]
 """
 
@@ -164,9 +166,11 @@ def _command(gs: Any, cmd: dict[str, Any]) -> None:
     raise AssertionError(f"{cmd['type']}: {answer.reason}")
 
 
-def measure_run(seconds: float, log_enabled: bool) -> Run:
-    """One HIL run driving PATH; the daemon's CPU by thread group over ``seconds``."""
-    with fake_rover({"log": {"enabled": log_enabled}}, "bench") as rover:
+def measure_run(seconds: float, log_enabled: bool, loop: dict[str, Any] | None = None) -> Run:
+    """One HIL run driving PATH; the daemon's CPU by thread group over ``seconds``;
+    ``loop``: the daemon's ``[loop]`` settings beyond the demo's (no privileges)."""
+    overrides: dict[str, Any] = {"log": {"enabled": log_enabled}, "loop": loop or {}}
+    with fake_rover(overrides, "bench") as rover:
         gs, pid = rover.gs, rover.daemon.pid
         wait_for_rover(gs, 20.0)
         _command(gs, {"type": "arm"})
@@ -350,16 +354,18 @@ def write_floor(n: int = 400, size: int = 1140) -> tuple[float, float]:
     return times[n // 2] / 1000.0, times[(9 * n) // 10] / 1000.0
 
 
-def measure(seconds: float, repeats: int, burn_us: float = 0.0) -> list[Run]:
+def measure(
+    seconds: float, repeats: int, burn_us: float = 0.0, loop: dict[str, Any] | None = None
+) -> list[Run]:
     """``repeats`` pairs of runs, off and on, each pair in the reverse order of the last."""
     runs: list[Run] = []
     for k in range(repeats):
         for enabled in (False, True) if k % 2 == 0 else (True, False):
             if enabled and burn_us > 0:
                 with burning_recorder(burn_us):
-                    runs.append(measure_run(seconds, True))
+                    runs.append(measure_run(seconds, True, loop))
             else:
-                runs.append(measure_run(seconds, enabled))
+                runs.append(measure_run(seconds, enabled, loop))
     return runs
 
 
@@ -456,7 +462,15 @@ def main() -> int:
     )
     parser.add_argument("--no-replay", action="store_true", help="skip the replay figure")
     parser.add_argument("--parts", action="store_true", help="time the record side's calls")
+    parser.add_argument("--realtime", type=int, default=0, help="the daemon's SCHED_FIFO priority")
+    parser.add_argument(
+        "--cpu-dma-latency-us",
+        type=int,
+        default=-1,
+        help="the daemon holds /dev/cpu_dma_latency at this (loop.cpu_dma_latency_us)",
+    )
     args = parser.parse_args()
+    loop = {"realtime_priority": args.realtime, "cpu_dma_latency_us": args.cpu_dma_latency_us}
     if args.parts:
         rows, run = measure_parts(args.seconds)
         ticks = max(len(rows["tick record: whole job"]), 1)
@@ -469,7 +483,7 @@ def main() -> int:
             + " ".join(f"{x:.2f}" for x in os.getloadavg())
         )
         return 0
-    runs = measure(args.seconds, args.repeats, args.burn_us)
+    runs = measure(args.seconds, args.repeats, args.burn_us, loop)
     for r in runs:
         print(
             f"  recorder {'on ' if r.log_enabled else 'off'}: {r.ticks:.0f} ticks in "
