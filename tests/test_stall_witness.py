@@ -112,3 +112,17 @@ def test_failsafe_onsets_are_read_from_the_flight_log(tmp_path: Path) -> None:
         assert recorder.log("/tick", int(t * 1e9), {**record, "nav420_raw_b64": raw})
     recorder.close()
     assert failsafe_onsets(directory) == [(1.11, 1.00, [stale])]
+
+
+def test_a_failsafe_after_the_witness_stopped_is_not_watched_and_files_go_in_rotation_order(
+    tmp_path: Path,
+) -> None:
+    from roverd.tools.soak import failsafe_verdicts, log_files_in_order  # noqa: PLC0415
+
+    stale = ["nav420: stale, last sample 0.11 s ago"]
+    verdicts = failsafe_verdicts([(50.0, 49.9, stale), (500.0, 499.9, stale)], [], (10.0, 400.0))
+    assert [v["verdict"] for v in verdicts] == ["unexplained", "not watched"]
+    for name in ("max1-T-0002.mcap", "max1-T.mcap", "max1-T-0001.mcap"):
+        (tmp_path / name).write_bytes(b"")
+    order = [p.name for p in log_files_in_order(tmp_path)]
+    assert order == ["max1-T.mcap", "max1-T-0001.mcap", "max1-T-0002.mcap"]

@@ -24,7 +24,8 @@ witness was late at the same moment, else "the daemon's own".
 Each failsafe is judged too: one that says the NAV420 went stale while the
 witness was late between the last NAV420 bytes the daemon read and the
 failsafe is "the machine's" (the fake rover's process did not run either);
-any other is "unexplained" and counted so.
+one after the witness stopped is "not watched"; any other is "unexplained"
+and counted so.
 
 When anything happened (an overrun, a failsafe, a tick error in the daemon's
 log), the flight log and the daemon's log are copied to ``--keep`` first.
@@ -93,13 +94,26 @@ def anything_happened(loop: dict[str, Any], levels: dict[str, int]) -> list[str]
     return events
 
 
+def log_files_in_order(log_dir: Path) -> list[Path]:
+    """The recorder's files oldest first: ``NAME.mcap``, then ``NAME-0001.mcap``, ...
+    (by name alone ``-0001`` sorts first)."""
+
+    def rotation(path: Path) -> tuple[str, int]:
+        base, _, number = path.stem.rpartition("-")
+        if base and number.isdigit() and len(number) == 4:
+            return base, int(number)
+        return path.stem, 0
+
+    return sorted(log_dir.glob("*.mcap"), key=rotation)
+
+
 def failsafe_onsets(log_dir: Path) -> list[tuple[float, float, list[str]]]:
     """(time [s, monotonic], time of the last tick that read NAV420 bytes, reasons) of
     each tick of the flight log in which a failsafe took a driving rover to HOLD."""
     onsets: list[tuple[float, float, list[str]]] = []
     mode_before = ""
     last_bytes_s = float("nan")
-    for mcap in sorted(log_dir.glob("*.mcap")):
+    for mcap in log_files_in_order(log_dir):
         for _topic, _t, rec in read_log(mcap, topics=["/tick"]):
             reasons = [r for r in rec.get("failsafes") or [] if not r.startswith(HELD_PREFIX)]
             if reasons and rec["mode"] == "HOLD" and mode_before in DRIVING_MODES:
@@ -111,13 +125,16 @@ def failsafe_onsets(log_dir: Path) -> list[tuple[float, float, list[str]]]:
 
 
 def failsafe_verdicts(
-    onsets: list[tuple[float, float, list[str]]], events: list[tuple[float, float]]
+    onsets: list[tuple[float, float, list[str]]],
+    events: list[tuple[float, float]],
+    watched: tuple[float, float] = (-math.inf, math.inf),
 ) -> list[dict[str, Any]]:
     """Each failsafe with what the witness saw between the last NAV420 bytes and it.
 
     A stale NAV420 while the witness (which only sleeps, at the loop's priority) was
-    late too is the machine's: the fake rover's process did not run either. Any
-    other failsafe is left "unexplained" for a reader of the kept flight log.
+    late too is the machine's: the fake rover's process did not run either. One
+    outside the witness's ``watched`` span (start, end) is "not watched"; any other
+    failsafe is left "unexplained" for a reader of the kept flight log.
     """
     verdicts = []
     for t, last_bytes_s, reasons in onsets:
@@ -125,6 +142,8 @@ def failsafe_verdicts(
         overlap = [late for woke, late in events if woke >= start and woke - late / 1000 <= t]
         stale = all(r.startswith("nav420: stale") for r in reasons)
         judged = "the machine's" if stale and overlap else "unexplained"
+        if judged == "unexplained" and not watched[0] <= t <= watched[1]:
+            judged = "not watched"
         verdicts.append(
             {
                 "t_s": round(t, 3),
@@ -142,7 +161,7 @@ def log_stalls(log_dir: Path, rate_hz: float) -> list[tuple[float, float]]:
     late or ran longer than a period, from the flight log's ``/tick`` records."""
     period = 1.0 / rate_hz
     stalls = []
-    for mcap in sorted(log_dir.glob("*.mcap")):
+    for mcap in log_files_in_order(log_dir):
         for _topic, _t, rec in read_log(mcap, topics=["/tick"]):
             t, dt, exec_s = rec["t_s"], rec["dt_s"], rec["exec_time_us"] / 1e6
             if dt > 1.5 * period:
@@ -286,8 +305,11 @@ def main() -> int:
             events.append(f"{len(unanswered)} commands unanswered (at s {unanswered[:20]})")
         stalls = log_stalls(rover.directory / "logs", RATE_HZ)
         verdict = witness_verdict(witness_out, stalls)
+        witness_info, witnessed = witness_events(witness_out)
         failsafes = failsafe_verdicts(
-            failsafe_onsets(rover.directory / "logs"), witness_events(witness_out)[1]
+            failsafe_onsets(rover.directory / "logs"),
+            witnessed,
+            (witness_info.get("started_s", -math.inf), witness_info.get("ended_s", math.inf)),
         )
         kept = None
         if events:
