@@ -26,7 +26,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from roverd.tools.demo import fake_rover, wait_for_rover
+from roverd.tools.demo import add_cpu_dma_latency_argument, fake_rover, wait_for_rover
 
 
 def process_cpu_s(pid: int) -> float:
@@ -104,12 +104,7 @@ def main() -> int:
     parser.add_argument("--seconds", type=float, default=30.0)
     parser.add_argument("--realtime", type=int, default=0, help="the daemon's SCHED_FIFO priority")
     parser.add_argument("--no-log", action="store_true", help="flight recorder off")
-    parser.add_argument(
-        "--cpu-dma-latency-us",
-        type=int,
-        default=-1,
-        help="hold /dev/cpu_dma_latency at this value in the daemon (loop.cpu_dma_latency_us)",
-    )
+    add_cpu_dma_latency_argument(parser)
     args = parser.parse_args()
     loop = loop_figures(
         args.seconds,

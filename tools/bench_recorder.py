@@ -78,7 +78,7 @@ from roverd.flightlog import load_log
 from roverd.replay import replay
 from roverd.sim.runner import ControllerKind, run_scenario
 from roverd.sim.scenario import load_scenario
-from roverd.tools.demo import fake_rover, wait_for_rover
+from roverd.tools.demo import add_cpu_dma_latency_argument, fake_rover, wait_for_rover
 from roverd.tools.flightlog_fixtures import sim_recorder
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "config/scenarios"
@@ -463,12 +463,7 @@ def main() -> int:
     parser.add_argument("--no-replay", action="store_true", help="skip the replay figure")
     parser.add_argument("--parts", action="store_true", help="time the record side's calls")
     parser.add_argument("--realtime", type=int, default=0, help="the daemon's SCHED_FIFO priority")
-    parser.add_argument(
-        "--cpu-dma-latency-us",
-        type=int,
-        default=-1,
-        help="the daemon holds /dev/cpu_dma_latency at this (loop.cpu_dma_latency_us)",
-    )
+    add_cpu_dma_latency_argument(parser)
     args = parser.parse_args()
     loop = {"realtime_priority": args.realtime, "cpu_dma_latency_us": args.cpu_dma_latency_us}
     if args.parts:

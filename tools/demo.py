@@ -153,6 +153,16 @@ class FakeRover:
 NO_PRIVILEGES = {"loop": {"realtime_priority": 0, "lock_memory": False, "cpu_dma_latency_us": -1}}
 
 
+def add_cpu_dma_latency_argument(parser: argparse.ArgumentParser) -> None:
+    """``--cpu-dma-latency-us N`` of the benchmarks and the soak (-1, the default: off)."""
+    parser.add_argument(
+        "--cpu-dma-latency-us",
+        type=int,
+        default=-1,
+        help="the daemon holds /dev/cpu_dma_latency at this (loop.cpu_dma_latency_us)",
+    )
+
+
 @contextmanager
 def fake_rover(
     overrides: dict[str, Any] | None = None,

@@ -51,7 +51,7 @@ from typing import Any
 
 from roverd.config import parse_rover_config
 from roverd.tomlwrite import dumps
-from roverd.tools.demo import free_port
+from roverd.tools.demo import add_cpu_dma_latency_argument, free_port
 from roverd.tools.ground import GroundError, GroundStation, client_config
 from roverd.tools.pty_device import PtyDevice
 
@@ -497,12 +497,7 @@ def main() -> int:
     parser.add_argument("--old-loop", action="store_true", help="loop.sensor_driven = false")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", type=Path, help="write the latencies and round trips here")
-    parser.add_argument(
-        "--cpu-dma-latency-us",
-        type=int,
-        default=-1,
-        help="the daemon holds /dev/cpu_dma_latency at this (loop.cpu_dma_latency_us)",
-    )
+    add_cpu_dma_latency_argument(parser)
     args = parser.parse_args()
     sys.setswitchinterval(0.0005)
     with latency_rig(

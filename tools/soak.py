@@ -48,7 +48,12 @@ from typing import Any
 from roverd.flightlog import read_log
 from roverd.modes import DRIVING
 from roverd.rover import HELD_PREFIX
-from roverd.tools.demo import demo_path_points, fake_rover, wait_for_rover
+from roverd.tools.demo import (
+    add_cpu_dma_latency_argument,
+    demo_path_points,
+    fake_rover,
+    wait_for_rover,
+)
 from roverd.tools.ground import GroundError
 from roverd.tools.stall_witness import coincident
 
@@ -230,12 +235,7 @@ def main() -> int:
     parser.add_argument(
         "--cpu", type=int, help="pin the daemon's loop thread and the witness to this CPU"
     )
-    parser.add_argument(
-        "--cpu-dma-latency-us",
-        type=int,
-        default=-1,
-        help="the daemon holds /dev/cpu_dma_latency at this (loop.cpu_dma_latency_us)",
-    )
+    add_cpu_dma_latency_argument(parser)
     args = parser.parse_args()
     # --realtime: the shipped [loop] settings (SCHED_FIFO, memory locked)
     loop_cfg: dict[str, Any] = {}

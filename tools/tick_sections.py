@@ -26,6 +26,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+from roverd.tools.demo import add_cpu_dma_latency_argument
+
 PARTS = (
     ("nav420 intake", "roverd.navintake", "NavIntake", "read"),
     ("ground link intake", "roverd.intake", "GroundIntake", "drain"),
@@ -101,12 +103,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--seconds", type=float, default=30.0)
     parser.add_argument("--realtime", type=int, default=0, help="the daemon's SCHED_FIFO priority")
-    parser.add_argument(
-        "--cpu-dma-latency-us",
-        type=int,
-        default=-1,
-        help="the daemon holds /dev/cpu_dma_latency at this (loop.cpu_dma_latency_us)",
-    )
+    add_cpu_dma_latency_argument(parser)
     args = parser.parse_args()
     with tempfile.TemporaryDirectory(prefix="roverd-sections-") as tmp:
         site = Path(tmp) / "site"
