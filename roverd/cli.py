@@ -61,9 +61,12 @@ def _run(path: Path) -> int:
         print(f"roverd: {err}", file=sys.stderr)
         return 2
     configure_logging()
+    import structlog  # noqa: PLC0415
+
     from roverd.realtime import limit_footprint  # noqa: PLC0415
 
-    limit_footprint()  # before Zenoh, numpy or the daemon start a thread
+    footprint = limit_footprint()  # before Zenoh, numpy or the daemon start a thread
+    structlog.get_logger("roverd").info("process footprint limited", **footprint)
     from roverd.daemon import Daemon  # noqa: PLC0415 (zenoh and serial only to run)
 
     try:
