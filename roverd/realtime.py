@@ -54,17 +54,23 @@ def pin_to_cpu(cpu: int) -> bool:
     return True
 
 
-def lock_memory() -> bool:
+def mlockall() -> str | None:
+    """Lock the process's memory, now and to come; None, or why it was refused."""
     libc_name = ctypes.util.find_library("c")
     if libc_name is None:
-        log.info("memory not locked: no libc found")
-        return False
+        return "no libc found"
     libc = ctypes.CDLL(libc_name, use_errno=True)
     if libc.mlockall(MCL_CURRENT | MCL_FUTURE) != 0:
-        errno = ctypes.get_errno()
+        return os.strerror(ctypes.get_errno())
+    return None
+
+
+def lock_memory() -> bool:
+    refused = mlockall()
+    if refused is not None:
         log.info(
             "memory not locked",
-            reason=os.strerror(errno),
+            reason=refused,
             hint="raise RLIMIT_MEMLOCK (systemd: LimitMEMLOCK=infinity) or grant CAP_IPC_LOCK",
         )
         return False

@@ -126,3 +126,46 @@ def test_a_failsafe_after_the_witness_stopped_is_not_watched_and_files_go_in_rot
         (tmp_path / name).write_bytes(b"")
     order = [p.name for p in log_files_in_order(tmp_path)]
     assert order == ["max1-T.mcap", "max1-T-0001.mcap", "max1-T-0002.mcap"]
+
+
+def test_witnesses_on_two_cpus_judge_together(tmp_path: Path) -> None:
+    """One witness per CPU (the loop's, the fake rover's): a failsafe is the machine's
+    when either was late; the span watched is the one all of them watched."""
+    import json  # noqa: PLC0415
+
+    from roverd.tools.soak import failsafe_verdicts, witness_verdict, witnesses_seen  # noqa: PLC0415
+
+    loop_cpu, rig_cpu = tmp_path / "w1.json", tmp_path / "w0.json"
+    loop_cpu.write_text(
+        json.dumps({"cpu": 1, "started_s": 10.0, "ended_s": 400.0, "late": 1, "events": []})
+    )
+    rig_cpu.write_text(
+        json.dumps(
+            {"cpu": 0, "started_s": 12.0, "ended_s": 390.0, "late": 1, "events": [[99.95, 60.0]]}
+        )
+    )
+    infos, events, watched = witnesses_seen([loop_cpu, rig_cpu])
+    assert [i["cpu"] for i in infos] == [1, 0]
+    assert events == [(99.95, 60.0)] and watched == (12.0, 390.0)
+    stale = ["nav420: stale, last sample 0.11 s ago"]
+    onsets = [(100.0, 99.89, stale), (395.0, 394.89, stale)]
+    verdicts = failsafe_verdicts(onsets, events, watched)
+    assert [v["verdict"] for v in verdicts] == ["the machine's", "not watched"]
+    # a daemon stall at the rig witness's late moment is the machine's; one elsewhere its own
+    judged = witness_verdict([loop_cpu, rig_cpu], [(99.90, 99.93), (200.0, 200.02)])
+    assert judged["stalls_with_a_witness_late"] == 1
+    assert judged["stalls_the_daemons_own"] == [[200.0, 20.0]]
+    assert [w["cpu"] for w in judged["witnesses"]] == [1, 0]
+
+
+def test_the_fake_rover_freezes_its_start_up_objects() -> None:
+    import gc  # noqa: PLC0415
+
+    from roverd.tools.hil import steady_as_a_device  # noqa: PLC0415
+
+    before = gc.get_freeze_count()
+    try:
+        steady_as_a_device(lock=False)
+        assert gc.get_freeze_count() > before
+    finally:
+        gc.unfreeze()

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import gc
 import json
 import math
 import os
@@ -33,6 +34,7 @@ from roverd.drivers.fake_nav420 import FakeNav420
 from roverd.drivers.nav420 import Nav420Status, NavSample
 from roverd.errors import ConfigError
 from roverd.geodesy import from_local
+from roverd.realtime import mlockall
 from roverd.sim.scenario import Scenario, load_scenario, parse_scenario
 from roverd.sim.sensors import SensorParams, measure_nav
 from roverd.sim.simplant import FaultSchedule, Plant, make_plant
@@ -215,6 +217,18 @@ def _place(realtime: int, cpu: int | None) -> None:
             print(f"roverd-hil: --realtime {realtime} not applied: {err}", file=sys.stderr)
 
 
+def steady_as_a_device(lock: bool) -> None:
+    """What the daemon does against its own pauses, for the rig that stands in for its
+    devices: start-up objects frozen out of the collector's sight (a full collection
+    of the rig's 84,000 objects took 29-46 ms, silence on the NAV420 port) and, with
+    ``lock``, its memory locked (no page fault waits on the disk)."""
+    gc.collect()
+    gc.freeze()
+    if lock and (refused := mlockall()) is not None:
+        # stderr: the rig's stdout carries one JSON line its caller reads, then nothing
+        print(f"roverd-hil: memory not locked: {refused}", file=sys.stderr)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
@@ -235,6 +249,7 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     _place(args.realtime, args.cpu)
     rig = HilRig(directory, scenario, rover, args.maestro_timeout or None)
+    steady_as_a_device(args.realtime > 0)
     try:
         print(
             json.dumps(

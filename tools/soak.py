@@ -12,23 +12,26 @@ memory locked, as the shipped configuration does (needs CAP_SYS_NICE and
 CAP_IPC_LOCK; default 0: normal priority, memory not locked, as CI can).
 
 Beside the daemon runs a stall witness (``roverd.tools.stall_witness``: a
-process that only sleeps to 100 Hz deadlines, at the loop's priority, on the
-loop's CPU with ``--cpu N``, which pins both). The fake rover (``roverd-hil``)
-stands in for devices whose clocks nothing on the rover's CPU delays: with
-``--realtime`` it runs at ``SCHED_FIFO`` 5 below the loop, and with ``--cpu``
-on another CPU, so a late packet is rarely the simulator's. Every
-tick of the flight log that started more than half a period late or ran
-longer than a period is a stall; each is judged "the machine's" when the
-witness was late at the same moment, else "the daemon's own".
+process that only sleeps to 100 Hz deadlines, at the loop's priority); with
+``--cpu N`` one on the loop's CPU and one on the fake rover's, each pinned.
+The fake rover (``roverd-hil``) stands in for devices whose clocks nothing on
+the rover's CPU delays: with ``--realtime`` it runs at ``SCHED_FIFO`` 5 below
+the loop with its memory locked, and with ``--cpu`` on another CPU; its
+start-up objects are frozen out of the garbage collector's sight, as the
+daemon's are. Every tick of the flight log that started more than half a
+period late or ran longer than a period is a stall; each is judged "the
+machine's" when a witness was late at the same moment, else "the daemon's
+own".
 
-Each failsafe is judged too: one that says the NAV420 went stale while the
+Each failsafe is judged too: one that says the NAV420 went stale while a
 witness was late between the last NAV420 bytes the daemon read and the
-failsafe is "the machine's" (the fake rover's process did not run either);
-one after the witness stopped is "not watched"; any other is "unexplained"
+failsafe is "the machine's" (a process that only sleeps did not run either);
+one outside the witnesses' watch is "not watched"; any other is "unexplained"
 and counted so.
 
 When anything happened (an overrun, a failsafe, a tick error in the daemon's
-log), the flight log and the daemon's log are copied to ``--keep`` first.
+log), the flight log, the daemon's log and the witnesses' records are copied
+to ``--keep`` first.
 """
 
 from __future__ import annotations
@@ -134,11 +137,11 @@ def failsafe_verdicts(
     events: list[tuple[float, float]],
     watched: tuple[float, float] = (-math.inf, math.inf),
 ) -> list[dict[str, Any]]:
-    """Each failsafe with what the witness saw between the last NAV420 bytes and it.
+    """Each failsafe with what the witnesses saw between the last NAV420 bytes and it.
 
-    A stale NAV420 while the witness (which only sleeps, at the loop's priority) was
-    late too is the machine's: the fake rover's process did not run either. One
-    outside the witness's ``watched`` span (start, end) is "not watched"; any other
+    A stale NAV420 while a witness (which only sleeps, at the loop's priority) was
+    late too is the machine's: a process that does nothing else did not run either.
+    One outside the witnesses' ``watched`` span (start, end) is "not watched"; any other
     failsafe is left "unexplained" for a reader of the kept flight log.
     """
     verdicts = []
@@ -201,19 +204,41 @@ def witness_events(witness_out: Path) -> tuple[dict[str, Any], list[tuple[float,
     return witness, [(float(t), float(late)) for t, late in witness.get("events", [])]
 
 
-def witness_verdict(witness_out: Path, stalls: list[tuple[float, float]]) -> dict[str, Any]:
-    witness, events = witness_events(witness_out)
-    # only while the witness watched (the log goes on until the daemon stops)
-    watched = witness.get("started_s", 0.0), witness.get("ended_s", float("inf"))
+def witnesses_seen(
+    outs: list[Path],
+) -> tuple[list[dict[str, Any]], list[tuple[float, float]], tuple[float, float]]:
+    """Each witness's record, all their late wake-ups in time order, and the span all
+    of them watched (the latest start, the earliest end)."""
+    infos, events = [], []
+    for out in outs:
+        info, late = witness_events(out)
+        infos.append(info)
+        events += late
+    watched = (
+        max((i.get("started_s", -math.inf) for i in infos), default=-math.inf),
+        min((i.get("ended_s", math.inf) for i in infos), default=math.inf),
+    )
+    return infos, sorted(events), watched
+
+
+def witness_verdict(outs: list[Path], stalls: list[tuple[float, float]]) -> dict[str, Any]:
+    infos, events, watched = witnesses_seen(outs)
+    # only while the witnesses watched (the log goes on until the daemon stops)
     stalls = [s for s in stalls if watched[0] <= s[0] and s[1] <= watched[1]]
     both = coincident(stalls, events)
     return {
-        "witness_late_wakeups": witness.get("late"),
-        "witness_max_late_ms": witness.get("max_late_ms"),
-        "witness_realtime": witness.get("realtime"),
-        "steal_s": witness.get("steal_s"),
+        "witnesses": [
+            {
+                "cpu": info.get("cpu"),
+                "late_wakeups": info.get("late"),
+                "max_late_ms": info.get("max_late_ms"),
+                "realtime": info.get("realtime"),
+                "steal_s": info.get("steal_s"),
+            }
+            for info in infos
+        ],
         "daemon_stalls": len(stalls),
-        "stalls_with_the_witness_late": sum(both),
+        "stalls_with_a_witness_late": sum(both),
         "stalls_the_daemons_own": [
             [round(a, 3), round((b - a) * 1000, 1)]
             for (a, b), w in zip(stalls, both, strict=True)
@@ -233,7 +258,10 @@ def main() -> int:
         "--realtime", type=int, default=0, help="the daemon's SCHED_FIFO priority (0: off)"
     )
     parser.add_argument(
-        "--cpu", type=int, help="pin the daemon's loop thread and the witness to this CPU"
+        "--cpu",
+        type=int,
+        help="pin the daemon's loop thread to this CPU, the fake rover to another, and a "
+        "witness to each",
     )
     add_cpu_dma_latency_argument(parser)
     args = parser.parse_args()
@@ -251,14 +279,20 @@ def main() -> int:
     hil_args: list[str] = []
     if args.realtime:
         hil_args += ["--realtime", str(max(1, args.realtime - 5))]
+    witness_cpus: list[int | None] = [None]
     if args.cpu is not None:
         others = sorted(os.sched_getaffinity(0) - {args.cpu})
+        witness_cpus = [args.cpu]
         if others:
             hil_args += ["--cpu", str(others[0])]
+            witness_cpus.append(others[0])
     points = demo_path_points()
     log_path = Path(tempfile.mkstemp(prefix="roverd-soak-", suffix=".log")[1])
     rss: list[float] = []
-    witness_out = log_path.with_suffix(".witness.json")
+    witness_outs = [
+        log_path.with_suffix(f".witness-cpu{'-any' if cpu is None else cpu}.json")
+        for cpu in witness_cpus
+    ]
     with (
         log_path.open("w") as daemon_out,
         fake_rover(overrides, "soak", None, daemon_out, hil_args=hil_args) as rover,
@@ -267,7 +301,10 @@ def main() -> int:
         telemetry_count = [0]
         gs.subscribe("telemetry", lambda _m: telemetry_count.__setitem__(0, telemetry_count[0] + 1))
         wait_for_rover(gs, 30.0)
-        witness = start_witness(args.seconds + 5.0, args.realtime, witness_out, args.cpu)
+        witnesses = [
+            start_witness(args.seconds + 5.0, args.realtime, out, cpu)
+            for out, cpu in zip(witness_outs, witness_cpus, strict=True)
+        ]
         start = time.monotonic()
         next_rss = start + 60.0
         laps = 0
@@ -294,8 +331,10 @@ def main() -> int:
                 rss.append(round(rss_mb(daemon.pid), 1))
                 next_rss += 60.0
         rss_end = rss_mb(daemon.pid)
-        witness.terminate()
-        witness.wait(10.0)
+        for witness in witnesses:
+            witness.terminate()
+        for witness in witnesses:
+            witness.wait(10.0)
         final = gs.latest("status", 3.0) or {}
         loop = final.get("loop", {})
         daemon_out.flush()
@@ -304,13 +343,9 @@ def main() -> int:
         if unanswered:
             events.append(f"{len(unanswered)} commands unanswered (at s {unanswered[:20]})")
         stalls = log_stalls(rover.directory / "logs", RATE_HZ)
-        verdict = witness_verdict(witness_out, stalls)
-        witness_info, witnessed = witness_events(witness_out)
-        failsafes = failsafe_verdicts(
-            failsafe_onsets(rover.directory / "logs"),
-            witnessed,
-            (witness_info.get("started_s", -math.inf), witness_info.get("ended_s", math.inf)),
-        )
+        verdict = witness_verdict(witness_outs, stalls)
+        _infos, witnessed, watched = witnesses_seen(witness_outs)
+        failsafes = failsafe_verdicts(failsafe_onsets(rover.directory / "logs"), witnessed, watched)
         kept = None
         if events:
             kept = args.keep / time.strftime("soak-%Y%m%dT%H%M%SZ", time.gmtime())
@@ -318,6 +353,9 @@ def main() -> int:
             for mcap in (rover.directory / "logs").glob("*.mcap"):
                 shutil.copy2(mcap, kept)
             shutil.copy2(log_path, kept / "roverd.log")
+            for out in witness_outs:
+                if out.exists():
+                    shutil.copy2(out, kept / out.name.removeprefix(log_path.stem + "."))
     result = {
         "seconds": args.seconds,
         "realtime_priority": args.realtime,
@@ -347,7 +385,8 @@ def main() -> int:
         "kept": str(kept) if kept else None,
     }
     log_path.unlink()
-    witness_out.unlink(missing_ok=True)
+    for out in witness_outs:
+        out.unlink(missing_ok=True)
     print(json.dumps(result, indent=2))
     if args.out:
         args.out.write_text(json.dumps(result, indent=2))

@@ -124,7 +124,7 @@ def main() -> int:
     parser.add_argument("--rate-hz", type=float, default=100.0)
     parser.add_argument("--threshold-ms", type=float, default=2.0)
     parser.add_argument("--realtime", type=int, default=0, help="SCHED_FIFO priority (0: off)")
-    parser.add_argument("--cpu", type=int, help="run on this CPU only (the loop's)")
+    parser.add_argument("--cpu", type=int, help="run on this CPU only")
     parser.add_argument("--out", type=Path)
     args = parser.parse_args()
     stop = [False]
@@ -137,7 +137,7 @@ def main() -> int:
     result = run_witness(
         args.seconds, args.rate_hz, args.threshold_ms, args.realtime, stop, args.cpu
     )
-    text = json.dumps(asdict(result))
+    text = json.dumps({**asdict(result), "cpu": args.cpu})
     if args.out:
         args.out.write_text(text)
     else:
