@@ -12,7 +12,8 @@ memory locked, as the shipped configuration does (needs CAP_SYS_NICE and
 CAP_IPC_LOCK; default 0: normal priority, memory not locked, as CI can).
 
 Beside the daemon runs a stall witness (``roverd.tools.stall_witness``: a
-process that only sleeps to 100 Hz deadlines, at the loop's priority); with
+process that only sleeps to 100 Hz deadlines, one priority above the loop's,
+so that nothing of the daemon's can make it late); with
 ``--cpu N`` one on the loop's CPU and one on the fake rover's, each pinned.
 The fake rover (``roverd-hil``) stands in for devices whose clocks nothing on
 the rover's CPU delays: with ``--realtime`` it runs at ``SCHED_FIFO`` 5 below
@@ -139,7 +140,7 @@ def failsafe_verdicts(
 ) -> list[dict[str, Any]]:
     """Each failsafe with what the witnesses saw between the last NAV420 bytes and it.
 
-    A stale NAV420 while a witness (which only sleeps, at the loop's priority) was
+    A stale NAV420 while a witness (which only sleeps, above the loop's priority) was
     late too is the machine's: a process that does nothing else did not run either.
     One outside the witnesses' ``watched`` span (start, end) is "not watched"; any other
     failsafe is left "unexplained" for a reader of the kept flight log.
@@ -177,6 +178,13 @@ def log_stalls(log_dir: Path, rate_hz: float) -> list[tuple[float, float]]:
             elif exec_s > period:
                 stalls.append((t, t + exec_s))
     return stalls
+
+
+def witness_priority(loop_priority: int) -> int:
+    """One above the loop's: at the loop's own, on the loop's CPU, a long tick held the
+    witness off the CPU too (SCHED_FIFO does not preempt its equal), and the daemon's
+    own stall read as the machine's. Above it, only the machine can make it late."""
+    return loop_priority + 1 if loop_priority > 0 else 0
 
 
 def start_witness(
@@ -302,7 +310,7 @@ def main() -> int:
         gs.subscribe("telemetry", lambda _m: telemetry_count.__setitem__(0, telemetry_count[0] + 1))
         wait_for_rover(gs, 30.0)
         witnesses = [
-            start_witness(args.seconds + 5.0, args.realtime, out, cpu)
+            start_witness(args.seconds + 5.0, witness_priority(args.realtime), out, cpu)
             for out, cpu in zip(witness_outs, witness_cpus, strict=True)
         ]
         start = time.monotonic()
