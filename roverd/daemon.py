@@ -134,6 +134,7 @@ class Daemon:
         self.process_settings = prepare_process(
             self.cfg.loop, [t for t in helpers if t is not None]
         )
+        self.rover.reporter.process = self.process_settings.status
         log.info(
             "roverd running",
             rover=self.cfg.name,

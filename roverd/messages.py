@@ -402,6 +402,40 @@ class Origin(_Msg):
     ]
 
 
+class ProcessSetting(_Msg):
+    """One [loop] process setting: what the configuration asked for and what took effect."""
+
+    state: Annotated[
+        Literal["applied", "off", "refused"],
+        _field("applied; off (not requested by the configuration); refused (see reason)"),
+    ]
+    requested: Annotated[
+        int | None,
+        _field("the value asked for: priority, CPU, latency [us] (null: off, or a yes/no)"),
+    ] = None
+    effective: Annotated[
+        int | None, _field("the value in effect, read back where it can be (null: none)")
+    ] = None
+    reason: Annotated[str | None, _field("why it was refused, as the system said")] = None
+
+
+class ProcessStatus(_Msg):
+    """The process settings the daemon applied at start-up ([loop] of the configuration)."""
+
+    realtime: Annotated[
+        ProcessSetting, _field("SCHED_FIFO for the loop thread (loop.realtime_priority)")
+    ]
+    memory_locked: Annotated[ProcessSetting, _field("mlockall of the process (loop.lock_memory)")]
+    cpu_pinned: Annotated[ProcessSetting, _field("the loop thread on one CPU (loop.cpu)")]
+    cpu_latency: Annotated[
+        ProcessSetting,
+        _field("CPU wake-up latency bound held on /dev/cpu_dma_latency (loop.cpu_dma_latency_us)"),
+    ]
+    gc_frozen: Annotated[
+        ProcessSetting, _field("start-up objects frozen out of the GC (loop.gc_freeze)")
+    ]
+
+
 class Status(_Msg):
     """Published on ``rover/<name>/status`` at 1 Hz."""
 
@@ -424,6 +458,10 @@ class Status(_Msg):
     origin: Annotated[
         Origin | None,
         _field("the local frame's origin (null until configured or a first valid fix)"),
+    ] = None
+    process: Annotated[
+        ProcessStatus | None,
+        _field("process settings in effect (null: this runner applies none, e.g. a simulation)"),
     ] = None
 
     model_config = ConfigDict(frozen=True, extra="forbid", populate_by_name=True)

@@ -16,6 +16,7 @@ from pathlib import Path
 import structlog
 
 from roverd.config import LoopConfig
+from roverd.messages import ProcessSetting, ProcessStatus
 
 log = structlog.get_logger("roverd")
 MCL_CURRENT, MCL_FUTURE = 1, 2
@@ -23,13 +24,19 @@ CPU_DMA_LATENCY = Path("/dev/cpu_dma_latency")
 M_ARENA_MAX = -8  # glibc's mallopt parameter (malloc.h)
 # CPython's own thread stack where a platform's default is small (musl): ample for Python
 THREAD_STACK_BYTES = 1 << 20
+OFF = ProcessSetting(state="off")
 
 
 def set_realtime_priority(priority: int, thread_id: int = 0) -> bool:
     """SCHED_FIFO for one thread (0: the calling one; after zenoh.open its threads stay normal)."""
+    return realtime_priority(priority, thread_id).state == "applied"
+
+
+def realtime_priority(priority: int, thread_id: int = 0) -> ProcessSetting:
+    """:func:`set_realtime_priority` with what took effect, or why not."""
     if priority <= 0:
         log.info("real-time priority off by configuration")
-        return False
+        return OFF
     try:
         os.sched_setscheduler(thread_id, os.SCHED_FIFO, os.sched_param(priority))
     except (PermissionError, OSError, AttributeError) as err:
@@ -38,27 +45,42 @@ def set_realtime_priority(priority: int, thread_id: int = 0) -> bool:
             reason=str(err),
             hint="raise RLIMIT_RTPRIO to the priority (systemd: LimitRTPRIO=), or CAP_SYS_NICE",
         )
-        return False
+        return refused(priority, str(err))
     log.info("real-time priority set", policy="SCHED_FIFO", priority=priority)
-    return True
+    return ProcessSetting(
+        state="applied", requested=priority, effective=os.sched_getparam(thread_id).sched_priority
+    )
 
 
 def pin_to_cpu(cpu: int) -> bool:
     """Run the calling thread on ``cpu`` only; False (logged) where this machine lacks it."""
+    return cpu_pinning(cpu).state == "applied"
+
+
+def cpu_pinning(cpu: int) -> ProcessSetting:
+    """:func:`pin_to_cpu` with what took effect, or why not."""
     allowed = os.sched_getaffinity(0)
     if cpu not in allowed:
         log.warning("loop.cpu not pinned: no such CPU here", cpu=cpu, allowed=sorted(allowed))
-        return False
+        return refused(cpu, f"no CPU {cpu} here (allowed: {sorted(allowed)})")
     os.sched_setaffinity(0, {cpu})
     log.info("loop thread pinned", cpu=cpu)
-    return True
+    now = sorted(os.sched_getaffinity(0))
+    return ProcessSetting(
+        state="applied", requested=cpu, effective=now[0] if len(now) == 1 else None
+    )
 
 
 def lock_memory() -> bool:
+    return memory_lock().state == "applied"
+
+
+def memory_lock() -> ProcessSetting:
+    """:func:`lock_memory` with why not, where it was refused."""
     libc_name = ctypes.util.find_library("c")
     if libc_name is None:
         log.info("memory not locked: no libc found")
-        return False
+        return refused(None, "no libc found")
     libc = ctypes.CDLL(libc_name, use_errno=True)
     if libc.mlockall(MCL_CURRENT | MCL_FUTURE) != 0:
         errno = ctypes.get_errno()
@@ -67,9 +89,13 @@ def lock_memory() -> bool:
             reason=os.strerror(errno),
             hint="raise RLIMIT_MEMLOCK (systemd: LimitMEMLOCK=infinity) or grant CAP_IPC_LOCK",
         )
-        return False
+        return refused(None, os.strerror(errno))
     log.info("memory locked (mlockall)")
-    return True
+    return ProcessSetting(state="applied")
+
+
+def refused(requested: int | None, reason: str) -> ProcessSetting:
+    return ProcessSetting(state="refused", requested=requested, reason=reason)
 
 
 def limit_footprint(arenas: int = 1, stack_bytes: int = THREAD_STACK_BYTES) -> dict[str, bool]:
@@ -118,6 +144,13 @@ class PmQosRequest:
     @classmethod
     def hold(cls, latency_us: int, path: Path = CPU_DMA_LATENCY) -> PmQosRequest | None:
         """Open and write the request; None (logged, with the way to allow it) if refused."""
+        return cls.try_hold(latency_us, path)[0]
+
+    @classmethod
+    def try_hold(
+        cls, latency_us: int, path: Path = CPU_DMA_LATENCY
+    ) -> tuple[PmQosRequest | None, str | None]:
+        """:meth:`hold`, with the refusal's reason (None: held)."""
         try:
             fd = os.open(path, os.O_WRONLY | os.O_CLOEXEC)
         except OSError as err:
@@ -127,15 +160,15 @@ class PmQosRequest:
                 hint="let the daemon's group write /dev/cpu_dma_latency "
                 "(systemd/60-roverd-cpu-dma-latency.rules) or run it with CAP_DAC_OVERRIDE",
             )
-            return None
+            return None, str(err)
         try:
             os.write(fd, struct.pack("=i", latency_us))
         except OSError as err:
             os.close(fd)
             log.info("CPU wake-up latency not bounded", reason=str(err), path=str(path))
-            return None
+            return None, str(err)
         log.info("CPU wake-up latency bounded (PM QoS)", latency_us=latency_us, path=str(path))
-        return cls(fd, latency_us)
+        return cls(fd, latency_us), None
 
     @property
     def held(self) -> bool:
@@ -151,8 +184,23 @@ class PmQosRequest:
 class ProcessSettings:
     """What :func:`prepare_process` made take effect, and the request it holds."""
 
-    applied: dict[str, bool] = field(default_factory=dict)
+    status: ProcessStatus = field(
+        default_factory=lambda: ProcessStatus(
+            realtime=OFF, memory_locked=OFF, cpu_pinned=OFF, cpu_latency=OFF, gc_frozen=OFF
+        )
+    )
     pm_qos: PmQosRequest | None = None
+
+    @property
+    def applied(self) -> dict[str, bool]:
+        """Each setting: did it take effect (for the start-up log line)."""
+        return {
+            "cpu_pinned": self.status.cpu_pinned.state == "applied",
+            "realtime": self.status.realtime.state == "applied",
+            "memory_locked": self.status.memory_locked.state == "applied",
+            "gc_frozen": self.status.gc_frozen.state == "applied",
+            "cpu_latency_bounded": self.status.cpu_latency.state == "applied",
+        }
 
     def release(self) -> None:
         if self.pm_qos is not None:
@@ -170,24 +218,34 @@ def prepare_process(
     (the GIL has no priority inheritance).
     """
     sys.setswitchinterval(cfg.switch_interval_s)
-    realtime = set_realtime_priority(cfg.realtime_priority)
-    if realtime:
+    realtime = realtime_priority(cfg.realtime_priority)
+    if realtime.state == "applied":
         for thread_id in helper_threads:
             set_realtime_priority(max(1, cfg.realtime_priority - 1), thread_id)
-    applied = {
-        "cpu_pinned": pin_to_cpu(cfg.cpu) if cfg.cpu is not None else False,
-        "realtime": realtime,
-        "memory_locked": lock_memory() if cfg.lock_memory else False,
-        "gc_frozen": False,
-    }
-    pm_qos = None
-    if cfg.cpu_dma_latency_us >= 0:
-        pm_qos = PmQosRequest.hold(cfg.cpu_dma_latency_us, pm_qos_path)
-    applied["cpu_latency_bounded"] = pm_qos is not None
+    pinned = cpu_pinning(cfg.cpu) if cfg.cpu is not None else OFF
+    locked = memory_lock() if cfg.lock_memory else OFF
+    pm_qos, latency = _cpu_latency(cfg.cpu_dma_latency_us, pm_qos_path)
+    frozen = OFF
     if cfg.gc_freeze:
         # everything allocated at start-up is moved out of the collector's sight, so a
         # collection during a tick walks only what the loop itself allocates
         gc.collect()
         gc.freeze()
-        applied["gc_frozen"] = True
-    return ProcessSettings(applied, pm_qos)
+        frozen = ProcessSetting(state="applied")
+    status = ProcessStatus(
+        realtime=realtime,
+        memory_locked=locked,
+        cpu_pinned=pinned,
+        cpu_latency=latency,
+        gc_frozen=frozen,
+    )
+    return ProcessSettings(status, pm_qos)
+
+
+def _cpu_latency(latency_us: int, path: Path) -> tuple[PmQosRequest | None, ProcessSetting]:
+    if latency_us < 0:
+        return None, OFF
+    pm_qos, reason = PmQosRequest.try_hold(latency_us, path)
+    if pm_qos is None:
+        return None, refused(latency_us, reason or "refused")
+    return pm_qos, ProcessSetting(state="applied", requested=latency_us, effective=latency_us)

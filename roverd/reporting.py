@@ -26,7 +26,15 @@ import orjson
 from roverd.control.types import ActuatorOutputs, Command, Diagnostics, VehicleState
 from roverd.flightlog import POSE_EVERY_TICKS
 from roverd.foxglove_schemas import pose_messages
-from roverd.messages import SCHEMA_VERSION, LoopStats, Mode, Origin, Status, Telemetry
+from roverd.messages import (
+    SCHEMA_VERSION,
+    LoopStats,
+    Mode,
+    Origin,
+    ProcessStatus,
+    Status,
+    Telemetry,
+)
 from roverd.timing import SAMPLE_AGE_EDGES_MS, Histogram, RollingStats
 
 if TYPE_CHECKING:
@@ -82,6 +90,8 @@ class Reporter:
         self._run: Runner = run_now
         self._channels = tuple(c.channel for c in rover.cals)
         self._pose_origin_key: tuple[Any, Any] = (None, None)
+        # the daemon sets it once, before the loop starts (roverd.realtime.prepare_process)
+        self.process: ProcessStatus | None = None
         self._pose_origin: dict[str, Any] | None = None
 
     def defer_to(self, run: Runner) -> None:
@@ -362,6 +372,7 @@ class Reporter:
             "counters": rover.counters.as_dict(),
             "origin": rover.origin,
             "origin_source": rover.origin_source,
+            "process": self.process,
         }
 
     def _status_from(self, parts: dict[str, Any]) -> Status:

@@ -129,6 +129,19 @@ def test_roverctl_status_and_refusals(running: Running) -> None:
     )
     assert status.returncode == 0, status.stderr
     assert "mode DISARMED" in status.stdout and "nav420: connected True" in status.stdout
+    # the test daemon asks for no real-time setting (tests/daemons.py): each reads as off
+    process = next(line for line in status.stdout.splitlines() if "process:" in line)
+    for name in ("SCHED_FIFO", "memory lock", "CPU pin", "wake-up latency"):
+        assert f"{name} off" in process, process
+    assert "refused" not in status.stdout
+    published = running.gs.latest("status", timeout_s=3.0)
+    assert published is not None
+    assert {k: v["state"] for k, v in published["process"].items() if k != "gc_frozen"} == {
+        "realtime": "off",
+        "memory_locked": "off",
+        "cpu_pinned": "off",
+        "cpu_latency": "off",
+    }
     # the fixture's station is in control: another is refused, and says by whom
     refused = subprocess.run(
         [*base, "mode", "AUTO"], capture_output=True, text=True, timeout=30, check=False

@@ -1,7 +1,8 @@
-"""The [loop] process settings: the CPU wake-up latency request (PM QoS)."""
+"""The [loop] process settings: the CPU wake-up latency request (PM QoS), and the status of each."""
 
 from __future__ import annotations
 
+import json
 import os
 import struct
 from pathlib import Path
@@ -11,6 +12,10 @@ import pytest
 from roverd.config import LoopConfig, load_rover_config, parse_rover_config
 from roverd.errors import ConfigError
 from roverd.realtime import PmQosRequest, prepare_process
+from roverd.tools.roverctl import format_status
+
+from .test_rover import Rig
+from .test_schemas import validator
 
 NO_PRIVILEGES = {"realtime_priority": 0, "lock_memory": False, "gc_freeze": False}
 OFF = -1  # the machine's own idle states
@@ -67,3 +72,94 @@ def test_a_negative_latency_is_a_start_up_error_naming_the_key() -> None:
 def test_the_shipped_config_keeps_idle_cpus_polling() -> None:
     shipped = load_rover_config(Path(__file__).resolve().parent.parent / "config/rover.toml")
     assert shipped.loop.cpu_dma_latency_us == 0
+
+
+def test_the_status_says_off_for_each_setting_the_configuration_did_not_ask_for(
+    tmp_path: Path,
+) -> None:
+    settings = prepare_process(
+        LoopConfig(**NO_PRIVILEGES, cpu_dma_latency_us=OFF), pm_qos_path=tmp_path / "absent"
+    )
+    status = settings.status
+    every = [status.realtime, status.memory_locked, status.cpu_pinned, status.cpu_latency]
+    assert [s.state for s in [*every, status.gc_frozen]] == ["off"] * 5
+    assert all(s.requested is None and s.reason is None for s in every)
+    assert not any(settings.applied.values())
+
+
+def test_a_refused_setting_reads_as_refused_with_the_systems_reason(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    def no_permission(*_args: object) -> None:
+        raise PermissionError(1, "Operation not permitted")
+
+    # the tests run as root here: the scheduler call is refused by a stand-in, not applied
+    monkeypatch.setattr(os, "sched_setscheduler", no_permission)
+    absent_cpu = 1023
+    assert absent_cpu not in os.sched_getaffinity(0)
+    before = os.sched_getaffinity(0)
+    settings = prepare_process(
+        LoopConfig(
+            realtime_priority=30,
+            lock_memory=False,
+            gc_freeze=False,
+            cpu=absent_cpu,
+            cpu_dma_latency_us=5,
+        ),
+        pm_qos_path=tmp_path / "missing" / "cpu_dma_latency",
+    )
+    status = settings.status
+    assert (status.realtime.state, status.realtime.requested) == ("refused", 30)
+    assert status.realtime.reason is not None and "not permitted" in status.realtime.reason
+    assert (status.cpu_pinned.state, status.cpu_pinned.requested) == ("refused", absent_cpu)
+    assert status.cpu_pinned.reason is not None and "no CPU 1023" in status.cpu_pinned.reason
+    assert (status.cpu_latency.state, status.cpu_latency.requested) == ("refused", 5)
+    assert status.cpu_latency.reason is not None and "No such file" in status.cpu_latency.reason
+    assert all(
+        s.effective is None for s in (status.realtime, status.cpu_pinned, status.cpu_latency)
+    )
+    assert settings.pm_qos is None and os.sched_getaffinity(0) == before
+    assert settings.applied == dict.fromkeys(settings.applied, False)
+
+
+def test_a_held_request_reads_as_applied_with_the_value_written(tmp_path: Path) -> None:
+    device = tmp_path / "cpu_dma_latency"
+    device.write_bytes(b"")
+    settings = prepare_process(
+        LoopConfig(**NO_PRIVILEGES, cpu_dma_latency_us=3), pm_qos_path=device
+    )
+    try:
+        latency = settings.status.cpu_latency
+        assert (latency.state, latency.requested, latency.effective) == ("applied", 3, 3)
+        assert latency.reason is None and settings.applied["cpu_latency_bounded"]
+    finally:
+        settings.release()
+
+
+def test_the_status_message_carries_what_the_daemon_set_and_roverctl_shows_it(
+    tmp_path: Path,
+) -> None:
+    rig = Rig()
+    rig.run(1.1)
+    assert json.loads(rig.link.status[-1])["process"] is None  # no runner set it
+    settings = prepare_process(
+        LoopConfig(**NO_PRIVILEGES, cpu_dma_latency_us=0),
+        pm_qos_path=tmp_path / "missing" / "cpu_dma_latency",
+    )
+    rig.rover.reporter.process = settings.status
+    rig.run(1.1)
+    status = json.loads(rig.link.status[-1])
+    validator("status").validate(status)
+    assert status["process"]["cpu_latency"]["state"] == "refused"
+    assert status["process"]["realtime"] == {
+        "state": "off",
+        "requested": None,
+        "effective": None,
+        "reason": None,
+    }
+    shown = format_status(status).splitlines()
+    process = next(line for line in shown if line.startswith("  process:"))
+    assert "SCHED_FIFO off" in process and "wake-up latency 0 us refused" in process
+    refused = next(line for line in shown if line.startswith("  refused:"))
+    assert refused.startswith("  refused: wake-up latency: ") and "No such file" in refused
+    assert "  process: not reported" in format_status({})

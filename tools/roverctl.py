@@ -231,8 +231,38 @@ def format_status(status: dict[str, Any]) -> str:
         f"exec {_triple(loop.get('exec_time_us'))} us, overruns {loop.get('overruns')}",
         f"  adaptation: {status.get('adaptation')}",
         f"  stations: {', '.join(status.get('stations', [])) or 'none'}",
+        *format_process(status.get("process")),
     ]
     return "\n".join(lines)
+
+
+# the Status's process settings as roverctl names them, and how it shows the requested value
+PROCESS_SETTINGS = {
+    "realtime": ("SCHED_FIFO", "priority {}"),
+    "memory_locked": ("memory lock", "{}"),
+    "cpu_pinned": ("CPU pin", "CPU {}"),
+    "cpu_latency": ("wake-up latency", "{} us"),
+    "gc_frozen": ("gc freeze", "{}"),
+}
+
+
+def format_process(process: dict[str, Any] | None) -> list[str]:
+    """One line of what took effect; a second naming each refusal and its reason."""
+    if process is None:
+        return ["  process: not reported (a runner that applies no process settings)"]
+    parts, refusals = [], []
+    for key, (name, value) in PROCESS_SETTINGS.items():
+        setting = process.get(key) or {}
+        state = setting.get("state", "?")
+        requested = setting.get("requested")
+        shown = "" if requested is None else " " + value.format(requested)
+        parts.append(f"{name}{shown} {state}")
+        if state == "refused":
+            refusals.append(f"{name}: {setting.get('reason')}")
+    lines = [f"  process: {', '.join(parts)}"]
+    if refusals:
+        lines.append(f"  refused: {'; '.join(refusals)}")
+    return lines
 
 
 def _triple(values: Any) -> str:
