@@ -15,12 +15,12 @@ received, base64: see ``TICK_FIELDS``), ``/command`` (payload and reply),
 ``/fix`` (Foxglove's well-known FrameTransform, PoseInFrame and LocationFix,
 from ``roverd.foxglove_schemas``) for Foxglove's 3D and Map panels, at
 ``POSE_EVERY_TICKS`` in the daemon's log and with every telemetry message in
-``roverctl record``; replay reads none of them.
+``roverctl record``; replay reads none of them. ``roverd.flightlog_reader``
+reads the logs back.
 """
 
 from __future__ import annotations
 
-import base64
 import contextlib
 import json
 import os
@@ -29,15 +29,12 @@ import struct
 import threading
 import time
 from collections import deque
-from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import orjson
 import structlog
-from mcap.exceptions import EndOfFile, McapError
-from mcap.reader import NonSeekingReader
 from mcap.writer import CompressionType, Writer
 
 from roverd.control.types import Diagnostics, VehicleState
@@ -567,58 +564,3 @@ def diagnostics_fields(d: Diagnostics) -> dict[str, Any]:
         "throttle_saturated": d.throttle_saturated,
         "steer_saturated": d.steer_saturated,
     }
-
-
-def read_log(
-    path: Path, topics: list[str] | None = None
-) -> Iterator[tuple[str, int, dict[str, Any]]]:
-    """(topic, log time ns, decoded record) for every message, in file order.
-
-    Reads the data section as a stream, so a file cut short (roverd killed
-    outright) reads up to its last complete record.
-    """
-    with path.open("rb") as fh:
-        reader = NonSeekingReader(fh, validate_crcs=False)
-        try:
-            for _schema, channel, message in reader.iter_messages(
-                topics=topics, log_time_order=False
-            ):
-                yield channel.topic, message.log_time, json.loads(message.data)
-        except (McapError, EndOfFile, ValueError, struct.error):
-            return  # a truncated tail
-
-
-@dataclass
-class LoadedLog:
-    meta: dict[str, Any]
-    config_toml: str
-    ticks: list[dict[str, Any]]
-    nav_raw: dict[int, bytes]
-    commands: dict[int, list[dict[str, Any]]]
-    presence: dict[int, list[tuple[str, bool]]]
-
-
-def load_log(path: Path) -> LoadedLog:
-    meta: dict[str, Any] = {}
-    config = ""
-    ticks: list[dict[str, Any]] = []
-    nav: dict[int, bytes] = {}
-    commands: dict[int, list[dict[str, Any]]] = {}
-    presence: dict[int, list[tuple[str, bool]]] = {}
-    for topic, _t, rec in read_log(path):
-        if topic == "/meta":
-            meta = rec
-        elif topic == "/config":
-            config = rec["toml"]
-        elif topic == "/tick":
-            ticks.append(rec)
-            if rec.get("nav420_raw_b64"):
-                nav[rec["tick"]] = nav.get(rec["tick"], b"") + base64.b64decode(
-                    rec["nav420_raw_b64"]
-                )
-        elif topic == "/command":
-            commands.setdefault(rec["tick"], []).append(rec)
-        elif topic == "/presence":
-            presence.setdefault(rec["tick"], []).append((rec["station"], rec["alive"]))
-    ticks.sort(key=lambda r: r["tick"])
-    return LoadedLog(meta, config, ticks, nav, commands, presence)

@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from roverd.config import RoverConfig, deep_merge, parse_rover_config
-from roverd.flightlog import TICK_FIELDS, FlightRecorder, load_log, read_log
+from roverd.flightlog import TICK_FIELDS, FlightRecorder
+from roverd.flightlog_reader import load_log, read_log
 from roverd.replay import replay, summary
 from roverd.sim.runner import ControllerKind, run_scenario
 from roverd.sim.scenario import load_scenario

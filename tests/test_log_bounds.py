@@ -7,7 +7,8 @@ import os
 import time
 from pathlib import Path
 
-from roverd.flightlog import FlightRecorder, read_log
+from roverd.flightlog import FlightRecorder
+from roverd.flightlog_reader import read_log
 from roverd.intake import LOGGED_REFUSAL_BYTES
 from roverd.rover import Rover
 

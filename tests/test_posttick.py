@@ -9,7 +9,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from roverd.flightlog import FlightRecorder, read_log
+from roverd.flightlog import FlightRecorder
+from roverd.flightlog_reader import read_log
 from roverd.posttick import PostTick
 
 from .test_rover import Rig

@@ -11,7 +11,7 @@ import pytest
 
 from roverd.control.types import Command, StepResult, VehicleState
 from roverd.errors import ScenarioError
-from roverd.flightlog import load_log
+from roverd.flightlog_reader import load_log
 from roverd.replay import replay
 from roverd.sim.runner import (
     NOISE_FLOOR,

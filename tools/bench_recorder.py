@@ -74,7 +74,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from roverd.flightlog import load_log
+from roverd.flightlog_reader import load_log
 from roverd.replay import replay
 from roverd.sim.runner import ControllerKind, run_scenario
 from roverd.sim.scenario import load_scenario

@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from roverd.config import deep_merge
-from roverd.flightlog import read_log
+from roverd.flightlog_reader import read_log
 from roverd.tomlwrite import dumps
 from roverd.tools.demo import free_port
 from roverd.tools.ground import GroundError, GroundStation, client_config

@@ -31,7 +31,7 @@ import numpy as np
 import zenoh
 
 from roverd.config import SecurityConfig, deep_merge
-from roverd.flightlog import read_log
+from roverd.flightlog_reader import read_log
 from roverd.tomlwrite import dumps
 from roverd.tools.certs import make_ca, make_leaf
 from roverd.tools.demo import free_port, stop

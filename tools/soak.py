@@ -45,7 +45,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from roverd.flightlog import read_log
+from roverd.flightlog_reader import read_log
 from roverd.modes import DRIVING
 from roverd.rover import HELD_PREFIX
 from roverd.tools.demo import (

@@ -32,7 +32,7 @@ import numpy as np
 from roverd.config import RoverConfig, load_rover_config
 from roverd.control.tuning import PlantEstimate, Tuning, design_controller
 from roverd.errors import ConfigError
-from roverd.flightlog import load_log
+from roverd.flightlog_reader import load_log
 from roverd.sysid import (
     AveragedLaggedFit,
     LaggedFit,
