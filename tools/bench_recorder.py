@@ -37,8 +37,8 @@ Method (recorder cost):
 Method (where the recorder's time goes, ``--parts``): one run as above with
 the recorder on, and the record side's calls on the post-tick thread each
 timed in place with ``perf_counter_ns`` by wrappers that a ``sitecustomize``
-on the daemon's ``PYTHONPATH`` puts around them (the daemon's code is not
-changed; a wrapper adds about a microsecond, cold): the tick record's dict
+on the daemon's ``PYTHONPATH`` puts around them (``roverd.tools.timed_calls``;
+the daemon's code is not changed; a wrapper adds about a microsecond, cold): the tick record's dict
 (``Reporter._tick_record``), its encoding and framing
 (``FlightRecorder.log`` of ``/tick``), the whole ``/tick`` job
 (``Reporter._log_tick``, the two before included), the pose records
@@ -63,7 +63,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import json
 import os
 import statistics
 import tempfile
@@ -80,6 +79,7 @@ from roverd.sim.runner import ControllerKind, run_scenario
 from roverd.sim.scenario import load_scenario
 from roverd.tools.demo import add_cpu_dma_latency_argument, fake_rover, wait_for_rover
 from roverd.tools.flightlog_fixtures import sim_recorder
+from roverd.tools.timed_calls import Timed, daemon_rows, timed_calls
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "config/scenarios"
 GROUPS = ("loop", "post-tick", "flight-recorder", "python, other", "zenoh", "exited")
@@ -242,76 +242,22 @@ def burning_recorder(burn_us: float) -> Iterator[None]:
 
 
 PARTS = (
-    ("tick record: the dict", "roverd.reporting", "Reporter", "_tick_record"),
-    ("tick record: encode and frame", "roverd.flightlog", "FlightRecorder", "log"),
-    ("tick record: whole job", "roverd.reporting", "Reporter", "_log_tick"),
-    ("pose records: whole job", "roverd.reporting", "Reporter", "_log_pose"),
-    ("write (kick)", "roverd.flightlog", "FlightRecorder", "kick"),
-    ("telemetry job (not the recorder)", "roverd.reporting", "Reporter", "_publish_telemetry"),
+    Timed("tick record: the dict", "roverd.reporting", "Reporter", "_tick_record"),
+    Timed("tick record: encode and frame", "roverd.flightlog", "FlightRecorder", "log", "/tick"),
+    Timed("tick record: whole job", "roverd.reporting", "Reporter", "_log_tick"),
+    Timed("pose records: whole job", "roverd.reporting", "Reporter", "_log_pose"),
+    Timed("write (kick)", "roverd.flightlog", "FlightRecorder", "kick"),
+    Timed("telemetry job (not the recorder)", "roverd.reporting", "Reporter", "_publish_telemetry"),
 )
-
-PARTS_SITECUSTOMIZE = """\
-# written by roverd.tools.bench_recorder --parts: the record side's calls timed in place
-import atexit, importlib, json, os, time
-
-_OUT = os.environ["ROVERD_RECORDER_PARTS_DIR"]
-_PARTS = {parts!r}
-_rows = {{name: [] for name, *_ in _PARTS}}
-_pc = time.perf_counter_ns
-
-
-def _timed(name, fn, tick_only):
-    rows = _rows[name]
-
-    def wrapper(self, *args):
-        if tick_only and args[0] != "/tick":
-            return fn(self, *args)
-        t0 = _pc()
-        try:
-            return fn(self, *args)
-        finally:
-            rows.append(_pc() - t0)
-
-    return wrapper
-
-
-for _name, _module, _cls, _method in _PARTS:
-    _klass = getattr(importlib.import_module(_module), _cls)
-    setattr(_klass, _method, _timed(_name, getattr(_klass, _method), _method == "log"))
-
-
-def _dump():
-    with open(os.path.join(_OUT, "parts-%d.json" % os.getpid()), "w") as fh:
-        json.dump(_rows, fh)
-
-
-atexit.register(_dump)
-"""
 
 
 def measure_parts(seconds: float) -> tuple[dict[str, list[int]], Run]:
     """One run with the recorder on and its calls timed in place (see the module)."""
-    with tempfile.TemporaryDirectory(prefix="roverd-parts-") as tmp:
-        parts = [list(p) for p in PARTS]
-        Path(tmp, "sitecustomize.py").write_text(PARTS_SITECUSTOMIZE.format(parts=parts))
-        old = {k: os.environ.get(k) for k in ("PYTHONPATH", "ROVERD_RECORDER_PARTS_DIR")}
-        os.environ["ROVERD_RECORDER_PARTS_DIR"] = tmp
-        os.environ["PYTHONPATH"] = os.pathsep.join(filter(None, [tmp, old["PYTHONPATH"]]))
-        try:
-            run = measure_run(seconds, True)
-        finally:
-            for k, v in old.items():
-                if v is None:
-                    os.environ.pop(k, None)
-                else:
-                    os.environ[k] = v
-        dumps = sorted(Path(tmp).glob("parts-*.json"))
-        if not dumps:
-            raise SystemExit("no part was timed (the wrappers did not reach the daemon)")
-        # every Python process started imports the sitecustomize (the HIL too): the daemon's
-        # dump is the one with records in it
-        found = [json.loads(d.read_text()) for d in dumps]
-        rows: dict[str, list[int]] = max(found, key=lambda r: len(r["tick record: whole job"]))
+    with timed_calls(PARTS) as out:
+        run = measure_run(seconds, True)
+        rows = daemon_rows(out)
+    if rows is None:
+        raise SystemExit("no part was timed (the wrappers did not reach the daemon)")
     return rows, run
 
 
@@ -319,7 +265,7 @@ def parts_table(rows: dict[str, list[int]], ticks: int) -> str:
     lines = [
         f"{'part (post-tick thread)':34} {'calls':>7} {'p50 us':>7} {'p90 us':>7} {'a tick':>7}"
     ]
-    for name, *_ in PARTS:
+    for name in (p.name for p in PARTS):
         skip = len(rows[name]) // 5  # start-up's calls out
         values = sorted(v / 1000.0 for v in rows[name][skip:])
         if not values:
