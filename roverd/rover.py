@@ -3,7 +3,8 @@
 :class:`Rover` holds no thread and no clock: ``tick(now_s)`` is called by the
 loop (``roverd/daemon.py``) at the fixed rate, or by a test with a fake clock.
 Devices and the ground link are passed in (``roverd/ports.py``), so tests
-run the same code against fakes.
+run the same code against fakes. What an operator's command does is
+``roverd/dispatch.py``'s; the setpoints it leaves here are what the tick reads.
 """
 
 from __future__ import annotations
@@ -13,39 +14,25 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Literal
 
-import numpy as np
 import structlog
 
-from roverd.authority import Authority, Refusal
+from roverd.authority import Authority
 from roverd.config import RoverConfig
 from roverd.control.adaptive import AdaptiveController
 from roverd.control.allocation import Allocator
 from roverd.control.mathutil import all_finite
 from roverd.control.types import NEUTRAL, ActuatorOutputs, Command, Diagnostics, VehicleState
 from roverd.devices import calibrations, pulse_targets
+from roverd.dispatch import CommandDispatch
 from roverd.flightlog import FlightRecorder
 from roverd.guidance import Path, PathFollower
 from roverd.hold import HoldLatch, path_complete
 from roverd.intake import GroundIntake
 from roverd.manoeuvres import manoeuvre_setpoint
 from roverd.messages import (
-    Adapt,
-    Arm,
     CommandReply,
-    CommandRequest,
-    Disarm,
-    Drive,
-    EStop,
-    Heartbeat,
-    Manual,
     Mode,
-    PathUpload,
-    Release,
-    Reset,
-    SetMode,
     Status,
-    Sysid,
-    Take,
     Telemetry,
 )
 from roverd.modes import DRIVING, Event, ModeMachine
@@ -108,14 +95,14 @@ class Rover:
         self._held_by: list[str] = []  # the failsafe reasons of the HOLD we are in
         self.intake = GroundIntake(self)
         self._last_tick_s: float | None = None
-        self._last_operator_s = -math.inf
-        self._drive = Command(0.0, 0.0)
-        self._manual = (0.0, 0.0)
+        self.last_operator_s = -math.inf
+        self.drive_setpoint = Command(0.0, 0.0)
+        self.manual_setpoint = (0.0, 0.0)
         self.manoeuvre: str | None = None
-        self._manoeuvre_start_s = 0.0
+        self.manoeuvre_start_s = 0.0
         self.hold = HoldLatch(cfg.failsafe.hold_stop_speed_m_s, cfg.failsafe.hold_settle_s)
         self.path: Path | None = None
-        self._lookahead_m = 2.0
+        self.lookahead_m = 2.0
         self.follower: PathFollower | None = None
         self.outputs = NEUTRAL
         self.targets: dict[int, int] = {}
@@ -124,6 +111,7 @@ class Rover:
         self._ticks = 0
         self._servo_connected = False
         self.reporter = Reporter(self)
+        self.dispatch = CommandDispatch(self)
         self._last_logged: dict[str, float] = {}
         self._suppressed: dict[str, int] = {}
 
@@ -219,145 +207,17 @@ class Rover:
 
     def _nav_sample_refused(self, reason: str, now_s: float) -> None:
         self.counters.nav_samples_refused += 1
-        self._log_throttled("nav420 sample refused", now_s, reason=reason)
+        self.log_throttled("nav420 sample refused", now_s, reason=reason)
+
+    # -- commands (what each does: roverd/dispatch.py) ----------------------------------
 
     def emergency_stop(self, station: str, now_s: float) -> None:
         """ESTOP from any operator's key: always, whatever the mode, whoever is in control."""
-        if self.mode is not Mode.ESTOP:
-            self._transition(Event.ESTOP, now_s, why=f"by {station} (estop key)")
-
-    # -- commands ------------------------------------------------------------------------
+        self.dispatch.emergency_stop(station, now_s)
 
     def handle_command(self, payload: bytes, now_s: float, station: str) -> CommandReply:
         """A command that came on ``station``'s key (the name its session authenticated)."""
-        admission = self.authority.admit(station, payload, now_s)
-        request = admission.request
-        if request is None:
-            if admission.refusal is Refusal.RATE_LIMITED:
-                self.counters.commands_rate_limited += 1
-            elif admission.refusal is Refusal.INVALID:
-                self.counters.commands_invalid += 1
-            else:
-                self.counters.commands_refused += 1
-            self._log_throttled("command refused", now_s, reason=admission.reason, station=station)
-            return self._reply(False, admission.reason, admission.seq)
-        accepted, reason = self._dispatch(request, station, now_s)
-        if accepted:
-            self.counters.commands_accepted += 1
-        else:
-            self.counters.commands_refused += 1
-            self._log_throttled(
-                "command refused",
-                now_s,
-                reason=reason,
-                station=station,
-                command=request.command.type,
-            )
-        return self._reply(accepted, reason, request.seq)
-
-    def _reply(self, accepted: bool, reason: str, seq: int) -> CommandReply:
-        return CommandReply(
-            accepted=accepted,
-            reason=reason,
-            mode=self.mode,
-            seq=seq,
-            controller=self.authority.controller,
-        )
-
-    def _dispatch(self, request: CommandRequest, station: str, now_s: float) -> tuple[bool, str]:
-        cmd = request.command
-        if isinstance(cmd, Heartbeat):
-            self._last_operator_s = now_s
-            return True, ""
-        if isinstance(cmd, Take):
-            return self._take(station, now_s)
-        if isinstance(cmd, Release):
-            return self._release(station, now_s)
-        if isinstance(cmd, Drive):
-            return self._setpoint(Mode.AUTO, now_s, drive=Command(cmd.speed_m_s, cmd.heading_rad))
-        if isinstance(cmd, Manual):
-            if self.manoeuvre is not None:
-                log.info("sysid manoeuvre aborted by a manual command", manoeuvre=self.manoeuvre)
-                self.manoeuvre = None
-            return self._setpoint(Mode.MANUAL, now_s, manual=(cmd.throttle, cmd.steer))
-        if isinstance(cmd, Sysid):
-            return self._start_manoeuvre(cmd.manoeuvre, now_s)
-        if isinstance(cmd, Adapt):
-            return self._adapt(cmd.action)
-        if isinstance(cmd, PathUpload):
-            return self._upload_path(cmd)
-        event = self._event_for(cmd)
-        return self._transition(event, now_s, why=f"by {station}")
-
-    def _take(self, station: str, now_s: float) -> tuple[bool, str]:
-        before = self.authority.controller
-        accepted, reason = self.authority.take(station, now_s)
-        if accepted and before != station:
-            log.info("control taken", station=station, previous=before)
-        return accepted, reason
-
-    def _release(self, station: str, now_s: float) -> tuple[bool, str]:
-        accepted, reason = self.authority.release(station)
-        if accepted:
-            log.info("control released", station=station)
-            if self.mode in DRIVING:
-                self._transition(Event.HOLD, now_s, why=f"control released by {station}")
-        return accepted, reason
-
-    @staticmethod
-    def _event_for(cmd: Arm | Disarm | EStop | Reset | SetMode) -> Event:
-        if isinstance(cmd, SetMode):
-            return Event(f"mode {cmd.mode}")
-        return {Arm: Event.ARM, Disarm: Event.DISARM, EStop: Event.ESTOP, Reset: Event.RESET}[
-            type(cmd)
-        ]
-
-    def _setpoint(
-        self,
-        mode: Mode,
-        now_s: float,
-        *,
-        drive: Command | None = None,
-        manual: tuple[float, float] | None = None,
-    ) -> tuple[bool, str]:
-        if self.mode is not mode:
-            return False, f"{'drive' if drive else 'manual'} needs mode {mode}; mode is {self.mode}"
-        self._last_operator_s = now_s
-        if drive is not None:
-            self._drive = drive
-        if manual is not None:
-            self._manual = manual
-        return True, ""
-
-    def _start_manoeuvre(self, name: str, now_s: float) -> tuple[bool, str]:
-        if self.mode is not Mode.MANUAL:
-            return False, f"sysid needs mode MANUAL; mode is {self.mode}"
-        self.manoeuvre, self._manoeuvre_start_s = name, now_s
-        self._last_operator_s = now_s
-        log.info("sysid manoeuvre started", manoeuvre=name)
-        return True, ""
-
-    def _adapt(self, action: str) -> tuple[bool, str]:
-        if action == "reset":
-            self.controller.reset_adaptation()
-        else:
-            self.controller.set_adaptation(action == "on")
-        log.info("adaptation", action=action)
-        return True, ""
-
-    def _upload_path(self, cmd: PathUpload) -> tuple[bool, str]:
-        if self.mode is Mode.PATH:
-            return False, "cannot replace the path while following it: send mode HOLD first"
-        arr = np.array(cmd.points, dtype=float)
-        try:
-            path = Path(points=arr[:, :2], speeds_m_s=arr[:-1, 2])
-        except ValueError as err:
-            return False, f"invalid path: {err}"
-        if path.length_m < 0.5:
-            return False, "invalid path: shorter than 0.5 m"
-        self.path, self._lookahead_m = path, cmd.lookahead_m
-        log.info("path uploaded", points=len(cmd.points), length_m=round(path.length_m, 1))
-        return True, ""
+        return self.dispatch.handle_command(payload, now_s, station)
 
     def arming_failure(self) -> str:
         if self.nav_fault:
@@ -377,7 +237,8 @@ class Rover:
             return "maestro not connected"
         return ""
 
-    def _transition(self, event: Event, now_s: float, why: str = "") -> tuple[bool, str]:
+    def transition(self, event: Event, now_s: float, why: str = "") -> tuple[bool, str]:
+        """Ask the mode table for ``event`` (guards checked here); enter the new mode if any."""
         before = self.mode
         outcome = self.modes.handle(event, guard_failure=self._guard(event), why=why)
         if outcome.accepted and self.mode is not before:
@@ -390,16 +251,16 @@ class Rover:
         self.manoeuvre = None  # any mode change ends an identification manoeuvre
         state = self.state
         heading = state.heading_rad if state else 0.0
-        self._last_operator_s = now_s
+        self.last_operator_s = now_s
         if mode is Mode.HOLD:
             self.hold.enter(heading)
         elif mode is Mode.AUTO:
-            self._drive = Command(0.0, heading)
+            self.drive_setpoint = Command(0.0, heading)
         elif mode is Mode.MANUAL:
-            self._manual = (0.0, 0.0)
+            self.manual_setpoint = (0.0, 0.0)
             self.manual_allocator.reset(self.outputs)
         elif mode is Mode.PATH and self.path is not None:
-            self.follower = PathFollower(self.path, self._lookahead_m)
+            self.follower = PathFollower(self.path, self.lookahead_m)
         if mode in (Mode.AUTO, Mode.PATH):
             self.controller.reset(state)
 
@@ -412,7 +273,7 @@ class Rover:
         if not self._servo_connected:
             reasons.append("maestro: link down")
         if self.mode in (Mode.MANUAL, Mode.AUTO):
-            silence = now_s - self._last_operator_s
+            silence = now_s - self.last_operator_s
             if silence > self.cfg.failsafe.command_timeout_s:
                 reasons.append(
                     f"command stream stale: nothing from an operator for {silence:.2f} s"
@@ -434,7 +295,7 @@ class Rover:
             self.counters.failsafes += 1
             self.reporter.failsafe(stopping)
             log.warning("failsafe", reasons=stopping, mode=str(self.mode))
-            self._transition(Event.FAILSAFE, now_s, why="; ".join(stopping))
+            self.transition(Event.FAILSAFE, now_s, why="; ".join(stopping))
             # what sent the rover to HOLD stays reported until the next mode change,
             # even once the cause has gone (a command-timeout HOLD has no cause left in HOLD)
             self._held_by = stopping
@@ -455,7 +316,7 @@ class Rover:
         if mode is Mode.HOLD:
             return self._hold(state, now_s, dt)
         if mode is Mode.AUTO:
-            return self._controlled(state, self._drive, dt)
+            return self._controlled(state, self.drive_setpoint, dt)
         return self._follow_path(state, now_s, dt)
 
     def _controlled(self, state: VehicleState, command: Command, dt: float) -> ActuatorOutputs:
@@ -472,14 +333,14 @@ class Rover:
         return result.outputs
 
     def _manual_outputs(self, now_s: float, dt: float) -> ActuatorOutputs:
-        throttle, steer = self._manual
+        throttle, steer = self.manual_setpoint
         if self.manoeuvre is not None:
-            scripted = manoeuvre_setpoint(self.manoeuvre, now_s - self._manoeuvre_start_s)
+            scripted = manoeuvre_setpoint(self.manoeuvre, now_s - self.manoeuvre_start_s)
             if scripted is None:
                 log.info("sysid manoeuvre done", manoeuvre=self.manoeuvre)
                 self.manoeuvre = None
-                self._manual = (0.0, 0.0)
-                throttle, steer = self._manual
+                self.manual_setpoint = (0.0, 0.0)
+                throttle, steer = self.manual_setpoint
             else:
                 throttle, steer = scripted
         act = self.cfg.controller.actuators
@@ -504,11 +365,11 @@ class Rover:
     def _follow_path(self, state: VehicleState, now_s: float, dt: float) -> ActuatorOutputs:
         follower = self.follower
         if follower is None:
-            self._transition(Event.HOLD, now_s, why="no path")
+            self.transition(Event.HOLD, now_s, why="no path")
             return NEUTRAL
         command = follower.update(state.north_m, state.east_m)
         if path_complete(follower.finished, state.speed_m_s):
-            self._transition(Event.HOLD, now_s, why="path complete")
+            self.transition(Event.HOLD, now_s, why="path complete")
         return self._controlled(state, command, dt)
 
     # -- outputs -------------------------------------------------------------------------
@@ -523,7 +384,7 @@ class Rover:
             self.counters.servo_write_failures += 1
         self.servo.service(now_s)
 
-    def _log_throttled(self, event: str, now_s: float, **fields: Any) -> None:
+    def log_throttled(self, event: str, now_s: float, **fields: Any) -> None:
         """At most one line a second per event and station, with what it held back."""
         key = f"{event}:{fields.get('station', '')}"
         if now_s - self._last_logged.get(key, -math.inf) >= LOG_REPEAT_S:

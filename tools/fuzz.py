@@ -192,15 +192,15 @@ def _fingerprint(rover: Rover) -> tuple[Any, ...]:
     c = rover.counters
     return (
         rover.mode,
-        rover._drive,
-        rover._manual,
+        rover.drive_setpoint,
+        rover.manual_setpoint,
         rover.manoeuvre,
         rover.path is None,
         rover.controller.adaptation_enabled,
         rover.controller.adaptation_fault,
         tuple(rover.controller.nn_speed.weights),
         tuple(rover.controller.nn_yaw.weights),
-        rover._last_operator_s,
+        rover.last_operator_s,
         c.commands_accepted,
         c.commands_refused,
         c.failsafes,

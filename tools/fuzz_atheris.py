@@ -48,10 +48,10 @@ def _command(data: bytes) -> None:
         _ROVER.append(rover)
     rover = _ROVER[0]
     refused = parse_command(data).request is None
-    before = (rover.mode, rover._drive, rover._manual, rover.path is None)
+    before = (rover.mode, rover.drive_setpoint, rover.manual_setpoint, rover.path is None)
     reply = rover.handle_command(data, 100.0, "fuzzer")
     if refused:
-        after = (rover.mode, rover._drive, rover._manual, rover.path is None)
+        after = (rover.mode, rover.drive_setpoint, rover.manual_setpoint, rover.path is None)
         assert not reply.accepted and after == before, "an invalid command changed state"
 
 
