@@ -82,7 +82,8 @@ class TickSource(Protocol):
 
 
 def wait_readable(fd: int | None, timeout_s: float) -> bool:
-    """Block until ``fd`` is readable or ``timeout_s`` has passed (microsecond timeout).
+    """Block until ``fd`` is readable or ``timeout_s`` has passed (microsecond timeout);
+    True when it may be read (readable, or broken: the read is what tells).
 
     ``select`` rather than ``poll``: poll's timeout is whole milliseconds, which would
     make a deadline up to 1 ms late; one descriptor, so select's limits do not matter.
@@ -97,7 +98,7 @@ def wait_readable(fd: int | None, timeout_s: float) -> bool:
         # the port went away under us: the next pump notices and schedules a reopen
         if timeout_s > 0:
             time.sleep(timeout_s)
-        return False
+        return True  # "read it": the read is what finds the port gone
     return bool(readable)
 
 
@@ -257,8 +258,14 @@ class Scheduler:
         quiet_from = grid - IDLE_GUARD_NS if expected else deadline
         next_idle = now + self.idle_every_ns if self.idle_every_ns else None
         slept_for = 0
+        arrival: int | None = None
+        # Read only when bytes may have come: a wait that timed out (command intake's
+        # wake-ups) brought none. Each read is two system calls and the decoder's code,
+        # cold: 13 us median a read in the daemon here, 12 reads a tick before this.
+        bytes_may_have_come = True
         while True:
-            arrival = source.pump(now / 1e9)
+            if bytes_may_have_come:
+                arrival = source.pump(now / 1e9)
             if arrival is not None and arrival >= opens:
                 return TickTiming(grid, self._clock_ns(), True, arrival)
             if now >= deadline:
@@ -272,8 +279,12 @@ class Scheduler:
                 slept_for = rest_ns
                 self._sleep_s(min(rest_ns, wake - now) / 1e9)
                 now = self._clock_ns()
+                bytes_may_have_come = True
                 continue
-            self._readable(source.fileno(), (wake - now) / 1e9)
+            fd = source.fileno()
+            # no descriptor (a closed port, a simulated source): read every time, as the
+            # read is also what reopens the port
+            bytes_may_have_come = self._readable(fd, (wake - now) / 1e9) or fd is None
             now = self._clock_ns()
             if next_idle is not None and idle is not None and now >= next_idle:
                 if now < quiet_from:

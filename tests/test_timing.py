@@ -180,3 +180,48 @@ def test_without_a_sensor_the_loop_sleeps_to_its_deadlines() -> None:
     sched = Scheduler(PERIOD, clk.clock, clk.sleep, sensor_period_ns=PERIOD)
     starts = [sched.wait().started_ns for _ in range(5)]
     assert [b - a for a, b in itertools.pairwise(starts)] == [PERIOD] * 4
+
+
+class CountingSensor(ScriptedSensor):
+    """A scripted sensor that counts its reads."""
+
+    def __init__(self, clk: FakeClock, arrivals_ns: list[int]) -> None:
+        super().__init__(clk, arrivals_ns)
+        self.pumps = 0
+
+    def pump(self, now_s: float) -> int | None:
+        self.pumps += 1
+        return super().pump(now_s)
+
+
+def test_command_intake_wake_ups_do_not_read_the_port_and_miss_no_sample() -> None:
+    """The loop wakes every 2 ms for commands; a wake-up whose wait timed out brought no
+    bytes, so it must not read (each read is cold system calls), and yet every sample is
+    still taken at its arrival."""
+    clk = FakeClock()
+    t0 = clk.now_ns + 3_300_000
+    arrivals = [t0 + k * PERIOD for k in range(200)]
+    sensor = CountingSensor(clk, arrivals)
+    idle_calls = [0]
+
+    def idle(now_s: float) -> None:
+        idle_calls[0] += 1
+
+    sched = Scheduler(
+        PERIOD, clk.clock, clk.sleep, idle_every_ns=2_000_000, readable=sensor.readable
+    )
+    starts = []
+    while clk.now_ns < arrivals[-1]:
+        timing = sched.wait(sensor, idle)
+        sensor.poll()
+        starts.append((timing.started_ns, timing.by_sample, timing.sample_ns))
+        clk.now_ns += 300_000
+        sched.finished(timing)
+    ticks = len(starts)
+    assert idle_calls[0] >= 2 * ticks  # the intake did run between the ticks
+    # a tick: the wait's first read (nothing yet), the one its sample's arrival wakes,
+    # and the test's own poll: 3, against 7 when every wake-up read (measured both ways)
+    assert sensor.pumps <= 3.2 * ticks
+    sample_ticks = [(s, a) for s, by, a in starts if by]
+    assert len(sample_ticks) >= len(arrivals) - 2
+    assert all(s == a for s, a in sample_ticks[2:])  # started at the arrival itself
