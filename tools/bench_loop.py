@@ -12,7 +12,12 @@ Method:
   time of a full ``gc.collect()``, median of 20, without and with
   ``gc.freeze()`` after start-up (what the daemon does).
 
-    python -m roverd.tools.bench_loop [--seconds 30]
+``--command-poll-s S`` sets how often the waiting loop takes commands
+(``loop.command_poll_s``, 2 ms unless given; 0: at the tick only): each of those
+wake-ups costs the loop thread CPU, which the printed daemon CPU shows.
+
+    python -m roverd.tools.bench_loop [--seconds 30] [--realtime 20] [--cpu-dma-latency-us 0]
+        [--command-poll-s 0.002]
 """
 
 from __future__ import annotations
@@ -26,7 +31,12 @@ import time
 from pathlib import Path
 from typing import Any
 
-from roverd.tools.demo import add_cpu_dma_latency_argument, fake_rover, wait_for_rover
+from roverd.tools.demo import (
+    add_command_poll_argument,
+    add_cpu_dma_latency_argument,
+    fake_rover,
+    wait_for_rover,
+)
 
 
 def process_cpu_s(pid: int) -> float:
@@ -40,9 +50,12 @@ def loop_figures(
     log_enabled: bool = False,
     realtime: int = 0,
     cpu_dma_latency_us: int = -1,
+    command_poll_s: float | None = None,
 ) -> dict[str, Any]:
     """Drive PATH on the HIL for ``seconds``; the daemon's loop stats and CPU use."""
-    loop = {"realtime_priority": realtime, "cpu_dma_latency_us": cpu_dma_latency_us}
+    loop: dict[str, Any] = {"realtime_priority": realtime, "cpu_dma_latency_us": cpu_dma_latency_us}
+    if command_poll_s is not None:
+        loop["command_poll_s"] = command_poll_s
     overrides = {"log": {"enabled": log_enabled}, "loop": loop}
     with fake_rover(overrides, "bench") as rover:
         gs = rover.gs
@@ -105,12 +118,14 @@ def main() -> int:
     parser.add_argument("--realtime", type=int, default=0, help="the daemon's SCHED_FIFO priority")
     parser.add_argument("--no-log", action="store_true", help="flight recorder off")
     add_cpu_dma_latency_argument(parser)
+    add_command_poll_argument(parser)
     args = parser.parse_args()
     loop = loop_figures(
         args.seconds,
         log_enabled=not args.no_log,
         realtime=args.realtime,
         cpu_dma_latency_us=args.cpu_dma_latency_us,
+        command_poll_s=args.command_poll_s,
     )
     pe, ex, age = loop["period_error_us"], loop["exec_time_us"], loop["sample_age_ms"]
     print(
@@ -125,6 +140,7 @@ def main() -> int:
     print(
         f"  recorder {'off' if args.no_log else 'on'}, realtime priority {args.realtime}, "
         f"cpu_dma_latency_us {args.cpu_dma_latency_us}, "
+        f"command_poll_s {'default' if args.command_poll_s is None else args.command_poll_s}, "
         f"daemon CPU {loop['cpu_fraction'] * 100:.1f}% of a core, "
         f"sample ticks {loop.get('sample_ticks')} of {loop['ticks']}"
     )

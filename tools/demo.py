@@ -163,6 +163,16 @@ def add_cpu_dma_latency_argument(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def add_command_poll_argument(parser: argparse.ArgumentParser) -> None:
+    """``--command-poll-s S`` of the loop benchmarks (default: the config's own, 2 ms)."""
+    parser.add_argument(
+        "--command-poll-s",
+        type=float,
+        default=None,
+        help="how often the waiting loop takes commands (loop.command_poll_s; 0: at the tick only)",
+    )
+
+
 @contextmanager
 def fake_rover(
     overrides: dict[str, Any] | None = None,

@@ -51,7 +51,7 @@ from typing import Any
 
 from roverd.config import parse_rover_config
 from roverd.tomlwrite import dumps
-from roverd.tools.demo import add_cpu_dma_latency_argument, free_port
+from roverd.tools.demo import add_command_poll_argument, add_cpu_dma_latency_argument, free_port
 from roverd.tools.ground import GroundError, GroundStation, client_config
 from roverd.tools.pty_device import PtyDevice
 
@@ -234,8 +234,10 @@ class LatencyRig:
         seed: int = 0,
         rig_priority: int = 30,
         cpu_dma_latency_us: int = -1,
+        command_poll_s: float | None = None,
     ) -> None:
         self.directory = directory
+        self.command_poll_s = command_poll_s
         self.rig_priority = rig_priority
         self.nav_rate_hz = nav_rate_hz
         self.sensor_period_s = (1.0 / nav_rate_hz) * (1.0 + sensor_ppm * 1e-6)
@@ -283,7 +285,8 @@ class LatencyRig:
                 "lock_memory": False,
                 "sensor_driven": sensor_driven,
                 "cpu_dma_latency_us": self.cpu_dma_latency_us,
-            },
+            }
+            | ({} if self.command_poll_s is None else {"command_poll_s": self.command_poll_s}),
             "log": {"directory": str(self.directory / "logs")},
         }
         parse_rover_config(data, "<latency rig>")
@@ -498,6 +501,7 @@ def main() -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", type=Path, help="write the latencies and round trips here")
     add_cpu_dma_latency_argument(parser)
+    add_command_poll_argument(parser)
     args = parser.parse_args()
     sys.setswitchinterval(0.0005)
     with latency_rig(
@@ -505,6 +509,7 @@ def main() -> int:
         sensor_driven=not args.old_loop,
         seed=args.seed,
         cpu_dma_latency_us=args.cpu_dma_latency_us,
+        command_poll_s=args.command_poll_s,
     ) as rig:
         rig.run(pulses=args.pulses)
         result = rig.result()
