@@ -79,7 +79,7 @@ from roverd.sim.runner import ControllerKind, run_scenario
 from roverd.sim.scenario import load_scenario
 from roverd.tools.demo import add_cpu_dma_latency_argument, fake_rover, wait_for_rover
 from roverd.tools.flightlog_fixtures import sim_recorder
-from roverd.tools.timed_calls import Timed, daemon_rows, timed_calls
+from roverd.tools.timed_calls import Timed, daemon_rows, sitecustomize_for_children, timed_calls
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "config/scenarios"
 GROUPS = ("loop", "post-tick", "flight-recorder", "python, other", "zenoh", "exited")
@@ -226,19 +226,9 @@ flightlog.FlightRecorder.log = _burning_log
 @contextlib.contextmanager
 def burning_recorder(burn_us: float) -> Iterator[None]:
     """Child processes started inside get a recorder that burns ``burn_us`` a tick record."""
-    with tempfile.TemporaryDirectory(prefix="roverd-burn-") as tmp:
-        Path(tmp, "sitecustomize.py").write_text(
-            textwrap.dedent(BURN_SITECUSTOMIZE.format(burn_ns=round(burn_us * 1000)))
-        )
-        old = os.environ.get("PYTHONPATH")
-        os.environ["PYTHONPATH"] = tmp if not old else f"{tmp}{os.pathsep}{old}"
-        try:
-            yield
-        finally:
-            if old is None:
-                del os.environ["PYTHONPATH"]
-            else:
-                os.environ["PYTHONPATH"] = old
+    text = textwrap.dedent(BURN_SITECUSTOMIZE.format(burn_ns=round(burn_us * 1000)))
+    with sitecustomize_for_children(text, "roverd-burn-"):
+        yield
 
 
 PARTS = (

@@ -50,25 +50,37 @@ class Timed:
 
 
 @contextlib.contextmanager
-def timed_calls(parts: Sequence[Timed], gate: Timed | None = None) -> Iterator[Path]:
-    """Child processes started inside time ``parts``; with a ``gate``, that method is timed
-    too and the parts only while it runs. Yields the directory the times are written to."""
-    with tempfile.TemporaryDirectory(prefix="roverd-timed-") as tmp:
-        out = Path(tmp)
-        spec = {"parts": [asdict(p) for p in parts], "gate": asdict(gate) if gate else None}
-        (out / SPEC_FILE).write_text(json.dumps(spec))
-        (out / "sitecustomize.py").write_text(SITECUSTOMIZE)
-        old = {k: os.environ.get(k) for k in ("PYTHONPATH", ENV_DIR)}
-        os.environ[ENV_DIR] = tmp
+def sitecustomize_for_children(
+    text: str, prefix: str, dir_env: str | None = None
+) -> Iterator[Path]:
+    """Python processes started inside import ``text`` as their ``sitecustomize`` (from a
+    temporary directory put first on ``PYTHONPATH``; with ``dir_env``, that variable names
+    the directory). The environment is put back afterwards. Yields the directory."""
+    with tempfile.TemporaryDirectory(prefix=prefix) as tmp:
+        Path(tmp, "sitecustomize.py").write_text(text)
+        keys = ["PYTHONPATH"] + ([dir_env] if dir_env else [])
+        old = {k: os.environ.get(k) for k in keys}
+        if dir_env:
+            os.environ[dir_env] = tmp
         os.environ["PYTHONPATH"] = os.pathsep.join(filter(None, [tmp, old["PYTHONPATH"]]))
         try:
-            yield out
+            yield Path(tmp)
         finally:
             for key, value in old.items():
                 if value is None:
                     os.environ.pop(key, None)
                 else:
                     os.environ[key] = value
+
+
+@contextlib.contextmanager
+def timed_calls(parts: Sequence[Timed], gate: Timed | None = None) -> Iterator[Path]:
+    """Child processes started inside time ``parts``; with a ``gate``, that method is timed
+    too and the parts only while it runs. Yields the directory the times are written to."""
+    with sitecustomize_for_children(SITECUSTOMIZE, "roverd-timed-", ENV_DIR) as out:
+        spec = {"parts": [asdict(p) for p in parts], "gate": asdict(gate) if gate else None}
+        (out / SPEC_FILE).write_text(json.dumps(spec))
+        yield out
 
 
 def daemon_rows(out: Path) -> dict[str, list[int]] | None:
