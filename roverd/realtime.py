@@ -52,13 +52,9 @@ def realtime_priority(priority: int, thread_id: int = 0) -> ProcessSetting:
     )
 
 
-def pin_to_cpu(cpu: int) -> bool:
-    """Run the calling thread on ``cpu`` only; False (logged) where this machine lacks it."""
-    return cpu_pinning(cpu).state == "applied"
-
-
 def cpu_pinning(cpu: int) -> ProcessSetting:
-    """:func:`pin_to_cpu` with what took effect, or why not."""
+    """Run the calling thread on ``cpu`` only: what took effect, or why not (logged; a
+    machine without that CPU refuses it)."""
     allowed = os.sched_getaffinity(0)
     if cpu not in allowed:
         log.warning("loop.cpu not pinned: no such CPU here", cpu=cpu, allowed=sorted(allowed))
@@ -149,15 +145,11 @@ class PmQosRequest:
         self.latency_us = latency_us
 
     @classmethod
-    def hold(cls, latency_us: int, path: Path = CPU_DMA_LATENCY) -> PmQosRequest | None:
-        """Open and write the request; None (logged, with the way to allow it) if refused."""
-        return cls.try_hold(latency_us, path)[0]
-
-    @classmethod
-    def try_hold(
+    def hold(
         cls, latency_us: int, path: Path = CPU_DMA_LATENCY
     ) -> tuple[PmQosRequest | None, str | None]:
-        """:meth:`hold`, with the refusal's reason (None: held)."""
+        """Open and write the request: (it, None), or (None, the refusal's reason), logged
+        with the way to allow it."""
         try:
             fd = os.open(path, os.O_WRONLY | os.O_CLOEXEC)
         except OSError as err:
@@ -252,7 +244,7 @@ def prepare_process(
 def _cpu_latency(latency_us: int, path: Path) -> tuple[PmQosRequest | None, ProcessSetting]:
     if latency_us < 0:
         return None, OFF
-    pm_qos, reason = PmQosRequest.try_hold(latency_us, path)
+    pm_qos, reason = PmQosRequest.hold(latency_us, path)
     if pm_qos is None:
         return None, refused(latency_us, reason or "refused")
     return pm_qos, ProcessSetting(state="applied", requested=latency_us, effective=latency_us)

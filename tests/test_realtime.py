@@ -31,8 +31,8 @@ def test_request_writes_the_latency_as_a_32_bit_integer_and_holds_it_open(
     device = tmp_path / "cpu_dma_latency"
     device.write_bytes(b"")
     before = _open_fds()
-    request = PmQosRequest.hold(7, device)
-    assert request is not None
+    request, reason = PmQosRequest.hold(7, device)
+    assert request is not None and reason is None
     held_while_open = request.held
     assert struct.unpack("=i", device.read_bytes()) == (7,)
     # the kernel keeps the bound only while the descriptor is open
@@ -44,7 +44,8 @@ def test_request_writes_the_latency_as_a_32_bit_integer_and_holds_it_open(
 
 
 def test_a_refused_device_is_logged_and_the_daemon_goes_on(tmp_path: Path) -> None:
-    assert PmQosRequest.hold(0, tmp_path / "missing" / "cpu_dma_latency") is None
+    request, reason = PmQosRequest.hold(0, tmp_path / "missing" / "cpu_dma_latency")
+    assert request is None and reason
 
 
 def test_prepare_process_holds_the_request_only_when_configured(tmp_path: Path) -> None:

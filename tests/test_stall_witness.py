@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from roverd.realtime import pin_to_cpu
+from roverd.realtime import cpu_pinning
 from roverd.tools.hil import _place
 from roverd.tools.stall_witness import coincident, run_witness
 
@@ -38,9 +38,9 @@ def test_the_loop_thread_is_pinned_only_to_a_cpu_this_machine_has() -> None:
     seen: dict[str, object] = {}
 
     def in_a_thread() -> None:  # affinity is per thread: keep the test process's own
-        seen["absent"] = pin_to_cpu(100_000)
+        seen["absent"] = cpu_pinning(100_000).state == "applied"
         seen["after_absent"] = os.sched_getaffinity(0)
-        seen["present"] = pin_to_cpu(cpu)
+        seen["present"] = cpu_pinning(cpu).state == "applied"
         seen["after_present"] = os.sched_getaffinity(0)
 
     before = os.sched_getaffinity(0)
