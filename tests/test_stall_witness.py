@@ -152,7 +152,7 @@ def test_witnesses_on_two_cpus_judge_together(tmp_path: Path) -> None:
     verdicts = failsafe_verdicts(onsets, events, watched)
     assert [v["verdict"] for v in verdicts] == ["the machine's", "not watched"]
     # a daemon stall at the rig witness's late moment is the machine's; one elsewhere its own
-    judged = witness_verdict([loop_cpu, rig_cpu], [(99.90, 99.93), (200.0, 200.02)])
+    judged = witness_verdict(witnesses_seen([loop_cpu, rig_cpu]), [(99.90, 99.93), (200.0, 200.02)])
     assert judged["stalls_with_a_witness_late"] == 1
     assert judged["stalls_the_daemons_own"] == [[200.0, 20.0]]
     assert [w["cpu"] for w in judged["witnesses"]] == [1, 0]

@@ -229,8 +229,12 @@ def witnesses_seen(
     return infos, sorted(events), watched
 
 
-def witness_verdict(outs: list[Path], stalls: list[tuple[float, float]]) -> dict[str, Any]:
-    infos, events, watched = witnesses_seen(outs)
+def witness_verdict(
+    seen: tuple[list[dict[str, Any]], list[tuple[float, float]], tuple[float, float]],
+    stalls: list[tuple[float, float]],
+) -> dict[str, Any]:
+    """The stalls judged against what the witnesses saw (:func:`witnesses_seen`)."""
+    infos, events, watched = seen
     # only while the witnesses watched (the log goes on until the daemon stops)
     stalls = [s for s in stalls if watched[0] <= s[0] and s[1] <= watched[1]]
     both = coincident(stalls, events)
@@ -351,8 +355,9 @@ def main() -> int:
         if unanswered:
             events.append(f"{len(unanswered)} commands unanswered (at s {unanswered[:20]})")
         stalls = log_stalls(rover.directory / "logs", RATE_HZ)
-        verdict = witness_verdict(witness_outs, stalls)
-        _infos, witnessed, watched = witnesses_seen(witness_outs)
+        seen = witnesses_seen(witness_outs)
+        verdict = witness_verdict(seen, stalls)
+        _infos, witnessed, watched = seen
         failsafes = failsafe_verdicts(failsafe_onsets(rover.directory / "logs"), witnessed, watched)
         kept = None
         if events:
