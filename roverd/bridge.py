@@ -13,6 +13,12 @@
 - ``station/<station>/alive``: ground stations' tokens, watched with history,
   one ring of one sample per operator (the latest change is what counts).
 
+At the rover's own certificate's ``notAfter`` the link leaves the network: every
+present station reads as gone (the rover holds), nothing more is polled or
+published, and the session is closed on a thread of its own. Zenoh's
+``close_link_on_expiration`` on the stations is not enough alone (a reconnect
+inside the expiry second can outlive it: :func:`roverd.zenoh_session.certificate_not_after`).
+
 Who may use which key is :mod:`roverd.zenoh_access`; the session's settings
 and the security start-up checks are :mod:`roverd.zenoh_session`.
 """
@@ -22,14 +28,19 @@ from __future__ import annotations
 import contextlib
 import queue
 import threading
+import time
+from collections.abc import Callable
 from typing import Any
 
+import structlog
 import zenoh
 
 from roverd.config import SecurityConfig, ZenohConfig
 from roverd.ports import Incoming
 from roverd.zenoh_access import alive_key, cmd_key, estop_key, station_from_key
-from roverd.zenoh_session import session_config
+from roverd.zenoh_session import certificate_not_after, session_config
+
+log = structlog.get_logger("roverd")
 
 COMMAND_QUEUE = 8  # per station: queries waiting for the loop (a ring: a flood drops its oldest)
 WILDCARD_COMMAND_QUEUE = 64  # security "none": all stations share one ring
@@ -120,13 +131,29 @@ class ZenohLink:
     """Implements :class:`roverd.ports.GroundLink` on a Zenoh session."""
 
     def __init__(
-        self, rover_name: str, cfg: ZenohConfig, security: SecurityConfig | None = None
+        self,
+        rover_name: str,
+        cfg: ZenohConfig,
+        security: SecurityConfig | None = None,
+        expires_at_s: float | None = None,
+        wall_clock: Callable[[], float] = time.time,
     ) -> None:
+        """``expires_at_s`` (epoch seconds): when the link leaves the network; by default the
+        ``notAfter`` of the rover's certificate with mutual TLS, else never."""
         self.rover = rover_name
         self.prefix = f"rover/{rover_name}"
         secured = security is not None and security.mode != "none"
         self._operators = frozenset(security.active_operators) if secured and security else None
-        self.session = zenoh.open(session_config(cfg, security, rover_name))
+        conf = session_config(cfg, security, rover_name)  # the start-up checks come first
+        if expires_at_s is None and security is not None and security.mode == "mtls":
+            expires_at_s = certificate_not_after(security.certificate).timestamp()
+        self._expires_at_s = expires_at_s
+        self._wall_clock = wall_clock
+        self.offline_reason = ""  # why the link left the network ("" while it is on it)
+        self._present: set[str] = set()
+        self._close_lock = threading.Lock()
+        self._closed = False
+        self.session = zenoh.open(conf)
         self._workers: dict[str, _ReplyWorker] = {}
         self._outbox = _Outbox()
         self._turn = 0
@@ -174,7 +201,14 @@ class ZenohLink:
         return [t.native_id for t in threads if t.native_id is not None]
 
     def poll_presence(self, limit: int) -> list[tuple[str, bool]]:
-        """The latest liveliness change of each station, from rings Zenoh fills in Rust."""
+        """The latest liveliness change of each station, from rings Zenoh fills in Rust.
+
+        Polled first in every drain, so it is where the certificate's expiry is noticed:
+        then every station present reads as gone, once."""
+        if self.offline_reason:
+            return []
+        if self._expires_at_s is not None and self._wall_clock() >= self._expires_at_s:
+            return self._leave_network()
         events: list[tuple[str, bool]] = []
         for name, subscriber in self._presence_subs.items():
             if len(events) >= limit:
@@ -182,12 +216,35 @@ class ZenohLink:
             while len(events) < limit and (sample := subscriber.try_recv()) is not None:
                 station = name if name != "*" else station_from_key(str(sample.key_expr))
                 if station:
-                    events.append((station, sample.kind == zenoh.SampleKind.PUT))
+                    alive = sample.kind == zenoh.SampleKind.PUT
+                    events.append((station, alive))
+                    if alive:
+                        self._present.add(station)
+                    else:
+                        self._present.discard(station)
         return events
+
+    def _leave_network(self) -> list[tuple[str, bool]]:
+        """The rover's certificate has expired: off the network, on the loop's own thread's
+        word (so no poll races the close), with the close itself on another thread."""
+        assert self._expires_at_s is not None
+        expired = time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime(self._expires_at_s))
+        self.offline_reason = f"certificate expired at {expired} UTC"
+        log.error(
+            "the rover's certificate has expired: it leaves the network and holds; renew "
+            "security.certificate (roverctl certs DIR --rover NAME ...) and restart roverd",
+            expired_utc=expired,
+        )
+        threading.Thread(target=self.close, name="link close (expired)", daemon=True).start()
+        gone = [(station, False) for station in sorted(self._present)]
+        self._present.clear()
+        return gone
 
     # -- ESTOP key -------------------------------------------------------------------
 
     def poll_estops(self) -> list[str]:
+        if self.offline_reason:
+            return []
         stations = []
         while (sample := self._estops.try_recv()) is not None:
             station = station_from_key(str(sample.key_expr))
@@ -205,6 +262,8 @@ class ZenohLink:
 
     def poll_commands(self, limit: int, max_bytes: int) -> list[Incoming]:
         """Round robin over the stations' rings: at most one command each per round."""
+        if self.offline_reason:
+            return []
         out: list[Incoming] = []
         used = 0
         names = list(self._queryables)
@@ -251,10 +310,12 @@ class ZenohLink:
     # -- outputs ---------------------------------------------------------------------
 
     def publish_telemetry(self, payload: bytes) -> None:
-        self._outbox.hand("telemetry", self._telemetry, payload)
+        if not self.offline_reason:
+            self._outbox.hand("telemetry", self._telemetry, payload)
 
     def publish_status(self, payload: bytes) -> None:
-        self._outbox.hand("status", self._status, payload)
+        if not self.offline_reason:
+            self._outbox.hand("status", self._status, payload)
 
     @property
     def publish_errors(self) -> int:
@@ -265,6 +326,14 @@ class ZenohLink:
         return sum(w.errors for w in self._workers.values())
 
     def close(self) -> None:
+        """Idempotent: the expiry's thread and the daemon's shutdown may both call it."""
+        with self._close_lock:
+            if self._closed:
+                return
+            self._closed = True
+            self._close()
+
+    def _close(self) -> None:
         self._outbox.stop()
         for worker in self._workers.values():
             worker.stop()

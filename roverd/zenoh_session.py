@@ -40,11 +40,26 @@ def _require_private(key: str, path: str) -> None:
         )
 
 
-def _require_current_certificate(key: str, path: str) -> None:
+def _load_certificate(key: str, path: str) -> x509.Certificate:
     try:
-        cert = x509.load_pem_x509_certificate(Path(path).read_bytes())
+        return x509.load_pem_x509_certificate(Path(path).read_bytes())
     except ValueError as err:
         raise ConfigError(f"security.{key}: {path}: not a PEM certificate: {err}") from err
+
+
+def certificate_not_after(path: str, key: str = "certificate") -> datetime.datetime:
+    """When the certificate at ``path`` expires (UTC); a ConfigError names ``key``.
+
+    The rover and the stations leave the network at their own certificate's
+    ``notAfter`` rather than trust Zenoh's ``close_link_on_expiration`` alone: in
+    Zenoh 1.10.2 a link that reconnects within the expiry second (the handshake
+    checks whole seconds) can outlive the certificate for good (docs/security.md).
+    """
+    return _load_certificate(key, path).not_valid_after_utc
+
+
+def _require_current_certificate(key: str, path: str) -> None:
+    cert = _load_certificate(key, path)
     now = datetime.datetime.now(datetime.UTC)
     if not cert.not_valid_before_utc <= now <= cert.not_valid_after_utc:
         raise ConfigError(

@@ -7,8 +7,6 @@ import datetime
 import json
 import os
 import stat
-import subprocess
-import sys
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -32,7 +30,7 @@ from roverd.tools.certs import (
     write_secret,
 )
 from roverd.tools.demo import free_port
-from roverd.tools.ground import GroundError, client_config
+from roverd.tools.ground import GroundError, GroundStation, client_config
 from roverd.tools.roverctl import main as roverctl
 from roverd.zenoh_access import access_control
 from roverd.zenoh_session import check_security
@@ -254,36 +252,21 @@ def _connects(directory: Path, server: str, client: str) -> bool:
 
 
 @pytest.mark.slow
-def test_a_station_cuts_off_a_rover_whose_certificate_expires(tmp_path: Path) -> None:
-    """The station side of close_link_on_expiration (tools/ground.py's client config): the
-    rover's listener here does not close on expiry itself, the station does.
+def test_zenoh_on_the_station_closes_the_link_at_the_rover_certificates_expiry(
+    tmp_path: Path,
+) -> None:
+    """The station side of close_link_on_expiration (tools/ground.py's client config),
+    against a bare peer that does not close on expiry itself.
 
-    Run in an interpreter of its own: in the whole suite the link outlived the certificate
-    (twice, in clean-clone CI runs), while alone, with its own file, and with the files that
-    run before it, it ended at expiry every time. The cause is not found; a fresh process is
-    the guess (Zenoh sessions of earlier tests live in the suite's process).
+    Only the first link's close is asserted. The station reconnects at once, and rustls
+    checks validity in whole seconds, so a reconnect inside the expiry second is
+    accepted; its link's expiry is already due and races its construction in Zenoh
+    1.10.2 (the task cannot reach the link yet and gives up), so that link may stay up
+    for good: seen in 2 full-suite runs of many, never alone. That is why the rover and
+    the stations also leave at their own certificate's expiry (the tests below), and why
+    the link is watched here as the rover's liveliness token (its DELETE is the first
+    link's close even when a reconnect follows within milliseconds).
     """
-    if os.environ.get("ROVERD_TEST_ISOLATED") != "1":
-        inner = subprocess.run(
-            [
-                sys.executable,
-                "-m",
-                "pytest",
-                "-q",
-                "-p",
-                "no:cacheprovider",
-                f"{__file__}::test_a_station_cuts_off_a_rover_whose_certificate_expires",
-                "--basetemp",
-                str(tmp_path / "inner"),
-            ],
-            env={**os.environ, "ROVERD_TEST_ISOLATED": "1"},
-            capture_output=True,
-            text=True,
-            timeout=180,
-            check=False,
-        )
-        assert inner.returncode == 0, inner.stdout + inner.stderr
-        return
     make_all(tmp_path, "max1", ["laptop-1"], [])
     # long enough to connect on a loaded machine; the link must end at expiry, not before
     days = 20 / 86400
@@ -291,27 +274,106 @@ def test_a_station_cuts_off_a_rover_whose_certificate_expires(tmp_path: Path) ->
     endpoint = f"tls/127.0.0.1:{free_port()}"
     rover = _peer(tmp_path, "max1", [endpoint], [])
     try:
-        creds = tls_creds(tmp_path, "laptop-1")
-        laptop = zenoh.open(client_config([endpoint], credentials=creds))
+        token = rover.liveliness().declare_token("rover/max1/alive")
+        laptop = zenoh.open(client_config([endpoint], credentials=tls_creds(tmp_path, "laptop-1")))
         try:
             expires = _cert(tmp_path / "max1.pem").not_valid_after_utc.timestamp()
-            rover_id = str(rover.info.zid())
-
-            def linked() -> bool:
-                return rover_id in {str(z) for z in laptop.info.peers_zid()}
-
-            assert _wait_for(linked, 10.0)
+            changes = laptop.liveliness().declare_subscriber(
+                "rover/max1/alive", zenoh.handlers.FifoChannel(64), history=True
+            )
+            first = _next_change(changes, time.time() + 10.0)
+            assert first is not None and first[1] == zenoh.SampleKind.PUT, "never linked"
             assert time.time() < expires - 2.0, "connected too late to tell"
-            # when the link went down, against the certificate's expiry: at it (the
-            # station's doing), not before it (something else); polled, so a run that
-            # fails says by how much (once, in a full run, it read "down" 0.5 s before)
-            down_at = _first_time(lambda: not linked(), expires + 10.0)
-            assert down_at is not None, "still linked 10 s after the certificate expired"
-            assert down_at >= expires - 1.0, f"down {expires - down_at:.2f} s before expiry"
+            change = _next_change(changes, expires + 5.0)
+            assert change is not None, "still linked 5 s after the certificate expired"
+            at, kind = change
+            assert kind == zenoh.SampleKind.DELETE
+            assert expires - 1.0 <= at <= expires + 3.0, f"closed {at - expires:+.2f} s from expiry"
         finally:
             laptop.close()
+        token.undeclare()
     finally:
         rover.close()
+
+
+@pytest.mark.slow
+def test_a_station_leaves_the_network_at_its_own_certificates_expiry(tmp_path: Path) -> None:
+    """GroundStation closes its session at its own certificate's notAfter: here neither side
+    has Zenoh's expiry check, so only the station's own doing can end the link."""
+    make_all(tmp_path, "max1", ["laptop-0"], [])
+    add_station(tmp_path, "laptop-1", days=12 / 86400)
+    endpoint = f"tls/127.0.0.1:{free_port()}"
+    rover = _peer(tmp_path, "max1", [endpoint], [])
+    try:
+        config = client_config([endpoint], credentials=tls_creds(tmp_path, "laptop-1"))
+        config.insert_json5("transport/link/tls/close_link_on_expiration", "false")
+        gs = GroundStation("max1", [], "laptop-1", timeout_s=0.5, config=config)
+        try:
+            expires = _cert(tmp_path / "laptop-1.pem").not_valid_after_utc.timestamp()
+            assert _wait_for(lambda: bool(list(rover.info.peers_zid())), 10.0), "never linked"
+            assert time.time() < expires - 2.0, "connected too late to tell"
+            with pytest.raises(GroundError, match=r"did not answer|no such rover"):
+                gs.send({"type": "heartbeat"})  # the bare peer answers nothing, but it is up
+            down_at = _first_time(lambda: not list(rover.info.peers_zid()), expires + 5.0)
+            assert down_at is not None, "the station stayed linked 5 s past its expiry"
+            assert down_at >= expires - 1.0, f"left {expires - down_at:.2f} s before expiry"
+            with pytest.raises(GroundError, match=r"laptop-1\.pem expired at .* renew it"):
+                gs.send({"type": "heartbeat"})
+            with pytest.raises(GroundError, match="expired"):
+                gs.estop()
+        finally:
+            gs.close()
+            gs.close()  # idempotent after the expiry closed it
+    finally:
+        rover.close()
+
+
+@pytest.mark.slow
+def test_a_rover_leaves_the_network_at_its_own_certificates_expiry(tmp_path: Path) -> None:
+    """roverd at its certificate's notAfter: off the network (its liveliness gone, commands
+    unanswered), its stations read as gone (so it holds), the loop still running, the
+    reason in its log. The station here has no expiry check of its own: the rover's doing."""
+    tls = tmp_path / "tls"
+    make_all(tls, "max1", ["laptop-1"], [])
+    # the daemon starts and the station connects well within this on a loaded machine
+    make_leaf(tls, "max1", load_ca(tls), ["localhost", "127.0.0.1"], 30 / 86400, role="rover")
+    expires = _cert(tls / "max1.pem").not_valid_after_utc.timestamp()
+    security = {
+        "mode": "mtls",
+        "ca_certificate": str(tls / "ca.pem"),
+        "certificate": str(tls / "max1.pem"),
+        "private_key": str(tls / "max1.key"),
+        "operators": ["laptop-1"],
+    }
+    for port, daemon, rig in start_daemon(tmp_path, security, "tls"):
+        config = client_config([f"tls/127.0.0.1:{port}"], credentials=tls_creds(tls, "laptop-1"))
+        config.insert_json5("transport/link/tls/close_link_on_expiration", "false")
+        gs = GroundStation("max1", [], "laptop-1", timeout_s=1.0, config=config)
+        try:
+            log = rig.directory / "roverd.log"
+            wait_healthy(gs, daemon, log)
+            assert gs.take().accepted
+            assert time.time() < expires - 2.0, "up too late to tell"
+            time.sleep(max(0.0, expires - time.time()) + 3.0)
+            assert not gs.rover_alive(1.0)
+            with pytest.raises(GroundError):
+                gs.send({"type": "heartbeat"})
+            assert daemon.poll() is None, "the daemon must keep its loop (holding), not exit"
+            text = log.read_text()
+            assert "certificate has expired" in text
+            assert "ground station gone" in text.split("certificate has expired", 1)[1]
+        finally:
+            gs.close()
+
+
+def _next_change(changes: Any, until_epoch_s: float) -> tuple[float, zenoh.SampleKind] | None:
+    """The next liveliness change and the wall-clock time it was seen (polled every 10 ms)."""
+    while time.time() < until_epoch_s:
+        sample = changes.try_recv()
+        if sample is not None:
+            return time.time(), sample.kind
+        time.sleep(0.01)
+    return None
 
 
 def _first_time(predicate: Callable[[], bool], until_epoch_s: float) -> float | None:
@@ -346,7 +408,8 @@ def test_a_station_certificate_cannot_pose_as_the_rover(tmp_path: Path) -> None:
 @pytest.mark.slow
 def test_revoked_and_expiring_stations_against_the_daemon(tmp_path: Path) -> None:
     """A revoked operator with a valid certificate gets nothing; an operator whose
-    certificate expires mid-session is cut off when it expires (close_link_on_expiration)."""
+    certificate expires mid-session is off the network when it expires (its station leaves,
+    and the rover's close_link_on_expiration closes the link), and says so."""
     tls = tmp_path / "tls"
     make_all(tls, "max1", ["laptop-1", "laptop-3"], [])
     security = {
@@ -374,10 +437,11 @@ def test_revoked_and_expiring_stations_against_the_daemon(tmp_path: Path) -> Non
                 # an answer (laptop-1 is in control) shows the session works until expiry
                 assert expiring.send({"type": "heartbeat"}).reason == "controlled by laptop-1"
                 time.sleep(max(0.0, expires - time.time()) + 2.0)
-                with pytest.raises(GroundError):
+                with pytest.raises(GroundError, match="laptop-4.pem expired"):
                     expiring.send({"type": "heartbeat"})
                 assert cannot_command(expiring)
-                assert expiring.latest("status", 1.5) is None
+                with pytest.raises(GroundError, match="expired"):
+                    expiring.latest("status", 1.5)
             finally:
                 expiring.close()
             assert operator.send({"type": "heartbeat"}).accepted  # the others carry on

@@ -19,7 +19,11 @@ connect, station, timeout_s, config)``, ``send(command) -> Answer``,
   rate-limited) and then asks for an answer as well;
 - with mutual TLS the client checks the rover's certificate: it must be for
   the host in the endpoint and allowed to act as a server (only the rover's
-  certificate is; a station's is client-only).
+  certificate is; a station's is client-only);
+- a station whose own certificate (``connect_certificate`` in its config)
+  expires closes its session then, and every call after raises GroundError
+  saying so (Zenoh's check on the rover alone can miss a reconnect inside the
+  expiry second: :func:`roverd.zenoh_session.certificate_not_after`).
 """
 
 from __future__ import annotations
@@ -35,8 +39,12 @@ from typing import Any
 
 import zenoh
 
+from roverd.errors import ConfigError
 from roverd.messages import SCHEMA_VERSION
-from roverd.zenoh_session import MAX_MESSAGE_BYTES  # the station's limit is the rover's
+from roverd.zenoh_session import (  # the station's limit is the rover's
+    MAX_MESSAGE_BYTES,
+    certificate_not_after,
+)
 
 
 class GroundError(Exception):
@@ -104,6 +112,33 @@ def client_config(
     return conf
 
 
+class _OwnCertificate:
+    """When this station's certificate expires, and whether it has."""
+
+    def __init__(self, path: str, station: str) -> None:
+        try:
+            self.not_after_s = certificate_not_after(path, "connect_certificate").timestamp()
+        except (ConfigError, OSError) as err:
+            raise GroundError(f"this station's certificate: {err}") from err
+        self.path = path
+        self.station = station
+        self.expired = threading.Event()
+
+    def require_current(self) -> None:
+        if self.expired.is_set():
+            at = time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime(self.not_after_s))
+            raise GroundError(
+                f"this station's certificate {self.path} expired at {at} UTC and the station "
+                f"left the network: renew it (roverctl certs add-station DIR --station "
+                f"{self.station})"
+            )
+
+
+def _own_certificate(conf: zenoh.Config, station: str) -> _OwnCertificate | None:
+    path = json.loads(conf.get_json("transport/link/tls/connect_certificate"))
+    return _OwnCertificate(path, station) if isinstance(path, str) and path else None
+
+
 class GroundStation:
     def __init__(
         self,
@@ -119,11 +154,19 @@ class GroundStation:
         self.rover = rover
         self.station = station or default_station_name()
         self.timeout_s = timeout_s
-        # a sibling (see for_rover) shares its parent's session and presence token
+        # a sibling (see for_rover) shares its parent's session, presence token and
+        # certificate, and takes them from it
         self._owns_session = session is None
-        self.session = (
-            session if session is not None else zenoh.open(config or client_config(connect))
-        )
+        self._closed = False
+        self._close_lock = threading.Lock()
+        self._own: _OwnCertificate | None = None
+        self._expiry: threading.Timer | None = None
+        if session is None:
+            conf = config or client_config(connect)
+            self._own = _own_certificate(conf, self.station)
+            self.session = zenoh.open(conf)
+        else:
+            self.session = session
         self._token = (
             self.session.liveliness().declare_token(f"station/{self.station}/alive")
             if self._owns_session
@@ -131,6 +174,12 @@ class GroundStation:
         )
         self._seq = 0
         self._subscribers: list[Any] = []
+        if self._own is not None:
+            self._expiry = threading.Timer(
+                max(0.0, self._own.not_after_s - time.time()), self._certificate_expired
+            )
+            self._expiry.daemon = True
+            self._expiry.start()
         if take_control:
             self._take_when_up()
 
@@ -150,17 +199,31 @@ class GroundStation:
                 raise GroundError(f"take: refused: {answer.reason}")
             return
 
+    def _certificate_expired(self) -> None:
+        """At this station's certificate's notAfter: off the network, whatever Zenoh did."""
+        assert self._own is not None
+        self._own.expired.set()
+        self.close()
+
+    def _require_current(self) -> None:
+        if self._own is not None:
+            self._own.require_current()
+
     def for_rover(self, rover: str) -> GroundStation:
         """A station for another rover on the same session (close it before this one)."""
-        return GroundStation(rover, [], self.station, self.timeout_s, session=self.session)
+        sibling = GroundStation(rover, [], self.station, self.timeout_s, session=self.session)
+        sibling._own = self._own
+        return sibling
 
     def rover_alive(self, timeout_s: float | None = None) -> bool:
+        self._require_current()
         replies = self.session.liveliness().get(
             f"rover/{self.rover}/alive", timeout=timeout_s or self.timeout_s
         )
         return any(r.ok is not None for r in replies)
 
     def rovers(self, timeout_s: float = 1.0) -> list[str]:
+        self._require_current()
         replies = self.session.liveliness().get("rover/*/alive", timeout=timeout_s)
         return sorted(str(r.ok.key_expr).split("/")[1] for r in replies if r.ok is not None)
 
@@ -180,6 +243,7 @@ class GroundStation:
 
     def estop(self) -> Answer:
         """ESTOP on the put key first (no reply needed), then as a command for an answer."""
+        self._require_current()
         self.session.put(
             f"rover/{self.rover}/estop/{self.station}",
             b"estop",
@@ -189,6 +253,7 @@ class GroundStation:
         return self.send({"type": "estop"})
 
     def send_raw(self, payload: bytes) -> Answer:
+        self._require_current()
         replies = list(
             self.session.get(
                 f"rover/{self.rover}/cmd/{self.station}", payload=payload, timeout=self.timeout_s
@@ -213,6 +278,7 @@ class GroundStation:
 
     def subscribe(self, what: str, callback: Callable[[dict[str, Any]], None]) -> None:
         """``what`` is "telemetry" or "status"; the callback gets the decoded message."""
+        self._require_current()
 
         def on_sample(sample: zenoh.Sample) -> None:
             with contextlib.suppress(ValueError, KeyError):
@@ -224,6 +290,7 @@ class GroundStation:
 
     def subscribe_fleet(self, what: str, callback: Callable[[str, dict[str, Any]], None]) -> None:
         """``what`` ("telemetry" or "status") of every rover: ``callback(rover, message)``."""
+        self._require_current()
 
         def on_sample(sample: zenoh.Sample) -> None:
             with contextlib.suppress(ValueError, KeyError, IndexError):
@@ -233,6 +300,7 @@ class GroundStation:
 
     def latest(self, what: str, timeout_s: float = 3.0) -> dict[str, Any] | None:
         """The next message on ``what`` within ``timeout_s`` (None if none came)."""
+        self._require_current()
         sub = self.session.declare_subscriber(
             f"rover/{self.rover}/{what}", zenoh.handlers.FifoChannel(16)
         )
@@ -248,13 +316,21 @@ class GroundStation:
             sub.undeclare()
 
     def close(self) -> None:
+        """Idempotent: the certificate's expiry may have closed the station already."""
+        if self._expiry is not None and threading.current_thread() is not self._expiry:
+            self._expiry.cancel()
+        with self._close_lock:
+            if self._closed:
+                return
+            self._closed = True
         for sub in self._subscribers:
             with contextlib.suppress(zenoh.ZError):
                 sub.undeclare()
         self._subscribers.clear()
         if self._owns_session:
             if self._token is not None:
-                self._token.undeclare()
+                with contextlib.suppress(zenoh.ZError):
+                    self._token.undeclare()
             self.session.close()
 
     def __enter__(self) -> GroundStation:
