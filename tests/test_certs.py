@@ -437,7 +437,7 @@ def test_revoked_and_expiring_stations_against_the_daemon(tmp_path: Path) -> Non
                 # an answer (laptop-1 is in control) shows the session works until expiry
                 assert expiring.send({"type": "heartbeat"}).reason == "controlled by laptop-1"
                 time.sleep(max(0.0, expires - time.time()) + 2.0)
-                with pytest.raises(GroundError, match="laptop-4.pem expired"):
+                with pytest.raises(GroundError, match=r"laptop-4\.pem expired"):
                     expiring.send({"type": "heartbeat"})
                 assert cannot_command(expiring)
                 with pytest.raises(GroundError, match="expired"):
