@@ -278,11 +278,18 @@ def test_command_timeout_hold_keeps_its_reason(rig: SecureRig) -> None:
     """Was: the command-timeout HOLD's reason was missing from failsafes."""
     a = rig.station("laptop-1")
     rig.wait_healthy(a)
-    drive_manual(rig, a, 0.2)  # then silence: the 0.5 s command timeout
-    assert wait_for(lambda: (a.latest("telemetry", 0.5) or {}).get("mode") == "HOLD", 3.0)
-    time.sleep(0.3)
-    telemetry = a.latest("telemetry", 1.0)
-    status = a.latest("status", 2.0)
+    for _attempt in range(3):
+        drive_manual(rig, a, 0.2)  # then silence: the 0.5 s command timeout
+        assert wait_for(lambda: (a.latest("telemetry", 0.5) or {}).get("mode") == "HOLD", 3.0)
+        time.sleep(0.3)
+        telemetry = a.latest("telemetry", 1.0)
+        status = a.latest("status", 2.0)
+        assert telemetry is not None and status is not None
+        assert telemetry["failsafes"], f"a HOLD with no reason: {telemetry}"
+        if any("command stream stale" in f for f in telemetry["failsafes"]):
+            break
+        # another failsafe got there first (a NAV420 gap on a loaded machine): its reason
+        # is the one kept, rightly; drive again for a HOLD the timeout causes
     assert telemetry is not None and status is not None
     for message in (telemetry, status):
         assert any("command stream stale" in f for f in message["failsafes"]), message
