@@ -80,6 +80,9 @@ def test_drive_from_the_page_refusals_path_and_estop(page: Any, tmp_path: Path) 
     wait_for(page, "window.consoleApp.telemetry && window.consoleApp.stats.received > 20", 15.0)
     wait_for(page, "document.querySelector('#status').textContent.includes('(config)')", 5.0)
     assert _mode(page) == "DISARMED"
+    # the process settings as roverctl status words them (the test daemon requests none)
+    status_text = page.locator("#status").text_content()
+    assert "processSCHED_FIFO off, memory lock off, CPU pin off" in status_text, status_text
 
     # a refused command shows the rover's reason
     click_button(page, "AUTO")

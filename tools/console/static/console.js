@@ -185,6 +185,7 @@ function renderStatus() {
   const tri = (v) => (v ? v.map((x) => fmt(x, 0)).join(" / ") : "-");
   add("loop", `period error p50/p99/max ${tri(l.period_error_us)} us; exec ${tri(l.exec_time_us)} us; ` +
     `overruns ${l.overruns}, missed ${l.missed_periods}, ticks ${l.ticks}`);
+  add(...processRow(s.process, esc));
   const a = s.adaptation || {};
   add("adaptation", `${a.enabled ? "on" : "off"}${t ? (t.adapting ? ", adapting" : ", not adapting") : ""}; ` +
     `|W| ${fmt(a.weight_norm_speed)} / ${fmt(a.weight_norm_yaw)}` +
@@ -193,6 +194,29 @@ function renderStatus() {
   add("origin", o ? `${o.lat_deg.toFixed(7)}, ${o.lon_deg.toFixed(7)} (${esc(o.source)})` : "unknown yet");
   add("stations", (s.stations || []).map(esc).join(", ") || "none");
   $("status").innerHTML = rows.join("");
+}
+
+// the Status's process settings, named as roverctl status names them (tools/roverctl.py)
+const PROCESS_SETTINGS = [
+  ["realtime", "SCHED_FIFO", (v) => `priority ${v}`],
+  ["memory_locked", "memory lock", (v) => `${v}`],
+  ["cpu_pinned", "CPU pin", (v) => `CPU ${v}`],
+  ["cpu_latency", "wake-up latency", (v) => `${v} us`],
+  ["gc_frozen", "gc freeze", (v) => `${v}`],
+];
+
+function processRow(process, esc) {
+  if (!process) return ["process", "not reported (a runner that applies no process settings)"];
+  const parts = [], refusals = [];
+  for (const [key, name, value] of PROCESS_SETTINGS) {
+    const setting = process[key] || {};
+    const state = setting.state || "?";
+    const shown = setting.requested == null ? "" : " " + value(setting.requested);
+    parts.push(esc(`${name}${shown} ${state}`));
+    if (state === "refused") refusals.push(esc(`${name}: ${setting.reason}`));
+  }
+  const text = parts.join(", ") + (refusals.length ? "<br>refused: " + refusals.join("; ") : "");
+  return ["process", text, refusals.length > 0];
 }
 
 function renderRovers() {
