@@ -32,10 +32,17 @@ from roverd.tools.certs import (
 from roverd.tools.demo import free_port
 from roverd.tools.ground import GroundError, GroundStation, client_config
 from roverd.tools.roverctl import main as roverctl
+from roverd.tools.security_rig import mtls_security
 from roverd.zenoh_access import access_control
 from roverd.zenoh_session import check_security
 
-from .test_security import cannot_command, start_daemon, station, tls_creds, wait_healthy
+from .test_security import (
+    cannot_command,
+    start_daemon,
+    station,
+    tls_creds,
+    wait_healthy,
+)
 
 
 def _cert(path: Path) -> x509.Certificate:
@@ -338,13 +345,7 @@ def test_a_rover_leaves_the_network_at_its_own_certificates_expiry(tmp_path: Pat
     # the daemon starts and the station connects well within this on a loaded machine
     make_leaf(tls, "max1", load_ca(tls), ["localhost", "127.0.0.1"], 30 / 86400, role="rover")
     expires = _cert(tls / "max1.pem").not_valid_after_utc.timestamp()
-    security = {
-        "mode": "mtls",
-        "ca_certificate": str(tls / "ca.pem"),
-        "certificate": str(tls / "max1.pem"),
-        "private_key": str(tls / "max1.key"),
-        "operators": ["laptop-1"],
-    }
+    security = mtls_security(tls, ["laptop-1"])
     for port, daemon, rig in start_daemon(tmp_path, security, "tls"):
         config = client_config([f"tls/127.0.0.1:{port}"], credentials=tls_creds(tls, "laptop-1"))
         config.insert_json5("transport/link/tls/close_link_on_expiration", "false")
@@ -412,14 +413,7 @@ def test_revoked_and_expiring_stations_against_the_daemon(tmp_path: Path) -> Non
     and the rover's close_link_on_expiration closes the link), and says so."""
     tls = tmp_path / "tls"
     make_all(tls, "max1", ["laptop-1", "laptop-3"], [])
-    security = {
-        "mode": "mtls",
-        "ca_certificate": str(tls / "ca.pem"),
-        "certificate": str(tls / "max1.pem"),
-        "private_key": str(tls / "max1.key"),
-        "operators": ["laptop-1", "laptop-3", "laptop-4"],
-        "revoked": ["laptop-3"],
-    }
+    security = mtls_security(tls, ["laptop-1", "laptop-3", "laptop-4"], revoked=["laptop-3"])
     for port, daemon, rig in start_daemon(tmp_path, security, "tls"):
         operator = station(port, "tls", "laptop-1", tls_creds(tls, "laptop-1"))
         revoked = station(port, "tls", "laptop-3", tls_creds(tls, "laptop-3"))

@@ -14,6 +14,7 @@ import pytest
 from roverd.tools.certs import make_all, write_secret
 from roverd.tools.ground import Credentials, GroundError, GroundStation, client_config
 from roverd.tools.hil import HilRig
+from roverd.tools.security_rig import mtls_security
 
 from .daemons import hil_daemon
 
@@ -58,14 +59,7 @@ def mtls(tmp_path: Path) -> Iterator[tuple[int, Path, Path, HilRig, subprocess.P
     certs, rogue = tmp_path / "certs", tmp_path / "rogue"
     make_all(certs, "max1", ["laptop-1", "laptop-2"], [])
     make_all(rogue, "max1", ["laptop-1"], [])
-    security = {
-        "mode": "mtls",
-        "ca_certificate": str(certs / "ca.pem"),
-        "certificate": str(certs / "max1.pem"),
-        "private_key": str(certs / "max1.key"),
-        "operators": ["laptop-1"],
-        "observers": ["laptop-2"],
-    }
+    security = mtls_security(certs, ["laptop-1"], observers=["laptop-2"])
     for port, daemon, rig in start_daemon(tmp_path, security, "tls"):
         yield port, certs, rogue, rig, daemon
 

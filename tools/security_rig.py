@@ -87,6 +87,18 @@ def router_config(
     return conf
 
 
+def mtls_security(tls: Path, operators: list[str], **more: Any) -> dict[str, Any]:
+    """roverd's [security] for mutual TLS with the rover "max1"'s files in ``tls``."""
+    return {
+        "mode": "mtls",
+        "ca_certificate": str(tls / "ca.pem"),
+        "certificate": str(tls / "max1.pem"),
+        "private_key": str(tls / "max1.key"),
+        "operators": operators,
+        **more,
+    }
+
+
 @dataclass
 class SecureRig:
     directory: Path
@@ -103,16 +115,12 @@ class SecureRig:
         self.daemon: subprocess.Popen[bytes] | None = None
 
     def security(self) -> dict[str, Any]:
-        c = self.certs
-        return {
-            "mode": "mtls",
-            "ca_certificate": str(c / "ca.pem"),
-            "certificate": str(c / "max1.pem"),
-            "private_key": str(c / "max1.key"),
-            "operators": OPERATORS,
-            "observers": OBSERVERS,
-            "routers": [ROUTER] if self.router else [],
-        }
+        return mtls_security(
+            self.certs,
+            OPERATORS,
+            observers=OBSERVERS,
+            routers=[ROUTER] if self.router else [],
+        )
 
     @contextlib.contextmanager
     def running(self) -> Iterator[SecureRig]:
