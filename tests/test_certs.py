@@ -205,6 +205,15 @@ def test_daemon_refuses_its_own_expired_certificate(tmp_path: Path) -> None:
         check_security(ZENOH, _mtls(tmp_path))
 
 
+def test_a_station_with_an_expired_certificate_says_so_before_connecting(tmp_path: Path) -> None:
+    make_all(tmp_path, "max1", ["laptop-1"], [])
+    long_ago = datetime.datetime.now(datetime.UTC) - datetime.timedelta(days=30)
+    make_leaf(tmp_path, "laptop-1", load_ca(tmp_path), [], 1, role="station", now=long_ago)
+    config = client_config(["tls/127.0.0.1:1"], credentials=tls_creds(tmp_path, "laptop-1"))
+    with pytest.raises(GroundError, match=r"laptop-1\.pem expired at .*add-station"):
+        GroundStation("max1", [], "laptop-1", config=config)
+
+
 def test_revoked_names_never_enter_the_access_list(tmp_path: Path) -> None:
     security = _mtls(
         tmp_path, observers=["laptop-2", "laptop-9"], revoked=["laptop-1", "laptop-9"]

@@ -128,8 +128,8 @@ class _OwnCertificate:
         if self.expired.is_set():
             at = time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime(self.not_after_s))
             raise GroundError(
-                f"this station's certificate {self.path} expired at {at} UTC and the station "
-                f"left the network: renew it (roverctl certs add-station DIR --station "
+                f"this station's certificate {self.path} expired at {at} UTC (the station is "
+                f"off the network): renew it (roverctl certs add-station DIR --station "
                 f"{self.station})"
             )
 
@@ -164,6 +164,9 @@ class GroundStation:
         if session is None:
             conf = config or client_config(connect)
             self._own = _own_certificate(conf, self.station)
+            if self._own is not None and self._own.not_after_s <= time.time():
+                self._own.expired.set()
+                self._own.require_current()  # raises: no session for an expired certificate
             self.session = zenoh.open(conf)
         else:
             self.session = session
@@ -175,9 +178,8 @@ class GroundStation:
         self._seq = 0
         self._subscribers: list[Any] = []
         if self._own is not None:
-            self._expiry = threading.Timer(
-                max(0.0, self._own.not_after_s - time.time()), self._certificate_expired
-            )
+            delay = min(max(0.0, self._own.not_after_s - time.time()), threading.TIMEOUT_MAX)
+            self._expiry = threading.Timer(delay, self._certificate_expired)
             self._expiry.daemon = True
             self._expiry.start()
         if take_control:
@@ -317,8 +319,12 @@ class GroundStation:
 
     def close(self) -> None:
         """Idempotent: the certificate's expiry may have closed the station already."""
-        if self._expiry is not None and threading.current_thread() is not self._expiry:
-            self._expiry.cancel()
+        expiry = self._expiry
+        if expiry is not None and threading.current_thread() is not expiry:
+            expiry.cancel()
+            # an expiry closing the session right now: wait for it, or the interpreter may
+            # exit with a thread inside Zenoh's close (glibc: "exception not rethrown")
+            expiry.join(timeout=10.0)
         with self._close_lock:
             if self._closed:
                 return
