@@ -3,6 +3,7 @@ start-up refusal of readable secrets, revocation by name, links cut at expiry.""
 
 from __future__ import annotations
 
+import contextlib
 import datetime
 import json
 import os
@@ -363,15 +364,25 @@ def test_a_rover_leaves_the_network_at_its_own_certificates_expiry(tmp_path: Pat
             log = rig.directory / "roverd.log"
             wait_healthy(gs, daemon, log)
             assert gs.take().accepted
+            assert gs.send({"type": "arm"}).accepted
+            assert gs.send({"type": "mode", "mode": "MANUAL"}).accepted
             assert time.time() < expires - 2.0, "up too late to tell"
+            while time.time() < expires - 0.3:  # driving, commanded, until the expiry
+                with contextlib.suppress(GroundError):  # a late answer on a loaded machine
+                    gs.send({"type": "manual", "throttle": 0.1, "steer": 0.0})
+                time.sleep(0.1)
             time.sleep(max(0.0, expires - time.time()) + 3.0)
             assert not gs.rover_alive(1.0)
             with pytest.raises(GroundError):
                 gs.send({"type": "heartbeat"})
             assert daemon.poll() is None, "the daemon must keep its loop (holding), not exit"
-            text = log.read_text()
-            assert "certificate has expired" in text
-            assert "ground station gone" in text.split("certificate has expired", 1)[1]
+            events = [json.loads(line) for line in log.read_text().splitlines() if line[:1] == "{"]
+            expired = [i for i, e in enumerate(events) if "certificate has expired" in e["event"]]
+            assert len(expired) == 1, "the expiry must be logged once"
+            after = events[expired[0] :]
+            assert any(e["event"] == "ground station gone" for e in after)
+            holds = [e for e in after if e["event"] == "mode" and "-> HOLD" in e["transition"]]
+            assert holds, "it did not hold after its certificate expired"
         finally:
             gs.close()
 
