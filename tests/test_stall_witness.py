@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import os
 import threading
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 
+from roverd.flightlog_reader import read_log
 from roverd.realtime import cpu_pinning
 from roverd.tools.hil import _place
 from roverd.tools.stall_witness import coincident, run_witness
@@ -86,19 +89,26 @@ def test_a_stale_failsafe_while_the_witness_was_late_is_the_machines() -> None:
     assert verdicts[1]["witness_late_ms"] == 0.0
 
 
-def test_failsafe_onsets_are_read_from_the_flight_log(tmp_path: Path) -> None:
+def tick_log(path: Path, ticks: list[dict[str, Any]]) -> None:
+    """A flight log of ``/tick`` records (each ``ticks`` entry: the fields the soak reads)."""
     from roverd.config import RoverConfig  # noqa: PLC0415
     from roverd.flightlog import FlightRecorder  # noqa: PLC0415
     from roverd.tomlwrite import dumps  # noqa: PLC0415
-    from roverd.tools.soak import failsafe_onsets  # noqa: PLC0415
+
+    recorder = FlightRecorder(
+        path, {"source": "test", "rate_hz": 100.0}, dumps(RoverConfig().model_dump(mode="json"))
+    )
+    for k, tick in enumerate(ticks):
+        record = {"tick": k, "dt_s": 0.01, "exec_time_us": 2000.0, "nav420_raw_b64": "", **tick}
+        assert recorder.log("/tick", int(tick["t_s"] * 1e9), record)
+    recorder.close()
+
+
+def test_failsafe_onsets_are_read_from_the_flight_log(tmp_path: Path) -> None:
+    from roverd.tools.soak import FailsafeOnsets, read_ticks  # noqa: PLC0415
 
     directory = tmp_path / "logs"
     directory.mkdir()
-    recorder = FlightRecorder(
-        directory / "a.mcap",
-        {"source": "test", "rate_hz": 100.0},
-        dumps(RoverConfig().model_dump(mode="json")),
-    )
     stale = "nav420: stale, last sample 0.11 s ago"
     ticks = [
         (1.00, "PATH", [], "AAAA"),
@@ -107,11 +117,60 @@ def test_failsafe_onsets_are_read_from_the_flight_log(tmp_path: Path) -> None:
         (1.12, "HOLD", ["in HOLD after: " + stale], "AAAA"),  # held, not a new one
         (2.00, "HOLD", ["ground station lost"], ""),  # already in HOLD: no onset
     ]
-    for k, (t, mode, failsafes, raw) in enumerate(ticks):
-        record = {"t_s": t, "tick": k, "mode": mode, "failsafes": failsafes}
-        assert recorder.log("/tick", int(t * 1e9), {**record, "nav420_raw_b64": raw})
-    recorder.close()
-    assert failsafe_onsets(directory) == [(1.11, 1.00, [stale])]
+    tick_log(
+        directory / "a.mcap",
+        [
+            {"t_s": t, "mode": mode, "failsafes": failsafes, "nav420_raw_b64": raw}
+            for t, mode, failsafes, raw in ticks
+        ],
+    )
+    onsets = FailsafeOnsets()
+    read_ticks(directory, onsets)
+    assert onsets.found == [(1.11, 1.00, [stale])]
+
+
+def test_one_pass_over_the_flight_log_finds_the_stalls_and_the_failsafe_onsets(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Both findings of the soak's analysis from one read of each file, the same as the
+    two passes before them gave (``log_stalls``, ``failsafe_onsets``), across a rotation."""
+    from roverd.tools import soak  # noqa: PLC0415
+
+    stale = "nav420: stale, last sample 0.05 s ago"
+    lost = "ground station lost"
+    first = [  # 100 Hz: a period of 10 ms
+        {"t_s": 1.00, "mode": "PATH", "nav420_raw_b64": "AAAA"},
+        {"t_s": 1.01, "mode": "PATH", "dt_s": 0.015, "exec_time_us": 10000.0},  # at the bars
+        {"t_s": 1.04, "mode": "PATH", "dt_s": 0.03, "nav420_raw_b64": "AAAA"},  # 20 ms late
+        {"t_s": 1.05, "mode": "PATH", "exec_time_us": 12500.0},  # ran 12.5 ms
+        {"t_s": 1.09, "mode": "HOLD", "failsafes": [stale], "dt_s": 0.04},  # late, and an onset
+        {"t_s": 1.10, "mode": "HOLD", "failsafes": ["in HOLD after: " + stale]},
+        {"t_s": 1.20, "mode": "PATH", "nav420_raw_b64": "AAAA"},  # re-armed, driving
+    ]
+    second = [  # the next file: its first tick is an onset whose last bytes are in the first
+        {"t_s": 1.21, "mode": "HOLD", "failsafes": [lost]},
+        {"t_s": 1.22, "mode": "HOLD", "failsafes": [lost], "exec_time_us": 11000.0},
+    ]
+    tick_log(tmp_path / "max1-T.mcap", first)
+    tick_log(tmp_path / "max1-T-0001.mcap", second)
+    reads: list[tuple[str, list[str] | None]] = []
+
+    def counted(path: Path, topics: list[str] | None = None) -> Iterator[Any]:
+        reads.append((path.name, topics))
+        return read_log(path, topics)
+
+    monkeypatch.setattr(soak, "read_log", counted)
+    stalls, onsets = soak.LogStalls(100.0), soak.FailsafeOnsets()
+    soak.read_ticks(tmp_path, stalls, onsets)
+    assert reads == [("max1-T.mcap", ["/tick"]), ("max1-T-0001.mcap", ["/tick"])]
+    # a late tick's stall runs from its deadline (t - dt + period) to its end
+    assert [(round(a, 6), round(b, 6)) for a, b in stalls.found] == [
+        (1.02, 1.042),
+        (1.05, 1.0625),
+        (1.06, 1.092),
+        (1.22, 1.231),
+    ]
+    assert onsets.found == [(1.09, 1.04, [stale]), (1.21, 1.20, [lost])]
 
 
 def test_a_failsafe_after_the_witness_stopped_is_not_watched_and_files_go_in_rotation_order(

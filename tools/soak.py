@@ -47,7 +47,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 from roverd.flightlog_reader import read_log
 from roverd.modes import DRIVING
@@ -116,21 +116,54 @@ def log_files_in_order(log_dir: Path) -> list[Path]:
     return sorted(log_dir.glob("*.mcap"), key=rotation)
 
 
-def failsafe_onsets(log_dir: Path) -> list[tuple[float, float, list[str]]]:
+class FailsafeOnsets:
     """(time [s, monotonic], time of the last tick that read NAV420 bytes, reasons) of
-    each tick of the flight log in which a failsafe took a driving rover to HOLD."""
-    onsets: list[tuple[float, float, list[str]]] = []
-    mode_before = ""
-    last_bytes_s = float("nan")
+    each tick in which a failsafe took a driving rover to HOLD, from the flight log's
+    ``/tick`` records fed in order (:func:`read_ticks`)."""
+
+    def __init__(self) -> None:
+        self.found: list[tuple[float, float, list[str]]] = []
+        self._mode_before = ""
+        self._last_bytes_s = float("nan")
+
+    def feed(self, rec: dict[str, Any]) -> None:
+        reasons = [r for r in rec.get("failsafes") or [] if not r.startswith(HELD_PREFIX)]
+        if reasons and rec["mode"] == "HOLD" and self._mode_before in DRIVING_MODES:
+            self.found.append((rec["t_s"], self._last_bytes_s, reasons))
+        self._mode_before = rec["mode"]
+        if rec.get("nav420_raw_b64"):
+            self._last_bytes_s = rec["t_s"]
+
+
+class LogStalls:
+    """(start, end) [s, monotonic] of each tick that started more than half a period
+    late or ran longer than a period, from the flight log's ``/tick`` records."""
+
+    def __init__(self, rate_hz: float) -> None:
+        self.period = 1.0 / rate_hz
+        self.found: list[tuple[float, float]] = []
+
+    def feed(self, rec: dict[str, Any]) -> None:
+        t, dt, exec_s = rec["t_s"], rec["dt_s"], rec["exec_time_us"] / 1e6
+        if dt > 1.5 * self.period:
+            self.found.append((t - dt + self.period, t + exec_s))
+        elif exec_s > self.period:
+            self.found.append((t, t + exec_s))
+
+
+class TickReader(Protocol):
+    """What :func:`read_ticks` feeds: each ``/tick`` record, oldest first."""
+
+    def feed(self, rec: dict[str, Any]) -> None: ...
+
+
+def read_ticks(log_dir: Path, *readers: TickReader) -> None:
+    """Feed every ``/tick`` record of the flight log, oldest first, to each reader, in
+    one pass: an hour's log is about 490 MiB, and decoding it is the analysis's cost."""
     for mcap in log_files_in_order(log_dir):
         for _topic, _t, rec in read_log(mcap, topics=["/tick"]):
-            reasons = [r for r in rec.get("failsafes") or [] if not r.startswith(HELD_PREFIX)]
-            if reasons and rec["mode"] == "HOLD" and mode_before in DRIVING_MODES:
-                onsets.append((rec["t_s"], last_bytes_s, reasons))
-            mode_before = rec["mode"]
-            if rec.get("nav420_raw_b64"):
-                last_bytes_s = rec["t_s"]
-    return onsets
+            for reader in readers:
+                reader.feed(rec)
 
 
 def failsafe_verdicts(
@@ -163,21 +196,6 @@ def failsafe_verdicts(
             }
         )
     return verdicts
-
-
-def log_stalls(log_dir: Path, rate_hz: float) -> list[tuple[float, float]]:
-    """(start, end) [s, monotonic] of each tick that started more than half a period
-    late or ran longer than a period, from the flight log's ``/tick`` records."""
-    period = 1.0 / rate_hz
-    stalls = []
-    for mcap in log_files_in_order(log_dir):
-        for _topic, _t, rec in read_log(mcap, topics=["/tick"]):
-            t, dt, exec_s = rec["t_s"], rec["dt_s"], rec["exec_time_us"] / 1e6
-            if dt > 1.5 * period:
-                stalls.append((t - dt + period, t + exec_s))
-            elif exec_s > period:
-                stalls.append((t, t + exec_s))
-    return stalls
 
 
 def witness_priority(loop_priority: int) -> int:
@@ -354,11 +372,12 @@ def main() -> int:
         events = anything_happened(loop, levels)
         if unanswered:
             events.append(f"{len(unanswered)} commands unanswered (at s {unanswered[:20]})")
-        stalls = log_stalls(rover.directory / "logs", RATE_HZ)
+        stalls, onsets = LogStalls(RATE_HZ), FailsafeOnsets()
+        read_ticks(rover.directory / "logs", stalls, onsets)
         seen = witnesses_seen(witness_outs)
-        verdict = witness_verdict(seen, stalls)
+        verdict = witness_verdict(seen, stalls.found)
         _infos, witnessed, watched = seen
-        failsafes = failsafe_verdicts(failsafe_onsets(rover.directory / "logs"), witnessed, watched)
+        failsafes = failsafe_verdicts(onsets.found, witnessed, watched)
         kept = None
         if events:
             kept = args.keep / time.strftime("soak-%Y%m%dT%H%M%SZ", time.gmtime())
