@@ -37,34 +37,54 @@ def realtime_priority(priority: int, thread_id: int = 0) -> ProcessSetting:
     if priority <= 0:
         log.info("real-time priority off by configuration")
         return OFF
-    try:
-        os.sched_setscheduler(thread_id, os.SCHED_FIFO, os.sched_param(priority))
-    except (PermissionError, OSError, AttributeError) as err:
+    reason = sched_fifo(priority, thread_id)
+    if reason is not None:
         log.info(
             "real-time priority not available; running at normal priority",
-            reason=str(err),
+            reason=reason,
             hint="raise RLIMIT_RTPRIO to the priority (systemd: LimitRTPRIO=), or CAP_SYS_NICE",
         )
-        return refused(priority, str(err))
+        return refused(priority, reason)
     log.info("real-time priority set", policy="SCHED_FIFO", priority=priority)
     return ProcessSetting(
         state="applied", requested=priority, effective=os.sched_getparam(thread_id).sched_priority
     )
 
 
+def sched_fifo(priority: int, thread_id: int = 0) -> str | None:
+    """SCHED_FIFO at ``priority`` (above 0) for one thread (0: the calling one); None, or
+    why it was refused (not logged: the rigs report it on stderr, their stdout being
+    their caller's)."""
+    try:
+        os.sched_setscheduler(thread_id, os.SCHED_FIFO, os.sched_param(priority))
+    except (PermissionError, OSError, AttributeError) as err:
+        return str(err)
+    return None
+
+
 def cpu_pinning(cpu: int) -> ProcessSetting:
     """Run the calling thread on ``cpu`` only: what took effect, or why not (logged; a
     machine without that CPU refuses it)."""
-    allowed = os.sched_getaffinity(0)
-    if cpu not in allowed:
-        log.warning("loop.cpu not pinned: no such CPU here", cpu=cpu, allowed=sorted(allowed))
-        return refused(cpu, f"no CPU {cpu} here (allowed: {sorted(allowed)})")
-    os.sched_setaffinity(0, {cpu})
+    reason = sched_pin(cpu)
+    if reason is not None:
+        allowed = sorted(os.sched_getaffinity(0))  # a refusal left it as it was
+        log.warning("loop.cpu not pinned: no such CPU here", cpu=cpu, allowed=allowed)
+        return refused(cpu, reason)
     log.info("loop thread pinned", cpu=cpu)
     now = sorted(os.sched_getaffinity(0))
     return ProcessSetting(
         state="applied", requested=cpu, effective=now[0] if len(now) == 1 else None
     )
+
+
+def sched_pin(cpu: int) -> str | None:
+    """Run the calling thread on ``cpu`` only; None, or why not (a machine without that
+    CPU refuses it; not logged, as :func:`sched_fifo`)."""
+    allowed = os.sched_getaffinity(0)
+    if cpu not in allowed:
+        return f"no CPU {cpu} here (allowed: {sorted(allowed)})"
+    os.sched_setaffinity(0, {cpu})
+    return None
 
 
 def mlockall() -> str | None:

@@ -5,13 +5,15 @@ from __future__ import annotations
 import json
 import os
 import struct
+import threading
 from pathlib import Path
 
 import pytest
 
+from roverd import realtime
 from roverd.config import LoopConfig, load_rover_config, parse_rover_config
 from roverd.errors import ConfigError
-from roverd.realtime import PmQosRequest, prepare_process
+from roverd.realtime import PmQosRequest, prepare_process, sched_fifo, sched_pin
 from roverd.tools.roverctl import format_status
 
 from .test_rover import Rig
@@ -164,3 +166,74 @@ def test_the_status_message_carries_what_the_daemon_set_and_roverctl_shows_it(
     refused = next(line for line in shown if line.startswith("  refused:"))
     assert refused.startswith("  refused: wake-up latency: ") and "No such file" in refused
     assert "  process: not reported" in format_status({})
+
+
+class RecordingLog:
+    """Stands in for the module's logger: each call as (level, event, fields)."""
+
+    def __init__(self) -> None:
+        self.calls: list[tuple[str, str, dict[str, object]]] = []
+
+    def info(self, event: str, **fields: object) -> None:
+        self.calls.append(("info", event, fields))
+
+    def warning(self, event: str, **fields: object) -> None:
+        self.calls.append(("warning", event, fields))
+
+
+def test_the_scheduling_cores_return_the_refusal_unlogged_and_the_daemons_helpers_log_it(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The rigs call sched_fifo and sched_pin (their stdout is their caller's); the daemon's
+    realtime_priority and cpu_pinning log the same refusal with the same reason."""
+    recorded = RecordingLog()
+    monkeypatch.setattr(realtime, "log", recorded)
+
+    def no_permission(*_args: object) -> None:
+        raise PermissionError(1, "Operation not permitted")
+
+    # the tests run as root here: the scheduler call is refused by a stand-in, not applied
+    monkeypatch.setattr(os, "sched_setscheduler", no_permission)
+    reason = sched_fifo(30)
+    assert reason is not None and "not permitted" in reason and recorded.calls == []
+    setting = realtime.realtime_priority(30)
+    assert (setting.state, setting.reason) == ("refused", reason)
+    [(level, event, fields)] = recorded.calls
+    assert (level, event) == (
+        "info",
+        "real-time priority not available; running at normal priority",
+    )
+    assert fields["reason"] == reason and "RLIMIT_RTPRIO" in str(fields["hint"])
+
+    recorded.calls.clear()
+    absent_cpu = 1023
+    before = os.sched_getaffinity(0)
+    pin_reason = sched_pin(absent_cpu)
+    assert pin_reason == f"no CPU 1023 here (allowed: {sorted(before)})"
+    assert recorded.calls == [] and os.sched_getaffinity(0) == before
+    pinned = realtime.cpu_pinning(absent_cpu)
+    assert (pinned.state, pinned.requested, pinned.reason) == ("refused", absent_cpu, pin_reason)
+    assert recorded.calls == [
+        (
+            "warning",
+            "loop.cpu not pinned: no such CPU here",
+            {"cpu": absent_cpu, "allowed": sorted(before)},
+        )
+    ]
+    assert os.sched_getaffinity(0) == before
+
+
+def test_sched_pin_pins_the_calling_thread_only() -> None:
+    cpu = max(os.sched_getaffinity(0))
+    seen: dict[str, object] = {}
+
+    def in_a_thread() -> None:  # affinity is per thread: keep the test process's own
+        seen["reason"] = sched_pin(cpu)
+        seen["after"] = os.sched_getaffinity(0)
+
+    before = os.sched_getaffinity(0)
+    thread = threading.Thread(target=in_a_thread)
+    thread.start()
+    thread.join()
+    assert seen == {"reason": None, "after": {cpu}}
+    assert os.sched_getaffinity(0) == before

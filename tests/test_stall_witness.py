@@ -56,20 +56,56 @@ def test_the_loop_thread_is_pinned_only_to_a_cpu_this_machine_has() -> None:
 
 
 def test_the_fake_rover_reports_a_placement_it_cannot_have_and_runs_on(
-    capsys: pytest.CaptureFixture[str],
+    capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
 ) -> None:
     before = os.sched_getaffinity(0)
     done: list[bool] = []
 
+    def no_permission(*_args: object) -> None:
+        raise PermissionError(1, "Operation not permitted")
+
     def in_a_thread() -> None:
         _place(0, 100_000)  # no such CPU; priority 0 asks for none
+        # the tests run as root here: the scheduler call is refused by a stand-in
+        with monkeypatch.context() as refused:
+            refused.setattr(os, "sched_setscheduler", no_permission)
+            _place(30, None)
         done.append(os.sched_getaffinity(0) == before)
 
     thread = threading.Thread(target=in_a_thread)
     thread.start()
     thread.join()
     assert done == [True]
-    assert "--cpu 100000 not applied" in capsys.readouterr().err
+    out, err = capsys.readouterr()
+    assert out == ""  # the rig's stdout is its caller's: one JSON line, then nothing
+    assert err.splitlines() == [
+        f"roverd-hil: --cpu 100000 not applied: no CPU 100000 here (allowed: {sorted(before)})",
+        "roverd-hil: --realtime 30 not applied: [Errno 1] Operation not permitted",
+    ]
+
+
+def test_the_witness_will_not_watch_another_cpu_and_runs_on_at_normal_priority(
+    capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from roverd.tools import stall_witness  # noqa: PLC0415
+
+    with pytest.raises(OSError, match="no CPU 100000 here"):
+        run_witness(0.1, 100.0, threshold_ms=1000.0, realtime=0, stop=[False], cpu=100_000)
+
+    def no_permission(*_args: object) -> None:
+        raise PermissionError(1, "Operation not permitted")
+
+    locked: list[bool] = []
+
+    def lock_memory() -> bool:  # not the test process's own memory
+        locked.append(True)
+        return True
+
+    monkeypatch.setattr(os, "sched_setscheduler", no_permission)
+    monkeypatch.setattr(stall_witness, "lock_memory", lock_memory)
+    result = run_witness(0.1, 100.0, threshold_ms=1000.0, realtime=30, stop=[False])
+    assert result.realtime is False and result.wakeups > 0 and locked == [True]
+    assert capsys.readouterr().out == ""
 
 
 def test_a_stale_failsafe_while_the_witness_was_late_is_the_machines() -> None:

@@ -16,7 +16,6 @@ import contextlib
 import gc
 import json
 import math
-import os
 import shutil
 import signal
 import sys
@@ -34,7 +33,7 @@ from roverd.drivers.fake_nav420 import FakeNav420
 from roverd.drivers.nav420 import Nav420Status, NavSample
 from roverd.errors import ConfigError
 from roverd.geodesy import from_local
-from roverd.realtime import mlockall
+from roverd.realtime import mlockall, sched_fifo, sched_pin
 from roverd.sim.scenario import Scenario, load_scenario, parse_scenario
 from roverd.sim.sensors import SensorParams, measure_nav
 from roverd.sim.simplant import FaultSchedule, Plant, make_plant
@@ -205,16 +204,11 @@ def _parser() -> argparse.ArgumentParser:
 
 def _place(realtime: int, cpu: int | None) -> None:
     """The rig's scheduling (its own thread, before the ptys exist); failures are reported."""
-    if cpu is not None:
-        try:
-            os.sched_setaffinity(0, {cpu})
-        except OSError as err:
-            print(f"roverd-hil: --cpu {cpu} not applied: {err}", file=sys.stderr)
-    if realtime > 0:
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(realtime))
-        except OSError as err:
-            print(f"roverd-hil: --realtime {realtime} not applied: {err}", file=sys.stderr)
+    # on stderr: the rig's stdout carries one JSON line its caller reads, then nothing
+    if cpu is not None and (reason := sched_pin(cpu)) is not None:
+        print(f"roverd-hil: --cpu {cpu} not applied: {reason}", file=sys.stderr)
+    if realtime > 0 and (reason := sched_fifo(realtime)) is not None:
+        print(f"roverd-hil: --realtime {realtime} not applied: {reason}", file=sys.stderr)
 
 
 def steady_as_a_device(lock: bool) -> None:

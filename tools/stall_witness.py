@@ -20,6 +20,7 @@ result (JSON) to ``--out`` or standard output.
 from __future__ import annotations
 
 import argparse
+import errno
 import json
 import os
 import signal
@@ -29,7 +30,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from types import FrameType
 
-from roverd.realtime import lock_memory
+from roverd.realtime import lock_memory, sched_fifo, sched_pin
 
 MAX_EVENTS = 100_000
 
@@ -68,15 +69,12 @@ def run_witness(
     stop: list[bool],
     cpu: int | None = None,
 ) -> WitnessResult:
-    if cpu is not None:
-        os.sched_setaffinity(0, {cpu})
+    # a witness on another CPU than asked would judge the wrong CPU's stalls: fatal
+    if cpu is not None and (reason := sched_pin(cpu)) is not None:
+        raise OSError(errno.EINVAL, reason)
     is_rt = False
     if realtime > 0:
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(realtime))
-            is_rt = True
-        except (PermissionError, OSError):
-            pass
+        is_rt = sched_fifo(realtime) is None  # refused: it runs on, and says so (realtime)
         lock_memory()
     result = WitnessResult(rate_hz, threshold_ms, is_rt, cpu)
     period_ns = round(1e9 / rate_hz)
