@@ -68,7 +68,7 @@ def cpu_pinning(cpu: int) -> ProcessSetting:
     reason = sched_pin(cpu)
     if reason is not None:
         allowed = sorted(os.sched_getaffinity(0))  # a refusal left it as it was
-        log.warning("loop.cpu not pinned: no such CPU here", cpu=cpu, allowed=allowed)
+        log.warning("loop.cpu not pinned", cpu=cpu, allowed=allowed, reason=reason)
         return refused(cpu, reason)
     log.info("loop thread pinned", cpu=cpu)
     now = sorted(os.sched_getaffinity(0))
@@ -83,7 +83,10 @@ def sched_pin(cpu: int) -> str | None:
     allowed = os.sched_getaffinity(0)
     if cpu not in allowed:
         return f"no CPU {cpu} here (allowed: {sorted(allowed)})"
-    os.sched_setaffinity(0, {cpu})
+    try:
+        os.sched_setaffinity(0, {cpu})
+    except OSError as err:  # the cpuset changed under us: refused, never a crash
+        return str(err)
     return None
 
 

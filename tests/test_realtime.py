@@ -216,11 +216,22 @@ def test_the_scheduling_cores_return_the_refusal_unlogged_and_the_daemons_helper
     assert recorded.calls == [
         (
             "warning",
-            "loop.cpu not pinned: no such CPU here",
-            {"cpu": absent_cpu, "allowed": sorted(before)},
+            "loop.cpu not pinned",
+            {"cpu": absent_cpu, "allowed": sorted(before), "reason": pin_reason},
         )
     ]
     assert os.sched_getaffinity(0) == before
+
+
+def test_sched_pin_refuses_what_the_kernel_refuses(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A CPU allowed when asked but refused when set (its cpuset changed meanwhile) is a
+    refusal with the kernel's reason, never an exception out of the rig or the daemon."""
+
+    def refuse(_pid: int, _cpus: object) -> None:
+        raise OSError(22, "Invalid argument")
+
+    monkeypatch.setattr(os, "sched_setaffinity", refuse)
+    assert sched_pin(min(os.sched_getaffinity(0))) == "[Errno 22] Invalid argument"
 
 
 def test_sched_pin_pins_the_calling_thread_only() -> None:

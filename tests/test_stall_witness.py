@@ -97,12 +97,11 @@ def test_the_witness_will_not_watch_another_cpu_and_runs_on_at_normal_priority(
 
     locked: list[bool] = []
 
-    def lock_memory() -> bool:  # not the test process's own memory
+    def mlockall() -> None:  # not the test process's own memory
         locked.append(True)
-        return True
 
     monkeypatch.setattr(os, "sched_setscheduler", no_permission)
-    monkeypatch.setattr(stall_witness, "lock_memory", lock_memory)
+    monkeypatch.setattr(stall_witness, "mlockall", mlockall)
     result = run_witness(0.1, 100.0, threshold_ms=1000.0, realtime=30, stop=[False])
     assert result.realtime is False and result.wakeups > 0 and locked == [True]
     assert capsys.readouterr().out == ""

@@ -2,8 +2,9 @@
 
     python -m roverd.tools.stall_witness --seconds 3600 [--realtime 20] [--cpu 1] [--out F]
 
-It sleeps to absolute deadlines at ``--rate-hz`` (100: the loop's rate), at the
-same ``SCHED_FIFO`` priority as the loop, memory locked, with no other thread,
+It sleeps to absolute deadlines at ``--rate-hz`` (100: the loop's rate), at
+``SCHED_FIFO`` ``--realtime`` (the soak gives it the loop's priority plus one,
+so a long tick cannot hold it off its CPU), memory locked, with no other thread,
 no GIL to share and next to no work; every wake-up later than
 ``--threshold-ms`` is written down with its ``CLOCK_MONOTONIC`` time (the
 clock the daemon's flight log uses). When the daemon and the witness are late
@@ -30,7 +31,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from types import FrameType
 
-from roverd.realtime import lock_memory, sched_fifo, sched_pin
+from roverd.realtime import mlockall, sched_fifo, sched_pin
 
 MAX_EVENTS = 100_000
 
@@ -75,7 +76,7 @@ def run_witness(
     is_rt = False
     if realtime > 0:
         is_rt = sched_fifo(realtime) is None  # refused: it runs on, and says so (realtime)
-        lock_memory()
+        mlockall()  # not logged: without --out, stdout is the witness's JSON alone
     result = WitnessResult(rate_hz, threshold_ms, is_rt, cpu)
     period_ns = round(1e9 / rate_hz)
     threshold_ns = threshold_ms * 1e6
