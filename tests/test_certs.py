@@ -353,7 +353,7 @@ def test_a_rover_leaves_the_network_at_its_own_certificates_expiry(tmp_path: Pat
     tls = tmp_path / "tls"
     make_all(tls, "max1", ["laptop-1"], [])
     # the daemon starts and the station connects well within this on a loaded machine
-    make_leaf(tls, "max1", load_ca(tls), ["localhost", "127.0.0.1"], 30 / 86400, role="rover")
+    make_leaf(tls, "max1", load_ca(tls), ["localhost", "127.0.0.1"], 45 / 86400, role="rover")
     expires = _cert(tls / "max1.pem").not_valid_after_utc.timestamp()
     security = mtls_security(tls, ["laptop-1"])
     for port, daemon, rig in start_daemon(tmp_path, security, "tls"):
