@@ -1,10 +1,11 @@
 """The flight recorder: every tick, the raw NAV420 bytes and every command, in MCAP.
 
 Channels carry JSON messages with JSON Schemas, so Foxglove opens a log as
-is. The loop hands records to :meth:`FlightRecorder.log`, which never blocks:
-a bounded queue feeds a writer thread (which spends its time in
-``json.dumps`` and in file writes that release the GIL); when the queue is
-full the record is dropped and counted. Files rotate by size, each one
+is. The post-tick thread hands records to :meth:`FlightRecorder.log`, which
+never blocks: it encodes them (orjson) into the file's mapped window or into
+a bounded buffer that :meth:`FlightRecorder.kick` or a writer thread writes
+(the class says which when); when the buffer is full the record is dropped
+and counted. Files rotate by size, each one
 self-contained (schemas, config and metadata are written again).
 
 Topics:
@@ -39,6 +40,7 @@ from mcap.writer import CompressionType, Writer
 
 from roverd.control.types import Diagnostics, VehicleState
 from roverd.foxglove_schemas import POSE_SCHEMAS
+from roverd.mapped_file import MappedWindow, map_window
 from roverd.messages import Status, Telemetry
 from roverd.osthread import name_this_thread
 
@@ -49,6 +51,7 @@ MESSAGE_OPCODE = 0x05
 MESSAGE_HEADER = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequence, times
 MESSAGE_FIXED = 2 + 4 + 8 + 8  # record bytes before the data
 _pack_header = MESSAGE_HEADER.pack
+_pack_header_into = MESSAGE_HEADER.pack_into
 _DUMPS_OPTION = orjson.OPT_SERIALIZE_NUMPY
 _NUMBER = {"type": "number"}
 _STRING = {"type": "string"}
@@ -137,6 +140,9 @@ SCHEMAS: dict[str, dict[str, Any]] = {
     "/status": {"title": "roverd.Status", **Status.model_json_schema(by_alias=True)},
     **POSE_SCHEMAS,  # Foxglove's well-known schemas: the same as the live bridge
 }
+# a mapped window of a log file: 1.1 s of ticks at 100 Hz (about 1.1 kB a tick); the file
+# runs up to two windows past its data while it is written, and is cut back when finished
+MAP_WINDOW_BYTES = 128 * 1024
 POSE_EVERY_TICKS = 20  # 5 Hz at 100 Hz: enough for the 3D and Map panels; 10 Hz cost ~5 us a tick
 
 
@@ -161,6 +167,8 @@ class RecorderStats:
     pruned: int = 0  # old log files deleted to keep the directory under its cap
     slow_writes: int = 0  # kicked writes slower than FlightRecorder.SLOW_WRITE_S
     write_errors: int = 0  # writes the disk refused (their bytes lost)
+    windows_mapped: int = 0  # stretches of the files mapped for writing (see FlightRecorder)
+    map_failures: int = 0  # files that could not be mapped (written with pwrite instead)
 
 
 class _Pending:
@@ -175,6 +183,7 @@ class _Pending:
         self.lock = threading.Lock()
         self.data = bytearray()
         self.offset = 0  # bytes written since the start of the file (MCAP needs it)
+        self.flushed = 0  # where in the file data[0] goes (under lock)
 
     def write(self, data: bytes) -> int:
         with self.lock:
@@ -185,10 +194,13 @@ class _Pending:
     def tell(self) -> int:
         return self.offset
 
-    def take(self) -> bytearray:
+    def take(self) -> tuple[bytearray, int]:
+        """The waiting bytes and where in the file they go."""
         with self.lock:
             data, self.data = self.data, bytearray()
-        return data
+            start = self.flushed
+            self.flushed += len(data)
+        return data, start
 
     def __len__(self) -> int:
         return len(self.data)
@@ -213,6 +225,14 @@ class _Segment:
         self.data_bytes = 0
         self.finished = False
         self.fd: int | None = None  # opened by the first write
+        # the mapped windows (FlightRecorder's docstring): the one records are copied into,
+        # the one after it (the writer thread's, ready before it is needed), old ones to unmap
+        self.window: MappedWindow | None = None
+        self.next_window: MappedWindow | None = None
+        self.retired: list[MappedWindow] = []
+        self.window_asked = False  # the kicking thread wants next_window prepared
+        self.mappable = True  # False once mapping failed or the writing was handed over
+        self.extended = False  # blocks allocated past the data: cut back when finished
         self.channels: dict[str, int] = {}
         for topic, schema in SCHEMAS.items():
             schema_id = self.writer.register_schema(
@@ -226,21 +246,6 @@ class _Segment:
             # holds, which must precede any message framed directly (see add)
             data = to_json(record)
             self.writer.add_message(self.channels[topic], log_time=0, data=data, publish_time=0)
-
-    def add(self, topic: str, t_ns: int, data: bytes) -> None:
-        # An MCAP Message record framed here rather than by mcap's add_message, whose
-        # Python record builder costs several times the JSON encoding (the CPU budget
-        # of the recorder at 100 Hz is tens of microseconds a tick). Same bytes.
-        header = _pack_header(
-            MESSAGE_OPCODE, MESSAGE_FIXED + len(data), self.channels[topic], 0, t_ns, t_ns
-        )
-        pending = self.pending
-        with pending.lock:
-            buffer = pending.data
-            buffer += header
-            buffer += data
-        pending.offset += MESSAGE_HEADER.size + len(data)
-        self.data_bytes += len(data)
 
     def finish(self) -> None:
         self.writer.finish()
@@ -258,18 +263,28 @@ class FlightRecorder:
     - before anyone calls :meth:`kick`: a writer thread, every ``WRITER_PERIOD_S``
       (the simulator, ``roverctl record``);
     - once the owner calls :meth:`kick` after each tick's records (the daemon, on
-      its post-tick thread): the kicking thread itself, there and then, with one
-      ``os.write`` per tick (the GIL released; the bytes land in the page cache,
-      which a process killed outright does not lose, so a kill -9 loses no
-      tick). Waking a writer thread for it cost the daemon about 48 us of CPU a
-      tick (``bench_recorder``); the write itself, cold, is 44-58 us of the
-      post-tick thread's time a tick (``bench_recorder --parts``; an ``os.write``
-      of 1.1 kB alone is 28-42 us on this project's VM);
-    - after one such write took longer than ``SLOW_WRITE_S`` (a disk that
-      stalls writers: dirty-page throttling, a journal commit on a slow card):
-      the writer thread again, kicked every tick, for the rest of the run, so
-      that a stalling disk holds up the kicking thread (in the daemon: the
-      telemetry it builds) at most once; the loop is never held up either way.
+      its post-tick thread): the logging thread itself, by copying each record
+      into a window of the file mapped shared (``roverd.mapped_file``): the
+      bytes are in the page cache when :meth:`log` returns, which a process
+      killed outright does not lose, so a kill -9 loses no tick, and there is
+      no system call a tick. The writer thread maps the next window
+      (``MAP_WINDOW_BYTES``: allocated, mapped, faulted in writable, all of it
+      with the GIL released) before the current one fills; a record that
+      straddles two windows, or comes while no window is ready, is written by
+      :meth:`kick` with ``pwrite`` (the GIL released). Before, one ``os.write``
+      a tick cost the post-tick thread 44-58 us, cold (``bench_recorder
+      --parts``); the copy costs a few. While it runs the file reaches up to two
+      windows past its data (zeros, which a reader of a killed log reads as no
+      records: ``tests/test_flightlog_mapped.py``); closed, it is cut back. A
+      file that cannot be mapped (a device, a full disk) is written with
+      ``pwrite``, counted in ``map_failures``;
+    - after one write or one copy took longer than ``SLOW_WRITE_S`` (a disk that
+      stalls writers: dirty-page throttling, a journal commit on a slow card;
+      a copy faults again on a page that writeback cleaned, with the GIL held):
+      the writer thread again, with ``pwrite`` and no more mapping, kicked
+      every tick, for the rest of the run, so that a stalling disk holds up the
+      kicking thread (in the daemon: the telemetry it builds) at most once; the
+      loop is never held up by a write, and by a stalled copy at most once.
 
     Pruning old logs is the writer thread's. When more than ``queue_size`` kB
     wait (a disk that cannot keep up), records are dropped and counted instead.
@@ -315,10 +330,11 @@ class FlightRecorder:
         self._thread.start()
 
     def log(self, topic: str, t_ns: int, record: dict[str, Any]) -> bool:
-        """Encode a record into memory; False (and counted) when too much is waiting.
+        """Encode a record into the file's mapped window, else into memory; False (and
+        counted) when too much is waiting.
 
-        ``to_json`` and ``_Segment.add`` written out here: this runs cold on the
-        post-tick thread every tick, where each Python call saved is worth a few us.
+        ``to_json`` written out here: this runs cold on the post-tick thread every tick,
+        where each Python call saved is worth a few us.
         """
         segment = self._segments[-1]
         pending = segment.pending
@@ -334,14 +350,29 @@ class FlightRecorder:
                 self.stats.dropped += 1  # a record that cannot be written must not stop the log
                 return False
         n = len(data)
-        header = _pack_header(
-            MESSAGE_OPCODE, MESSAGE_FIXED + n, segment.channels[topic], 0, t_ns, t_ns
-        )
+        size = MESSAGE_HEADER.size + n
+        channel = segment.channels[topic]
         with pending.lock:
-            buffer = pending.data
-            buffer += header
-            buffer += data
-        pending.offset += MESSAGE_HEADER.size + n
+            window = segment.window
+            at = pending.flushed - window.start if window is not None else 0
+            if window is not None and not pending.data and at + size <= window.end - window.start:
+                # into the page cache now, no system call: kick has nothing to write. Timed:
+                # a page cleaned by writeback faults again, and a stalled fault holds the GIL
+                t0 = time.monotonic_ns()
+                mapped = window.map
+                _pack_header_into(
+                    mapped, at, MESSAGE_OPCODE, MESSAGE_FIXED + n, channel, 0, t_ns, t_ns
+                )
+                mapped[at + MESSAGE_HEADER.size : at + size] = data
+                pending.flushed += size
+                took_ns = time.monotonic_ns() - t0
+                if took_ns > self.SLOW_WRITE_S * 1e9:
+                    self._hand_over(took_ns * 1e-9)
+            else:
+                buffer = pending.data
+                buffer += _pack_header(MESSAGE_OPCODE, MESSAGE_FIXED + n, channel, 0, t_ns, t_ns)
+                buffer += data
+        pending.offset += size
         segment.data_bytes += n
         stats = self.stats
         stats.written += 1
@@ -363,8 +394,8 @@ class FlightRecorder:
         """Write what was logged so far to the file now, on this thread (see the class).
 
         For the thread that logs, once its records for a tick are in (the daemon's
-        post-tick thread), never the loop's: the write is a system call into the
-        page cache. Once a write has been slow, this only wakes the writer thread.
+        post-tick thread), never the loop's. Once a write has been slow, this only
+        wakes the writer thread.
         """
         self._kicked = True
         if self._handed_over:
@@ -376,15 +407,15 @@ class FlightRecorder:
             segment = segments[0]
             fd = segment.fd
             if fd is not None and len(segments) == 1:
-                # the common case, written out (it runs cold every tick): one open file,
-                # its waiting bytes in one write
+                # the common case, written out (it runs cold every tick): one open file
                 pending = segment.pending
-                with pending.lock:
-                    data, pending.data = pending.data, bytearray()
-                if not data:
+                if segment.next_window is None and segment.mappable:
+                    self._ask_window(segment)
+                if not pending.data:  # all of it copied into the window by log (or nothing)
                     return
+                data, start = pending.take()
                 t0 = time.monotonic_ns()
-                self._write_all(fd, data)
+                self._place(segment, fd, data, start)
                 took_ns = time.monotonic_ns() - t0
         if took_ns < 0:  # a file to open or to finish: the general way
             t0 = time.monotonic_ns()
@@ -392,15 +423,67 @@ class FlightRecorder:
             took_ns = time.monotonic_ns() - t0
         took_s = took_ns * 1e-9
         if took_s > self.SLOW_WRITE_S:
-            self._handed_over = True
-            self.stats.slow_writes += 1
-            log.warning(
-                "flight log: a write took long; the recorder's own thread writes from now on",
-                took_ms=round(took_s * 1000.0, 1),
-                path=str(self._segments[0].path),
-            )
+            self._hand_over(took_s)
         if self._prune_due or self._handed_over:
             self._wake_writer()
+
+    def _ask_window(self, segment: _Segment) -> None:
+        if not segment.window_asked and segment.next_window is None and segment.mappable:
+            segment.window_asked = True
+            self._wake_writer()
+
+    def _window_at(self, segment: _Segment, at: int) -> MappedWindow | None:
+        """The mapped window holding file offset ``at``, moving on to the next one when
+        ``at`` is in it (the old one is unmapped by the writer thread); None if none is."""
+        window = segment.window
+        if window is not None and window.start <= at < window.end:
+            return window
+        ahead = segment.next_window
+        if ahead is None:
+            return None
+        if not ahead.start <= at < ahead.end:
+            if ahead.end <= at:  # the data went past it meanwhile (with pwrite): map afresh
+                segment.next_window = None
+                segment.retired.append(ahead)
+                self._ask_window(segment)
+            return None
+        segment.next_window = None
+        if window is not None:
+            segment.retired.append(window)
+        segment.window = ahead
+        self._ask_window(segment)
+        return ahead
+
+    def _place(self, segment: _Segment, fd: int, data: bytearray, start: int) -> None:
+        """Bytes to the file at ``start``: copied into its mapped windows where they are
+        mapped (no system call), the rest with ``pwrite``."""
+        end = start + len(data)
+        at = start
+        view = memoryview(data)
+        while at < end:
+            window = self._window_at(segment, at) if segment.mappable else None
+            if window is None:
+                break
+            upto = min(end, window.end)
+            window.map[at - window.start : upto - window.start] = view[at - start : upto - start]
+            at = upto
+        if at < end:
+            self._pwrite_all(fd, view[at - start :], at, segment.path)
+
+    def _hand_over(self, took_s: float) -> None:
+        """A write was slow: the writer thread writes from now on, with ``pwrite`` (a copy
+        into a mapping would hold the GIL through a stalled page fault)."""
+        self._handed_over = True
+        self.stats.slow_writes += 1
+        for segment in self._segments:  # (unmapped when their files close)
+            segment.mappable = False
+            segment.retired += [w for w in (segment.window, segment.next_window) if w]
+            segment.window = segment.next_window = None
+        log.warning(
+            "flight log: a write took long; the recorder's own thread writes from now on",
+            took_ms=round(took_s * 1000.0, 1),
+            path=str(self._segments[0].path),
+        )
 
     def _wake_writer(self) -> None:
         with contextlib.suppress(BlockingIOError, OSError):
@@ -415,37 +498,56 @@ class FlightRecorder:
                 # the take holds all of its tail (read after, it could drop the bytes logged
                 # between the take and the rotation)
                 done = segment.finished and len(self._segments) > 1
-                data = segment.pending.take()
+                data, start = segment.pending.take()
                 fd = segment.fd if segment.fd is not None else self._open(segment)
                 if data and fd is not None:
-                    self._write_all(fd, data)
+                    self._place(segment, fd, data, start)
                 if done:
-                    if fd is not None:
-                        os.close(fd)
-                        segment.fd = None
+                    self._close_file(segment)
                     self._segments.popleft()
                     self._prune_due = True
                     continue
                 break
 
+    def _close_file(self, segment: _Segment) -> None:
+        """Under ``_write_lock``: unmap a segment's windows, cut the file back to its data
+        (blocks were allocated ahead of it), close it."""
+        windows = [segment.window, segment.next_window, *segment.retired]
+        segment.window = segment.next_window = None
+        segment.retired = []
+        segment.mappable = False
+        for window in windows:
+            if window is not None:
+                window.close()
+        fd = segment.fd
+        if fd is None:
+            return
+        segment.fd = None
+        try:
+            if segment.extended:
+                os.ftruncate(fd, segment.pending.flushed)
+        except OSError as err:
+            self._write_failed(err, segment.path)
+        finally:
+            os.close(fd)
+
     def _open(self, segment: _Segment) -> int | None:
         try:
-            fd = os.open(segment.path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_CLOEXEC, 0o644)
+            fd = os.open(segment.path, os.O_RDWR | os.O_CREAT | os.O_TRUNC | os.O_CLOEXEC, 0o644)
         except OSError as err:
             self._write_failed(err, segment.path)
             return None
         segment.fd = fd
         return fd
 
-    def _write_all(self, fd: int, data: bytearray) -> None:
+    def _pwrite_all(self, fd: int, data: memoryview, at: int, path: Path) -> None:
         try:
-            written = os.write(fd, data)  # all of it, nearly always (a page-cache write)
-            if written < len(data):
-                view = memoryview(data)[written:]
-                while view:
-                    view = view[os.write(fd, view) :]
+            while data:
+                written = os.pwrite(fd, data, at)  # all of it, nearly always (page cache)
+                data = data[written:]
+                at += written
         except OSError as err:
-            self._write_failed(err, self._segments[0].path)
+            self._write_failed(err, path)
 
     def _write_failed(self, err: OSError, path: Path) -> None:
         self.stats.write_errors += 1
@@ -455,6 +557,54 @@ class FlightRecorder:
                 error=repr(err),
                 path=str(path),
                 errors=self.stats.write_errors,
+            )
+
+    def _prepare_windows(self) -> None:
+        """Writer thread: unmap the windows left behind; map the window a segment's kicking
+        thread asked for (all of it blocking, none of it holding the GIL long)."""
+        for segment in list(self._segments):
+            while segment.retired:
+                segment.retired.pop(0).close()
+            if not segment.window_asked:
+                continue
+            segment.window_asked = False  # before the work: an ask during it is not lost
+            if segment.next_window is not None or not segment.mappable:
+                continue
+            with self._write_lock:
+                if not _takes_windows(segment) or segment.fd is None:
+                    continue
+                fd = os.dup(segment.fd)  # the segment's own may close while this maps
+            # the window after the one in use, or the one the data has reached (pwrite may
+            # have taken it past the next while no window was ready)
+            flushed = segment.pending.flushed
+            start = flushed - flushed % MAP_WINDOW_BYTES
+            if segment.window is not None:
+                start = max(start, segment.window.end)
+            try:
+                segment.extended = True  # (before: a refusal may have allocated some)
+                ready = map_window(fd, start, MAP_WINDOW_BYTES)
+            except (OSError, ValueError) as err:
+                self._map_failed(segment, err)
+                continue
+            finally:
+                os.close(fd)
+            with self._write_lock:
+                if not _takes_windows(segment):  # closed or handed over while it mapped
+                    ready.close()
+                    continue
+                segment.next_window = ready
+            self.stats.windows_mapped += 1
+            if not ready.populated and self.stats.windows_mapped == 1:
+                log.info("flight log: pages fault in on first write (no MADV_POPULATE_WRITE)")
+
+    def _map_failed(self, segment: _Segment, err: BaseException) -> None:
+        segment.mappable = False
+        self.stats.map_failures += 1
+        if self.stats.map_failures == 1:
+            log.info(
+                "flight log: file not mapped; written with pwrite instead",
+                error=repr(err),
+                path=str(segment.path),
             )
 
     def _prune(self, open_paths: set[Path]) -> None:
@@ -476,6 +626,8 @@ class FlightRecorder:
             stopping = self._stop.is_set()
             if stopping or self._handed_over or not self._kicked:
                 self._write_out()
+            elif self._kicked:
+                self._prepare_windows()
             if self._prune_due:
                 self._prune_due = False
                 self._prune({s.path for s in self._segments})
@@ -483,9 +635,7 @@ class FlightRecorder:
                 break
         with self._write_lock:
             for segment in self._segments:
-                if segment.fd is not None:
-                    os.close(segment.fd)
-                    segment.fd = None
+                self._close_file(segment)
 
     @property
     def writer_thread_id(self) -> int | None:
@@ -502,6 +652,10 @@ class FlightRecorder:
             for fd in (self._wake_r, self._wake_w):
                 with contextlib.suppress(OSError):
                     os.close(fd)
+
+
+def _takes_windows(segment: _Segment) -> bool:
+    return segment.fd is not None and segment.mappable and not segment.finished
 
 
 def prune_logs(directory: Path, max_total_bytes: int, keep: set[Path]) -> int:

@@ -59,9 +59,9 @@ def test_full_queue_drops_and_counts_instead_of_blocking(
 
     original = flightlog._Pending.take
 
-    def stuck_take(self: Any) -> bytes:
+    def stuck_take(self: Any) -> tuple[bytearray, int]:
         time.sleep(0.5)  # a disk that cannot keep up
-        return bytes(original(self))
+        return original(self)
 
     monkeypatch.setattr(flightlog._Pending, "take", stuck_take)
     rec = _recorder(tmp_path / "slow.mcap", queue_size=32)  # 32 kB may wait
