@@ -41,7 +41,6 @@ MAX_CONSECUTIVE_TICK_ERRORS = 100
 NEUTRAL_REPEATS = 3
 # the recorder writes after every tick: a kill -9 then loses at most the tick being written
 # (tools/fault_suite.py holds it to no tick lost); every 10th tick lost up to 10
-RECORDER_KICK_EVERY_TICKS = 1
 
 
 def make_devices(cfg: RoverConfig) -> tuple[Nav420Link, MaestroLink]:
@@ -79,6 +78,7 @@ def open_recorder(cfg: RoverConfig) -> FlightRecorder | None:
         max_bytes=round(cfg.log.max_file_mb * 1024 * 1024),
         max_total_bytes=round(cfg.log.max_total_mb * 1024 * 1024),
         queue_size=cfg.log.queue_size,
+        write_at_once=True,  # by the post-tick thread that logs, each record as it logs it
     )
     log.info("flight log", path=str(path))
     return recorder
@@ -187,8 +187,6 @@ class Daemon:
             self.scheduler.finished(timing)
             # the post-tick thread builds the reports and writes the tick's flight-log
             # records while the loop waits for the next sample
-            if self.recorder is not None and self.scheduler.ticks % RECORDER_KICK_EVERY_TICKS == 0:
-                self.post.submit(_kick, self.recorder)
             self.post.kick()
         return 0
 
@@ -224,7 +222,3 @@ class Daemon:
                 closer()
             except Exception as err:
                 log.error("close failed", error=repr(err))
-
-
-def _kick(recorder: FlightRecorder) -> None:
-    recorder.kick()

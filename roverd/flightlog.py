@@ -140,9 +140,11 @@ SCHEMAS: dict[str, dict[str, Any]] = {
     "/status": {"title": "roverd.Status", **Status.model_json_schema(by_alias=True)},
     **POSE_SCHEMAS,  # Foxglove's well-known schemas: the same as the live bridge
 }
-# a mapped window of a log file: 1.1 s of ticks at 100 Hz (about 1.1 kB a tick); the file
-# runs up to two windows past its data while it is written, and is cut back when finished
-MAP_WINDOW_BYTES = 128 * 1024
+# a mapped window of a log file: 4.6 s of ticks at 100 Hz (about 1.1 kB a tick); the file
+# runs up to two windows past its data while it is written, and is cut back when finished.
+# Mapping one costs about 290 us and 0.9 us a kB (scratch measurement): 128 kB windows cost
+# the writer thread 3.6 us a tick, these 1.6.
+MAP_WINDOW_BYTES = 512 * 1024
 POSE_EVERY_TICKS = 20  # 5 Hz at 100 Hz: enough for the 3D and Map panels; 10 Hz cost ~5 us a tick
 
 
@@ -262,18 +264,18 @@ class FlightRecorder:
 
     - before anyone calls :meth:`kick`: a writer thread, every ``WRITER_PERIOD_S``
       (the simulator, ``roverctl record``);
-    - once the owner calls :meth:`kick` after each tick's records (the daemon, on
-      its post-tick thread): the logging thread itself, by copying each record
+    - with ``write_at_once`` (the daemon: its post-tick thread logs), or once the
+      owner calls :meth:`kick`: the logging thread itself, by copying each record
       into a window of the file mapped shared (``roverd.mapped_file``): the
       bytes are in the page cache when :meth:`log` returns, which a process
       killed outright does not lose, so a kill -9 loses no tick, and there is
       no system call a tick. The writer thread maps the next window
       (``MAP_WINDOW_BYTES``: allocated, mapped, faulted in writable, all of it
       with the GIL released) before the current one fills; a record that
-      straddles two windows, or comes while no window is ready, is written by
-      :meth:`kick` with ``pwrite`` (the GIL released). Before, one ``os.write``
-      a tick cost the post-tick thread 44-58 us, cold (``bench_recorder
-      --parts``); the copy costs a few. While it runs the file reaches up to two
+      straddles two windows, or comes while no window is ready, is written
+      there and then with ``pwrite`` (the GIL released). Before, one
+      ``os.write`` a tick cost the post-tick thread 45-48 us, cold
+      (``bench_recorder --parts``); the copy costs a few. While it runs the file reaches up to two
       windows past its data (zeros, which a reader of a killed log reads as no
       records: ``tests/test_flightlog_mapped.py``); closed, it is cut back. A
       file that cannot be mapped (a device, a full disk) is written with
@@ -305,6 +307,7 @@ class FlightRecorder:
         max_bytes: int = 256 * 1024 * 1024,
         queue_size: int = 8192,
         max_total_bytes: int | None = None,
+        write_at_once: bool = False,
     ) -> None:
         self.base_path = path
         self.max_bytes = max_bytes
@@ -321,7 +324,8 @@ class FlightRecorder:
         self.paths = [path]
         self._stop = threading.Event()
         self._write_lock = threading.Lock()  # one thread writes at a time, in order
-        self._kicked = False  # the owner kicks after each tick's records
+        # the logging thread writes (see the class): from the start, or from the first kick
+        self._kicked = write_at_once
         self._handed_over = False  # a kicked write was slow: the writer thread writes
         self._prune_due = False
         self._wake_r, self._wake_w = os.pipe()
@@ -368,10 +372,12 @@ class FlightRecorder:
                 took_ns = time.monotonic_ns() - t0
                 if took_ns > self.SLOW_WRITE_S * 1e9:
                     self._hand_over(took_ns * 1e-9)
+                copied = True
             else:
                 buffer = pending.data
                 buffer += _pack_header(MESSAGE_OPCODE, MESSAGE_FIXED + n, channel, 0, t_ns, t_ns)
                 buffer += data
+                copied = False
         pending.offset += size
         segment.data_bytes += n
         stats = self.stats
@@ -379,6 +385,11 @@ class FlightRecorder:
         stats.bytes_written += n
         if segment.data_bytes > self.max_bytes:
             self._rotate()
+        if copied:
+            if segment.next_window is None and not segment.window_asked:
+                self._ask_window(segment)
+        elif self._kicked:
+            self.kick()  # the rest of the kicked mode: written now, on this thread
         return True
 
     def _rotate(self) -> None:

@@ -7,12 +7,13 @@ The writer's topics and record fields are documented there; a file cut short
 from __future__ import annotations
 
 import base64
+import io
 import json
 import struct
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 from mcap.exceptions import EndOfFile, McapError
 from mcap.reader import NonSeekingReader
@@ -27,7 +28,7 @@ def read_log(
     outright) reads up to its last complete record.
     """
     with path.open("rb") as fh:
-        reader = NonSeekingReader(fh, validate_crcs=False)
+        reader = NonSeekingReader(io.BufferedReader(_DataOnly(fh)), validate_crcs=False)
         try:
             for _schema, channel, message in reader.iter_messages(
                 topics=topics, log_time_order=False
@@ -35,6 +36,57 @@ def read_log(
                 yield channel.topic, message.log_time, json.loads(message.data)
         except (McapError, EndOfFile, ValueError, struct.error):
             return  # a truncated tail
+
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+class _DataOnly(io.RawIOBase):
+    """A log file read up to its last non-zero byte when it was cut short.
+
+    The recorder allocates its files ahead of the data (``roverd.flightlog``'s mapped
+    windows) and cuts them back when it closes them: a file it did not close (roverd
+    killed outright) ends in up to two windows of zeros. The MCAP reader would walk them
+    as empty records, 9 bytes at a time (0.7 s a megabyte); none of them is data (every
+    record roverd writes after its header ends in JSON), so reading stops before them.
+    """
+
+    BLOCK = 64 * 1024
+
+    def __init__(self, fh: BinaryIO) -> None:
+        super().__init__()
+        self._fh = fh
+        self.data_end = self._data_end(fh)
+
+    def readable(self) -> bool:
+        return True
+
+    @classmethod
+    def _data_end(cls, fh: BinaryIO) -> int:
+        end = fh.seek(0, io.SEEK_END)
+        if end >= len(MCAP_MAGIC):
+            fh.seek(end - len(MCAP_MAGIC))
+            if fh.read(len(MCAP_MAGIC)) == MCAP_MAGIC:  # closed: whole
+                fh.seek(0)
+                return end
+        while end > 0:
+            start = max(0, end - cls.BLOCK)
+            fh.seek(start)
+            block = fh.read(end - start).rstrip(b"\0")
+            if block:
+                end = start + len(block)
+                break
+            end = start
+        fh.seek(0)
+        return end
+
+    def readinto(self, buffer: Any) -> int:
+        left = self.data_end - self._fh.tell()
+        if left <= 0:
+            return 0
+        data = self._fh.read(min(len(buffer), left))
+        buffer[: len(data)] = data
+        return len(data)
 
 
 @dataclass

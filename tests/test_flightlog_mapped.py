@@ -18,7 +18,7 @@ import pytest
 from mcap.reader import make_reader
 
 from roverd.flightlog import MAP_WINDOW_BYTES, FlightRecorder
-from roverd.flightlog_reader import read_log
+from roverd.flightlog_reader import _DataOnly, read_log
 
 from .test_flightlog import _recorder
 
@@ -158,7 +158,7 @@ CHILD = textwrap.dedent(
     from tests.test_flightlog_mapped import _mapped
     rec = _recorder(Path({path!r}))
     _mapped(rec)
-    for i in range(600):
+    for i in range({n}):
         rec.log("/tick", i, {{"tick": i, "pad": "x" * 1000}})
         rec.kick()
         time.sleep(0.001)
@@ -171,17 +171,18 @@ CHILD = textwrap.dedent(
 def test_a_kill_9_loses_no_record_copied_into_the_mapping(tmp_path: Path) -> None:
     path = tmp_path / "k.mcap"
     root = str(Path(__file__).resolve().parent.parent)
+    n = 3 * MAP_WINDOW_BYTES // len(PAD)  # across several windows
     child = subprocess.run(
-        [sys.executable, "-c", CHILD.format(root=root, path=str(path))],
+        [sys.executable, "-c", CHILD.format(root=root, path=str(path), n=n)],
         capture_output=True,
         text=True,
         timeout=60,
         check=False,
     )
     assert child.returncode == -9, child.stderr
-    assert int(child.stdout) >= 4  # the records went through mapped windows
+    assert int(child.stdout) >= 3  # the records went through mapped windows
     # no footer, and zeros after the last record (allocated ahead): read to the end of the data
-    assert _ticks(path) == list(range(600))
+    assert _ticks(path) == list(range(n))
     assert path.stat().st_size % MAP_WINDOW_BYTES == 0
 
 
@@ -198,6 +199,28 @@ def test_a_record_larger_than_the_windows_is_written_and_mapping_resumes(tmp_pat
         time.sleep(0.001)
     segment = rec._segments[-1]
     assert _wait(lambda: rec.stats.windows_mapped >= before + 2, 5.0)
-    assert segment.window is not None and segment.window.start > 3 * MAP_WINDOW_BYTES
+    assert segment.window is not None and segment.window.start >= 3 * MAP_WINDOW_BYTES
     rec.close()
     assert _ticks(path) == list(range(400))
+
+
+def test_a_killed_logs_zero_tail_is_not_walked(tmp_path: Path) -> None:
+    """A log as a kill -9 leaves it (its data, then the allocated zeros) reads to its last
+    record, and the reader stops at the data's end rather than walking the zeros as empty
+    records, 9 bytes at a time (0.7 s a megabyte: the reader's docstring)."""
+    rec = _recorder(tmp_path / "a.mcap")
+    _mapped(rec)
+    for i in range(50):
+        rec.log("/tick", i, {"tick": i})
+        rec.kick()
+    killed = tmp_path / "killed.mcap"
+    killed.write_bytes((tmp_path / "a.mcap").read_bytes())  # as it stands, open
+    data_end = rec._segments[-1].pending.flushed
+    rec.close()
+    assert killed.stat().st_size >= data_end + MAP_WINDOW_BYTES // 2  # zeros after the data
+    with killed.open("rb") as fh:
+        assert _DataOnly(fh).data_end == data_end  # the last record's last byte
+    closed = (tmp_path / "a.mcap").stat().st_size
+    with (tmp_path / "a.mcap").open("rb") as fh:
+        assert _DataOnly(fh).data_end == closed  # closed (the magic ends it): all of it
+    assert _ticks(killed) == list(range(50))
