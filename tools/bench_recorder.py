@@ -43,7 +43,8 @@ the daemon's code is not changed; a wrapper adds about a microsecond, cold): the
 (``FlightRecorder.log`` of ``/tick``), the whole ``/tick`` job
 (``Reporter._log_tick``, the two before included), the pose records
 (``Reporter._log_pose``, every ``POSE_EVERY_TICKS``), the write
-(``FlightRecorder.kick``), and for scale the telemetry job. Per part: the
+(``FlightRecorder.kick``: since the mapped windows, only a file's opening and
+the records that straddle two windows), and for scale the telemetry job. Per part: the
 median and p90 of a call over its calls after the first fifth (start-up), and the
 median's share of a tick (times calls a tick). These are the parts' cost as
 the daemon runs them, cold (the thread runs once a tick, after the loop).
