@@ -263,3 +263,24 @@ def test_the_fake_rover_freezes_its_start_up_objects() -> None:
         assert gc.get_freeze_count() > before
     finally:
         gc.unfreeze()
+
+
+def test_the_witness_leaves_realtime_before_its_exit_work() -> None:
+    """Above the loop's priority, the witness's exit (its JSON, the interpreter's teardown,
+    unmapping its locked memory) held a SCHED_FIFO 20 thread off its CPU for 128-142 ms and
+    ended a soak with a NAV420 failsafe: it drops to normal scheduling first."""
+    import subprocess  # noqa: PLC0415
+    import sys  # noqa: PLC0415
+
+    probe = (
+        "import os; from roverd.tools.stall_witness import run_witness; "
+        "r = run_witness(0.05, 100.0, 2.0, 1, [False]); "
+        "print(int(r.realtime), os.sched_getscheduler(0))"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", probe], capture_output=True, text=True, timeout=30, check=True
+    )
+    granted, policy = (int(x) for x in out.stdout.split())
+    if not granted:
+        pytest.skip("SCHED_FIFO refused here: nothing to leave")
+    assert policy == os.SCHED_OTHER

@@ -21,6 +21,7 @@ result (JSON) to ``--out`` or standard output.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import errno
 import json
 import os
@@ -101,7 +102,18 @@ def run_witness(
         deadline += period_ns * max(1, (woke - deadline) // period_ns + 1)
     result.ended_s = time.monotonic_ns() / 1e9
     result.steal_s = round(steal_s() - steal0, 3)
+    if is_rt:
+        leave_realtime()
     return result
+
+
+def leave_realtime() -> None:
+    """Back to normal scheduling before the exit's own work (the JSON, the interpreter's
+    teardown, the locked memory's unmapping). Above the loop's priority that work held a
+    SCHED_FIFO 20 thread on the witness's CPU off it for 128-142 ms (3 trials), and
+    ended turn 8's soak with a NAV420 failsafe."""
+    with contextlib.suppress(OSError):
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
 
 
 def coincident(
