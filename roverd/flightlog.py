@@ -280,7 +280,8 @@ class FlightRecorder:
       records: ``tests/test_flightlog_mapped.py``); closed, it is cut back. A
       file that cannot be mapped (a device, a full disk) is written with
       ``pwrite``, counted in ``map_failures``;
-    - after one write or one copy took longer than ``SLOW_WRITE_S`` (a disk that
+    - after one write took longer than ``SLOW_WRITE_S``, or one copy longer than
+      ``SLOW_COPY_S`` (a disk that
       stalls writers: dirty-page throttling, a journal commit on a slow card;
       a copy faults again on a page that writeback cleaned, with the GIL held):
       the writer thread again, with ``pwrite`` and no more mapping, kicked
@@ -297,6 +298,11 @@ class FlightRecorder:
     WRITER_PERIOD_S = 0.01
     KICKED_PERIOD_S = 0.5  # once the owner kicks, the writer's timeout is only a fallback
     SLOW_WRITE_S = 0.05  # a page-cache write takes microseconds; this is a disk stalling
+    # a copy takes about 10 us; one held this long (by a fault on a page that writeback
+    # cleaned, or by preemption) holds the GIL, so the loop, with it: the first hands over
+    # to pwrite, which releases the GIL, at the price of the pre-mapping cost if it was
+    # only preemption
+    SLOW_COPY_S = 0.005
 
     def __init__(
         self,
@@ -370,7 +376,7 @@ class FlightRecorder:
                 mapped[at + MESSAGE_HEADER.size : at + size] = data
                 pending.flushed += size
                 took_ns = time.monotonic_ns() - t0
-                if took_ns > self.SLOW_WRITE_S * 1e9:
+                if took_ns > self.SLOW_COPY_S * 1e9:
                     self._hand_over(took_ns * 1e-9)
                 copied = True
             else:

@@ -36,6 +36,9 @@ def _wait(predicate: Callable[[], bool], timeout_s: float) -> bool:
 
 def _mapped(rec: FlightRecorder, timeout_s: float = 10.0) -> None:
     """Log and kick until the writer thread's first window is in use."""
+    # a copy preempted for 5 ms on a loaded machine hands over (as it should in the daemon);
+    # these tests are about the mapping, so none does here
+    rec.SLOW_COPY_S = 10.0
 
     i = 0
     deadline = time.monotonic() + timeout_s
@@ -126,7 +129,7 @@ def test_a_slow_copy_hands_the_writing_to_the_writer_thread(tmp_path: Path) -> N
     for i in range(50):
         rec.log("/tick", i, {"tick": i, "pad": PAD})
         rec.kick()
-    rec.SLOW_WRITE_S = -1.0  # the next copy is "slow" (a stalled page fault)
+    rec.SLOW_COPY_S = -1.0  # the next copy is "slow" (a stalled page fault)
     for i in range(50, 400):
         rec.log("/tick", i, {"tick": i, "pad": PAD})
         rec.kick()
@@ -198,10 +201,11 @@ def test_a_record_larger_than_the_windows_is_written_and_mapping_resumes(tmp_pat
         rec.kick()
         time.sleep(0.001)
     segment = rec._segments[-1]
-    assert _wait(lambda: rec.stats.windows_mapped >= before + 2, 5.0)
+    assert _wait(lambda: rec.stats.windows_mapped >= before + 1, 5.0)
+    rec.log("/tick", 400, {"tick": 400, "pad": PAD})  # takes the mapped window into use
     assert segment.window is not None and segment.window.start >= 3 * MAP_WINDOW_BYTES
     rec.close()
-    assert _ticks(path) == list(range(400))
+    assert _ticks(path) == list(range(401))
 
 
 def test_a_killed_logs_zero_tail_is_not_walked(tmp_path: Path) -> None:
