@@ -50,6 +50,15 @@ def _mapped(rec: FlightRecorder, timeout_s: float = 10.0) -> None:
         i += 1
 
 
+def _log_ticks(rec: FlightRecorder, ticks: range, pause_s: float = 0.0) -> None:
+    """A tick-sized record for each tick, kicked as the daemon's post-tick thread does."""
+    for i in ticks:
+        rec.log("/tick", i, {"tick": i, "pad": PAD})
+        rec.kick()
+        if pause_s:
+            time.sleep(pause_s)
+
+
 def _ticks(path: Path) -> list[int]:
     return [r["tick"] for topic, _t, r in read_log(path) if topic == "/tick" and r["tick"] >= 0]
 
@@ -89,9 +98,7 @@ def test_a_closed_file_is_cut_back_to_its_data_and_has_its_summary(tmp_path: Pat
     path = tmp_path / "c.mcap"
     rec = _recorder(path)
     _mapped(rec)
-    for i in range(200):
-        rec.log("/tick", i, {"tick": i, "pad": PAD})
-        rec.kick()
+    _log_ticks(rec, range(200))
     assert path.stat().st_size % MAP_WINDOW_BYTES == 0  # allocated ahead while it runs
     rec.close()
     with path.open("rb") as fh:
@@ -109,10 +116,7 @@ def test_a_closed_file_is_cut_back_to_its_data_and_has_its_summary(tmp_path: Pat
 def test_a_rotation_closes_the_mapped_file_and_maps_the_next(tmp_path: Path) -> None:
     rec = _recorder(tmp_path / "r.mcap", max_bytes=200_000)
     _mapped(rec)
-    for i in range(700):
-        rec.log("/tick", i, {"tick": i, "pad": PAD})
-        rec.kick()
-        time.sleep(0.0005)
+    _log_ticks(rec, range(700), pause_s=0.0005)
     rec.close()
     assert len(rec.paths) >= 3
     ticks = [t for p in rec.paths for t in _ticks(p)]
@@ -126,13 +130,9 @@ def test_a_slow_copy_hands_the_writing_to_the_writer_thread(tmp_path: Path) -> N
     path = tmp_path / "s.mcap"
     rec = _recorder(path)
     _mapped(rec)
-    for i in range(50):
-        rec.log("/tick", i, {"tick": i, "pad": PAD})
-        rec.kick()
+    _log_ticks(rec, range(50))
     rec.SLOW_COPY_S = -1.0  # the next copy is "slow" (a stalled page fault)
-    for i in range(50, 400):
-        rec.log("/tick", i, {"tick": i, "pad": PAD})
-        rec.kick()
+    _log_ticks(rec, range(50, 400))
     assert rec.stats.slow_writes == 1
     assert rec._segments[-1].window is None  # no more copies into a mapping
     rec.close()
@@ -196,10 +196,7 @@ def test_a_record_larger_than_the_windows_is_written_and_mapping_resumes(tmp_pat
     rec.log("/tick", 0, {"tick": 0, "pad": "y" * (3 * MAP_WINDOW_BYTES)})  # past two windows
     rec.kick()
     before = rec.stats.windows_mapped
-    for i in range(1, 400):
-        rec.log("/tick", i, {"tick": i, "pad": PAD})
-        rec.kick()
-        time.sleep(0.001)
+    _log_ticks(rec, range(1, 400), pause_s=0.001)
     segment = rec._segments[-1]
     assert _wait(lambda: rec.stats.windows_mapped >= before + 1, 5.0)
     rec.log("/tick", 400, {"tick": 400, "pad": PAD})  # takes the mapped window into use
