@@ -392,6 +392,7 @@ class FlightRecorder:
         if segment.data_bytes > self.max_bytes:
             self._rotate()
         if copied:
+            # _ask_window's own checks first, written out: this runs every tick, cold
             if segment.next_window is None and not segment.window_asked:
                 self._ask_window(segment)
         elif self._kicked:
@@ -426,8 +427,7 @@ class FlightRecorder:
             if fd is not None and len(segments) == 1:
                 # the common case, written out (it runs cold every tick): one open file
                 pending = segment.pending
-                if segment.next_window is None and segment.mappable:
-                    self._ask_window(segment)
+                self._ask_window(segment)
                 if not pending.data:  # all of it copied into the window by log (or nothing)
                     return
                 data, start = pending.take()
@@ -488,8 +488,8 @@ class FlightRecorder:
             self._pwrite_all(fd, view[at - start :], at, segment.path)
 
     def _hand_over(self, took_s: float) -> None:
-        """A write was slow: the writer thread writes from now on, with ``pwrite`` (a copy
-        into a mapping would hold the GIL through a stalled page fault)."""
+        """A write or a copy was slow: the writer thread writes from now on, with ``pwrite``
+        (a copy into a mapping would hold the GIL through a stalled page fault)."""
         self._handed_over = True
         self.stats.slow_writes += 1
         for segment in self._segments:  # (unmapped when their files close)
@@ -643,7 +643,7 @@ class FlightRecorder:
             stopping = self._stop.is_set()
             if stopping or self._handed_over or not self._kicked:
                 self._write_out()
-            elif self._kicked:
+            else:  # the logging thread writes: this maps its windows
                 self._prepare_windows()
             if self._prune_due:
                 self._prune_due = False

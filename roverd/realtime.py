@@ -62,6 +62,16 @@ def sched_fifo(priority: int, thread_id: int = 0) -> str | None:
     return None
 
 
+def sched_normal(thread_id: int = 0) -> str | None:
+    """Back to normal scheduling (SCHED_OTHER) for one thread (0: the calling one); None,
+    or why it was refused (not logged, as ``sched_fifo``)."""
+    try:
+        os.sched_setscheduler(thread_id, os.SCHED_OTHER, os.sched_param(0))
+    except (PermissionError, OSError, AttributeError) as err:
+        return str(err)
+    return None
+
+
 def cpu_pinning(cpu: int) -> ProcessSetting:
     """Run the calling thread on ``cpu`` only: what took effect, or why not (logged; a
     machine without that CPU refuses it)."""

@@ -27,7 +27,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
-import os
 import subprocess
 import sys
 import tempfile
@@ -39,6 +38,7 @@ from typing import Any
 
 import zenoh
 
+from roverd.realtime import sched_normal
 from roverd.tools.ground import GroundError, GroundStation
 from roverd.tools.security_rig import FreezingProxy, SecureRig, tick_figures
 
@@ -153,8 +153,7 @@ def token_attacker(
 ) -> dict[str, Any]:
     """B declares ``count`` tokens on its own key, the observer ``count`` on keys it may
     not use; held for half the phase, then all undeclared."""
-    with contextlib.suppress(OSError, AttributeError):  # an attacker at normal priority
-        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    sched_normal()  # an attacker at normal priority (a refusal changes nothing here)
     rig = SecureRig.__new__(SecureRig)
     rig.certs, rig.port = certs, port
     b = zenoh.open(rig.station_config("laptop-2"))

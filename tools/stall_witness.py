@@ -21,7 +21,6 @@ result (JSON) to ``--out`` or standard output.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import errno
 import json
 import os
@@ -32,7 +31,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from types import FrameType
 
-from roverd.realtime import mlockall, sched_fifo, sched_pin
+from roverd.realtime import mlockall, sched_fifo, sched_normal, sched_pin
 
 MAX_EVENTS = 100_000
 
@@ -103,17 +102,12 @@ def run_witness(
     result.ended_s = time.monotonic_ns() / 1e9
     result.steal_s = round(steal_s() - steal0, 3)
     if is_rt:
-        leave_realtime()
+        # back to normal before the exit's own work (the JSON, the interpreter's teardown,
+        # the locked memory's unmapping): above the loop's priority that work held a
+        # SCHED_FIFO 20 thread on this CPU off it for 128-142 ms (3 trials), and ended turn
+        # 8's soak with a NAV420 failsafe
+        sched_normal()
     return result
-
-
-def leave_realtime() -> None:
-    """Back to normal scheduling before the exit's own work (the JSON, the interpreter's
-    teardown, the locked memory's unmapping). Above the loop's priority that work held a
-    SCHED_FIFO 20 thread on the witness's CPU off it for 128-142 ms (3 trials), and
-    ended turn 8's soak with a NAV420 failsafe."""
-    with contextlib.suppress(OSError):
-        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
 
 
 def coincident(
