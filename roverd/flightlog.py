@@ -1,23 +1,12 @@
 """The flight recorder: every tick, the raw NAV420 bytes and every command, in MCAP.
 
-Channels carry JSON messages with JSON Schemas, so Foxglove opens a log as
-is. The post-tick thread hands records to :meth:`FlightRecorder.log`, which
+What a log holds (topics, schemas, the tick record) is ``roverd.logformat``'s.
+The post-tick thread hands records to :meth:`FlightRecorder.log`, which
 never blocks: it encodes them (orjson) into the file's mapped window or into
 a bounded buffer that :meth:`FlightRecorder.kick` or a writer thread writes
 (the class says which when); when the buffer is full the record is dropped
 and counted. Files rotate by size, each one
 self-contained (schemas, config and metadata are written again).
-
-Topics:
-``/meta`` (source, schema version, rate), ``/config`` (the rover config as
-TOML), ``/tick`` (one record a tick, the NAV420 bytes read in it included, as
-received, base64: see ``TICK_FIELDS``), ``/command`` (payload and reply),
-``/presence`` (ground stations coming and going); ``/tf``, ``/pose`` and
-``/fix`` (Foxglove's well-known FrameTransform, PoseInFrame and LocationFix,
-from ``roverd.foxglove_schemas``) for Foxglove's 3D and Map panels, at
-``POSE_EVERY_TICKS`` in the daemon's log and with every telemetry message in
-``roverctl record``; replay reads none of them. ``roverd.flightlog_reader``
-reads the logs back.
 """
 
 from __future__ import annotations
@@ -30,6 +19,7 @@ import struct
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -38,126 +28,23 @@ import orjson
 import structlog
 from mcap.writer import CompressionType, Writer
 
-from roverd.control.types import Diagnostics, VehicleState
-from roverd.foxglove_schemas import POSE_SCHEMAS
-from roverd.mapped_file import MappedWindow, map_window
-from roverd.messages import Status, Telemetry
+from roverd.logformat import LOG_SCHEMA_VERSION, SCHEMAS, to_json
+from roverd.mapped_file import WindowedFile
 from roverd.osthread import name_this_thread
 
 log = structlog.get_logger("roverd")
 
-LOG_SCHEMA_VERSION = 1
 MESSAGE_OPCODE = 0x05
 MESSAGE_HEADER = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequence, times
 MESSAGE_FIXED = 2 + 4 + 8 + 8  # record bytes before the data
 _pack_header = MESSAGE_HEADER.pack
 _pack_header_into = MESSAGE_HEADER.pack_into
 _DUMPS_OPTION = orjson.OPT_SERIALIZE_NUMPY
-_NUMBER = {"type": "number"}
-_STRING = {"type": "string"}
-_BOOL = {"type": "boolean"}
-_INT = {"type": "integer"}
-
-TICK_FIELDS: dict[str, dict[str, Any]] = {
-    "t_s": _NUMBER,
-    "tick": _INT,
-    "dt_s": _NUMBER,
-    "mode": _STRING,
-    "hold_stopped": _BOOL,
-    "failsafes": {"type": "array", "items": _STRING},
-    "state_valid": _BOOL,
-    "speed_m_s": _NUMBER,
-    "heading_rad": _NUMBER,
-    "yaw_rate_rad_s": _NUMBER,
-    "north_m": _NUMBER,
-    "east_m": _NUMBER,
-    "speed_cmd_m_s": _NUMBER,
-    "heading_cmd_rad": _NUMBER,
-    "speed_ref_m_s": _NUMBER,
-    "speed_ref_accel_m_s2": _NUMBER,
-    "heading_ref_rad": _NUMBER,
-    "yaw_rate_ref_rad_s": _NUMBER,
-    "yaw_accel_ref_rad_s2": _NUMBER,
-    "speed_error_m_s": _NUMBER,
-    "heading_error_rad": _NUMBER,
-    "yaw_rate_error_rad_s": _NUMBER,
-    "pseudo_control_speed_m_s2": _NUMBER,
-    "pseudo_control_yaw_rad_s2": _NUMBER,
-    "nn_speed_m_s2": _NUMBER,
-    "nn_yaw_rad_s2": _NUMBER,
-    "weight_norm_speed": _NUMBER,
-    "weight_norm_yaw": _NUMBER,
-    "adapting": _BOOL,
-    "hedge_speed_m_s2": _NUMBER,
-    "hedge_yaw_rad_s2": _NUMBER,
-    "throttle_saturated": _BOOL,
-    "steer_saturated": _BOOL,
-    "outputs": {"type": "array", "items": _NUMBER, "minItems": 4, "maxItems": 4},
-    "pulses_us": {"type": "array", "items": _NUMBER},
-    "servo_connected": _BOOL,
-    "period_error_us": _NUMBER,
-    "exec_time_us": _NUMBER,
-    "nav420_raw_b64": _STRING,  # the NAV420 bytes read this tick, as received
-}
-
-
-def _object(properties: dict[str, Any], title: str) -> dict[str, Any]:
-    return {"title": title, "type": "object", "properties": properties}
-
-
-SCHEMAS: dict[str, dict[str, Any]] = {
-    "/meta": _object(
-        {
-            "source": _STRING,
-            "log_schema": _INT,
-            "rate_hz": _NUMBER,
-            "controller": _STRING,
-            "scenario": _STRING,
-        },
-        "roverd.Meta",
-    ),
-    "/config": _object({"toml": _STRING}, "roverd.Config"),
-    "/tick": _object(TICK_FIELDS, "roverd.Tick"),
-    # payload: as received, cut to 256 bytes when refused (payload_bytes: its full length);
-    # station: the authenticated sender; via: "query" (cmd key) or "put" (estop key)
-    "/command": _object(
-        {
-            "t_s": _NUMBER,
-            "tick": _INT,
-            "station": _STRING,
-            "via": _STRING,
-            "payload": _STRING,
-            "payload_bytes": _INT,
-            "reply": _STRING,
-        },
-        "roverd.Command",
-    ),
-    "/presence": _object(
-        {"t_s": _NUMBER, "tick": _INT, "station": _STRING, "alive": _BOOL}, "roverd.Presence"
-    ),
-    # what a ground station receives (roverctl record): the wire schemas of roverd.messages
-    "/telemetry": {"title": "roverd.Telemetry", **Telemetry.model_json_schema(by_alias=True)},
-    "/status": {"title": "roverd.Status", **Status.model_json_schema(by_alias=True)},
-    **POSE_SCHEMAS,  # Foxglove's well-known schemas: the same as the live bridge
-}
 # a mapped window of a log file: 4.6 s of ticks at 100 Hz (about 1.1 kB a tick); the file
 # runs up to two windows past its data while it is written, and is cut back when finished.
 # Mapping one costs about 290 us and 0.9 us a kB (scratch measurement): 128 kB windows cost
 # the writer thread 3.6 us a tick, these 1.6.
 MAP_WINDOW_BYTES = 512 * 1024
-POSE_EVERY_TICKS = 20  # 5 Hz at 100 Hz: enough for the 3D and Map panels; 10 Hz cost ~5 us a tick
-
-
-def to_json(record: dict[str, Any]) -> bytes:
-    """JSON bytes; non-finite numbers become null (JSON has none; Foxglove reads JSON).
-
-    orjson, not the standard library: at 1.2 us a tick record instead of 10 us,
-    it is what keeps the recorder inside its CPU budget at 100 Hz.
-    """
-    try:
-        return orjson.dumps(record, option=orjson.OPT_SERIALIZE_NUMPY)
-    except TypeError:  # a key that is not a string (the same bytes otherwise; this is dearer)
-        return orjson.dumps(record, option=orjson.OPT_SERIALIZE_NUMPY | orjson.OPT_NON_STR_KEYS)
 
 
 @dataclass
@@ -196,6 +83,10 @@ class _Pending:
     def tell(self) -> int:
         return self.offset
 
+    def reached(self) -> int:
+        """Where in the file the data taken or copied so far ends."""
+        return self.flushed
+
     def take(self) -> tuple[bytearray, int]:
         """The waiting bytes and where in the file they go."""
         with self.lock:
@@ -211,7 +102,9 @@ class _Pending:
 class _Segment:
     """One output file: its MCAP writer (fed by the loop) and its pending bytes."""
 
-    def __init__(self, path: Path, header: list[tuple[str, dict[str, Any]]]) -> None:
+    def __init__(
+        self, path: Path, header: list[tuple[str, dict[str, Any]]], wake: Callable[[], None]
+    ) -> None:
         self.path = path
         self.pending = _Pending()
         # No chunks: records reach the file in the order written, flushed every
@@ -226,15 +119,9 @@ class _Segment:
         self.writer.start(profile="", library="roverd")
         self.data_bytes = 0
         self.finished = False
-        self.fd: int | None = None  # opened by the first write
-        # the mapped windows (FlightRecorder's docstring): the one records are copied into,
-        # the one after it (the writer thread's, ready before it is needed), old ones to unmap
-        self.window: MappedWindow | None = None
-        self.next_window: MappedWindow | None = None
-        self.retired: list[MappedWindow] = []
-        self.window_asked = False  # the kicking thread wants next_window prepared
-        self.mappable = True  # False once mapping failed or the writing was handed over
-        self.extended = False  # blocks allocated past the data: cut back when finished
+        # the file and its mapped windows (FlightRecorder's docstring); opened by the first
+        # write; the writer thread prepares the windows, woken by wake
+        self.file = WindowedFile(path, MAP_WINDOW_BYTES, wake)
         self.channels: dict[str, int] = {}
         for topic, schema in SCHEMAS.items():
             schema_id = self.writer.register_schema(
@@ -252,6 +139,7 @@ class _Segment:
     def finish(self) -> None:
         self.writer.finish()
         self.finished = True
+        self.file.growing = False
 
 
 class FlightRecorder:
@@ -325,7 +213,7 @@ class FlightRecorder:
         ]
         self._limit_bytes = queue_size * 1024
         path.parent.mkdir(parents=True, exist_ok=True)
-        self._segments: deque[_Segment] = deque([_Segment(path, self._header)])
+        self._segments: deque[_Segment] = deque([_Segment(path, self._header, self._wake_writer)])
         self.stats.files = 1
         self.paths = [path]
         self._stop = threading.Event()
@@ -334,7 +222,7 @@ class FlightRecorder:
         self._kicked = write_at_once
         self._handed_over = False  # a kicked write was slow: the writer thread writes
         self._prune_due = False
-        self._wake_r, self._wake_w = os.pipe()
+        self._wake_r, self._wake_w = os.pipe()  # (the segments keep the waker, never call it)
         os.set_blocking(self._wake_w, False)
         self._thread = threading.Thread(target=self._run, name="flight-recorder", daemon=True)
         self._thread.start()
@@ -362,8 +250,9 @@ class FlightRecorder:
         n = len(data)
         size = MESSAGE_HEADER.size + n
         channel = segment.channels[topic]
+        file = segment.file
         with pending.lock:
-            window = segment.window
+            window = file.window
             at = pending.flushed - window.start if window is not None else 0
             if window is not None and not pending.data and at + size <= window.end - window.start:
                 # into the page cache now, no system call: kick has nothing to write. Timed:
@@ -392,9 +281,9 @@ class FlightRecorder:
         if segment.data_bytes > self.max_bytes:
             self._rotate()
         if copied:
-            # _ask_window's own checks first, written out: this runs every tick, cold
-            if segment.next_window is None and not segment.window_asked:
-                self._ask_window(segment)
+            # ask's own checks first, written out: this runs every tick, cold
+            if file.next_window is None and not file.asked:
+                file.ask()
         elif self._kicked:
             self.kick()  # the rest of the kicked mode: written now, on this thread
         return True
@@ -406,7 +295,7 @@ class FlightRecorder:
         )
         self.paths.append(path)
         self.stats.files += 1
-        self._segments.append(_Segment(path, self._header))
+        self._segments.append(_Segment(path, self._header, self._wake_writer))
 
     def kick(self) -> None:
         """Write what was logged so far to the file now, on this thread (see the class).
@@ -423,16 +312,15 @@ class FlightRecorder:
         with self._write_lock:  # the fd read under it: the writer thread closes it under it
             segments = self._segments
             segment = segments[0]
-            fd = segment.fd
-            if fd is not None and len(segments) == 1:
+            if segment.file.fd is not None and len(segments) == 1:
                 # the common case, written out (it runs cold every tick): one open file
                 pending = segment.pending
-                self._ask_window(segment)
+                segment.file.ask()
                 if not pending.data:  # all of it copied into the window by log (or nothing)
                     return
                 data, start = pending.take()
                 t0 = time.monotonic_ns()
-                self._place(segment, fd, data, start)
+                self._place(segment, data, start)
                 took_ns = time.monotonic_ns() - t0
         if took_ns < 0:  # a file to open or to finish: the general way
             t0 = time.monotonic_ns()
@@ -444,48 +332,13 @@ class FlightRecorder:
         if self._prune_due or self._handed_over:
             self._wake_writer()
 
-    def _ask_window(self, segment: _Segment) -> None:
-        if not segment.window_asked and segment.next_window is None and segment.mappable:
-            segment.window_asked = True
-            self._wake_writer()
-
-    def _window_at(self, segment: _Segment, at: int) -> MappedWindow | None:
-        """The mapped window holding file offset ``at``, moving on to the next one when
-        ``at`` is in it (the old one is unmapped by the writer thread); None if none is."""
-        window = segment.window
-        if window is not None and window.start <= at < window.end:
-            return window
-        ahead = segment.next_window
-        if ahead is None:
-            return None
-        if not ahead.start <= at < ahead.end:
-            if ahead.end <= at:  # the data went past it meanwhile (with pwrite): map afresh
-                segment.next_window = None
-                segment.retired.append(ahead)
-                self._ask_window(segment)
-            return None
-        segment.next_window = None
-        if window is not None:
-            segment.retired.append(window)
-        segment.window = ahead
-        self._ask_window(segment)
-        return ahead
-
-    def _place(self, segment: _Segment, fd: int, data: bytearray, start: int) -> None:
-        """Bytes to the file at ``start``: copied into its mapped windows where they are
-        mapped (no system call), the rest with ``pwrite``."""
-        end = start + len(data)
-        at = start
-        view = memoryview(data)
-        while at < end:
-            window = self._window_at(segment, at) if segment.mappable else None
-            if window is None:
-                break
-            upto = min(end, window.end)
-            window.map[at - window.start : upto - window.start] = view[at - start : upto - start]
-            at = upto
-        if at < end:
-            self._pwrite_all(fd, view[at - start :], at, segment.path)
+    def _place(self, segment: _Segment, data: bytearray, start: int) -> None:
+        """Under ``_write_lock``: bytes to the segment's file at ``start`` (copied where
+        a window is mapped, else ``pwrite``); a refusal is counted, its bytes lost."""
+        try:
+            segment.file.place(data, start)
+        except OSError as err:
+            self._write_failed(err, segment.path)
 
     def _hand_over(self, took_s: float) -> None:
         """A write or a copy was slow: the writer thread writes from now on, with ``pwrite``
@@ -493,9 +346,7 @@ class FlightRecorder:
         self._handed_over = True
         self.stats.slow_writes += 1
         for segment in self._segments:  # (unmapped when their files close)
-            segment.mappable = False
-            segment.retired += [w for w in (segment.window, segment.next_window) if w]
-            segment.window = segment.next_window = None
+            segment.file.stop_mapping()
         log.warning(
             "flight log: a write took long; the recorder's own thread writes from now on",
             took_ms=round(took_s * 1000.0, 1),
@@ -516,9 +367,9 @@ class FlightRecorder:
                 # between the take and the rotation)
                 done = segment.finished and len(self._segments) > 1
                 data, start = segment.pending.take()
-                fd = segment.fd if segment.fd is not None else self._open(segment)
-                if data and fd is not None:
-                    self._place(segment, fd, data, start)
+                opened = segment.file.fd is not None or self._open(segment)
+                if data and opened:
+                    self._place(segment, data, start)
                 if done:
                     self._close_file(segment)
                     self._segments.popleft()
@@ -529,42 +380,18 @@ class FlightRecorder:
     def _close_file(self, segment: _Segment) -> None:
         """Under ``_write_lock``: unmap a segment's windows, cut the file back to its data
         (blocks were allocated ahead of it), close it."""
-        windows = [segment.window, segment.next_window, *segment.retired]
-        segment.window = segment.next_window = None
-        segment.retired = []
-        segment.mappable = False
-        for window in windows:
-            if window is not None:
-                window.close()
-        fd = segment.fd
-        if fd is None:
-            return
-        segment.fd = None
         try:
-            if segment.extended:
-                os.ftruncate(fd, segment.pending.flushed)
+            segment.file.close(segment.pending.flushed)
         except OSError as err:
             self._write_failed(err, segment.path)
-        finally:
-            os.close(fd)
 
-    def _open(self, segment: _Segment) -> int | None:
+    def _open(self, segment: _Segment) -> bool:
         try:
-            fd = os.open(segment.path, os.O_RDWR | os.O_CREAT | os.O_TRUNC | os.O_CLOEXEC, 0o644)
+            segment.file.open()
         except OSError as err:
             self._write_failed(err, segment.path)
-            return None
-        segment.fd = fd
-        return fd
-
-    def _pwrite_all(self, fd: int, data: memoryview, at: int, path: Path) -> None:
-        try:
-            while data:
-                written = os.pwrite(fd, data, at)  # all of it, nearly always (page cache)
-                data = data[written:]
-                at += written
-        except OSError as err:
-            self._write_failed(err, path)
+            return False
+        return True
 
     def _write_failed(self, err: OSError, path: Path) -> None:
         self.stats.write_errors += 1
@@ -580,42 +407,21 @@ class FlightRecorder:
         """Writer thread: unmap the windows left behind; map the window a segment's kicking
         thread asked for (all of it blocking, none of it holding the GIL long)."""
         for segment in list(self._segments):
-            while segment.retired:
-                segment.retired.pop(0).close()
-            if not segment.window_asked:
-                continue
-            segment.window_asked = False  # before the work: an ask during it is not lost
-            if segment.next_window is not None or not segment.mappable:
-                continue
-            with self._write_lock:
-                if not _takes_windows(segment) or segment.fd is None:
-                    continue
-                fd = os.dup(segment.fd)  # the segment's own may close while this maps
-            # the window after the one in use, or the one the data has reached (pwrite may
-            # have taken it past the next while no window was ready)
-            flushed = segment.pending.flushed
-            start = flushed - flushed % MAP_WINDOW_BYTES
-            if segment.window is not None:
-                start = max(start, segment.window.end)
+            file = segment.file
+            file.unmap_retired()
             try:
-                segment.extended = True  # (before: a refusal may have allocated some)
-                ready = map_window(fd, start, MAP_WINDOW_BYTES)
+                ready = file.prepare(segment.pending.reached, self._write_lock)
             except (OSError, ValueError) as err:
                 self._map_failed(segment, err)
                 continue
-            finally:
-                os.close(fd)
-            with self._write_lock:
-                if not _takes_windows(segment):  # closed or handed over while it mapped
-                    ready.close()
-                    continue
-                segment.next_window = ready
+            if ready is None:
+                continue
             self.stats.windows_mapped += 1
             if not ready.populated and self.stats.windows_mapped == 1:
                 log.info("flight log: pages fault in on first write (no MADV_POPULATE_WRITE)")
 
     def _map_failed(self, segment: _Segment, err: BaseException) -> None:
-        segment.mappable = False
+        segment.file.mappable = False  # (prepare has said so for a refusal; a dup failing too)
         self.stats.map_failures += 1
         if self.stats.map_failures == 1:
             log.info(
@@ -671,10 +477,6 @@ class FlightRecorder:
                     os.close(fd)
 
 
-def _takes_windows(segment: _Segment) -> bool:
-    return segment.fd is not None and segment.mappable and not segment.finished
-
-
 def prune_logs(directory: Path, max_total_bytes: int, keep: set[Path]) -> int:
     """Delete the oldest ``*.mcap`` files until the directory holds at most
     ``max_total_bytes`` of them (never one in ``keep``); how many were deleted."""
@@ -699,39 +501,3 @@ def prune_logs(directory: Path, max_total_bytes: int, keep: set[Path]) -> int:
         total -= sizes[path]
         deleted += 1
     return deleted
-
-
-def state_fields(state: VehicleState | None) -> dict[str, Any]:
-    """The state part of a tick record (nulls when there was no trusted state)."""
-    return {
-        "state_valid": state is not None,
-        "speed_m_s": state.speed_m_s if state else None,
-        "heading_rad": state.heading_rad if state else None,
-        "yaw_rate_rad_s": state.yaw_rate_rad_s if state else None,
-        "north_m": state.north_m if state else None,
-        "east_m": state.east_m if state else None,
-    }
-
-
-def diagnostics_fields(d: Diagnostics) -> dict[str, Any]:
-    """The controller part of a tick record: references, errors, network, hedge."""
-    return {
-        "speed_ref_m_s": d.speed_ref_m_s,
-        "speed_ref_accel_m_s2": d.speed_ref_accel_m_s2,
-        "heading_ref_rad": d.heading_ref_rad,
-        "yaw_rate_ref_rad_s": d.yaw_rate_ref_rad_s,
-        "yaw_accel_ref_rad_s2": d.yaw_accel_ref_rad_s2,
-        "speed_error_m_s": d.speed_error_m_s,
-        "heading_error_rad": d.heading_error_rad,
-        "yaw_rate_error_rad_s": d.yaw_rate_error_rad_s,
-        "pseudo_control_speed_m_s2": d.pseudo_control_speed_m_s2,
-        "pseudo_control_yaw_rad_s2": d.pseudo_control_yaw_rad_s2,
-        "nn_speed_m_s2": d.nn_speed_m_s2,
-        "nn_yaw_rad_s2": d.nn_yaw_rad_s2,
-        "weight_norm_speed": d.weight_norm_speed,
-        "weight_norm_yaw": d.weight_norm_yaw,
-        "hedge_speed_m_s2": d.hedge_speed_m_s2,
-        "hedge_yaw_rad_s2": d.hedge_yaw_rad_s2,
-        "throttle_saturated": d.throttle_saturated,
-        "steer_saturated": d.steer_saturated,
-    }

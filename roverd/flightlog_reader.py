@@ -1,6 +1,6 @@
 """Reading a flight log back (``roverd.flightlog`` writes it): records, or a run to replay.
 
-The writer's topics and record fields are documented there; a file cut short
+The topics and record fields are ``roverd.logformat``'s; a file cut short
 (roverd killed outright) reads up to its last complete record.
 """
 
@@ -44,8 +44,8 @@ MCAP_MAGIC = b"\x89MCAP0\r\n"
 class _DataOnly(io.RawIOBase):
     """A log file read up to its last non-zero byte when it was cut short.
 
-    The recorder allocates its files ahead of the data (``roverd.flightlog``'s mapped
-    windows) and cuts them back when it closes them: a file it did not close (roverd
+    The recorder allocates its files ahead of the data (``roverd.mapped_file.WindowedFile``'s
+    mapped windows) and cuts them back when it closes them: a file it did not close (roverd
     killed outright) ends in up to two windows of zeros. The MCAP reader would walk them
     as empty records, 9 bytes at a time (0.7 s a megabyte); none of them is data (every
     record roverd writes after its header ends in JSON), so reading stops before them.

@@ -24,8 +24,8 @@ from typing import TYPE_CHECKING, Any
 import orjson
 
 from roverd.control.types import ActuatorOutputs, Command, Diagnostics, VehicleState
-from roverd.flightlog import POSE_EVERY_TICKS
 from roverd.foxglove_schemas import pose_messages
+from roverd.logformat import POSE_EVERY_TICKS
 from roverd.messages import (
     SCHEMA_VERSION,
     LoopStats,
@@ -73,6 +73,8 @@ class TickSnapshot:
     servo_connected: bool
     period_error_us: float
     exec_time_us: float
+    by_sample: bool
+    sample_age_us: float
     nav_raw: bytes
 
 
@@ -82,6 +84,7 @@ class Reporter:
         self.sample_age_ms = RollingStats()
         self.sample_age_hist_ms = Histogram(SAMPLE_AGE_EDGES_MS)
         self.failsafes_by_reason: dict[str, int] = {}
+        self.last_sample_age_us = math.nan  # this tick's, for its flight-log record
         self._telemetry_seq = 0
         rate = rover.cfg.rate_hz
         self._telemetry_every = max(1, round(rate / rover.cfg.zenoh.telemetry_hz))
@@ -98,8 +101,12 @@ class Reporter:
         """Build and hand over the messages through ``run(job, arg)`` (the post-tick thread)."""
         self._run = run
 
-    def sample_age(self, age_s: float) -> None:
-        """The age at actuation of the sample a tick acted on."""
+    def sample_age(self, age_s: float | None) -> None:
+        """The age at actuation of the sample a tick acted on (None: it acted on none)."""
+        if age_s is None:
+            self.last_sample_age_us = math.nan
+            return
+        self.last_sample_age_us = age_s * 1e6
         self.sample_age_ms.add(age_s * 1000.0)
         self.sample_age_hist_ms.add(age_s * 1000.0)
 
@@ -153,6 +160,8 @@ class Reporter:
             rover.servo_connected,
             sched.last_period_error_us if sched else 0.0,
             sched.last_exec_time_us if sched else 0.0,
+            sched.last_by_sample if sched else False,
+            self.last_sample_age_us,
             rover.nav.last_raw,
         )
 
@@ -389,7 +398,7 @@ class Reporter:
         )
 
     def tick_record(self, now_s: float, dt: float) -> dict[str, Any]:
-        """Everything the tick did, flat, for the flight log (``roverd.flightlog.TICK_FIELDS``)."""
+        """Everything the tick did, flat, for the flight log (``roverd.logformat.TICK_FIELDS``)."""
         return self._tick_record(self.snapshot(now_s, dt))
 
     def _tick_record(self, snap: TickSnapshot) -> dict[str, Any]:
@@ -447,6 +456,8 @@ class Reporter:
             "servo_connected": snap.servo_connected,
             "period_error_us": snap.period_error_us,
             "exec_time_us": snap.exec_time_us,
+            "by_sample": snap.by_sample,
+            "sample_age_us": age if (age := snap.sample_age_us) == age else None,  # nan: none
             # binascii, not base64.b64encode (a Python wrapper round it: a call more, cold)
             "nav420_raw_b64": binascii.b2a_base64(raw, newline=False).decode() if raw else "",
         }

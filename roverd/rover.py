@@ -201,6 +201,7 @@ class Rover:
         """The age, at the servo write, of the sample the controller acted on."""
         arrival_s = self.nav_intake.arrival_s
         if self.nav_intake.state is None or not math.isfinite(arrival_s):
+            self.reporter.sample_age(None)
             return
         actuated_s = self._clock_s() if self._clock_s is not None else now_s
         self.reporter.sample_age(max(0.0, actuated_s - arrival_s))

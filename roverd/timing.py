@@ -188,6 +188,7 @@ class Scheduler:
         self.exec_time_us = RollingStats()
         self.last_period_error_us = 0.0
         self.last_exec_time_us = 0.0
+        self.last_by_sample = False
 
     def _skip_missed(self, now: int) -> None:
         assert self._next_ns is not None
@@ -227,6 +228,7 @@ class Scheduler:
         self.last_period_error_us = abs(error_ns) / 1000.0
         self.period_error_us.add(self.last_period_error_us)
         self.period_error_hist.add(self.last_period_error_us)
+        self.last_by_sample = timing.by_sample
         if timing.by_sample:
             self.sample_ticks += 1
         else:

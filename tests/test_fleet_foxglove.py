@@ -18,8 +18,8 @@ from typing import Any
 import pytest
 from mcap.reader import NonSeekingReader
 
-from roverd.flightlog import SCHEMAS
 from roverd.foxglove_schemas import POSE_SCHEMAS
+from roverd.logformat import SCHEMAS
 from roverd.tools.demo import FakeRover, fake_rover, free_port, wait_for_rover
 from roverd.tools.foxglove_client import collect_sync
 

@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 
 from roverd.config import RoverConfig, deep_merge, parse_rover_config
-from roverd.flightlog import TICK_FIELDS, FlightRecorder
+from roverd.flightlog import FlightRecorder
 from roverd.flightlog_reader import load_log, read_log
+from roverd.logformat import TICK_FIELDS
 from roverd.replay import replay, summary
 from roverd.sim.runner import ControllerKind, run_scenario
 from roverd.sim.scenario import load_scenario
@@ -236,7 +237,7 @@ def test_a_disk_that_refuses_writes_is_counted_not_raised(tmp_path: Path) -> Non
 def test_the_daemons_flat_tick_record_is_the_composed_one() -> None:
     """Reporter builds /tick as one literal (cheaper cold); the simulator composes it from
     state_fields and diagnostics_fields: the two must be the same record, key for key."""
-    from roverd.flightlog import diagnostics_fields, state_fields  # noqa: PLC0415
+    from roverd.logformat import diagnostics_fields, state_fields  # noqa: PLC0415
 
     from .test_posttick import _drive  # noqa: PLC0415
     from .test_rover import Rig  # noqa: PLC0415
@@ -265,9 +266,42 @@ def test_the_daemons_flat_tick_record_is_the_composed_one() -> None:
             "servo_connected": snap.servo_connected,
             "period_error_us": snap.period_error_us,
             "exec_time_us": snap.exec_time_us,
+            "by_sample": snap.by_sample,
+            "sample_age_us": snap.sample_age_us if math.isfinite(snap.sample_age_us) else None,
             "nav420_raw_b64": "VVVyYXc=",
         }
         flat = reporter._tick_record(snap)
         assert list(flat) == list(composed) and set(flat) == set(TICK_FIELDS)
         assert flat == composed
         assert flat["state_valid"] is (state is not None)
+
+
+def test_a_tick_record_says_what_started_the_tick_and_how_old_its_sample_was() -> None:
+    """by_sample and sample_age_us: enough to tell, from the log alone, a tick that waited
+    for its sample from one whose sample waited for it."""
+    from roverd.rover import Rover  # noqa: PLC0415
+    from roverd.timing import Scheduler  # noqa: PLC0415
+
+    from .fakes import FakeLink, FakeNav, FakeServo  # noqa: PLC0415
+
+    cfg = RoverConfig.model_validate({"security": {"mode": "none"}})
+    nav = FakeNav()
+    now = [100.0]
+    # the servo write happens 700 us after the tick's start (and the sample's arrival)
+    sched = Scheduler(10_000_000, lambda: round(now[0] * 1e9), lambda _s: None)
+    rover = Rover(cfg, nav, FakeServo(), FakeLink(), sched, None, lambda: now[0] + 0.0007)
+    for by_sample in (True, False, True):
+        now[0] += 0.01
+        sched.last_by_sample = by_sample
+        rover.tick(now[0])
+        record = rover.reporter.tick_record(now[0], 0.01)
+        assert record["by_sample"] is by_sample
+        assert record["sample_age_us"] == pytest.approx(700.0, abs=1.0)
+    nav.silent = True
+    for _ in range(50):  # until the stale-sensor check drops the state
+        now[0] += 0.01
+        rover.tick(now[0])
+    assert rover.state is None
+    record = rover.reporter.tick_record(now[0], 0.01)
+    assert record["sample_age_us"] is None  # acted on no sample: none, not a stale figure
+    assert set(record) == set(TICK_FIELDS)

@@ -42,7 +42,7 @@ def _mapped(rec: FlightRecorder, timeout_s: float = 10.0) -> None:
 
     i = 0
     deadline = time.monotonic() + timeout_s
-    while rec._segments[-1].window is None:
+    while rec._segments[-1].file.window is None:
         assert time.monotonic() < deadline, "no window was mapped"
         rec.log("/tick", i, {"tick": -1, "pad": ""})
         rec.kick()
@@ -134,7 +134,7 @@ def test_a_slow_copy_hands_the_writing_to_the_writer_thread(tmp_path: Path) -> N
     rec.SLOW_COPY_S = -1.0  # the next copy is "slow" (a stalled page fault)
     _log_ticks(rec, range(50, 400))
     assert rec.stats.slow_writes == 1
-    assert rec._segments[-1].window is None  # no more copies into a mapping
+    assert rec._segments[-1].file.window is None  # no more copies into a mapping
     rec.close()
     assert _ticks(path) == list(range(400))
 
@@ -200,7 +200,7 @@ def test_a_record_larger_than_the_windows_is_written_and_mapping_resumes(tmp_pat
     segment = rec._segments[-1]
     assert _wait(lambda: rec.stats.windows_mapped >= before + 1, 5.0)
     rec.log("/tick", 400, {"tick": 400, "pad": PAD})  # takes the mapped window into use
-    assert segment.window is not None and segment.window.start >= 3 * MAP_WINDOW_BYTES
+    assert segment.file.window is not None and segment.file.window.start >= 3 * MAP_WINDOW_BYTES
     rec.close()
     assert _ticks(path) == list(range(401))
 

@@ -176,7 +176,13 @@ def test_one_pass_over_the_flight_log_finds_the_stalls_and_the_failsafe_onsets(
     first = [  # 100 Hz: a period of 10 ms
         {"t_s": 1.00, "mode": "PATH", "nav420_raw_b64": "AAAA"},
         {"t_s": 1.01, "mode": "PATH", "dt_s": 0.015, "exec_time_us": 10000.0},  # at the bars
-        {"t_s": 1.04, "mode": "PATH", "dt_s": 0.03, "nav420_raw_b64": "AAAA"},  # 20 ms late
+        {
+            "t_s": 1.04,
+            "mode": "PATH",
+            "dt_s": 0.03,
+            "nav420_raw_b64": "AAAA",  # 20 ms late
+            "sample_age_us": 20500.0,
+        },  # its sample had waited for it
         {"t_s": 1.05, "mode": "PATH", "exec_time_us": 12500.0},  # ran 12.5 ms
         {"t_s": 1.09, "mode": "HOLD", "failsafes": [stale], "dt_s": 0.04},  # late, and an onset
         {"t_s": 1.10, "mode": "HOLD", "failsafes": ["in HOLD after: " + stale]},
@@ -205,6 +211,8 @@ def test_one_pass_over_the_flight_log_finds_the_stalls_and_the_failsafe_onsets(
         (1.06, 1.092),
         (1.22, 1.231),
     ]
+    ages = [stalls.samples[start] for start, _end in stalls.found]
+    assert ages == [20.5, None, None, None]  # the others: records without an age
     assert onsets.found == [(1.09, 1.04, [stale]), (1.21, 1.20, [lost])]
 
 
@@ -248,7 +256,9 @@ def test_witnesses_on_two_cpus_judge_together(tmp_path: Path) -> None:
     # a daemon stall at the rig witness's late moment is the machine's; one elsewhere its own
     judged = witness_verdict(witnesses_seen([loop_cpu, rig_cpu]), [(99.90, 99.93), (200.0, 200.02)])
     assert judged["stalls_with_a_witness_late"] == 1
-    assert judged["stalls_the_daemons_own"] == [[200.0, 20.0]]
+    assert judged["stalls_the_daemons_own"] == [[200.0, 20.0, None]]
+    aged = witness_verdict(witnesses_seen([loop_cpu, rig_cpu]), [(200.0, 200.02)], {200.0: 19.5})
+    assert aged["stalls_the_daemons_own"] == [[200.0, 20.0, 19.5]]  # the sample waited
     assert [w["cpu"] for w in judged["witnesses"]] == [1, 0]
 
 

@@ -121,6 +121,7 @@ def _sensor_loop(
     ticks = []
     while clk.now_ns < arrivals[-1]:  # to the sensor's last sample
         timing = sched.wait(sensor)
+        assert sched.last_by_sample is timing.by_sample  # what the tick's record says
         ticks.append((timing.started_ns, timing.by_sample, sensor.poll()))
         clk.now_ns += exec_ns
         sched.finished(timing)

@@ -22,7 +22,9 @@ start-up objects are frozen out of the garbage collector's sight, as the
 daemon's are. Every tick of the flight log that started more than half a
 period late or ran longer than a period is a stall; each is judged "the
 machine's" when a witness was late at the same moment, else "the daemon's
-own".
+own", listed with the age of the sample its tick acted on (from the tick
+record's ``sample_age_us``): as old as the stall, the sample had come and
+waited for the loop; young, it came late too.
 
 Each failsafe is judged too: one that says the NAV420 went stale while a
 witness was late between the last NAV420 bytes the daemon read and the
@@ -137,18 +139,27 @@ class FailsafeOnsets:
 
 class LogStalls:
     """(start, end) [s, monotonic] of each tick that started more than half a period
-    late or ran longer than a period, from the flight log's ``/tick`` records."""
+    late or ran longer than a period, from the flight log's ``/tick`` records; and for
+    each (``samples``, by start) how old the sample it acted on was at the servo write
+    [ms] (None: none, or a log from before the record said), so a reader can tell a
+    sample that waited for the loop (as old as the stall) from one that came late too."""
 
     def __init__(self, rate_hz: float) -> None:
         self.period = 1.0 / rate_hz
         self.found: list[tuple[float, float]] = []
+        self.samples: dict[float, float | None] = {}
 
     def feed(self, rec: dict[str, Any]) -> None:
         t, dt, exec_s = rec["t_s"], rec["dt_s"], rec["exec_time_us"] / 1e6
         if dt > 1.5 * self.period:
-            self.found.append((t - dt + self.period, t + exec_s))
+            self._stall(t - dt + self.period, t + exec_s, rec)
         elif exec_s > self.period:
-            self.found.append((t, t + exec_s))
+            self._stall(t, t + exec_s, rec)
+
+    def _stall(self, start: float, end: float, rec: dict[str, Any]) -> None:
+        self.found.append((start, end))
+        age_us = rec.get("sample_age_us")
+        self.samples[start] = None if age_us is None else round(age_us / 1000.0, 2)
 
 
 class TickReader(Protocol):
@@ -250,8 +261,12 @@ def witnesses_seen(
 def witness_verdict(
     seen: tuple[list[dict[str, Any]], list[tuple[float, float]], tuple[float, float]],
     stalls: list[tuple[float, float]],
+    sample_age_ms: dict[float, float | None] | None = None,
 ) -> dict[str, Any]:
-    """The stalls judged against what the witnesses saw (:func:`witnesses_seen`)."""
+    """The stalls judged against what the witnesses saw (:func:`witnesses_seen`); each of
+    the daemon's own as [start, length ms, its sample's age at actuation ms]
+    (``LogStalls.samples``)."""
+    ages = sample_age_ms or {}
     infos, events, watched = seen
     # only while the witnesses watched (the log goes on until the daemon stops)
     stalls = [s for s in stalls if watched[0] <= s[0] and s[1] <= watched[1]]
@@ -270,7 +285,7 @@ def witness_verdict(
         "daemon_stalls": len(stalls),
         "stalls_with_a_witness_late": sum(both),
         "stalls_the_daemons_own": [
-            [round(a, 3), round((b - a) * 1000, 1)]
+            [round(a, 3), round((b - a) * 1000, 1), ages.get(a)]
             for (a, b), w in zip(stalls, both, strict=True)
             if not w
         ][:50],
@@ -375,7 +390,7 @@ def main() -> int:
         stalls, onsets = LogStalls(RATE_HZ), FailsafeOnsets()
         read_ticks(rover.directory / "logs", stalls, onsets)
         seen = witnesses_seen(witness_outs)
-        verdict = witness_verdict(seen, stalls.found)
+        verdict = witness_verdict(seen, stalls.found, stalls.samples)
         _infos, witnessed, watched = seen
         failsafes = failsafe_verdicts(onsets.found, witnessed, watched)
         kept = None

@@ -27,9 +27,10 @@ from roverd.control.factory import Controller, ControllerKind, make_controller
 from roverd.control.mathutil import FloatArray
 from roverd.control.reference import HeadingReference, SpeedReference
 from roverd.control.types import NEUTRAL, Command, Diagnostics, StepResult, VehicleState
-from roverd.flightlog import FlightRecorder, diagnostics_fields, state_fields
+from roverd.flightlog import FlightRecorder
 from roverd.guidance import Path, PathFollower, rounded_rectangle
 from roverd.hold import HoldLatch, path_complete
+from roverd.logformat import diagnostics_fields, state_fields
 from roverd.sim.scenario import PathSpec, Scenario
 from roverd.sim.sensors import NavSensor, SensorParams
 from roverd.sim.simplant import FaultSchedule, make_plant
@@ -480,5 +481,7 @@ def sim_tick_record(
         "servo_connected": True,
         "period_error_us": 0.0,
         "exec_time_us": 0.0,
+        "by_sample": False,  # lockstep: no arrival starts the tick
+        "sample_age_us": 0.0,  # the measurement is the tick's own
         "nav420_raw_b64": "",
     }
