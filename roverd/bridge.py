@@ -54,8 +54,9 @@ class _ReplyWorker:
     """One station's answers, sent from its own thread: a reply (and the query's final
     message) can block for seconds on a link that does not drain; the loop must not."""
 
-    def __init__(self, key: str) -> None:
+    def __init__(self, key: str, placement: Callable[[], None] | None = None) -> None:
         self.key = key
+        self._placement = placement  # applied by the thread to itself, first
         self.queue: queue.Queue[tuple[Any, bytes] | None] = queue.Queue(REPLY_QUEUE)
         self.errors = 0
         self.thread = threading.Thread(target=self._run, name=f"reply {key}", daemon=True)
@@ -71,6 +72,8 @@ class _ReplyWorker:
             self.errors += 1  # cannot happen: the loop takes no more than room() allows
 
     def _run(self) -> None:
+        if self._placement is not None:
+            self._placement()
         while (item := self.queue.get()) is not None:
             query, data = item
             try:
@@ -155,6 +158,9 @@ class ZenohLink:
         self._closed = False
         self.session = zenoh.open(conf)
         self._workers: dict[str, _ReplyWorker] = {}
+        # run by each reply thread on itself: the loop thread starts them, and they would
+        # inherit its priority and CPU (the daemon sets it: realtime.HelperPlacement)
+        self.helper_placement: Callable[[], None] | None = None
         self._outbox = _Outbox()
         self._turn = 0
         try:
@@ -257,7 +263,9 @@ class ZenohLink:
     def _worker(self, station: str) -> _ReplyWorker | None:
         worker = self._workers.get(station)
         if worker is None and len(self._workers) < MAX_REPLY_THREADS:
-            worker = self._workers[station] = _ReplyWorker(cmd_key(self.rover, station))
+            worker = self._workers[station] = _ReplyWorker(
+                cmd_key(self.rover, station), self.helper_placement
+            )
         return worker
 
     def poll_commands(self, limit: int, max_bytes: int) -> list[Incoming]:

@@ -135,6 +135,7 @@ class Daemon:
             self.cfg.loop, [t for t in helpers if t is not None]
         )
         self.rover.reporter.process = self.process_settings.status
+        self.link.helper_placement = self.process_settings.helpers.apply
         log.info(
             "roverd running",
             rover=self.cfg.name,

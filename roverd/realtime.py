@@ -212,6 +212,32 @@ class PmQosRequest:
             self._fd = None
 
 
+@dataclass(frozen=True)
+class HelperPlacement:
+    """Where a thread that can hold the GIL runs: one priority below the loop's, on the
+    CPUs the process had before the loop thread was pinned. A thread the loop thread
+    starts (a station's reply thread) inherits the loop's priority and its CPU: there it
+    waits out the loop, and the loop waits out it (same priority, and the GIL)."""
+
+    priority: int = 0  # SCHED_FIFO priority; 0: leave the thread's scheduling as it is
+    cpus: frozenset[int] | None = None  # None: leave its CPUs as they are
+
+    def apply(self) -> None:
+        """For the calling thread; a refusal leaves it as it was (logged once, here)."""
+        reasons = []
+        if self.priority > 0 and (reason := sched_fifo(self.priority)) is not None:
+            reasons.append(reason)
+        if self.cpus:
+            try:
+                os.sched_setaffinity(0, self.cpus)
+            except OSError as err:
+                reasons.append(str(err))
+        if reasons:
+            log.warning(
+                "helper thread not placed", thread=threading.current_thread().name, reasons=reasons
+            )
+
+
 @dataclass
 class ProcessSettings:
     """What :func:`prepare_process` made take effect, and the request it holds."""
@@ -222,6 +248,7 @@ class ProcessSettings:
         )
     )
     pm_qos: PmQosRequest | None = None
+    helpers: HelperPlacement = field(default_factory=HelperPlacement)  # threads started later
 
     @property
     def applied(self) -> dict[str, bool]:
@@ -251,9 +278,11 @@ def prepare_process(
     """
     sys.setswitchinterval(cfg.switch_interval_s)
     realtime = realtime_priority(cfg.realtime_priority)
-    if realtime.state == "applied":
+    helper_priority = max(1, cfg.realtime_priority - 1) if realtime.state == "applied" else 0
+    if helper_priority:
         for thread_id in helper_threads:
-            set_realtime_priority(max(1, cfg.realtime_priority - 1), thread_id)
+            set_realtime_priority(helper_priority, thread_id)
+    cpus_before = frozenset(os.sched_getaffinity(0))
     pinned = cpu_pinning(cfg.cpu) if cfg.cpu is not None else OFF
     locked = memory_lock() if cfg.lock_memory else OFF
     pm_qos, latency = _cpu_latency(cfg.cpu_dma_latency_us, pm_qos_path)
@@ -271,7 +300,8 @@ def prepare_process(
         cpu_latency=latency,
         gc_frozen=frozen,
     )
-    return ProcessSettings(status, pm_qos)
+    helpers = HelperPlacement(helper_priority, cpus_before if pinned.state == "applied" else None)
+    return ProcessSettings(status, pm_qos, helpers)
 
 
 def _cpu_latency(latency_us: int, path: Path) -> tuple[PmQosRequest | None, ProcessSetting]:

@@ -70,3 +70,26 @@ def test_a_blocked_publication_never_blocks_the_loop_and_the_newest_wins() -> No
     assert publisher.sent[-1] == b"999" and len(publisher.sent) < 10
     assert outbox.superseded > 900
     outbox.stop()
+
+
+def test_a_reply_thread_places_itself_before_it_replies() -> None:
+    """The loop thread starts each station's reply thread: the placement (the helpers'
+    priority and CPUs, roverd.realtime.HelperPlacement) runs on that thread, first."""
+    calls: list[tuple[int, int]] = []
+    release = threading.Event()
+    release.set()
+
+    query = BlockingQuery(release)
+
+    def placement() -> None:
+        calls.append((threading.get_native_id(), len(query.replied)))
+
+    worker = _ReplyWorker("rover/max1/cmd/laptop-2", placement)
+    worker.hand(query, b"answer")
+    deadline = time.monotonic() + 5.0
+    while not query.dropped and time.monotonic() < deadline:
+        time.sleep(0.01)
+    worker.stop()
+    worker.thread.join(timeout=5.0)
+    assert query.replied == [b"answer"]
+    assert calls == [(worker.thread.native_id, 0)]  # once, on its own thread, before replying

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import struct
+import sys
 import threading
 from pathlib import Path
 
@@ -248,3 +249,42 @@ def test_sched_pin_pins_the_calling_thread_only() -> None:
     thread.join()
     assert seen == {"reason": None, "after": {cpu}}
     assert os.sched_getaffinity(0) == before
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two CPUs")
+def test_a_thread_the_pinned_loop_starts_goes_back_to_the_processs_cpus() -> None:
+    """prepare_process pins the loop thread; a thread that thread starts later (a station's
+    reply thread) inherits the pin, and HelperPlacement.apply undoes it on itself."""
+    from roverd.realtime import HelperPlacement  # noqa: PLC0415
+
+    cpus = os.sched_getaffinity(0)
+    loop_cpu = max(cpus)
+    seen: dict[str, object] = {}
+
+    def helper(placement: HelperPlacement) -> None:
+        seen["inherited"] = os.sched_getaffinity(0)
+        placement.apply()
+        seen["placed"] = os.sched_getaffinity(0)
+
+    def loop() -> None:  # a thread of its own: the test process keeps its CPUs
+        cfg = LoopConfig(
+            cpu=loop_cpu,
+            realtime_priority=0,
+            lock_memory=False,
+            gc_freeze=False,
+            cpu_dma_latency_us=-1,
+            switch_interval_s=sys.getswitchinterval(),
+        )
+        settings = prepare_process(cfg)
+        seen["helpers"] = settings.helpers
+        started = threading.Thread(target=helper, args=(settings.helpers,))
+        started.start()
+        started.join()
+
+    thread = threading.Thread(target=loop)
+    thread.start()
+    thread.join()
+    assert seen["helpers"] == HelperPlacement(0, frozenset(cpus))  # normal priority: no FIFO
+    assert seen["inherited"] == {loop_cpu}
+    assert seen["placed"] == cpus
+    assert HelperPlacement().cpus is None  # not pinned: nothing to undo
