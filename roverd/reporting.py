@@ -74,7 +74,7 @@ class TickSnapshot:
     period_error_us: float
     exec_time_us: float
     by_sample: bool
-    sample_age_us: float
+    sample_age_us: float | None  # None: the tick acted on no sample
     nav_raw: bytes
 
 
@@ -84,7 +84,7 @@ class Reporter:
         self.sample_age_ms = RollingStats()
         self.sample_age_hist_ms = Histogram(SAMPLE_AGE_EDGES_MS)
         self.failsafes_by_reason: dict[str, int] = {}
-        self.last_sample_age_us = math.nan  # this tick's, for its flight-log record
+        self.last_sample_age_us: float | None = None  # this tick's, for its flight-log record
         self._telemetry_seq = 0
         rate = rover.cfg.rate_hz
         self._telemetry_every = max(1, round(rate / rover.cfg.zenoh.telemetry_hz))
@@ -103,10 +103,9 @@ class Reporter:
 
     def sample_age(self, age_s: float | None) -> None:
         """The age at actuation of the sample a tick acted on (None: it acted on none)."""
+        self.last_sample_age_us = None if age_s is None else age_s * 1e6
         if age_s is None:
-            self.last_sample_age_us = math.nan
             return
-        self.last_sample_age_us = age_s * 1e6
         self.sample_age_ms.add(age_s * 1000.0)
         self.sample_age_hist_ms.add(age_s * 1000.0)
 
@@ -457,7 +456,7 @@ class Reporter:
             "period_error_us": snap.period_error_us,
             "exec_time_us": snap.exec_time_us,
             "by_sample": snap.by_sample,
-            "sample_age_us": age if (age := snap.sample_age_us) == age else None,  # nan: none
+            "sample_age_us": snap.sample_age_us,
             # binascii, not base64.b64encode (a Python wrapper round it: a call more, cold)
             "nav420_raw_b64": binascii.b2a_base64(raw, newline=False).decode() if raw else "",
         }

@@ -267,7 +267,7 @@ def test_the_daemons_flat_tick_record_is_the_composed_one() -> None:
             "period_error_us": snap.period_error_us,
             "exec_time_us": snap.exec_time_us,
             "by_sample": snap.by_sample,
-            "sample_age_us": snap.sample_age_us if math.isfinite(snap.sample_age_us) else None,
+            "sample_age_us": snap.sample_age_us,
             "nav420_raw_b64": "VVVyYXc=",
         }
         flat = reporter._tick_record(snap)
