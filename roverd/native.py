@@ -1,0 +1,114 @@
+"""Whether the compiled (mypyc) controller modules run, or their Python source.
+
+The build (``tools/build_native.py``) compiles :data:`COMPILED` next to their
+source and records each source's hash in ``native_manifest.json``. Python
+would import a compiled module in preference to its source even after the
+source changed, so :func:`install` (run by ``roverd/__init__.py``, before any
+of them is imported) checks the hashes first: if any source is not what was
+compiled, or ``ROVERD_NATIVE=0`` is set, every one of them is imported from
+source. All or none, because compiled modules call each other's classes
+directly and cannot be mixed with their Python twins.
+
+:func:`mode` says which ran, and why: the daemon logs it at start-up and the
+benchmarks print it beside their figures.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.machinery
+import importlib.util
+import json
+import os
+import sys
+from collections.abc import Sequence
+from importlib.machinery import ModuleSpec
+from pathlib import Path
+from types import ModuleType
+
+__all__ = ["COMPILED", "MANIFEST", "install", "mode", "why_source"]
+
+COMPILED = (
+    "roverd.control.mathutil",
+    "roverd.control.rbf",
+    "roverd.control.estimator",
+    "roverd.control.reference",
+    "roverd.control.allocation",
+    "roverd.control.inversion",
+    "roverd.control.baseline",
+    "roverd.control.adaptive",
+)
+
+_ROOT = Path(__file__).resolve().parent.parent  # the directory that holds roverd/
+MANIFEST = "native_manifest.json"  # in roverd/
+_decided = {"mode": "pure Python: install() not run"}
+
+
+def _source(module: str, root: Path = _ROOT) -> Path:
+    return root.joinpath(*module.split(".")).with_suffix(".py")
+
+
+def _compiled_files(module: str, root: Path) -> list[Path]:
+    stem = _source(module, root).with_suffix("")
+    return [
+        stem.with_name(stem.name + suffix)
+        for suffix in importlib.machinery.EXTENSION_SUFFIXES
+        if stem.with_name(stem.name + suffix).exists()
+    ]
+
+
+def why_source(
+    environ: dict[str, str], root: Path = _ROOT, modules: Sequence[str] = COMPILED
+) -> str:
+    """Empty when the compiled ``modules`` under ``root`` may run; else why their source runs."""
+    if environ.get("ROVERD_NATIVE", "") == "0":
+        return "ROVERD_NATIVE=0"
+    missing = [m for m in modules if not _compiled_files(m, root)]
+    if len(missing) == len(modules):
+        return "not compiled (no C compiler at install, or ROVERD_PURE_PYTHON)"
+    if missing:
+        return f"not compiled: {', '.join(missing)}"
+    try:
+        recorded = json.loads((root / "roverd" / MANIFEST).read_text())["sources"]
+        stale = [
+            m
+            for m in modules
+            if recorded.get(m) != hashlib.sha256(_source(m, root).read_bytes()).hexdigest()
+        ]
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
+        return f"no valid {MANIFEST} ({exc.__class__.__name__})"
+    if stale:
+        return f"source changed since the build: {', '.join(stale)} (pip install -e . again)"
+    return ""
+
+
+class _SourceFinder:
+    """Finds the listed modules as their ``.py`` source, ahead of the compiled files."""
+
+    def __init__(self, modules: Sequence[str]) -> None:
+        self._modules = frozenset(modules)
+
+    def find_spec(
+        self, fullname: str, path: Sequence[str] | None = None, target: ModuleType | None = None
+    ) -> ModuleSpec | None:
+        if fullname not in self._modules:
+            return None
+        return importlib.util.spec_from_file_location(fullname, _source(fullname))
+
+
+def install(environ: dict[str, str] | None = None) -> str:
+    """Decide once, before the first import of a compiled module; returns :func:`mode`."""
+    if any(m in sys.modules for m in COMPILED):
+        return mode()  # decided already (or imported before roverd, which cannot happen)
+    why = why_source(dict(os.environ) if environ is None else environ)
+    if why:
+        sys.meta_path.insert(0, _SourceFinder(COMPILED))
+        _decided["mode"] = f"pure Python: {why}"
+    else:
+        _decided["mode"] = "compiled (mypyc)"
+    return mode()
+
+
+def mode() -> str:
+    """``compiled (mypyc)``, or ``pure Python: <why>``."""
+    return _decided["mode"]

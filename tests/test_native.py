@@ -1,0 +1,144 @@
+"""The compiled controller modules: run only when they are what the source says, and
+compute what the source computes, bit for bit."""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.machinery
+import json
+import os
+import shutil
+import subprocess
+import sys
+import sysconfig
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from roverd import native
+from roverd.tools import build_native
+
+ROOT = Path(__file__).resolve().parent.parent
+MODULES = ("roverd.control.alpha", "roverd.control.beta")
+
+
+def _tree(tmp_path: Path, *, compiled: tuple[str, ...] = MODULES) -> Path:
+    """A package tree with ``MODULES`` as source, ``compiled`` of them with a built file."""
+    for module in MODULES:
+        source = tmp_path.joinpath(*module.split(".")).with_suffix(".py")
+        source.parent.mkdir(parents=True, exist_ok=True)
+        source.write_text(f"NAME = {module!r}\n")
+        if module in compiled:
+            suffix = importlib.machinery.EXTENSION_SUFFIXES[0]
+            source.with_name(source.stem + suffix).write_bytes(b"\x7fELF")
+    return tmp_path
+
+
+def _write_manifest(root: Path) -> None:
+    sources = {
+        m: hashlib.sha256(root.joinpath(*m.split(".")).with_suffix(".py").read_bytes()).hexdigest()
+        for m in MODULES
+    }
+    (root / "roverd" / native.MANIFEST).write_text(json.dumps({"sources": sources}))
+
+
+def test_the_compiled_modules_run_when_every_source_is_what_was_compiled(
+    tmp_path: Path,
+) -> None:
+    root = _tree(tmp_path)
+    _write_manifest(root)
+    assert native.why_source({}, root, MODULES) == ""
+
+
+def test_an_edited_source_runs_as_source_whatever_was_compiled(tmp_path: Path) -> None:
+    root = _tree(tmp_path)
+    _write_manifest(root)
+    (root / "roverd/control/beta.py").write_text("NAME = 'edited'\n")
+    why = native.why_source({}, root, MODULES)
+    assert "source changed since the build: roverd.control.beta" in why
+    assert "alpha" not in why
+
+
+@pytest.mark.parametrize(
+    ("compiled", "manifest", "environ", "reason"),
+    [
+        ((), False, {}, "not compiled (no C compiler"),
+        (MODULES[:1], True, {}, "not compiled: roverd.control.beta"),
+        (MODULES, False, {}, "no valid native_manifest.json (FileNotFoundError)"),
+        (MODULES, True, {"ROVERD_NATIVE": "0"}, "ROVERD_NATIVE=0"),
+    ],
+)
+def test_the_source_runs_and_says_why(
+    tmp_path: Path,
+    compiled: tuple[str, ...],
+    manifest: bool,
+    environ: dict[str, str],
+    reason: str,
+) -> None:
+    root = _tree(tmp_path, compiled=compiled)
+    if manifest:
+        _write_manifest(root)
+    assert native.why_source(environ, root, MODULES).startswith(reason)
+
+
+def test_a_garbled_manifest_runs_the_source(tmp_path: Path) -> None:
+    root = _tree(tmp_path)
+    (root / "roverd" / native.MANIFEST).write_text('{"sources": ["not", "a", "map"]}')
+    assert native.why_source({}, root, MODULES).startswith("no valid native_manifest.json")
+
+
+def test_the_build_compiles_what_the_run_time_checks() -> None:
+    built = [p.removesuffix(".py").replace("/", ".") for p in build_native.MODULES]
+    assert built == list(native.COMPILED)
+    assert all((ROOT / p).is_file() for p in build_native.MODULES)
+
+
+def _trace_in_subprocess(out: Path, environ: dict[str, str]) -> str:
+    """Replay every recorded controller run in a fresh interpreter; returns its mode."""
+    script = (
+        "import sys, numpy as np\n"
+        "from roverd import native\n"
+        "from roverd.control import adaptive\n"
+        "from tests.controller_trace import FIXTURE, RUNS, config, replay\n"
+        "fx = np.load(FIXTURE)\n"
+        "arrays = {}\n"
+        "for name, overrides, _, events in RUNS:\n"
+        "    rec = replay(adaptive.AdaptiveController(config(overrides)),"
+        " fx[f'{name}/inputs'], events)\n"
+        "    arrays[f'{name}/per_step'] = np.array(rec.per_step)\n"
+        "    arrays[f'{name}/sampled'] = np.array(rec.sampled)\n"
+        "    arrays[f'{name}/checkpoints'] = np.array(rec.checkpoints)\n"
+        "np.savez(sys.argv[1], **arrays)\n"
+        "print(native.mode(), adaptive.__file__)\n"
+    )
+    env = {**os.environ, **environ}
+    done = subprocess.run(
+        [sys.executable, "-c", script, str(out)],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=True,
+    )
+    return done.stdout.strip()
+
+
+def test_the_compiled_controller_computes_what_its_source_computes(tmp_path: Path) -> None:
+    """Every recorded run, replayed by the source and by the build: the same bits."""
+    pure = _trace_in_subprocess(tmp_path / "pure.npz", {"ROVERD_NATIVE": "0"})
+    assert pure.startswith("pure Python: ROVERD_NATIVE=0") and pure.endswith("adaptive.py")
+    default = _trace_in_subprocess(tmp_path / "default.npz", {"ROVERD_NATIVE": "1"})
+    if not default.startswith("compiled"):
+        cc = (sysconfig.get_config_var("CC") or "cc").split()[0]
+        if os.environ.get("CI") and shutil.which(cc):
+            pytest.fail(f"CI has a C compiler, yet the controller is not compiled: {default}")
+        pytest.skip(f"no compiled build to compare: {default}")
+    assert not default.endswith(".py")
+    with np.load(tmp_path / "pure.npz") as a, np.load(tmp_path / "default.npz") as b:
+        assert sorted(a.files) == sorted(b.files)
+        for key in a.files:
+            assert a[key].shape == b[key].shape, key
+            # bit for bit: NaN where NaN, and every other value equal
+            assert np.array_equal(a[key], b[key], equal_nan=True), key
