@@ -37,6 +37,13 @@ COMPILED = (
     "roverd.control.inversion",
     "roverd.control.baseline",
     "roverd.control.adaptive",
+    "roverd.hold",
+    "roverd.guidance",
+    "roverd.sim.ackermann",
+    "roverd.sim.plants",
+    "roverd.sim.simplant",
+    "roverd.sim.sensors",
+    "roverd.sim.runner",
 )
 
 _ROOT = Path(__file__).resolve().parent.parent  # the directory that holds roverd/

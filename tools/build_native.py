@@ -44,6 +44,13 @@ MODULES = (
     "roverd/control/inversion.py",
     "roverd/control/baseline.py",
     "roverd/control/adaptive.py",
+    "roverd/hold.py",
+    "roverd/guidance.py",
+    "roverd/sim/ackermann.py",
+    "roverd/sim/plants.py",
+    "roverd/sim/simplant.py",
+    "roverd/sim/sensors.py",
+    "roverd/sim/runner.py",
 )
 MANIFEST = Path("roverd/native_manifest.json")
 GROUP = "roverd_native"

@@ -91,7 +91,8 @@ class NonlinearPlant:
         self._substeps = substeps
         self.t_s = 0.0
         self._constants_of: NonlinearParams | None = None
-        self._const: tuple[float, ...] = ()
+        # (not "_const": mypyc would name its C member "__const", a keyword of GCC's)
+        self._derived: tuple[float, ...] = ()
 
     @property
     def state(self) -> FloatArray:
@@ -108,14 +109,14 @@ class NonlinearPlant:
         p = self.params
         if self._constants_of is not p:
             self._constants_of = p
-            self._const = (
+            self._derived = (
                 p.steer_efficiency, p.steer_max_rad, p.steer_rate_limit_rad_s,
                 0.5 * p.drive_force_n, p.mass_kg, p.viscous_drag_n_s_m,
                 p.mu * p.mass_kg * GRAVITY_M_S2, p.coulomb_smoothing_m_s,
                 1.0 / p.motor_lag_s, 1.0 / p.steer_servo_lag_s, 1.0 / p.wheelbase_m,
                 p.yaw_lag_s, p.yaw_lag_full_speed_m_s, min(STANDSTILL_YAW_LAG_S, p.yaw_lag_s),
             )  # fmt: skip
-        return self._const
+        return self._derived
 
     def step(self, u: PlantInput, dt_s: float) -> None:
         h = dt_s / self._substeps
