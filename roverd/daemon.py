@@ -23,6 +23,7 @@ from types import FrameType
 
 import structlog
 
+from roverd import native
 from roverd.config import RoverConfig
 from roverd.devices import neutral_targets
 from roverd.drivers.maestro import MaestroEncoder, Protocol
@@ -144,6 +145,7 @@ class Daemon:
             maestro=self.cfg.maestro.port,
             listen=self.cfg.zenoh.listen,
             connect=self.cfg.zenoh.connect,
+            code=native.mode(),
             **self.process_settings.applied,
         )
         self.notifier.ready()

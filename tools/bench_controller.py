@@ -31,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
+from roverd import native
 from roverd.control.types import Command, VehicleState
 from roverd.sim.runner import Controller, ControllerKind, make_controller, run_scenario
 from roverd.sim.scenario import load_scenario
@@ -83,6 +84,7 @@ def main() -> int:
         "--dt-jitter-us", type=float, default=0.0, help="dt's standard deviation (daemon-like)"
     )
     args = parser.parse_args()
+    print(f"roverd's controller and simulator modules: {native.mode()}")
     print(f"python {platform.python_version()} on {platform.machine()}, numpy {np.__version__}")
     warmup = 2000
     samples = _trajectory(args.steps + warmup)

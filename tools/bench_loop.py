@@ -31,6 +31,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from roverd import native
 from roverd.tools.demo import (
     add_command_poll_argument,
     add_cpu_dma_latency_argument,
@@ -120,6 +121,7 @@ def main() -> int:
     add_cpu_dma_latency_argument(parser)
     add_command_poll_argument(parser)
     args = parser.parse_args()
+    print(f"roverd's controller and simulator modules: {native.mode()}")
     loop = loop_figures(
         args.seconds,
         log_enabled=not args.no_log,

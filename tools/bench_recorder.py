@@ -74,6 +74,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from roverd import native
 from roverd.flightlog_reader import load_log
 from roverd.replay import replay
 from roverd.sim.runner import ControllerKind, run_scenario
@@ -402,6 +403,7 @@ def main() -> int:
     parser.add_argument("--realtime", type=int, default=0, help="the daemon's SCHED_FIFO priority")
     add_cpu_dma_latency_argument(parser)
     args = parser.parse_args()
+    print(f"roverd's controller and simulator modules: {native.mode()}")
     loop = {"realtime_priority": args.realtime, "cpu_dma_latency_us": args.cpu_dma_latency_us}
     if args.parts:
         rows, run = measure_parts(args.seconds)

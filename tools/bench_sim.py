@@ -34,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from roverd import native
 from roverd.config import RoverConfig
 from roverd.control.reference import HeadingReference, SpeedReference
 from roverd.control.types import (
@@ -222,6 +223,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--parts", action="store_true", help="time the pieces alone too")
     parser.add_argument("--loop", action="store_true", help="time the pieces in the loop too")
     args = parser.parse_args(argv)
+    print(f"roverd's controller and simulator modules: {native.mode()}")
     scenario = load_scenario(args.scenario)
     if args.loop:
         print_loop(scenario, args.repeats)

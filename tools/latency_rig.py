@@ -49,6 +49,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from roverd import native
 from roverd.config import parse_rover_config
 from roverd.tomlwrite import dumps
 from roverd.tools.demo import add_command_poll_argument, add_cpu_dma_latency_argument, free_port
@@ -503,6 +504,7 @@ def main() -> int:
     add_cpu_dma_latency_argument(parser)
     add_command_poll_argument(parser)
     args = parser.parse_args()
+    print(f"roverd's controller and simulator modules: {native.mode()}")
     sys.setswitchinterval(0.0005)
     with latency_rig(
         realtime_priority=args.realtime,
