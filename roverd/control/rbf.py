@@ -47,7 +47,6 @@ from __future__ import annotations
 
 import itertools
 import math
-import operator
 from collections.abc import Sequence
 
 SPR_MARGIN = 0.9  # rho at most this fraction of Kp
@@ -219,7 +218,16 @@ class AdaptiveChannel:
         self._alpha = self._noise_alpha = 0.0
 
     def output(self, phi: Sequence[float]) -> float:
-        return float(sum(map(operator.mul, self.weights, phi)))
+        # index loops, not sum(map(operator.mul, ...)): compiled (roverd.native) they are
+        # plain C loops, where the map and sum are calls through the interpreter; the
+        # same left-to-right sum from 0, so the same bits
+        weights = self.weights
+        if len(phi) != len(weights):
+            raise ValueError(f"{len(phi)} basis values for {len(weights)} weights")
+        acc = 0.0
+        for i in range(len(weights)):
+            acc += weights[i] * phi[i]
+        return acc
 
     def training_signal(self, z_integral: float, z_error: float) -> float:
         """``s = c^T z = e + rho * integral(e)``, unfiltered."""
@@ -260,21 +268,36 @@ class AdaptiveChannel:
         if s == 0.0:
             return False
         gain = self._sign * self._gamma * dt_s * s
-        new = [w + gain * p for w, p in zip(self.weights, phi, strict=True)]
-        norm = math.sqrt(sum(map(operator.mul, new, new)))
+        weights = self.weights
+        n = len(weights)
+        if len(phi) != n:
+            raise ValueError(f"{len(phi)} basis values for {n} weights")
+        new = [0.0] * n
+        squares = 0.0
+        for i in range(n):
+            w = weights[i] + gain * phi[i]
+            new[i] = w
+            squares += w * w
+        norm = math.sqrt(squares)
         if not math.isfinite(norm):
             return False  # an absurd error must not poison the weights
         self.at_bound = norm > self._bound
         if self.at_bound:
             scale = self._bound / norm
-            new = [w * scale for w in new]
+            for i in range(n):
+                new[i] *= scale
         self.weights = new
         return True
 
     @property
     def weight_norm(self) -> float:
-        w = self.weights
-        return math.sqrt(sum(map(operator.mul, w, w)))
+        # worked out each time: the weights are a plain list that tests (and an operator
+        # poking at a rover) may set directly
+        weights = self.weights
+        squares = 0.0
+        for i in range(len(weights)):
+            squares += weights[i] * weights[i]
+        return math.sqrt(squares)
 
     def reset(self) -> None:
         self.weights = [0.0] * self.basis.size
