@@ -14,6 +14,7 @@ from __future__ import annotations
 import bisect
 import math
 from dataclasses import dataclass
+from typing import Final
 
 import numpy as np
 
@@ -118,12 +119,12 @@ def closest_on_segments(
 
 # The window search may stop after each of its first STOP_CHECKS segments (a rover on its
 # path needs two or three); past those it scans the window to its end, as it always did.
-STOP_CHECKS = 8
+STOP_CHECKS: Final = 8
 # Rounding margins of that stop: a clearance is rounded down by 1e-9 of itself and 1 um,
 # the point's distance to the vertex grown by 1e-9 of itself. A segment's computed
 # distance is off by some 1e-16 of the coordinates.
-_GROW = 1.0 + 1e-9
-_CLEARANCE_PAD_M = 1e-6
+_GROW: Final = 1.0 + 1e-9
+_CLEARANCE_PAD_M: Final = 1e-6
 
 
 def _vertex_to_segment(starts: FloatArray, ab: FloatArray, m: int) -> FloatArray:
@@ -184,7 +185,9 @@ class PathFollower:
             length2 > 0.0, 1.0 / np.where(length2 > 0.0, length2, 1.0), 0.0
         )
         # (start north, start east, direction north, direction east, 1 / length^2) a segment
-        self._segments = list(
+        # typed: numpy's tolist() is Any, and compiled (roverd.native) Any would box the
+        # closest-point scan's arithmetic
+        self._segments: list[tuple[float, float, float, float, float]] = list(
             zip(
                 self._start_n.tolist(),
                 self._start_e.tolist(),

@@ -12,8 +12,9 @@ move the rover. Pure: no clock, no I/O.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Final
 
-PATH_DONE_SPEED_M_S = 0.1
+PATH_DONE_SPEED_M_S: Final = 0.1
 
 
 def path_complete(finished: bool, speed_m_s: float) -> bool:

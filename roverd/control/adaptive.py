@@ -38,6 +38,7 @@ from __future__ import annotations
 from dataclasses import replace
 from enum import StrEnum
 from math import isfinite
+from typing import Final
 
 from roverd.control.allocation import Allocator
 from roverd.control.baseline import BaselineController
@@ -60,7 +61,7 @@ from roverd.control.types import (
 
 __all__ = ["MAX_DT_S", "ActiveController", "AdaptiveController", "valid_inputs"]
 
-MAX_DT_S = 0.2  # a controller not called for longer than this starts afresh
+MAX_DT_S: Final = 0.2  # a controller not called for longer than this starts afresh
 
 
 class ActiveController(StrEnum):

@@ -54,12 +54,14 @@ Plain floats: a 3x3 covariance in numpy would cost more than its arithmetic.
 from __future__ import annotations
 
 import math
+from typing import Final
 
 from roverd.control.mathutil import wrap_angle
 
 __all__ = ["EffectivenessEstimator", "GyroBiasObserver"]
 
-NOISE_TIME_CONSTANT_S = 10.0  # of the innovations' running variance (Mehra's adaptive filter)
+# of the innovations' running variance (Mehra's adaptive filter)
+NOISE_TIME_CONSTANT_S: Final = 10.0
 
 
 class EffectivenessEstimator:

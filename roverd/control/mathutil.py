@@ -10,14 +10,13 @@ from numpy.typing import NDArray
 FloatArray = NDArray[np.float64]
 
 
-_remainder, _TAU, _PI = math.remainder, math.tau, math.pi  # a dozen wraps a tick
-
-
 def wrap_angle(angle_rad: float) -> float:
     """Wrap to (-pi, pi]: the shortest signed turn that ``angle_rad`` stands for."""
-    wrapped = _remainder(angle_rad, _TAU)  # in [-pi, pi]
-    if wrapped <= -_PI:
-        wrapped += _TAU
+    # math.* by name: compiled (roverd.native) these are C calls and constants, where
+    # module-level aliases would be dictionary lookups
+    wrapped = math.remainder(angle_rad, math.tau)  # in [-pi, pi]
+    if wrapped <= -math.pi:
+        wrapped += math.tau
     return wrapped
 
 

@@ -48,9 +48,10 @@ from __future__ import annotations
 import itertools
 import math
 from collections.abc import Sequence
+from typing import Final
 
-SPR_MARGIN = 0.9  # rho at most this fraction of Kp
-NOISE_TIME_CONSTANT_S = 2.0  # of the running noise variance estimate
+SPR_MARGIN: Final = 0.9  # rho at most this fraction of Kp
+NOISE_TIME_CONSTANT_S: Final = 2.0  # of the running noise variance estimate
 
 
 class RbfBasis:
@@ -217,7 +218,7 @@ class AdaptiveChannel:
         self._alpha_dt = -1.0  # the dt the filter's two gains below are for
         self._alpha = self._noise_alpha = 0.0
 
-    def output(self, phi: Sequence[float]) -> float:
+    def output(self, phi: list[float]) -> float:
         # index loops, not sum(map(operator.mul, ...)): compiled (roverd.native) they are
         # plain C loops, where the map and sum are calls through the interpreter; the
         # same left-to-right sum from 0, so the same bits
@@ -256,14 +257,14 @@ class AdaptiveChannel:
             return 0.0
         return f - math.copysign(self.dead_zone, f)
 
-    def update(self, phi: Sequence[float], z_integral: float, z_error: float, dt_s: float) -> bool:
+    def update(self, phi: list[float], z_integral: float, z_error: float, dt_s: float) -> bool:
         """Observe, then one Euler step of ``dW/dt = sign Gamma Phi s`` and projection.
 
         Returns whether the weights moved.
         """
         return self.learn(phi, self.observe(z_integral, z_error, dt_s), dt_s)
 
-    def learn(self, phi: Sequence[float], s: float, dt_s: float) -> bool:
+    def learn(self, phi: list[float], s: float, dt_s: float) -> bool:
         """The gradient step with the already observed signal ``s`` (0: no step)."""
         if s == 0.0:
             return False

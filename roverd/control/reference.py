@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Final
 
 import numpy as np
 
@@ -233,7 +234,8 @@ def second_order_transition(
     return ((p00, p01), (p10, p11)), (g0, p01)
 
 
-SERIES_BELOW = 0.1  # wn dt below which Gamma_0's closed form would cancel (error ~ eps / (wn dt)^2)
+# wn dt below which Gamma_0's closed form would cancel (error ~ eps / (wn dt)^2)
+SERIES_BELOW: Final = 0.1
 
 
 def _gamma0_series(wn: float, zeta: float, t: float) -> float:

@@ -19,14 +19,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields, replace
-from typing import Any, Protocol
+from typing import Any, Final, Protocol
 
 import numpy as np
 
 from roverd.control.mathutil import FloatArray, clamp
 
 GRAVITY_M_S2 = 9.80665
-N_CHANNELS = 4
+N_CHANNELS: Final = 4
 CHANNEL_NAMES = ("throttle_front", "throttle_rear", "steer_front", "steer_rear")
 
 
@@ -81,7 +81,7 @@ def lowfi_dynamics(t: float, x: FloatArray, u: FloatArray, params: LowFiParams) 
     )
 
 
-STANDSTILL_YAW_LAG_S = 0.05
+STANDSTILL_YAW_LAG_S: Final = 0.05
 
 
 def yaw_lag_at(speed_m_s: float, p: NonlinearParams) -> float:

@@ -11,15 +11,16 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Final
 
 import numpy as np
 
 from roverd.control.mathutil import FloatArray, wrap_angle
 from roverd.control.types import VehicleState, vehicle_state_of
 
-HEADING_LSB_RAD = 2.0 * math.pi / 65536.0
-RATE_LSB_RAD_S = 7.0 * math.pi / 65536.0
-VELOCITY_LSB_M_S = 512.0 / 65536.0
+HEADING_LSB_RAD: Final = 2.0 * math.pi / 65536.0
+RATE_LSB_RAD_S: Final = 7.0 * math.pi / 65536.0
+VELOCITY_LSB_M_S: Final = 512.0 / 65536.0
 
 
 @dataclass(frozen=True)
@@ -36,7 +37,7 @@ def _quantise(value: float, lsb: float) -> float:
     return round(value / lsb) * lsb
 
 
-NOISE_BLOCK = 1024  # measurements' worth of noise drawn at once (the same stream, cheaper)
+NOISE_BLOCK: Final = 1024  # measurements' worth of noise drawn at once (the same stream, cheaper)
 
 
 class NavSensor:
@@ -57,7 +58,9 @@ class NavSensor:
     def measure(self, x: FloatArray | Sequence[float]) -> VehicleState:
         """``x``: the plant's state (an array, or its ``values()``)."""
         p = self.params
-        north, east, v, psi, r = x[:5].tolist() if isinstance(x, np.ndarray) else x[:5]
+        # typed as floats (tolist() is Any): compiled, the arithmetic below is then unboxed
+        state: Sequence[float] = x[:5].tolist() if isinstance(x, np.ndarray) else x[:5]
+        north, east, v, psi, r = state
         noise = self._draw()
         v_north = v * math.cos(psi) + p.velocity_noise_m_s * noise[0]
         v_east = v * math.sin(psi) + p.velocity_noise_m_s * noise[1]

@@ -124,7 +124,10 @@ class NonlinearPlant:
             eff, smax, rate_max, half_force, mass, drag, coulomb, smooth,
             inv_motor, inv_servo, inv_wheelbase, yaw_lag, full_speed, standstill_lag,
         ) = self._constants()  # fmt: skip
-        u0, u1, u2, u3 = u.tolist() if isinstance(u, np.ndarray) else u
+        # typed as floats: numpy's tolist() is Any, and compiled (roverd.native) Any makes
+        # every operation below a boxed one
+        channels: Sequence[float] = u.tolist() if isinstance(u, np.ndarray) else u
+        u0, u1, u2, u3 = channels
         # min(max(u, -m), m) as comparisons: the same value, NaN and signed zeros included
         th_f = -1.0 if u0 < -1.0 else 1.0 if u0 > 1.0 else u0
         th_r = -1.0 if u1 < -1.0 else 1.0 if u1 > 1.0 else u1
