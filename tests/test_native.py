@@ -94,6 +94,14 @@ def test_the_build_compiles_what_the_run_time_checks() -> None:
     assert all((ROOT / p).is_file() for p in build_native.MODULES)
 
 
+def test_the_build_says_why_it_compiles_nothing(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("ROVERD_PURE_PYTHON", "1")
+    assert build_native._why_pure() == "ROVERD_PURE_PYTHON is set"
+    monkeypatch.setenv("ROVERD_PURE_PYTHON", "0")
+    monkeypatch.setattr("shutil.which", lambda _: None)
+    assert build_native._why_pure().startswith("no C compiler")
+
+
 def _trace_in_subprocess(out: Path, environ: dict[str, str]) -> str:
     """Replay every recorded controller run in a fresh interpreter; returns its mode."""
     script = (

@@ -53,7 +53,7 @@ MODULES = (
     "roverd/sim/runner.py",
 )
 MANIFEST = Path("roverd/native_manifest.json")
-GROUP = "roverd_native"
+GROUP = "roverd._compiled"  # the shared runtime: roverd/_compiled__mypyc, inside the package
 
 
 def _compiler_missing() -> str:
