@@ -91,10 +91,6 @@ def _frozen_constructor(cls: type[Any]) -> Callable[..., Any]:
     half the cost, and the instance is the same (equal, frozen, hashable). Generated
     from the fields as dataclasses generates ``__init__``, so it cannot miss one.
     """
-    if "__new__" in vars(cls):
-        # compiled by mypyc (roverd.native): the class's own constructor is the fast one,
-        # and object.__new__ refuses it
-        return cls
     names = [f.name for f in fields(cls)]
     namespace: dict[str, Any] = {f"_set_{n}": cls.__dict__[n].__set__ for n in names}
     namespace.update(_new=object.__new__, _cls=cls)
