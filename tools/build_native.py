@@ -53,6 +53,7 @@ MODULES = (
     "roverd/sim/runner.py",
 )
 MANIFEST = Path("roverd/native_manifest.json")
+CACHE = "build/mypyc-cache"
 GROUP = "roverd._compiled"  # the shared runtime: roverd/_compiled__mypyc, inside the package
 
 
@@ -91,9 +92,12 @@ def _native_setup(original: Any) -> Any:
         _write_manifest()
         try:
             # the project's mypy settings (strict, the pydantic plugin) are what the
-            # modules are type-checked with before they are compiled
+            # modules are type-checked with before they are compiled; a cache of the
+            # build's own, not the .mypy_cache of mypy runs in another environment
             extensions = mypycify(
-                ["--config-file", "pyproject.toml", *MODULES], opt_level="3", group_name=GROUP
+                ["--config-file", "pyproject.toml", "--cache-dir", CACHE, *MODULES],
+                opt_level="3",
+                group_name=GROUP,
             )
             return original(ext_modules=extensions, **attrs)
         except BaseException:
