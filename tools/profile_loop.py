@@ -9,6 +9,10 @@ under each of its callees (and one level further), and the share of the loop's
 samples in the tick and in the wait. Shares, not times: a sample is a sample
 wherever the machine's load put it.
 
+The compiled modules (``roverd.native``) are one opaque frame each to py-spy:
+run with ``ROVERD_NATIVE=0`` in the environment to see inside the controller
+and the path follower (the shares then are the source's, not the build's).
+
     python -m roverd.tools.profile_loop [--seconds 20] [--rate 500] [--realtime 0]
 """
 

@@ -14,7 +14,9 @@ with ``perf_counter_ns`` by wrappers that a ``sitecustomize`` on the daemon's
 is not changed. The ground
 link's intake between ticks is not counted. Prints p50/p90/p99 of each part
 over the ticks after the first 500, and each part's share of the summed
-medians. The wrappers add about a microsecond a part.
+medians. The wrappers add about a microsecond a part. A wrapped method of a
+compiled class (``roverd.native``) is timed when Python code calls it, as the
+tick does; a call from other compiled code goes past the wrapper.
 """
 
 from __future__ import annotations
