@@ -102,23 +102,47 @@ def test_the_build_says_why_it_compiles_nothing(monkeypatch: pytest.MonkeyPatch)
     assert build_native._why_pure().startswith("no C compiler")
 
 
-def _trace_in_subprocess(out: Path, environ: dict[str, str]) -> str:
-    """Replay every recorded controller run in a fresh interpreter; returns its mode."""
+CONTROLLER_RUNS = (
+    "from roverd.control import adaptive\n"
+    "from tests.controller_trace import FIXTURE, RUNS, config, replay\n"
+    "fx = np.load(FIXTURE)\n"
+    "for name, overrides, _, events in RUNS:\n"
+    "    rec = replay(adaptive.AdaptiveController(config(overrides)),"
+    " fx[f'{name}/inputs'], events)\n"
+    "    arrays[f'{name}/per_step'] = np.array(rec.per_step)\n"
+    "    arrays[f'{name}/sampled'] = np.array(rec.sampled)\n"
+    "    arrays[f'{name}/checkpoints'] = np.array(rec.checkpoints)\n"
+    "where = adaptive.__file__\n"
+)
+# the nonlinear plant, the sensor model, the path follower, HOLD and the runner's loop,
+# with the adaptive controller: every array of the trace and every float metric
+LOCKSTEP_RUN = (
+    "import dataclasses\n"
+    "from pathlib import Path\n"
+    "from roverd.sim import runner\n"
+    "from roverd.sim.scenario import load_scenario\n"
+    "sc = load_scenario(Path('config/scenarios/rear-steer-stuck.toml'))\n"
+    "sc = sc.model_copy(update={'duration_s': 60.0})\n"
+    "result = runner.run_scenario(sc, runner.ControllerKind.ADAPTIVE)\n"
+    "for f in dataclasses.fields(result.trace):\n"
+    "    value = getattr(result.trace, f.name)\n"
+    "    if isinstance(value, np.ndarray):\n"
+    "        arrays[f.name] = value\n"
+    "arrays['metrics'] = np.array([v for k, v in sorted(result.metrics.items())"
+    " if isinstance(v, float) and k != 'realtime_factor'])\n"
+    "where = runner.__file__\n"
+)
+
+
+def _run_in_subprocess(body: str, out: Path, environ: dict[str, str]) -> str:
+    """``body`` (filling ``arrays``) in a fresh interpreter; returns its mode and module."""
     script = (
         "import sys, numpy as np\n"
         "from roverd import native\n"
-        "from roverd.control import adaptive\n"
-        "from tests.controller_trace import FIXTURE, RUNS, config, replay\n"
-        "fx = np.load(FIXTURE)\n"
         "arrays = {}\n"
-        "for name, overrides, _, events in RUNS:\n"
-        "    rec = replay(adaptive.AdaptiveController(config(overrides)),"
-        " fx[f'{name}/inputs'], events)\n"
-        "    arrays[f'{name}/per_step'] = np.array(rec.per_step)\n"
-        "    arrays[f'{name}/sampled'] = np.array(rec.sampled)\n"
-        "    arrays[f'{name}/checkpoints'] = np.array(rec.checkpoints)\n"
+        f"{body}"
         "np.savez(sys.argv[1], **arrays)\n"
-        "print(native.mode(), adaptive.__file__)\n"
+        "print(native.mode(), where)\n"
     )
     env = {**os.environ, **environ}
     done = subprocess.run(
@@ -133,20 +157,24 @@ def _trace_in_subprocess(out: Path, environ: dict[str, str]) -> str:
     return done.stdout.strip()
 
 
-def test_the_compiled_controller_computes_what_its_source_computes(tmp_path: Path) -> None:
-    """Every recorded run, replayed by the source and by the build: the same bits."""
-    pure = _trace_in_subprocess(tmp_path / "pure.npz", {"ROVERD_NATIVE": "0"})
-    assert pure.startswith("pure Python: ROVERD_NATIVE=0") and pure.endswith("adaptive.py")
-    default = _trace_in_subprocess(tmp_path / "default.npz", {"ROVERD_NATIVE": "1"})
+@pytest.mark.parametrize("body", [CONTROLLER_RUNS, LOCKSTEP_RUN], ids=["controller", "lockstep"])
+def test_the_compiled_modules_compute_what_their_source_computes(tmp_path: Path, body: str) -> None:
+    """The recorded controller runs, and a lockstep run, by the source and by the build:
+    the same bytes, float for float."""
+    pure = _run_in_subprocess(body, tmp_path / "pure.npz", {"ROVERD_NATIVE": "0"})
+    assert pure.startswith("pure Python: ROVERD_NATIVE=0") and pure.endswith(".py")
+    default = _run_in_subprocess(body, tmp_path / "default.npz", {"ROVERD_NATIVE": "1"})
     if not default.startswith("compiled"):
         cc = (sysconfig.get_config_var("CC") or "cc").split()[0]
         if os.environ.get("CI") and shutil.which(cc):
-            pytest.fail(f"CI has a C compiler, yet the controller is not compiled: {default}")
+            pytest.fail(f"CI has a C compiler, yet the modules are not compiled: {default}")
         pytest.skip(f"no compiled build to compare: {default}")
     assert not default.endswith(".py")
     with np.load(tmp_path / "pure.npz") as a, np.load(tmp_path / "default.npz") as b:
         assert sorted(a.files) == sorted(b.files)
+        assert len(a.files) >= 3
         for key in a.files:
-            assert a[key].shape == b[key].shape, key
-            # bit for bit: NaN where NaN, and every other value equal
-            assert np.array_equal(a[key], b[key], equal_nan=True), key
+            assert a[key].dtype == b[key].dtype and a[key].shape == b[key].shape, key
+            assert a[key].size > 0, key
+            # bit for bit: signed zeros and NaN payloads included
+            assert a[key].tobytes() == b[key].tobytes(), key
