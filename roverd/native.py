@@ -26,7 +26,7 @@ from importlib.machinery import ModuleSpec
 from pathlib import Path
 from types import ModuleType
 
-__all__ = ["COMPILED", "MANIFEST", "install", "mode", "why_source"]
+__all__ = ["COMPILED", "MANIFEST", "install", "mode", "source_hash", "why_source"]
 
 COMPILED = (
     "roverd.control.mathutil",
@@ -55,13 +55,17 @@ def _source(module: str, root: Path = _ROOT) -> Path:
     return root.joinpath(*module.split(".")).with_suffix(".py")
 
 
-def _compiled_files(module: str, root: Path) -> list[Path]:
+def _is_compiled(module: str, root: Path) -> bool:
     stem = _source(module, root).with_suffix("")
-    return [
-        stem.with_name(stem.name + suffix)
+    return any(
+        stem.with_name(stem.name + suffix).exists()
         for suffix in importlib.machinery.EXTENSION_SUFFIXES
-        if stem.with_name(stem.name + suffix).exists()
-    ]
+    )
+
+
+def source_hash(module: str, root: Path = _ROOT) -> str:
+    """What the manifest records of a module's source: the build writes, the check compares."""
+    return hashlib.sha256(_source(module, root).read_bytes()).hexdigest()
 
 
 def why_source(
@@ -70,18 +74,14 @@ def why_source(
     """Empty when the compiled ``modules`` under ``root`` may run; else why their source runs."""
     if environ.get("ROVERD_NATIVE", "") == "0":
         return "ROVERD_NATIVE=0"
-    missing = [m for m in modules if not _compiled_files(m, root)]
+    missing = [m for m in modules if not _is_compiled(m, root)]
     if len(missing) == len(modules):
         return "not compiled (no C compiler at install, or ROVERD_PURE_PYTHON)"
     if missing:
         return f"not compiled: {', '.join(missing)}"
     try:
         recorded = json.loads((root / "roverd" / MANIFEST).read_text())["sources"]
-        stale = [
-            m
-            for m in modules
-            if recorded.get(m) != hashlib.sha256(_source(m, root).read_bytes()).hexdigest()
-        ]
+        stale = [m for m in modules if recorded.get(m) != source_hash(m, root)]
     except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
         return f"no valid {MANIFEST} ({exc.__class__.__name__})"
     if stale:

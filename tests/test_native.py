@@ -3,7 +3,6 @@ compute what the source computes, bit for bit."""
 
 from __future__ import annotations
 
-import hashlib
 import importlib.machinery
 import json
 import os
@@ -36,10 +35,7 @@ def _tree(tmp_path: Path, *, compiled: tuple[str, ...] = MODULES) -> Path:
 
 
 def _write_manifest(root: Path) -> None:
-    sources = {
-        m: hashlib.sha256(root.joinpath(*m.split(".")).with_suffix(".py").read_bytes()).hexdigest()
-        for m in MODULES
-    }
+    sources = {m: native.source_hash(m, root) for m in MODULES}
     (root / "roverd" / native.MANIFEST).write_text(json.dumps({"sources": sources}))
 
 
@@ -88,10 +84,11 @@ def test_a_garbled_manifest_runs_the_source(tmp_path: Path) -> None:
     assert native.why_source({}, root, MODULES).startswith("no valid native_manifest.json")
 
 
-def test_the_build_compiles_what_the_run_time_checks() -> None:
-    built = [p.removesuffix(".py").replace("/", ".") for p in build_native.MODULES]
-    assert built == list(native.COMPILED)
+def test_the_build_compiles_the_modules_the_run_time_checks() -> None:
+    """The build takes its list from roverd.native; every entry is a source file."""
+    assert build_native.COMPILED == native.COMPILED
     assert all((ROOT / p).is_file() for p in build_native.MODULES)
+    assert len(build_native.MODULES) == len(set(build_native.MODULES)) == len(native.COMPILED)
 
 
 def test_the_build_says_why_it_compiles_nothing(monkeypatch: pytest.MonkeyPatch) -> None:

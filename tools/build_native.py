@@ -19,39 +19,38 @@ fails stops the build with its error rather than hiding it.
 
 from __future__ import annotations
 
-import hashlib
+import importlib.util
 import json
 import os
 import shutil
 import sys
 import sysconfig
 from pathlib import Path
+from types import ModuleType
 from typing import Any
 
 import setuptools
 from mypyc.build import mypycify  # mypy is a build requirement
 from setuptools import build_meta as _setuptools
 
+
+def _load_native() -> ModuleType:
+    """``roverd/native.py`` by its path (standard library only): the build environment
+    has no ``roverd`` on its path, and the list and the hash are the run-time check's."""
+    path = Path(__file__).resolve().parents[1] / "roverd" / "native.py"
+    spec = importlib.util.spec_from_file_location("_roverd_native_for_build", path)
+    if spec is None or spec.loader is None:
+        raise ImportError(f"cannot load {path}")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+_native = _load_native()
 # what is compiled: the modules whose functions run every controller step or simulator
-# tick, and that are pure computation (no threads, no I/O, no ctypes); kept in step
-# with roverd.native.COMPILED, which tests/test_native.py checks
-MODULES = (
-    "roverd/control/mathutil.py",
-    "roverd/control/rbf.py",
-    "roverd/control/estimator.py",
-    "roverd/control/reference.py",
-    "roverd/control/allocation.py",
-    "roverd/control/inversion.py",
-    "roverd/control/baseline.py",
-    "roverd/control/adaptive.py",
-    "roverd/hold.py",
-    "roverd/guidance.py",
-    "roverd/sim/ackermann.py",
-    "roverd/sim/plants.py",
-    "roverd/sim/simplant.py",
-    "roverd/sim/sensors.py",
-    "roverd/sim/runner.py",
-)
+# tick, and that are pure computation (no threads, no I/O, no ctypes)
+COMPILED: tuple[str, ...] = _native.COMPILED
+MODULES = tuple(module.replace(".", "/") + ".py" for module in COMPILED)
 MANIFEST = Path("roverd/native_manifest.json")
 CACHE = "build/mypyc-cache"
 GROUP = "roverd._compiled"  # the shared runtime: roverd/_compiled__mypyc, inside the package
@@ -70,12 +69,7 @@ def _why_pure() -> str:
 
 def _write_manifest() -> None:
     """The source hash each compiled module was built from: roverd.native compares."""
-    sources = {
-        path.removesuffix(".py").replace("/", "."): hashlib.sha256(
-            Path(path).read_bytes()
-        ).hexdigest()
-        for path in MODULES
-    }
+    sources = {module: _native.source_hash(module) for module in COMPILED}
     MANIFEST.write_text(json.dumps({"group": GROUP, "sources": sources}, indent=1) + "\n")
 
 
