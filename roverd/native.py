@@ -26,7 +26,15 @@ from importlib.machinery import ModuleSpec
 from pathlib import Path
 from types import ModuleType
 
-__all__ = ["COMPILED", "MANIFEST", "install", "mode", "source_hash", "why_source"]
+__all__ = [
+    "COMPILED",
+    "MANIFEST",
+    "install",
+    "mode",
+    "source_hash",
+    "stray_extensions",
+    "why_source",
+]
 
 COMPILED = (
     "roverd.control.mathutil",
@@ -48,6 +56,7 @@ COMPILED = (
 
 _ROOT = Path(__file__).resolve().parent.parent  # the directory that holds roverd/
 MANIFEST = "native_manifest.json"  # in roverd/
+RUNTIME = "roverd._compiled__mypyc"  # mypyc's shared runtime for the group: not a module's twin
 _decided = {"mode": "pure Python: install() not run"}
 
 
@@ -89,6 +98,26 @@ def why_source(
     return ""
 
 
+def stray_extensions(root: Path = _ROOT, compiled: Sequence[str] = COMPILED) -> dict[str, Path]:
+    """Compiled files under ``root/roverd`` of modules that are not (or no longer) in
+    ``compiled``, by module name: an editable build leaves them when a module leaves the
+    list, and Python would import one in preference to its source."""
+    # the longest suffix first: ".so" alone is one of them and ends every other
+    suffixes = sorted(importlib.machinery.EXTENSION_SUFFIXES, key=len, reverse=True)
+    strays: dict[str, Path] = {}
+    # followlinks: roverd/drivers and roverd/tools are links to the top-level directories
+    for folder, _, names in os.walk(root / "roverd", followlinks=True):
+        package = Path(folder).relative_to(root).parts
+        for name in sorted(names):
+            suffix = next((s for s in suffixes if name.endswith(s)), None)
+            if suffix is None:
+                continue
+            module = ".".join((*package, name[: -len(suffix)]))
+            if module not in compiled and module != RUNTIME:
+                strays[module] = Path(folder) / name
+    return strays
+
+
 class _SourceFinder:
     """Finds the listed modules as their ``.py`` source, ahead of the compiled files."""
 
@@ -108,11 +137,16 @@ def install(environ: dict[str, str] | None = None) -> str:
     if any(m in sys.modules for m in COMPILED):
         return mode()  # decided already (or imported before roverd, which cannot happen)
     why = why_source(dict(os.environ) if environ is None else environ)
+    strays = sorted(stray_extensions())
     if why:
-        sys.meta_path.insert(0, _SourceFinder(COMPILED))
+        sys.meta_path.insert(0, _SourceFinder((*COMPILED, *strays)))
         _decided["mode"] = f"pure Python: {why}"
     else:
+        if strays:
+            sys.meta_path.insert(0, _SourceFinder(strays))
         _decided["mode"] = "compiled (mypyc)"
+    if strays:
+        _decided["mode"] += f"; stale compiled files ignored: {', '.join(strays)}"
     return mode()
 
 

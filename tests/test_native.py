@@ -175,3 +175,28 @@ def test_the_compiled_modules_compute_what_their_source_computes(tmp_path: Path,
             assert a[key].size > 0, key
             # bit for bit: signed zeros and NaN payloads included
             assert a[key].tobytes() == b[key].tobytes(), key
+
+
+def test_compiled_files_of_modules_no_longer_compiled_are_found_and_removed(
+    tmp_path: Path,
+) -> None:
+    """A module that left the list keeps its compiled file in an editable tree: the run
+    time routes it to its source and the next build deletes it (also behind a link, as
+    roverd/drivers is)."""
+    root = _tree(tmp_path)
+    suffix = importlib.machinery.EXTENSION_SUFFIXES[0]
+    elsewhere = tmp_path / "drivers"
+    elsewhere.mkdir()
+    (elsewhere / f"codec{suffix}").write_bytes(b"\x7fELF")
+    (root / "roverd" / "drivers").symlink_to(elsewhere)
+    (root / "roverd" / f"_compiled__mypyc{suffix}").write_bytes(b"\x7fELF")  # the runtime
+    strays = native.stray_extensions(root, MODULES[:1])
+    assert sorted(strays) == ["roverd.control.beta", "roverd.drivers.codec"]
+    assert native.stray_extensions(root, MODULES) == {
+        "roverd.drivers.codec": root / "roverd" / "drivers" / f"codec{suffix}"
+    }
+    removed = build_native.remove_stray_extensions(root, MODULES)
+    assert [p.name for p in removed] == [f"codec{suffix}"]
+    assert not (elsewhere / f"codec{suffix}").exists()
+    assert (root / "roverd/control" / f"beta{suffix}").exists()  # still compiled, kept
+    assert native.stray_extensions(root, MODULES) == {}

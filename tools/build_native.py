@@ -73,8 +73,21 @@ def _write_manifest() -> None:
     MANIFEST.write_text(json.dumps({"group": GROUP, "sources": sources}, indent=1) + "\n")
 
 
+def remove_stray_extensions(
+    root: Path = Path("."), compiled: tuple[str, ...] = COMPILED
+) -> list[Path]:
+    """Delete the compiled files an earlier build left of modules no longer compiled
+    (an editable build compiles in place; Python would import them before the source)."""
+    strays = list(_native.stray_extensions(root.resolve(), compiled).values())
+    for path in strays:
+        print(f"roverd: removing {path} (no longer compiled)", file=sys.stderr)
+        path.unlink()
+    return strays
+
+
 def _native_setup(original: Any) -> Any:
     def setup(**attrs: Any) -> Any:
+        remove_stray_extensions()
         why = _why_pure()
         if why:
             print(f"roverd: building pure Python ({why})", file=sys.stderr)
