@@ -15,9 +15,13 @@ small calls: read it for shares, not absolute times). No serial port, Zenoh or o
 this figure: the HIL figure is ``roverd.tools.bench_loop``. ``--sleep-ms 10``
 sleeps that long between ticks, as the daemon waits for its sensor: the tick
 then starts with its code and data cold (on this 2-vCPU machine a tick took
-about 4 x as long as back to back), which is the daemon's case.
+about 4 x as long as back to back), which is the daemon's case. ``--spin``
+busy-waits those milliseconds instead, so that this thread never leaves its CPU
+idle: if the tick is still slow after a spin, the CPU's idle state (a halted
+vCPU, a deep C-state) is not what made it slow.
 
-    python -m roverd.tools.bench_tick [--ticks 3000] [--repeats 3] [--sleep-ms 0] [--profile]
+    python -m roverd.tools.bench_tick [--ticks 3000] [--repeats 3] [--sleep-ms 0 [--spin]]
+        [--profile]
 """
 
 from __future__ import annotations
@@ -33,6 +37,7 @@ import statistics
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -56,8 +61,20 @@ def _rover(recorder_path: Path | None) -> tuple[Any, Any]:
     return rover, recorder
 
 
+def busy_wait(seconds: float) -> None:
+    """Spin for ``seconds`` without giving up the CPU (``--spin``)."""
+    end = time.perf_counter() + seconds
+    while time.perf_counter() < end:
+        pass
+
+
 def run(
-    ticks: int, record: bool, profile: bool = False, sleep_s: float = 0.0, inline: bool = False
+    ticks: int,
+    record: bool,
+    profile: bool = False,
+    sleep_s: float = 0.0,
+    inline: bool = False,
+    pause: Callable[[float], None] = time.sleep,
 ) -> dict[str, Any]:
     from roverd.posttick import PostTick  # noqa: PLC0415
 
@@ -110,7 +127,7 @@ def run(
                 if k % 10 == 0 and recorder is not None:
                     recorder.kick()
             if sleep_s > 0:
-                time.sleep(sleep_s)
+                pause(sleep_s)
         if post is not None:
             post.close()
         cpu = time.process_time() - cpu0
@@ -139,12 +156,21 @@ def main() -> int:
     parser.add_argument("--profile", action="store_true")
     parser.add_argument("--sleep-ms", type=float, default=0.0, help="sleep between ticks")
     parser.add_argument("--inline", action="store_true", help="reports built in the tick")
+    parser.add_argument(
+        "--spin", action="store_true", help="busy-wait the --sleep-ms instead of sleeping"
+    )
     args = parser.parse_args()
     results: dict[bool, list[dict[str, Any]]] = {False: [], True: []}
     for _ in range(args.repeats):
         for record in (False, True):
             results[record].append(
-                run(args.ticks, record, sleep_s=args.sleep_ms / 1000.0, inline=args.inline)
+                run(
+                    args.ticks,
+                    record,
+                    sleep_s=args.sleep_ms / 1000.0,
+                    inline=args.inline,
+                    pause=busy_wait if args.spin else time.sleep,
+                )
             )
     for record in (False, True):
         rs = results[record]
