@@ -24,6 +24,8 @@ from roverd.control.types import (
     Diagnostics,
     StepResult,
     VehicleState,
+    diagnostics_of,
+    step_result_of,
     valid_inputs,
 )
 
@@ -101,19 +103,15 @@ class BaselineController:
         self._rate_pid.integrate(rate_error, dt_s, steer_sign)
         self.speed_ref.advance(command.speed_m_s, dt_s)
         self.heading_ref.advance(command.heading_rad, dt_s)
-        diagnostics = Diagnostics(
-            speed_ref_m_s=sref.speed_m_s,
-            speed_ref_accel_m_s2=sref.accel_m_s2,
-            heading_ref_rad=href.heading_rad,
-            yaw_rate_ref_rad_s=href.yaw_rate_rad_s,
-            yaw_accel_ref_rad_s2=href.yaw_accel_rad_s2,
-            speed_error_m_s=-speed_error,
-            heading_error_rad=-heading_error,
-            yaw_rate_error_rad_s=r - href.yaw_rate_rad_s,
-            throttle_cmd=throttle,
-            steer_cmd_rad=steer,
-            throttle_saturated=alloc.throttle_saturated,
-            steer_saturated=alloc.steer_saturated,
-            controller_active="baseline",
-        )
-        return StepResult(alloc.outputs, diagnostics)
+        # every field, positionally (the generated constructor: half the keyword
+        # __init__'s cost); the adaptive terms are zero, the baseline has none
+        diagnostics = diagnostics_of(
+            sref.speed_m_s, sref.accel_m_s2, href.heading_rad, href.yaw_rate_rad_s,
+            href.yaw_accel_rad_s2,  # the references
+            -speed_error, -heading_error, r - href.yaw_rate_rad_s, 0.0,  # errors, no integral
+            0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,  # pseudo-controls, networks, hedges
+            throttle, steer, alloc.throttle_saturated, alloc.steer_saturated,
+            False, False, "", "", "baseline", "",  # adapting, faults, active, fallback
+            (),  # flags
+        )  # fmt: skip
+        return step_result_of(alloc.outputs, diagnostics)
