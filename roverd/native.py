@@ -56,7 +56,8 @@ COMPILED = (
 
 _ROOT = Path(__file__).resolve().parent.parent  # the directory that holds roverd/
 MANIFEST = "native_manifest.json"  # in roverd/
-RUNTIME = "roverd._compiled__mypyc"  # mypyc's shared runtime for the group: not a module's twin
+GROUP = "roverd._compiled"  # mypyc's group name (tools/build_native.py builds it)
+RUNTIME = f"{GROUP}__mypyc"  # the group's shared runtime: a compiled file, not a module's twin
 _decided = {"mode": "pure Python: install() not run"}
 
 

@@ -53,7 +53,7 @@ COMPILED: tuple[str, ...] = _native.COMPILED
 MODULES = tuple(module.replace(".", "/") + ".py" for module in COMPILED)
 MANIFEST = Path("roverd/native_manifest.json")
 CACHE = "build/mypyc-cache"
-GROUP = "roverd._compiled"  # the shared runtime: roverd/_compiled__mypyc, inside the package
+GROUP: str = _native.GROUP  # its shared runtime, roverd/_compiled__mypyc, is in the package
 
 
 def _compiler_missing() -> str:
