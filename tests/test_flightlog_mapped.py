@@ -36,9 +36,11 @@ def _wait(predicate: Callable[[], bool], timeout_s: float) -> bool:
 
 def _mapped(rec: FlightRecorder, timeout_s: float = 10.0) -> None:
     """Log and kick until the writer thread's first window is in use."""
-    # a copy preempted for 5 ms on a loaded machine hands over (as it should in the daemon);
-    # these tests are about the mapping, so none does here
+    # a copy preempted for 5 ms, or a write before the first window stalled for 50 ms, on a
+    # loaded machine hands over (as it should in the daemon) and no window is mapped after
+    # it; these tests are about the mapping, so neither does here (CI saw a 188 ms pwrite)
     rec.SLOW_COPY_S = 10.0
+    rec.SLOW_WRITE_S = 10.0
 
     i = 0
     deadline = time.monotonic() + timeout_s
