@@ -54,4 +54,5 @@ def solve_continuous_lyapunov(a: FloatArray, q: FloatArray) -> FloatArray:
     lhs = np.kron(eye, a.T) + np.kron(a.T, eye)
     p_vec = np.linalg.solve(lhs, -q.reshape(n * n, order="F"))
     p = p_vec.reshape(n, n, order="F")
-    return 0.5 * (p + p.T)
+    symmetric: FloatArray = 0.5 * (p + p.T)  # numpy 2.4's stubs type the sum as Any
+    return symmetric
