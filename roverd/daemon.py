@@ -116,7 +116,8 @@ class Daemon:
             cfg, self.nav, self.servo, self.link, self.scheduler, self.recorder, time.monotonic
         )
         self.post = PostTick()
-        self.rover.reporter.defer_to(self.post.submit)
+        self.rover.reporter.defer_to(self.post.submit, cfg.log.batch_ticks)
+        self.post.on_idle(self.rover.reporter.drain_log)
         self.notifier = Notifier()
         self.tick_errors = 0
         self.process_settings = ProcessSettings()
@@ -210,6 +211,7 @@ class Daemon:
             ticks=self.scheduler.ticks,
         )
         # the reports already handed over go out (and into the log) before their sinks close
+        self.rover.reporter.flush_log()
         closers = [self.post.close, self.link.close, self.servo.close, self.nav.close]
         if self.recorder is not None:
             closers.append(self.recorder.close)
@@ -218,6 +220,7 @@ class Daemon:
                 files=[str(p) for p in self.recorder.paths],
                 written=self.recorder.stats.written,
                 dropped=self.recorder.stats.dropped,
+                dropped_before_encoding=self.rover.reporter.log_dropped,
             )
         closers.append(self.process_settings.release)
         for closer in closers:

@@ -43,6 +43,7 @@ class PostTick:
         self.errors = 0
         self.done = 0
         self._jobs: deque[tuple[Job, Any]] = deque()
+        self._idle_calls: list[Callable[[], None]] = []
         self._stop = False
         self._wake_r, self._wake_w = os.pipe()
         os.set_blocking(self._wake_w, False)
@@ -55,6 +56,11 @@ class PostTick:
             self.dropped += 1
             return
         self._jobs.append((job, arg))  # deque.append is atomic: no lock on the loop's side
+
+    def on_idle(self, call: Callable[[], None]) -> None:
+        """Have the worker call ``call()`` when no kick came for ``IDLE_TIMEOUT_S`` (the loop
+        stopped ticking: stalled, or stopping), before it runs what is queued."""
+        self._idle_calls.append(call)
 
     def kick(self) -> None:
         """Wake the worker (call from the loop once the tick is done)."""
@@ -71,9 +77,19 @@ class PostTick:
             if select.select([self._wake_r], [], [], self.IDLE_TIMEOUT_S)[0]:
                 with contextlib.suppress(BlockingIOError, OSError):
                     os.read(self._wake_r, 4096)
+            else:
+                self._run_idle_calls()
             self.drain()
             if self._stop:
                 break
+
+    def _run_idle_calls(self) -> None:
+        for call in self._idle_calls:
+            try:
+                call()
+            except Exception as err:
+                self.errors += 1
+                log.error("post-tick idle call failed", error=repr(err), errors=self.errors)
 
     def drain(self) -> None:
         """Run every job queued so far, oldest first."""

@@ -10,6 +10,14 @@ tick did (immutable values, fresh copies); building the messages from it (the
 JSON, the status's model, the flight log's records) is a job for ``run``: at
 once by default (tests, tools), on the daemon's post-tick thread once
 :meth:`Reporter.defer_to` has been called (``roverd/posttick.py``).
+
+The flight log's records wait in one queue, in order, and are encoded
+``batch_ticks`` ticks at a time (``[log] batch_ticks``): on the post-tick
+thread each batch's first record runs with its code cold and the rest warm,
+where one record a tick ran cold every time. The price is what a process
+killed outright loses: the ticks of the batch not yet encoded. A loop that
+stops ticking (a stall, a stop) has its queue written by the post-tick
+thread's idle call (:meth:`Reporter.flush_log`) or at shutdown.
 """
 
 from __future__ import annotations
@@ -17,6 +25,7 @@ from __future__ import annotations
 import binascii
 import math
 import re
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
@@ -41,6 +50,8 @@ if TYPE_CHECKING:
     from roverd.rover import Rover
 
 Runner = Callable[[Callable[[Any], None], Any], None]
+LogItem = tuple[Callable[[Any], None], Any]
+LOG_QUEUE_LIMIT = 4096  # records waiting for the post-tick thread; beyond, dropped and counted
 _NO_STATE = VehicleState(math.nan, math.nan, math.nan, math.nan, math.nan)
 
 
@@ -91,15 +102,50 @@ class Reporter:
         self._status_every = max(1, round(rate / rover.cfg.zenoh.status_hz))
         self._status_phase = 1 % self._status_every if self._telemetry_every > 1 else 0
         self._run: Runner = run_now
+        self._log_queue: deque[LogItem] = deque()  # appended by the loop, drained by the runner
+        self._log_batch = 1
+        self._ticks_queued = 0
+        self.log_dropped = 0  # records the queue had no room for (a post-tick thread starved)
         self._channels = tuple(c.channel for c in rover.cals)
         self._pose_origin_key: tuple[Any, Any] = (None, None)
         # the daemon sets it once, before the loop starts (roverd.realtime.prepare_process)
         self.process: ProcessStatus | None = None
         self._pose_origin: dict[str, Any] | None = None
 
-    def defer_to(self, run: Runner) -> None:
-        """Build and hand over the messages through ``run(job, arg)`` (the post-tick thread)."""
+    def defer_to(self, run: Runner, batch_ticks: int = 1) -> None:
+        """Build and hand over the messages through ``run(job, arg)`` (the post-tick thread),
+        the flight log's ``batch_ticks`` ticks at a time."""
         self._run = run
+        self._log_batch = max(1, batch_ticks)
+
+    def flush_log(self) -> None:
+        """Hand the records still queued to the runner (from the loop's side, at a stop)."""
+        if self._log_queue:
+            self._ticks_queued = 0
+            self._run(self._drain_log, None)
+
+    def _queue_log(self, job: Callable[[Any], None], arg: Any, tick: bool = False) -> None:
+        queue = self._log_queue
+        if len(queue) >= LOG_QUEUE_LIMIT:
+            self.log_dropped += 1
+            return
+        queue.append((job, arg))  # deque.append is atomic: the runner's popleft needs no lock
+        if tick:
+            self._ticks_queued += 1
+        if self._ticks_queued >= self._log_batch or self._log_batch == 1:
+            self._ticks_queued = 0
+            self._run(self._drain_log, None)
+
+    def drain_log(self) -> None:
+        """Encode every record queued so far, oldest first, on the runner's thread (the
+        post-tick thread's idle call: a loop that stopped ticking leaves none waiting)."""
+        queue = self._log_queue
+        while queue:
+            job, arg = queue.popleft()
+            job(arg)
+
+    def _drain_log(self, _: Any) -> None:
+        self.drain_log()
 
     def sample_age(self, age_s: float | None) -> None:
         """The age at actuation of the sample a tick acted on (None: it acted on none)."""
@@ -121,9 +167,10 @@ class Reporter:
                 run(self._publish_telemetry, snap)
                 rover.counters.telemetry_published += 1
             if recorder is not None:
-                run(self._log_tick, snap)
+                self._queue_log(self._log_tick, snap, tick=True)
                 if ticks % POSE_EVERY_TICKS == 0 and rover.state is not None:
-                    run(self._log_pose, (now_s, rover.state, rover.origin, rover.origin_source))
+                    pose = (now_s, rover.state, rover.origin, rover.origin_source)
+                    self._queue_log(self._log_pose, pose)
         # the status (the dearest message) goes out on a tick without telemetry when it can
         if link is not None and ticks % self._status_every == self._status_phase:
             run(self._publish_status, self._status_parts(now_s))
@@ -131,7 +178,7 @@ class Reporter:
     def record(self, topic: str, t_ns: int, record: dict[str, Any]) -> None:
         """A record for the flight log (commands, presence), handed over like the tick's."""
         if self.rover.recorder is not None:
-            self._run(self._log_record, (topic, t_ns, record))
+            self._queue_log(self._log_record, (topic, t_ns, record))
 
     def snapshot(self, now_s: float, dt: float) -> TickSnapshot:
         rover = self.rover

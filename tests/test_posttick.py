@@ -9,6 +9,9 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import pytest
+
+from roverd import reporting
 from roverd.flightlog import FlightRecorder
 from roverd.flightlog_reader import read_log
 from roverd.posttick import PostTick
@@ -115,3 +118,93 @@ def test_close_runs_what_was_queued() -> None:
         post.submit(seen.append, k)
     post.close()
     assert seen == [0, 1, 2, 3, 4]
+
+
+def _drain_jobs(rig: Rig, jobs: list[tuple[Callable[[Any], None], Any]]) -> int:
+    drain = rig.rover.reporter._drain_log
+    return sum(1 for job, _ in jobs if job == drain)
+
+
+def test_batched_log_equals_the_log_written_each_tick(tmp_path: Path) -> None:
+    """Tick records encoded ten at a time (with the commands and poses between them, in
+    order) make the same log as one at a time; the batches are what is handed over."""
+    logs = []
+    for batch in (1, 10):
+        rig = Rig()
+        path = tmp_path / f"log-{batch}.mcap"
+        rig.rover.recorder = FlightRecorder(path, {"source": "test"}, "")
+        jobs: list[tuple[Callable[[Any], None], Any]] = []
+        rig.rover.reporter.defer_to(_collect_into(jobs), batch_ticks=batch)
+        ticks0 = rig.rover.ticks
+        _drive(rig)
+        ticks = rig.rover.ticks - ticks0
+        drains = _drain_jobs(rig, jobs)
+        if batch == 1:
+            assert drains >= ticks
+        else:  # one a batch, none for the commands between them
+            assert ticks // batch <= drains <= ticks // batch + 1
+        rig.rover.reporter.flush_log()  # the ticks of the last, unfinished batch
+        for job, arg in jobs:
+            job(arg)
+        rig.rover.recorder.close()
+        logs.append(_records(path))
+    assert {"/tick", "/command", "/pose"} <= {topic for topic, _, _ in logs[0]}
+    assert logs[0] == logs[1]
+
+
+def test_a_batch_is_handed_over_when_full_and_not_before(tmp_path: Path) -> None:
+    rig = Rig()
+    path = tmp_path / "log.mcap"
+    rig.rover.recorder = FlightRecorder(path, {"source": "test"}, "")
+    jobs: list[tuple[Callable[[Any], None], Any]] = []
+    rig.rover.reporter.defer_to(_collect_into(jobs), batch_ticks=5)
+    rig.run(0.04)
+    assert _drain_jobs(rig, jobs) == 0
+    rig.run(0.01)
+    assert _drain_jobs(rig, jobs) == 1
+    for job, arg in jobs:
+        job(arg)
+    rig.rover.recorder.close()
+    assert [topic for topic, _, _ in _records(path)].count("/tick") == 5
+
+
+def test_the_idle_call_writes_the_records_of_a_loop_that_stopped(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A loop that stalls (or stops) mid-batch: the post-tick thread's idle call encodes its
+    queued ticks, so a process killed then (the watchdog's kill) has them in its log."""
+    monkeypatch.setattr(PostTick, "IDLE_TIMEOUT_S", 0.05)
+    rig = Rig()
+    path = tmp_path / "log.mcap"
+    recorder = FlightRecorder(path, {"source": "test"}, "")
+    rig.rover.recorder = recorder
+    post = PostTick()
+    try:
+        rig.rover.reporter.defer_to(post.submit, batch_ticks=50)
+        post.on_idle(rig.rover.reporter.drain_log)
+        rig.run(0.03)  # three ticks, no kick: the batch is not full
+        deadline = time.monotonic() + 10.0
+        while recorder.stats.written < 3 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert recorder.stats.written >= 3
+    finally:
+        post.close()
+        recorder.close()
+    assert [topic for topic, _, _ in _records(path)].count("/tick") == 3
+
+
+def test_records_beyond_the_queue_are_dropped_and_counted(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A runner that never runs (a starved post-tick thread) does not grow the queue without
+    bound: beyond its limit a record is dropped and counted."""
+    monkeypatch.setattr(reporting, "LOG_QUEUE_LIMIT", 8)
+    rig = Rig()
+    rig.rover.recorder = FlightRecorder(tmp_path / "log.mcap", {"source": "test"}, "")
+    rig.rover.reporter.defer_to(lambda job, arg: None, batch_ticks=5)
+    try:
+        rig.run(0.2)  # 20 ticks, each a record (and a pose every 20th)
+        assert len(rig.rover.reporter._log_queue) == 8
+        assert rig.rover.reporter.log_dropped >= 20 - 8
+    finally:
+        rig.rover.recorder.close()

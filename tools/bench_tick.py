@@ -97,7 +97,7 @@ def run(
             rover.tick(t)
         assert str(rover.mode) == "PATH", rover.modes.last_transition
         if post is not None:  # as the daemon: the reports are built after the tick
-            rover.reporter.defer_to(post.submit)
+            rover.reporter.defer_to(post.submit, rover.cfg.log.batch_ticks)
         gc.collect()
         gc.freeze()
         times = []
@@ -129,6 +129,7 @@ def run(
             if sleep_s > 0:
                 pause(sleep_s)
         if post is not None:
+            rover.reporter.flush_log()
             post.close()
         cpu = time.process_time() - cpu0
         if recorder:
