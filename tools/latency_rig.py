@@ -534,7 +534,7 @@ def main() -> int:
         f"{args.realtime}): exec p50/p99/max {loop.get('exec_time_us')} us, sample age at "
         f"actuation p50/p99/max {loop.get('sample_age_ms')} ms, "
         f"sample ticks {loop.get('sample_ticks')} of {loop.get('ticks')}, "
-        f"overruns {loop.get('overruns')}"
+        f"overruns {loop.get('overruns')}, failsafes {loop.get('failsafes_by_reason')}"
     )
     rtt = sorted(result.round_trips_ms)
     if rtt:
