@@ -263,9 +263,10 @@ class LogConfig(_Frozen):
     max_total_mb: Annotated[float, Field(gt=0.0, le=10_000_000.0)] = 4096.0
     queue_size: Annotated[int, Field(ge=16, le=1_000_000)] = 8192
     # tick records encoded this many at a time on the post-tick thread (the first of each
-    # batch runs cold, the rest warm); a process killed outright loses at most this many
-    # ticks less one, a loop that stops ticking none (roverd.reporting)
-    batch_ticks: Annotated[int, Field(ge=1, le=100)] = 10
+    # batch runs cold, the rest warm): cheaper, but a process killed outright loses up to
+    # this many ticks less one (a loop that stops ticking, none). 1: none lost to a kill -9,
+    # as tests/test_faults.py holds the shipped daemon to (roverd.reporting)
+    batch_ticks: Annotated[int, Field(ge=1, le=100)] = 1
 
     @model_validator(mode="after")
     def _total_holds_a_file(self) -> Self:
