@@ -5,7 +5,8 @@ Method (recorder cost):
   fake rover, real-time priority off unless ``--realtime N``, the CPU wake-up
   latency request off unless ``--cpu-dma-latency-us N``), the rover following a straight path in
   PATH mode at 100 Hz with telemetry at 50 Hz and one heartbeat every 0.5 s,
-  ``[log] enabled = false`` ("off") or ``true`` ("on"); after 2 s past
+  ``[log] enabled = false`` ("off") or ``true`` ("on", with ``[log]
+  batch_ticks`` from ``--batch-ticks``, default 1 as shipped); after 2 s past
   start-up, a window of ``--seconds``;
 - alternation: ``--repeats`` pairs, in the order off on, on off, off on, ...
   (each pair reversed from the last, so a drift of the machine's load over
@@ -56,7 +57,7 @@ adaptive) and the controller replay over it, simulated seconds per wall
 second, and whether it matched exactly.
 
     python -m roverd.tools.bench_recorder [--seconds 20] [--repeats 5] [--burn-us 0] [--no-replay]
-        [--realtime 20] [--cpu-dma-latency-us 0]
+        [--realtime 20] [--cpu-dma-latency-us 0] [--batch-ticks 1]
     python -m roverd.tools.bench_recorder --parts [--seconds 20]
 """
 
@@ -168,10 +169,14 @@ def _command(gs: Any, cmd: dict[str, Any]) -> None:
     raise AssertionError(f"{cmd['type']}: {answer.reason}")
 
 
-def measure_run(seconds: float, log_enabled: bool, loop: dict[str, Any] | None = None) -> Run:
+def measure_run(
+    seconds: float, log_enabled: bool, loop: dict[str, Any] | None = None, batch_ticks: int = 1
+) -> Run:
     """One HIL run driving PATH; the daemon's CPU by thread group over ``seconds``;
-    ``loop``: the daemon's ``[loop]`` settings beyond the demo's (no privileges)."""
-    overrides: dict[str, Any] = {"log": {"enabled": log_enabled}, "loop": loop or {}}
+    ``loop``: the daemon's ``[loop]`` settings beyond the demo's (no privileges);
+    ``batch_ticks``: the recorder's ``[log] batch_ticks``."""
+    log = {"enabled": log_enabled, "batch_ticks": batch_ticks}
+    overrides: dict[str, Any] = {"log": log, "loop": loop or {}}
     with fake_rover(overrides, "bench") as rover:
         gs, pid = rover.gs, rover.daemon.pid
         wait_for_rover(gs, 20.0)
@@ -293,7 +298,11 @@ def write_floor(n: int = 400, size: int = 1140) -> tuple[float, float]:
 
 
 def measure(
-    seconds: float, repeats: int, burn_us: float = 0.0, loop: dict[str, Any] | None = None
+    seconds: float,
+    repeats: int,
+    burn_us: float = 0.0,
+    loop: dict[str, Any] | None = None,
+    batch_ticks: int = 1,
 ) -> list[Run]:
     """``repeats`` pairs of runs, off and on, each pair in the reverse order of the last."""
     runs: list[Run] = []
@@ -301,9 +310,9 @@ def measure(
         for enabled in (False, True) if k % 2 == 0 else (True, False):
             if enabled and burn_us > 0:
                 with burning_recorder(burn_us):
-                    runs.append(measure_run(seconds, True, loop))
+                    runs.append(measure_run(seconds, True, loop, batch_ticks))
             else:
-                runs.append(measure_run(seconds, enabled, loop))
+                runs.append(measure_run(seconds, enabled, loop, batch_ticks))
     return runs
 
 
@@ -401,6 +410,9 @@ def main() -> int:
     parser.add_argument("--no-replay", action="store_true", help="skip the replay figure")
     parser.add_argument("--parts", action="store_true", help="time the record side's calls")
     parser.add_argument("--realtime", type=int, default=0, help="the daemon's SCHED_FIFO priority")
+    parser.add_argument(
+        "--batch-ticks", type=int, default=1, help="the recorder's [log] batch_ticks"
+    )
     add_cpu_dma_latency_argument(parser)
     args = parser.parse_args()
     print(f"roverd's controller and simulator modules: {native.mode()}")
@@ -417,7 +429,7 @@ def main() -> int:
             + " ".join(f"{x:.2f}" for x in os.getloadavg())
         )
         return 0
-    runs = measure(args.seconds, args.repeats, args.burn_us, loop)
+    runs = measure(args.seconds, args.repeats, args.burn_us, loop, args.batch_ticks)
     for r in runs:
         print(
             f"  recorder {'on ' if r.log_enabled else 'off'}: {r.ticks:.0f} ticks in "
