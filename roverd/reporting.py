@@ -12,12 +12,13 @@ once by default (tests, tools), on the daemon's post-tick thread once
 :meth:`Reporter.defer_to` has been called (``roverd/posttick.py``).
 
 The flight log's records wait in one queue, in order, and are encoded
-``batch_ticks`` ticks at a time (``[log] batch_ticks``): on the post-tick
-thread each batch's first record runs with its code cold and the rest warm,
-where one record a tick ran cold every time. The price is what a process
-killed outright loses: the ticks of the batch not yet encoded. A loop that
-stops ticking (a stall, a stop) has its queue written by the post-tick
-thread's idle call (:meth:`Reporter.flush_log`) or at shutdown.
+``batch_ticks`` ticks at a time (``[log] batch_ticks``, 1 as shipped): on the
+post-tick thread a batch's records run one after another, so that all but the
+first find their code warm, where one record a tick runs cold every time. The
+price is what a process killed outright loses: the ticks of the batch not yet
+encoded. A loop that stops ticking (a stall) has its queue encoded by the
+post-tick thread's idle call (:meth:`Reporter.drain_log`), and a stopping one
+hands it over at shutdown (:meth:`Reporter.flush_log`).
 """
 
 from __future__ import annotations
