@@ -117,7 +117,7 @@ class Daemon:
         )
         self.post = PostTick()
         self.rover.reporter.defer_to(self.post.submit, cfg.log.batch_ticks)
-        self.post.on_idle(self.rover.reporter.drain_log)
+        self.post.on_idle(self.rover.reporter.log.drain)
         self.notifier = Notifier()
         self.tick_errors = 0
         self.process_settings = ProcessSettings()
@@ -200,6 +200,11 @@ class Daemon:
         except Exception as err:
             log.error("could not write neutral pulses", error=repr(err))
 
+    def _encode_log_left(self) -> None:
+        """Records the worker did not get to (it is gone, or its queue was full): here."""
+        if not self.post.alive:
+            self.rover.reporter.log.drain()
+
     def shutdown(self) -> None:
         self.notifier.stopping()
         now_s = time.monotonic()
@@ -211,20 +216,28 @@ class Daemon:
             ticks=self.scheduler.ticks,
         )
         # the reports already handed over go out (and into the log) before their sinks close
-        self.rover.reporter.flush_log()
-        closers = [self.post.close, self.link.close, self.servo.close, self.nav.close]
+        self.rover.reporter.log.flush()
+        closers = [
+            self.post.close,
+            self._encode_log_left,
+            self.link.close,
+            self.servo.close,
+            self.nav.close,
+        ]
         if self.recorder is not None:
             closers.append(self.recorder.close)
-            log.info(
-                "flight log closed",
-                files=[str(p) for p in self.recorder.paths],
-                written=self.recorder.stats.written,
-                dropped=self.recorder.stats.dropped,
-                dropped_before_encoding=self.rover.reporter.log_dropped,
-            )
         closers.append(self.process_settings.release)
         for closer in closers:
             try:
                 closer()
             except Exception as err:
                 log.error("close failed", error=repr(err))
+        if self.recorder is not None:  # the figures once the last records are in
+            log.info(
+                "flight log closed",
+                files=[str(p) for p in self.recorder.paths],
+                written=self.recorder.stats.written,
+                dropped=self.recorder.stats.dropped,
+                dropped_before_encoding=self.rover.reporter.log.dropped,
+                record_errors=self.rover.reporter.log.errors,
+            )

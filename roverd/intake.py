@@ -15,8 +15,8 @@ from typing import TYPE_CHECKING
 
 import structlog
 
+from roverd.logfeed import ns
 from roverd.messages import CommandReply
-from roverd.reporting import ns
 
 if TYPE_CHECKING:
     from roverd.rover import Rover

@@ -32,6 +32,12 @@ from roverd.osthread import name_this_thread
 
 log = structlog.get_logger("roverd")
 Job = Callable[[Any], None]
+Runner = Callable[[Job, Any], None]  # how a job is run: at once, or on the worker (submit)
+
+
+def run_now(job: Job, arg: Any) -> None:
+    """The runner without a worker (tests, tools): the job runs in the caller."""
+    job(arg)
 
 
 class PostTick:
@@ -71,6 +77,11 @@ class PostTick:
     def thread_id(self) -> int | None:
         return self._thread.native_id
 
+    @property
+    def alive(self) -> bool:
+        """The worker runs (False once closed, or if it never stopped within close's wait)."""
+        return self._thread.is_alive()
+
     def _run(self) -> None:
         name_this_thread(self._thread.name)
         while True:
@@ -81,6 +92,9 @@ class PostTick:
                 self._run_idle_calls()
             self.drain()
             if self._stop:
+                # a job submitted just before close set the flag may have come after the
+                # drain above found the queue empty: run it too
+                self.drain()
                 break
 
     def _run_idle_calls(self) -> None:
@@ -88,8 +102,7 @@ class PostTick:
             try:
                 call()
             except Exception as err:
-                self.errors += 1
-                log.error("post-tick idle call failed", error=repr(err), errors=self.errors)
+                self._count_error("post-tick idle call failed", err)
 
     def drain(self) -> None:
         """Run every job queued so far, oldest first."""
@@ -99,10 +112,13 @@ class PostTick:
             try:
                 job(arg)
             except Exception as err:
-                self.errors += 1
-                if self.errors == 1 or self.errors % 100 == 0:
-                    log.error("post-tick job failed", error=repr(err), errors=self.errors)
+                self._count_error("post-tick job failed", err)
             self.done += 1
+
+    def _count_error(self, event: str, err: Exception) -> None:
+        self.errors += 1
+        if self.errors == 1 or self.errors % 100 == 0:
+            log.error(event, error=repr(err), errors=self.errors)
 
     def close(self, timeout_s: float = 5.0) -> None:
         """Run what is queued, stop the worker."""

@@ -1,41 +1,29 @@
-"""What the rover reports: telemetry, status and the flight log's tick record.
+"""What the rover reports: telemetry and status, and the flight log through its feed.
 
 :class:`Reporter` reads the state a :class:`~roverd.rover.Rover` tick left
 behind and builds the messages from it; it decides nothing about the rover.
 It owns the cadence of publishing (telemetry and status every so many
-ticks) and the statistics the status carries (sample age).
+ticks) and the statistics the status carries (sample age); the flight log's
+records are its :class:`~roverd.logfeed.LogFeed`'s (``Reporter.log``).
 
 In the tick, :meth:`Reporter.after_tick` only takes a snapshot of what the
 tick did (immutable values, fresh copies); building the messages from it (the
 JSON, the status's model, the flight log's records) is a job for ``run``: at
 once by default (tests, tools), on the daemon's post-tick thread once
 :meth:`Reporter.defer_to` has been called (``roverd/posttick.py``).
-
-The flight log's records wait in one queue, in order, and are encoded
-``batch_ticks`` ticks at a time (``[log] batch_ticks``, 1 as shipped): on the
-post-tick thread a batch's records run one after another, so that all but the
-first find their code warm, where one record a tick runs cold every time. The
-price is what a process killed outright loses: the ticks of the batch not yet
-encoded. A loop that stops ticking (a stall) has its queue encoded by the
-post-tick thread's idle call (:meth:`Reporter.drain_log`), and a stopping one
-hands it over at shutdown (:meth:`Reporter.flush_log`).
 """
 
 from __future__ import annotations
 
-import binascii
 import math
 import re
-from collections import deque
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import orjson
 
 from roverd.control.types import ActuatorOutputs, Command, Diagnostics, VehicleState
-from roverd.foxglove_schemas import pose_messages
-from roverd.logformat import POSE_EVERY_TICKS
+from roverd.logfeed import LogFeed, origin_of
 from roverd.messages import (
     SCHEMA_VERSION,
     LoopStats,
@@ -45,19 +33,13 @@ from roverd.messages import (
     Status,
     Telemetry,
 )
+from roverd.posttick import Runner, run_now
 from roverd.timing import SAMPLE_AGE_EDGES_MS, Histogram, RollingStats
 
 if TYPE_CHECKING:
     from roverd.rover import Rover
 
-Runner = Callable[[Callable[[Any], None], Any], None]
-LogItem = tuple[Callable[[Any], None], Any]
-LOG_QUEUE_LIMIT = 4096  # records waiting for the post-tick thread; beyond, dropped and counted
 _NO_STATE = VehicleState(math.nan, math.nan, math.nan, math.nan, math.nan)
-
-
-def run_now(job: Callable[[Any], None], arg: Any) -> None:
-    job(arg)
 
 
 @dataclass(slots=True)
@@ -103,50 +85,16 @@ class Reporter:
         self._status_every = max(1, round(rate / rover.cfg.zenoh.status_hz))
         self._status_phase = 1 % self._status_every if self._telemetry_every > 1 else 0
         self._run: Runner = run_now
-        self._log_queue: deque[LogItem] = deque()  # appended by the loop, drained by the runner
-        self._log_batch = 1
-        self._ticks_queued = 0
-        self.log_dropped = 0  # records the queue had no room for (a post-tick thread starved)
+        self.log = LogFeed(rover)  # the flight log's records
         self._channels = tuple(c.channel for c in rover.cals)
-        self._pose_origin_key: tuple[Any, Any] = (None, None)
         # the daemon sets it once, before the loop starts (roverd.realtime.prepare_process)
         self.process: ProcessStatus | None = None
-        self._pose_origin: dict[str, Any] | None = None
 
     def defer_to(self, run: Runner, batch_ticks: int = 1) -> None:
         """Build and hand over the messages through ``run(job, arg)`` (the post-tick thread),
         the flight log's ``batch_ticks`` ticks at a time."""
         self._run = run
-        self._log_batch = max(1, batch_ticks)
-
-    def flush_log(self) -> None:
-        """Hand the records still queued to the runner (from the loop's side, at a stop)."""
-        if self._log_queue:
-            self._ticks_queued = 0
-            self._run(self._drain_log, None)
-
-    def _queue_log(self, job: Callable[[Any], None], arg: Any, tick: bool = False) -> None:
-        queue = self._log_queue
-        if len(queue) >= LOG_QUEUE_LIMIT:
-            self.log_dropped += 1
-            return
-        queue.append((job, arg))  # deque.append is atomic: the runner's popleft needs no lock
-        if tick:
-            self._ticks_queued += 1
-        if self._ticks_queued >= self._log_batch or self._log_batch == 1:
-            self._ticks_queued = 0
-            self._run(self._drain_log, None)
-
-    def drain_log(self) -> None:
-        """Encode every record queued so far, oldest first, on the runner's thread (the
-        post-tick thread's idle call: a loop that stopped ticking leaves none waiting)."""
-        queue = self._log_queue
-        while queue:
-            job, arg = queue.popleft()
-            job(arg)
-
-    def _drain_log(self, _: Any) -> None:
-        self.drain_log()
+        self.log.defer_to(run, batch_ticks)
 
     def sample_age(self, age_s: float | None) -> None:
         """The age at actuation of the sample a tick acted on (None: it acted on none)."""
@@ -168,10 +116,7 @@ class Reporter:
                 run(self._publish_telemetry, snap)
                 rover.counters.telemetry_published += 1
             if recorder is not None:
-                self._queue_log(self._log_tick, snap, tick=True)
-                if ticks % POSE_EVERY_TICKS == 0 and rover.state is not None:
-                    pose = (now_s, rover.state, rover.origin, rover.origin_source)
-                    self._queue_log(self._log_pose, pose)
+                self.log.after_tick(snap)
         # the status (the dearest message) goes out on a tick without telemetry when it can
         if link is not None and ticks % self._status_every == self._status_phase:
             run(self._publish_status, self._status_parts(now_s))
@@ -179,7 +124,7 @@ class Reporter:
     def record(self, topic: str, t_ns: int, record: dict[str, Any]) -> None:
         """A record for the flight log (commands, presence), handed over like the tick's."""
         if self.rover.recorder is not None:
-            self._queue_log(self._log_record, (topic, t_ns, record))
+            self.log.record(topic, t_ns, record)
 
     def snapshot(self, now_s: float, dt: float) -> TickSnapshot:
         rover = self.rover
@@ -224,36 +169,8 @@ class Reporter:
         if link is not None:
             link.publish_status(self._status_from(parts).model_dump_json(by_alias=True).encode())
 
-    def _log_tick(self, snap: TickSnapshot) -> None:
-        recorder = self.rover.recorder
-        if recorder is not None:
-            t_ns = round(snap.t_s * 1e9)  # ns() written out: a call fewer, cold
-            recorder.log("/tick", t_ns if t_ns > 0 else 0, self._tick_record(snap))
-
-    def _log_record(self, item: tuple[str, int, dict[str, Any]]) -> None:
-        recorder = self.rover.recorder
-        if recorder is not None:
-            recorder.log(*item)
-
-    def _log_pose(self, item: tuple[float, VehicleState, Any, Any]) -> None:
-        """The pose in Foxglove's well-known schemas, for its 3D and Map panels."""
-        now_s, state, latlon, source = item
-        recorder = self.rover.recorder
-        if recorder is None:
-            return
-        if (latlon, source) != self._pose_origin_key:  # the model built once per origin
-            origin = _origin(latlon, source)
-            self._pose_origin = None if origin is None else origin.model_dump()
-            self._pose_origin_key = (latlon, source)
-        t_ns = ns(now_s)
-        log = recorder.log
-        for topic, pose in pose_messages(
-            t_ns, state.north_m, state.east_m, state.heading_rad, self._pose_origin
-        ).items():
-            log(topic, t_ns, pose)
-
     def origin(self) -> Origin | None:
-        return _origin(self.rover.origin, self.rover.origin_source)
+        return origin_of(self.rover.origin, self.rover.origin_source)
 
     def publish(self, now_s: float) -> None:
         rover = self.rover
@@ -440,80 +357,13 @@ class Reporter:
                 "nav420": finite_dict(slots(parts["nav420"])),
                 "maestro": finite_dict(slots(parts["maestro"])),
                 "loop": self._loop_stats(parts["loop"]),
-                "origin": _origin(origin, source),
+                "origin": origin_of(origin, source),
             }
         )
 
     def tick_record(self, now_s: float, dt: float) -> dict[str, Any]:
         """Everything the tick did, flat, for the flight log (``roverd.logformat.TICK_FIELDS``)."""
-        return self._tick_record(self.snapshot(now_s, dt))
-
-    def _tick_record(self, snap: TickSnapshot) -> dict[str, Any]:
-        # One flat literal, not state_fields/diagnostics_fields merged: on the post-tick
-        # thread the code runs cold every tick, where each call and merge costs several
-        # times its warm price (34 us against 3 us in all, measured); the same record
-        # (tests/test_flightlog.py holds it equal to the composed one).
-        raw = snap.nav_raw
-        cmd = snap.command
-        s = snap.state
-        d = snap.diagnostics
-        targets = snap.targets
-        ft, rt, fs, rs = self._channels
-        return {
-            "t_s": snap.t_s,
-            "tick": snap.tick,
-            "dt_s": snap.dt_s,
-            "mode": str(snap.mode),
-            "hold_stopped": snap.hold_stopped,
-            "failsafes": snap.failsafes,
-            "state_valid": s is not None,
-            "speed_m_s": s.speed_m_s if s else None,
-            "heading_rad": s.heading_rad if s else None,
-            "yaw_rate_rad_s": s.yaw_rate_rad_s if s else None,
-            "north_m": s.north_m if s else None,
-            "east_m": s.east_m if s else None,
-            "speed_cmd_m_s": cmd.speed_m_s,
-            "heading_cmd_rad": cmd.heading_rad,
-            "speed_ref_m_s": d.speed_ref_m_s,
-            "speed_ref_accel_m_s2": d.speed_ref_accel_m_s2,
-            "heading_ref_rad": d.heading_ref_rad,
-            "yaw_rate_ref_rad_s": d.yaw_rate_ref_rad_s,
-            "yaw_accel_ref_rad_s2": d.yaw_accel_ref_rad_s2,
-            "speed_error_m_s": d.speed_error_m_s,
-            "heading_error_rad": d.heading_error_rad,
-            "yaw_rate_error_rad_s": d.yaw_rate_error_rad_s,
-            "pseudo_control_speed_m_s2": d.pseudo_control_speed_m_s2,
-            "pseudo_control_yaw_rad_s2": d.pseudo_control_yaw_rad_s2,
-            "nn_speed_m_s2": d.nn_speed_m_s2,
-            "nn_yaw_rad_s2": d.nn_yaw_rad_s2,
-            "weight_norm_speed": d.weight_norm_speed,
-            "weight_norm_yaw": d.weight_norm_yaw,
-            "hedge_speed_m_s2": d.hedge_speed_m_s2,
-            "hedge_yaw_rad_s2": d.hedge_yaw_rad_s2,
-            "throttle_saturated": d.throttle_saturated,
-            "steer_saturated": d.steer_saturated,
-            "adapting": snap.adapting,
-            "outputs": list(snap.outputs.as_tuple()),
-            "pulses_us": [
-                targets.get(ft, 0) / 4.0,
-                targets.get(rt, 0) / 4.0,
-                targets.get(fs, 0) / 4.0,
-                targets.get(rs, 0) / 4.0,
-            ],
-            "servo_connected": snap.servo_connected,
-            "period_error_us": snap.period_error_us,
-            "exec_time_us": snap.exec_time_us,
-            "by_sample": snap.by_sample,
-            "sample_age_us": snap.sample_age_us,
-            # binascii, not base64.b64encode (a Python wrapper round it: a call more, cold)
-            "nav420_raw_b64": binascii.b2a_base64(raw, newline=False).decode() if raw else "",
-        }
-
-
-def _origin(latlon: tuple[float, float] | None, source: Any) -> Origin | None:
-    if latlon is None:
-        return None
-    return Origin(lat_deg=math.degrees(latlon[0]), lon_deg=math.degrees(latlon[1]), source=source)
+        return self.log.tick_record(self.snapshot(now_s, dt))
 
 
 def failsafe_kind(reason: str) -> str:
@@ -527,11 +377,6 @@ def failsafe_kind(reason: str) -> str:
     if len(parts) > 1 and " " not in parts[0] and parts[1]:
         return f"{parts[0]}: {parts[1]}"
     return parts[0] or reason[:40]
-
-
-def ns(t_s: float) -> int:
-    """Seconds to the flight log's integer nanoseconds (never negative)."""
-    return max(0, round(t_s * 1e9))
 
 
 def slots(obj: object) -> dict[str, Any]:

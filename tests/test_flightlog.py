@@ -270,7 +270,7 @@ def test_the_daemons_flat_tick_record_is_the_composed_one() -> None:
             "sample_age_us": snap.sample_age_us,
             "nav420_raw_b64": "VVVyYXc=",
         }
-        flat = reporter._tick_record(snap)
+        flat = reporter.log.tick_record(snap)
         assert list(flat) == list(composed) and set(flat) == set(TICK_FIELDS)
         assert flat == composed
         assert flat["state_valid"] is (state is not None)

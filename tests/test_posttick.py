@@ -11,7 +11,7 @@ from typing import Any
 
 import pytest
 
-from roverd import reporting
+from roverd import logfeed
 from roverd.flightlog import FlightRecorder
 from roverd.flightlog_reader import read_log
 from roverd.posttick import PostTick
@@ -121,34 +121,47 @@ def test_close_runs_what_was_queued() -> None:
 
 
 def _drain_jobs(rig: Rig, jobs: list[tuple[Callable[[Any], None], Any]]) -> int:
-    drain = rig.rover.reporter._drain_log
+    drain = rig.rover.reporter.log._drain
     return sum(1 for job, _ in jobs if job == drain)
 
 
 def test_batched_log_equals_the_log_written_each_tick(tmp_path: Path) -> None:
     """Tick records encoded ten at a time (with the commands and poses between them, in
-    order) make the same log as one at a time; the batches are what is handed over."""
+    order) make the same log as one at a time. Each hand-over runs at once, between the
+    ticks, so the batches interleave with the queueing; the last, unfinished batch is
+    written only by the flush at the stop."""
     logs = []
     for batch in (1, 10):
         rig = Rig()
         path = tmp_path / f"log-{batch}.mcap"
         rig.rover.recorder = FlightRecorder(path, {"source": "test"}, "")
-        jobs: list[tuple[Callable[[Any], None], Any]] = []
-        rig.rover.reporter.defer_to(_collect_into(jobs), batch_ticks=batch)
+        drains = [0]
+        drain = rig.rover.reporter.log._drain
+
+        def run_counting(
+            job: Callable[[Any], None],
+            arg: Any,
+            drains: list[int] = drains,
+            drain: Callable[[Any], None] = drain,
+        ) -> None:
+            drains[0] += job == drain
+            job(arg)
+
+        rig.rover.reporter.defer_to(run_counting, batch_ticks=batch)
         ticks0 = rig.rover.ticks
         _drive(rig)
         ticks = rig.rover.ticks - ticks0
-        drains = _drain_jobs(rig, jobs)
+        assert ticks % batch or batch == 1  # a batch is left unfinished at the stop
         if batch == 1:
-            assert drains >= ticks
+            assert drains[0] >= ticks
         else:  # one a batch, none for the commands between them
-            assert ticks // batch <= drains <= ticks // batch + 1
-        rig.rover.reporter.flush_log()  # the ticks of the last, unfinished batch
-        for job, arg in jobs:
-            job(arg)
+            assert drains[0] == ticks // batch
+        rig.rover.reporter.log.flush()
         rig.rover.recorder.close()
         logs.append(_records(path))
     assert {"/tick", "/command", "/pose"} <= {topic for topic, _, _ in logs[0]}
+    times = [t_ns for _, t_ns, _ in logs[1]]
+    assert times == sorted(times)  # each command and pose in its tick's place
     assert logs[0] == logs[1]
 
 
@@ -181,7 +194,7 @@ def test_the_idle_call_writes_the_records_of_a_loop_that_stopped(
     post = PostTick()
     try:
         rig.rover.reporter.defer_to(post.submit, batch_ticks=50)
-        post.on_idle(rig.rover.reporter.drain_log)
+        post.on_idle(rig.rover.reporter.log.drain)
         rig.run(0.03)  # three ticks, no kick: the batch is not full
         deadline = time.monotonic() + 10.0
         while recorder.stats.written < 3 and time.monotonic() < deadline:
@@ -198,13 +211,38 @@ def test_records_beyond_the_queue_are_dropped_and_counted(
 ) -> None:
     """A runner that never runs (a starved post-tick thread) does not grow the queue without
     bound: beyond its limit a record is dropped and counted."""
-    monkeypatch.setattr(reporting, "LOG_QUEUE_LIMIT", 8)
+    monkeypatch.setattr(logfeed, "QUEUE_LIMIT", 8)
     rig = Rig()
     rig.rover.recorder = FlightRecorder(tmp_path / "log.mcap", {"source": "test"}, "")
     rig.rover.reporter.defer_to(lambda job, arg: None, batch_ticks=5)
     try:
         rig.run(0.2)  # 20 ticks, each a record (and a pose every 20th)
-        assert len(rig.rover.reporter._log_queue) == 8
-        assert rig.rover.reporter.log_dropped >= 20 - 8
+        # a tick's pose goes in with its tick: one over the limit at most
+        assert 8 <= len(rig.rover.reporter.log._queue) <= 9
+        assert rig.rover.reporter.log.dropped >= 20 - 9
     finally:
         rig.rover.recorder.close()
+
+
+def test_a_record_that_raises_is_counted_and_the_rest_of_its_batch_written(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    rig = Rig()
+    path = tmp_path / "log.mcap"
+    rig.rover.recorder = FlightRecorder(path, {"source": "test"}, "")
+    feed = rig.rover.reporter.log
+    built = feed.tick_record
+    calls = [0]
+
+    def third_one_raises(snap: Any) -> dict[str, Any]:
+        calls[0] += 1
+        if calls[0] == 3:
+            raise ValueError("a record that cannot be built")
+        return built(snap)
+
+    monkeypatch.setattr(feed, "tick_record", third_one_raises)
+    rig.rover.reporter.defer_to(lambda job, arg: job(arg), batch_ticks=5)
+    rig.run(0.05)  # one batch of five, encoded in one drain
+    rig.rover.recorder.close()
+    assert feed.errors == 1
+    assert [topic for topic, _, _ in _records(path)].count("/tick") == 4

@@ -40,10 +40,10 @@ the recorder on, and the record side's calls on the post-tick thread each
 timed in place with ``perf_counter_ns`` by wrappers that a ``sitecustomize``
 on the daemon's ``PYTHONPATH`` puts around them (``roverd.tools.timed_calls``;
 the daemon's code is not changed; a wrapper adds about a microsecond, cold): the tick record's dict
-(``Reporter._tick_record``), its encoding and framing
+(``LogFeed.tick_record``), its encoding and framing
 (``FlightRecorder.log`` of ``/tick``), the whole ``/tick`` job
-(``Reporter._log_tick``, the two before included), the pose records
-(``Reporter._log_pose``, every ``POSE_EVERY_TICKS``), the write
+(``LogFeed._log_tick``, the two before included), the pose records
+(``LogFeed._log_pose``, every ``POSE_EVERY_TICKS``), the write
 (``FlightRecorder.kick``: since the mapped windows, only a file's opening and
 the records that straddle two windows), and for scale the telemetry job. Per part: the
 median and p90 of a call over its calls after the first fifth (start-up), and the
@@ -239,10 +239,10 @@ def burning_recorder(burn_us: float) -> Iterator[None]:
 
 
 PARTS = (
-    Timed("tick record: the dict", "roverd.reporting", "Reporter", "_tick_record"),
+    Timed("tick record: the dict", "roverd.logfeed", "LogFeed", "tick_record"),
     Timed("tick record: encode and frame", "roverd.flightlog", "FlightRecorder", "log", "/tick"),
-    Timed("tick record: whole job", "roverd.reporting", "Reporter", "_log_tick"),
-    Timed("pose records: whole job", "roverd.reporting", "Reporter", "_log_pose"),
+    Timed("tick record: whole job", "roverd.logfeed", "LogFeed", "_log_tick"),
+    Timed("pose records: whole job", "roverd.logfeed", "LogFeed", "_log_pose"),
     Timed("write (kick)", "roverd.flightlog", "FlightRecorder", "kick"),
     Timed("telemetry job (not the recorder)", "roverd.reporting", "Reporter", "_publish_telemetry"),
 )

@@ -129,7 +129,7 @@ def run(
             if sleep_s > 0:
                 pause(sleep_s)
         if post is not None:
-            rover.reporter.flush_log()
+            rover.reporter.log.flush()
             post.close()
         cpu = time.process_time() - cpu0
         if recorder:

@@ -156,6 +156,7 @@ class RigResult:
     driving_ns: int = 0
     round_trips_ms: list[float] = field(default_factory=list)
     packet_times_ns: list[int] = field(default_factory=list)  # each whole packet's write
+    refused: list[str] = field(default_factory=list)  # drive commands refused, their reasons
 
     def packets_sent_before(self, t_s: float) -> int:
         """Whole packets whose write had returned by ``t_s`` (monotonic, the daemon's clock)."""
@@ -194,6 +195,7 @@ def ground_station(
     last_status: dict[str, Any] = {}
     gs.subscribe("status", last_status.update)
     round_trips: list[float] = []
+    refused: list[str] = []  # the drive commands the rover refused (held: not in AUTO)
     error = ""
     try:
         end = time.monotonic() + 30.0
@@ -212,13 +214,22 @@ def ground_station(
         while not stop.is_set():
             with contextlib.suppress(GroundError):
                 t0 = time.perf_counter()
-                gs.send(drive)
+                answer = gs.send(drive)
                 round_trips.append((time.perf_counter() - t0) * 1000.0)
+                if not answer.accepted:
+                    refused.append(answer.reason)
             time.sleep(rng.uniform(0.05, 0.15))  # at random phases of the loop
     except Exception as err:
         error = repr(err)
     finally:
-        out.put({"round_trips_ms": round_trips, "status": dict(last_status), "error": error})
+        out.put(
+            {
+                "round_trips_ms": round_trips,
+                "refused": refused,
+                "status": dict(last_status),
+                "error": error,
+            }
+        )
         gs.close()
 
 
@@ -456,6 +467,7 @@ class LatencyRig:
             self.driving_ns,
             list(got.get("round_trips_ms", [])),
             list(self.packet_times_ns),
+            list(got.get("refused", [])),
         )
 
     def close(self) -> None:
@@ -542,6 +554,11 @@ def main() -> int:
             f"  command round trip (drive, query to reply) over {len(rtt)}: "
             f"p50 {rtt[len(rtt) // 2]:.2f} ms, p99 {rtt[int(len(rtt) * 0.99)]:.2f} ms, "
             f"max {rtt[-1]:.2f} ms"
+        )
+    if result.refused:
+        print(
+            f"  drive commands refused: {len(result.refused)} (the rover held; the first: "
+            f"{result.refused[0]})"
         )
     if args.json:
         args.json.write_text(json.dumps({"latencies_ms": lat, "round_trips_ms": rtt}))
