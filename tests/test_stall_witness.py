@@ -257,6 +257,7 @@ def test_witnesses_on_two_cpus_judge_together(tmp_path: Path) -> None:
     judged = witness_verdict(witnesses_seen([loop_cpu, rig_cpu]), [(99.90, 99.93), (200.0, 200.02)])
     assert judged["stalls_with_a_witness_late"] == 1
     assert judged["stalls_the_daemons_own"] == [[200.0, 20.0, None]]
+    assert judged["stalls_the_daemons_own_count"] == 1
     aged = witness_verdict(witnesses_seen([loop_cpu, rig_cpu]), [(200.0, 200.02)], {200.0: 19.5})
     assert aged["stalls_the_daemons_own"] == [[200.0, 20.0, 19.5]]  # the sample waited
     assert [w["cpu"] for w in judged["witnesses"]] == [1, 0]

@@ -284,6 +284,8 @@ def witness_verdict(
         ],
         "daemon_stalls": len(stalls),
         "stalls_with_a_witness_late": sum(both),
+        # how many, and the first 50 of them: (t_s, ms, the sample's age [ms])
+        "stalls_the_daemons_own_count": len(both) - sum(both),
         "stalls_the_daemons_own": [
             [round(a, 3), round((b - a) * 1000, 1), ages.get(a)]
             for (a, b), w in zip(stalls, both, strict=True)
