@@ -265,7 +265,7 @@ class LogConfig(_Frozen):
     # tick records encoded this many at a time on the post-tick thread (the first of each
     # batch runs cold, the rest warm): cheaper, but a process killed outright loses up to
     # this many ticks less one (a loop that stops ticking, none). 1: none lost to a kill -9,
-    # as tests/test_faults.py holds the shipped daemon to (roverd.reporting)
+    # as tests/test_faults.py holds the shipped daemon to (roverd.logfeed)
     batch_ticks: Annotated[int, Field(ge=1, le=100)] = 1
 
     @model_validator(mode="after")

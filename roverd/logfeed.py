@@ -23,15 +23,11 @@ from collections import deque
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
-import structlog
-
 from roverd.control.types import VehicleState
 from roverd.foxglove_schemas import pose_messages
 from roverd.logformat import POSE_EVERY_TICKS
 from roverd.messages import Origin
-from roverd.posttick import Runner, run_now
-
-log = structlog.get_logger("roverd")
+from roverd.posttick import Runner, log_now_and_then, run_now
 
 if TYPE_CHECKING:
     from roverd.reporting import TickSnapshot
@@ -97,8 +93,7 @@ class LogFeed:
                 job(arg)
             except Exception as err:  # one bad record must not hold back the rest of its batch
                 self.errors += 1
-                if self.errors == 1 or self.errors % 100 == 0:
-                    log.error("flight log record failed", error=repr(err), errors=self.errors)
+                log_now_and_then("flight log record failed", err, self.errors)
 
     def _drain(self, _: Any) -> None:
         self.drain()

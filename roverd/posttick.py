@@ -40,6 +40,12 @@ def run_now(job: Job, arg: Any) -> None:
     job(arg)
 
 
+def log_now_and_then(event: str, err: Exception, errors: int) -> None:
+    """Log the first of a run of failures and every 100th (``errors``: the count so far)."""
+    if errors == 1 or errors % 100 == 0:
+        log.error(event, error=repr(err), errors=errors)
+
+
 class PostTick:
     IDLE_TIMEOUT_S = 0.5  # a kick wakes the worker; the timeout is only a fallback
 
@@ -117,8 +123,7 @@ class PostTick:
 
     def _count_error(self, event: str, err: Exception) -> None:
         self.errors += 1
-        if self.errors == 1 or self.errors % 100 == 0:
-            log.error(event, error=repr(err), errors=self.errors)
+        log_now_and_then(event, err, self.errors)
 
     def close(self, timeout_s: float = 5.0) -> None:
         """Run what is queued, stop the worker."""

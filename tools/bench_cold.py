@@ -24,6 +24,8 @@ from collections.abc import Callable
 
 import numpy as np
 
+from roverd.tools.bench_tick import busy_wait
+
 _TABLE = {i: str(i) for i in range(2000)}
 _VECTOR = np.arange(64.0)
 
@@ -34,12 +36,6 @@ def workload() -> float:
     for i in range(300):
         total += len(_TABLE[i]) + i * 3
     return total + float((_VECTOR * 2.0 + 1.0).sum())
-
-
-def busy_wait(seconds: float) -> None:
-    end = time.perf_counter() + seconds
-    while time.perf_counter() < end:
-        pass
 
 
 SETTINGS: tuple[tuple[str, Callable[[], None] | None], ...] = (
