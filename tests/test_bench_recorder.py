@@ -26,6 +26,15 @@ def _burn(seconds: float) -> None:
         pass
 
 
+def _wait_until_the_task_is_gone(pid: int, tid: int, timeout_s: float = 5.0) -> None:
+    """Thread.join returns once Python is done with the thread, which can be a moment before
+    the kernel drops its task from /proc (CI saw the task still listed after join)."""
+    task = Path(f"/proc/{pid}/task/{tid}")
+    deadline = time.monotonic() + timeout_s
+    while task.exists() and time.monotonic() < deadline:
+        time.sleep(0.001)
+
+
 def test_a_named_thread_shows_its_name_and_its_cpu_in_its_group() -> None:
     pid = os.getpid()
     started = threading.Event()
@@ -45,6 +54,7 @@ def test_a_named_thread_shows_its_name_and_its_cpu_in_its_group() -> None:
     before, process0 = thread_cpu_ns(pid), process_cpu_s(pid)
     go.set()
     thread.join(5.0)
+    _wait_until_the_task_is_gone(pid, thread.native_id)
     after, process1 = thread_cpu_ns(pid), process_cpu_s(pid)
     # the thread has ended: what it burnt is found as the process's figure less the live threads'
     assert thread.native_id not in after
