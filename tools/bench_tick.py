@@ -20,8 +20,16 @@ busy-waits those milliseconds instead, so that this thread never leaves its CPU
 idle: if the tick is still slow after a spin, the CPU's idle state (a halted
 vCPU, a deep C-state) is not what made it slow.
 
+``--gaps-ms 0,0.3,1,3,10`` asks how the cold price grows with the wait: one
+run (recorder off) in which each tick follows one of those gaps, slept or
+busy-waited, five ticks of one and then the next in turn, so that every gap
+sees the same minutes of a machine whose speed drifts between runs; p50/p90
+by gap. With ``--inline`` this process has one thread of its own, so
+nothing of ours runs between the ticks.
+
     python -m roverd.tools.bench_tick [--ticks 3000] [--repeats 3] [--sleep-ms 0 [--spin]]
         [--profile]
+    python -m roverd.tools.bench_tick --gaps-ms 0,0.3,1,3,10 [--ticks 5400] [--inline]
 """
 
 from __future__ import annotations
@@ -68,6 +76,84 @@ def busy_wait(seconds: float) -> None:
         pass
 
 
+def _driving(recorder_path: Path | None, inline: bool) -> tuple[Any, Any, Any, float]:
+    """The rover in PATH mode on a straight path, its reports deferred to a post-tick thread
+    as in the daemon (none with ``inline``); (rover, recorder, post-tick, its clock [s])."""
+    from roverd.posttick import PostTick  # noqa: PLC0415
+
+    rover, recorder = _rover(recorder_path)
+    post = None if inline else PostTick()
+    link = rover.link
+    link.presence.append(("laptop", True))
+    t = 100.0
+    for command in (
+        {"type": "take"},
+        {"type": "arm"},
+        {"type": "path", "points": [[0.0, 0.0, 1.0], [500.0, 0.0, 1.0]], "lookahead_m": 2.0},
+        {"type": "mode", "mode": "PATH"},
+    ):
+        link.inbox.append(
+            ("laptop", json.dumps({"schema": 1, "seq": 1, "command": command}).encode())
+        )
+        t += 0.01
+        rover.tick(t)
+    assert str(rover.mode) == "PATH", rover.modes.last_transition
+    if post is not None:  # as the daemon: the reports are built after the tick
+        rover.reporter.defer_to(post.submit, rover.cfg.log.batch_ticks)
+    gc.collect()
+    gc.freeze()
+    return rover, recorder, post, t
+
+
+def _next_input(rover: Any, k: int, north_rad: float) -> None:
+    """Tick ``k``'s sample (1 cm further north) and, every 50 ticks, an operator's heartbeat."""
+    link = rover.link
+    rover.nav.sample = replace(rover.nav.sample, latitude_rad=north_rad + k * 0.01 / 6.371e6)
+    if k % 50 == 0:
+        link.inbox.append(("laptop", b'{"schema": 1, "seq": 2, "command": {"type": "heartbeat"}}'))
+        link.telemetry.clear()
+        link.status.clear()
+        link.replies.clear()
+        rover.servo.written.clear()
+
+
+def run_gaps(
+    ticks: int, gaps_ms: list[float], block: int = 5, inline: bool = False
+) -> dict[str, list[float]]:
+    """Tick after each of ``gaps_ms``, slept and busy-waited, in turn (``block`` ticks of one
+    gap, then the next), so that every gap sees the same minutes of the machine; the tick
+    times [us] by gap, sorted, keyed ``"sleep 1 ms"`` / ``"spin 1 ms"`` (a gap of 0: ``"back
+    to back"``)."""
+    kinds = [(g, spin) for g in gaps_ms for spin in ((False, True) if g > 0 else (False,))]
+    out: dict[str, list[float]] = {_gap_name(g, spin): [] for g, spin in kinds}
+    rover, _, post, t = _driving(None, inline)
+    north_rad = rover.nav.sample.latitude_rad
+    for k in range(ticks):
+        gap_ms, spin = kinds[(k // block) % len(kinds)]
+        if gap_ms > 0:
+            (busy_wait if spin else time.sleep)(gap_ms / 1000.0)
+        t += 0.01
+        _next_input(rover, k, north_rad)
+        t0 = time.perf_counter_ns()
+        rover.tick(t)
+        out[_gap_name(gap_ms, spin)].append((time.perf_counter_ns() - t0) / 1000.0)
+        if post is not None:
+            post.kick()
+    if post is not None:
+        rover.reporter.log.flush()
+        post.close()
+    gc.unfreeze()
+    for times in out.values():
+        times.sort()
+    return out
+
+
+def _gap_name(gap_ms: float, spin: bool) -> str:
+    if gap_ms <= 0:
+        return "back to back"
+    return f"{'spin' if spin else 'sleep'} {gap_ms:g} ms"
+
+
 def run(
     ticks: int,
     record: bool,
@@ -76,45 +162,15 @@ def run(
     inline: bool = False,
     pause: Callable[[float], None] = time.sleep,
 ) -> dict[str, Any]:
-    from roverd.posttick import PostTick  # noqa: PLC0415
-
     with tempfile.TemporaryDirectory() as tmp:
-        rover, recorder = _rover(Path(tmp) / "bench.mcap" if record else None)
-        post = None if inline else PostTick()
-        link, nav, servo = rover.link, rover.nav, rover.servo
-        link.presence.append(("laptop", True))
-        t = 100.0
-        for command in (
-            {"type": "take"},
-            {"type": "arm"},
-            {"type": "path", "points": [[0.0, 0.0, 1.0], [500.0, 0.0, 1.0]], "lookahead_m": 2.0},
-            {"type": "mode", "mode": "PATH"},
-        ):
-            link.inbox.append(
-                ("laptop", json.dumps({"schema": 1, "seq": 1, "command": command}).encode())
-            )
-            t += 0.01
-            rover.tick(t)
-        assert str(rover.mode) == "PATH", rover.modes.last_transition
-        if post is not None:  # as the daemon: the reports are built after the tick
-            rover.reporter.defer_to(post.submit, rover.cfg.log.batch_ticks)
-        gc.collect()
-        gc.freeze()
+        rover, recorder, post, t = _driving(Path(tmp) / "bench.mcap" if record else None, inline)
         times = []
-        north_rad = nav.sample.latitude_rad
+        north_rad = rover.nav.sample.latitude_rad
         profiler = cProfile.Profile() if profile else None
         cpu0 = time.process_time()
         for k in range(ticks):
             t += 0.01
-            nav.sample = replace(nav.sample, latitude_rad=north_rad + k * 0.01 / 6.371e6)
-            if k % 50 == 0:
-                link.inbox.append(
-                    ("laptop", b'{"schema": 1, "seq": 2, "command": {"type": "heartbeat"}}')
-                )
-                link.telemetry.clear()
-                link.status.clear()
-                link.replies.clear()
-                servo.written.clear()
+            _next_input(rover, k, north_rad)
             t0 = time.perf_counter_ns()
             if profiler:
                 profiler.enable()
@@ -150,6 +206,17 @@ def run(
     return out
 
 
+def _print_gaps(ticks: int, gaps_ms: list[float], inline: bool) -> int:
+    by_gap = run_gaps(ticks, gaps_ms, inline=inline)
+    for name, times in by_gap.items():
+        label = name if name == "back to back" else f"after a {name}"
+        print(
+            f"tick {label}: p50 {times[len(times) // 2]:.0f} us, "
+            f"p90 {times[int(len(times) * 0.9)]:.0f} us ({len(times)} ticks, recorder off)"
+        )
+    return 0
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--ticks", type=int, default=3000)
@@ -160,7 +227,12 @@ def main() -> int:
     parser.add_argument(
         "--spin", action="store_true", help="busy-wait the --sleep-ms instead of sleeping"
     )
+    parser.add_argument(
+        "--gaps-ms", help="comma-separated waits before a tick, in turn within one run"
+    )
     args = parser.parse_args()
+    if args.gaps_ms:
+        return _print_gaps(args.ticks, [float(g) for g in args.gaps_ms.split(",")], args.inline)
     results: dict[bool, list[dict[str, Any]]] = {False: [], True: []}
     for _ in range(args.repeats):
         for record in (False, True):
