@@ -12,7 +12,7 @@ from roverd.tools import bench_tick
 
 def test_each_gap_gets_its_blocks_of_ticks_in_turn(monkeypatch: pytest.MonkeyPatch) -> None:
     waited: list[tuple[str, float]] = []
-    monkeypatch.setattr(bench_tick.time, "sleep", lambda s: waited.append(("sleep", s)))
+    monkeypatch.setattr(time, "sleep", lambda s: waited.append(("sleep", s)))
     monkeypatch.setattr(bench_tick, "busy_wait", lambda s: waited.append(("spin", s)))
     by_gap = bench_tick.run_gaps(50, [0.0, 2.0], block=5)
     assert list(by_gap) == ["back to back", "sleep 2 ms", "spin 2 ms"]
