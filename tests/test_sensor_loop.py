@@ -93,6 +93,22 @@ def test_a_heading_pulse_reaches_the_maestro_within_a_few_milliseconds() -> None
 
 
 @pytest.mark.skipif(sys.platform != "linux", reason="pseudo-terminals")
+def test_the_rig_drives_on_after_a_sensor_dropout_and_says_how_long_it_was() -> None:
+    with latency_rig(seed=5) as rig:
+        rig.run(pulses=30, silence=(2.5, 0.3))
+        result = rig.result()
+    silence_ms, ended_s = result.longest_silence()
+    assert 290.0 <= silence_ms < 450.0 and 2.7 <= ended_s < 3.5, (silence_ms, ended_s)
+    loop = result.status["loop"]
+    assert loop["failsafes_by_reason"].get("nav420: stale", 0) >= 1  # the dropout was seen
+    # the rig's operator asked for AUTO again once navigation came back, and drove on
+    assert result.reengaged >= 1 and result.status["mode"] == Mode.AUTO
+    after = [p for p in result.pulses if p.written_ns > result.driving_ns + 3.5e9]
+    assert len(after) >= 10
+    assert sum(p.latency_ms is not None for p in after) >= 0.7 * len(after)
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="pseudo-terminals")
 @pytest.mark.parametrize(
     ("nav_hz", "loop_hz"), [(50, 100.0), (100, 50.0)], ids=["sensor-half", "sensor-twice"]
 )

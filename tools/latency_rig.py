@@ -20,8 +20,12 @@ preempted while holding the GIL would otherwise delay the rig's timestamps.
     python -m roverd.tools.latency_rig [--pulses 337] [--realtime 0] [--old-loop]
 
 prints p50/p99/max over the pulses, the interval between Maestro commands,
-the loop's own figures from its last status, and the round trip of the
-operator's drive commands (query to reply, about 10 a second at random).
+the loop's own figures from its last status (with the run's maxima), the
+longest silence of the rig's own NAV420 (a gap there is the rig's thread held
+off its CPU, not the daemon), and the round trip of the operator's drive
+commands (query to reply, about 10 a second at random). When a failsafe holds
+the rover, the operator asks for AUTO again and drives on, as a person would,
+so that one stall does not leave the rest of the run without reactions.
 Everything stays on 127.0.0.1; the daemon is stopped at the end.
 """
 
@@ -157,6 +161,18 @@ class RigResult:
     round_trips_ms: list[float] = field(default_factory=list)
     packet_times_ns: list[int] = field(default_factory=list)  # each whole packet's write
     refused: list[str] = field(default_factory=list)  # drive commands refused, their reasons
+    reengaged: int = 0  # AUTO granted again after a refusal (a failsafe's HOLD)
+
+    def longest_silence(self) -> tuple[float, float]:
+        """The longest gap between two of the rig's NAV420 packets while driving [ms], and
+        when it ended [s after driving began]: a gap near ``stale_after_s`` is the rig's
+        own sensor going quiet (its thread held off the CPU), not the daemon's reading."""
+        times = [t for t in self.packet_times_ns if t >= self.driving_ns]
+        gaps = [(b - a, b) for a, b in itertools.pairwise(times)]
+        if not gaps:
+            return (0.0, 0.0)
+        gap, end = max(gaps)
+        return (gap / 1e6, (end - self.driving_ns) / 1e9)
 
     def packets_sent_before(self, t_s: float) -> int:
         """Whole packets whose write had returned by ``t_s`` (monotonic, the daemon's clock)."""
@@ -196,6 +212,7 @@ def ground_station(
     gs.subscribe("status", last_status.update)
     round_trips: list[float] = []
     refused: list[str] = []  # the drive commands the rover refused (held: not in AUTO)
+    reengaged = 0  # times AUTO was asked for again after a refusal, and granted
     error = ""
     try:
         end = time.monotonic() + 30.0
@@ -218,6 +235,11 @@ def ground_station(
                 round_trips.append((time.perf_counter() - t0) * 1000.0)
                 if not answer.accepted:
                     refused.append(answer.reason)
+                    # a failsafe put the rover in HOLD (a drive is refused in any mode but
+                    # AUTO): drive on as an operator would, once the mode is granted again,
+                    # so that one stall does not leave the rest of the run without pulses
+                    if gs.send({"type": "mode", "mode": "AUTO"}).accepted:
+                        reengaged += 1
             time.sleep(rng.uniform(0.05, 0.15))  # at random phases of the loop
     except Exception as err:
         error = repr(err)
@@ -226,6 +248,7 @@ def ground_station(
             {
                 "round_trips_ms": round_trips,
                 "refused": refused,
+                "reengaged": reengaged,
                 "status": dict(last_status),
                 "error": error,
             }
@@ -277,6 +300,7 @@ class LatencyRig:
         self._k = 0
         self._north = 0.0
         self._gs_result: dict[str, Any] | None = None
+        self._silence_ns: tuple[int, int] | None = None  # (from, to) ns into the drive
 
     def _config(self, rate_hz: float, priority: int, sensor_driven: bool) -> dict[str, Any]:
         data: dict[str, Any] = {
@@ -325,9 +349,15 @@ class LatencyRig:
         pulses: int = 0,
         seconds: float = 0.0,
         spacing: tuple[float, float] = (0.15, 0.35),
+        silence: tuple[float, float] | None = None,
     ) -> None:
         """Be the two devices: until ``pulses`` pulses (asked for at random, every
-        ``spacing`` seconds, once driving has settled) or ``seconds`` of driving have passed."""
+        ``spacing`` seconds, once driving has settled) or ``seconds`` of driving have passed.
+        ``silence=(after_s, for_s)``: the NAV420 sends nothing for ``for_s`` from ``after_s``
+        into the drive (its clock and position go on), a sensor that drops out."""
+        self._silence_ns = (
+            None if silence is None else (round(silence[0] * 1e9), round(sum(silence) * 1e9))
+        )
         previous = None
         if self.rig_priority > 0:
             # the rig's own timestamps should not wait behind the load of a busy machine;
@@ -379,8 +409,11 @@ class LatencyRig:
                 else self._t0_ns + round(self._k * self.sensor_period_s * 1e9)
             )
             if due is not None and now >= due:
-                self._send_packet(nav_fd, pulse_wanted)
-                pulse_wanted = False
+                if self._silent(now):
+                    self._send_packet(nav_fd, False, send=False)
+                else:
+                    self._send_packet(nav_fd, pulse_wanted)
+                    pulse_wanted = False
                 continue
             timeout = 0.05 if due is None else (due - now) / 1e9
             readable, _, _ = select.select([maestro_fd, nav_fd], [], [], timeout)
@@ -394,9 +427,18 @@ class LatencyRig:
                     # would hold or refuse what it cannot deliver)
                     self._t0_ns = time.monotonic_ns()
 
-    def _send_packet(self, nav_fd: int, pulse: bool) -> None:
+    def _silent(self, now_ns: int) -> bool:
+        if self._silence_ns is None or not self.driving_ns:
+            return False
+        start, end = self._silence_ns
+        return start <= now_ns - self.driving_ns < end
+
+    def _send_packet(self, nav_fd: int, pulse: bool, send: bool = True) -> None:
         dt = self.sensor_period_s
         self._north += 1.0 * dt
+        if not send:  # dropped out: the clock and the position go on, nothing is written
+            self._k += 1
+            return
         rate = PULSE_YAW_RATE if pulse else 0.0
         # the heading moved as the yaw rate says, and comes back with the next packet
         heading = HEADING_RAD + rate * dt
@@ -468,6 +510,7 @@ class LatencyRig:
             list(got.get("round_trips_ms", [])),
             list(self.packet_times_ns),
             list(got.get("refused", [])),
+            int(got.get("reengaged", 0)),
         )
 
     def close(self) -> None:
@@ -548,6 +591,11 @@ def main() -> int:
         f"sample ticks {loop.get('sample_ticks')} of {loop.get('ticks')}, "
         f"overruns {loop.get('overruns')}, failsafes {loop.get('failsafes_by_reason')}"
     )
+    silence_ms, silence_at_s = result.longest_silence()
+    print(
+        f"  the run's maxima (the daemon's): {loop.get('run_max')}; the rig's NAV420 longest "
+        f"silence {silence_ms:.1f} ms, ending {silence_at_s:.1f} s into the drive"
+    )
     rtt = sorted(result.round_trips_ms)
     if rtt:
         print(
@@ -558,7 +606,7 @@ def main() -> int:
     if result.refused:
         print(
             f"  drive commands refused: {len(result.refused)} (the rover held; the first: "
-            f"{result.refused[0]})"
+            f"{result.refused[0]}); AUTO granted again {result.reengaged} times"
         )
     if args.json:
         args.json.write_text(json.dumps({"latencies_ms": lat, "round_trips_ms": rtt}))
