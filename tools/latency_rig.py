@@ -16,6 +16,8 @@ than ``REACTION_US``; a pulse with no such command is counted apart. The
 operator runs in a process of its own and the rig's device I/O alone on its
 main thread (``SCHED_FIFO`` 30 when permitted): a Python thread of the rig
 preempted while holding the GIL would otherwise delay the rig's timestamps.
+That thread runs with the cyclic garbage collector off: a full collection
+once held the rig's NAV420 silent for 124 ms.
 
     python -m roverd.tools.latency_rig [--pulses 337] [--realtime 0] [--old-loop]
 
@@ -34,6 +36,7 @@ from __future__ import annotations
 import argparse
 import bisect
 import contextlib
+import gc
 import itertools
 import json
 import math
@@ -365,9 +368,20 @@ class LatencyRig:
             with contextlib.suppress(PermissionError, OSError, AttributeError):
                 previous = os.sched_getscheduler(0), os.sched_getparam(0)
                 os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.rig_priority))
+        # No cyclic collection while the rig is the devices: a full one over its heap took
+        # 124 ms, 22 s into a drive on turn 13's machine, and the rig's NAV420 went silent
+        # for that long (a stale-sensor failsafe in the daemon, of the rig's own making).
+        # What the run allocates (commands, timestamps) holds no cycles.
+        collecting = gc.isenabled()
+        gc.collect()
+        gc.freeze()
+        gc.disable()
         try:
             self._run(pulses, seconds, spacing)
         finally:
+            if collecting:
+                gc.enable()
+            gc.unfreeze()
             if previous is not None:
                 with contextlib.suppress(PermissionError, OSError):
                     os.sched_setscheduler(0, previous[0], previous[1])
