@@ -1,8 +1,11 @@
 """Fixed-rate scheduling on absolute deadlines, and per-tick statistics.
 
 Deadlines are ``t0 + k * period`` on the monotonic clock, so the loop does
-not drift; a tick that ends after the next deadline is an overrun, and the
-periods it overran are skipped (counted), not run back to back in a burst.
+not drift. A tick (or a stall) that ends more than a whole period after the
+next deadline is an overrun: the periods it covered are skipped (counted as
+missed), not run back to back in a burst. One that ends less than a period
+late only starts the next tick late, which the period error (its rolling
+percentiles, the run's maximum and the histogram) shows, not the overrun count.
 """
 
 from __future__ import annotations
