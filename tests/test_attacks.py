@@ -73,6 +73,7 @@ def test_a_flooding_operator_cannot_block_estop_nor_reset_it(rig: SecureRig) -> 
     """Was: B flooding 120/s as "laptop-1" got A's ESTOP refused "rate limited" 8 of 8."""
     a, b = rig.station("laptop-1"), rig.station("laptop-2", timeout_s=0.3)
     rig.wait_healthy(a)
+    rig.wait_healthy(b)  # B's flood must reach the rover (see the estop-put test below)
     drive_manual(rig, a, 0.4)
     flood = threading.Event()
 
@@ -134,6 +135,9 @@ def test_a_second_operator_cannot_speak_as_the_first(rig: SecureRig) -> None:
     """Was: B streamed setpoints as "laptop-1", switched modes under A, logged "by laptop-1"."""
     a, b = rig.station("laptop-1"), rig.station("laptop-2", timeout_s=3.0)
     rig.wait_healthy(a)
+    # B's session must be up before it speaks: on a machine with heavy steal time, B's
+    # first query got no answer in 3 s, nor its liveliness query in 0.5 s (CI, turn 13)
+    rig.wait_healthy(b)
     drive_manual(rig, a, 0.2)
     with streaming(a, {"type": "manual", "throttle": 0.2, "steer": 0.0}):
         _b_tries_to_speak_as_a(a, b)
@@ -179,6 +183,7 @@ def test_a_forged_presence_token_keeps_nothing_alive(rig: SecureRig) -> None:
     """Was: B kept a PATH rover alive with a station/laptop-1/alive token after A left."""
     a, b = rig.station("laptop-1"), rig.station("laptop-2")
     rig.wait_healthy(a)
+    rig.wait_healthy(b)  # a token declared before B's session is up would prove nothing
     forged = b.session.liveliness().declare_token("station/laptop-1/alive")
     assert a.take().accepted
     assert a.send({"type": "arm"}).accepted
@@ -204,6 +209,8 @@ def test_nobody_but_the_rover_speaks_for_the_rover(rig: SecureRig) -> None:
     a, b = rig.station("laptop-1"), rig.station("laptop-2")
     w = rig.station("watcher")
     rig.wait_healthy(a)
+    for other in (b, w):  # their forgeries must be able to reach A, or this proves nothing
+        rig.wait_healthy(other)
     seen: list[dict[str, Any]] = []
     a.subscribe("telemetry", seen.append)
     heard: list[str] = []
