@@ -125,27 +125,30 @@ def run_gaps(
     times [us] by gap, sorted, keyed ``"sleep 1 ms"`` / ``"spin 1 ms"`` (a gap of 0: ``"back
     to back"``)."""
     kinds = [(g, spin) for g in gaps_ms for spin in ((False, True) if g > 0 else (False,))]
-    out: dict[str, list[float]] = {_gap_name(g, spin): [] for g, spin in kinds}
+    times_by_kind: list[list[float]] = [[] for _ in kinds]
     rover, _, post, t = _driving(None, inline)
     north_rad = rover.nav.sample.latitude_rad
     for k in range(ticks):
-        gap_ms, spin = kinds[(k // block) % len(kinds)]
+        kind = (k // block) % len(kinds)
+        gap_ms, spin = kinds[kind]
         if gap_ms > 0:
             (busy_wait if spin else time.sleep)(gap_ms / 1000.0)
         t += 0.01
         _next_input(rover, k, north_rad)
         t0 = time.perf_counter_ns()
         rover.tick(t)
-        out[_gap_name(gap_ms, spin)].append((time.perf_counter_ns() - t0) / 1000.0)
+        t1 = time.perf_counter_ns()  # first: building the gap's name here would be timed too
+        times_by_kind[kind].append((t1 - t0) / 1000.0)
         if post is not None:
             post.kick()
     if post is not None:
         rover.reporter.log.flush()
         post.close()
     gc.unfreeze()
-    for times in out.values():
-        times.sort()
-    return out
+    return {
+        _gap_name(g, spin): sorted(times)
+        for (g, spin), times in zip(kinds, times_by_kind, strict=True)
+    }
 
 
 def _gap_name(gap_ms: float, spin: bool) -> str:

@@ -23,8 +23,8 @@ once held the rig's NAV420 silent for 124 ms.
 
 prints p50/p99/max over the pulses, the interval between Maestro commands,
 the loop's own figures from its last status (with the run's maxima), the
-longest silence of the rig's own NAV420 (a gap there is the rig's thread held
-off its CPU, not the daemon), and the round trip of the operator's drive
+longest silence of the rig's own NAV420 (a gap there is the rig's own thread
+stalling, not the daemon), and the round trip of the operator's drive
 commands (query to reply, about 10 a second at random). When a failsafe holds
 the rover, the operator asks for AUTO again and drives on, as a person would,
 so that one stall does not leave the rest of the run without reactions.
@@ -169,7 +169,8 @@ class RigResult:
     def longest_silence(self) -> tuple[float, float]:
         """The longest gap between two of the rig's NAV420 packets while driving [ms], and
         when it ended [s after driving began]: a gap near ``stale_after_s`` is the rig's
-        own sensor going quiet (its thread held off the CPU), not the daemon's reading."""
+        own sensor going quiet (its thread stalled: held off its CPU, or, before the rig
+        turned it off, its garbage collector), not the daemon's reading."""
         times = [t for t in self.packet_times_ns if t >= self.driving_ns]
         gaps = [(b - a, b) for a, b in itertools.pairwise(times)]
         if not gaps:
