@@ -9,7 +9,7 @@ leaves its CPU). Prints p50/p99 of each and the p50's ratio to back to back.
 The daemon's tick is such a piece of code run every 10 ms: read its
 ``bench_tick --sleep-ms 10`` figure beside this one. A ratio near 1 is a
 machine that keeps a sleeping thread's code and data warm; on turn 12's
-machine (a VM) it was 3.5 after a 10 ms sleep (README, "Issue 11's bars").
+machine (a VM) it was 3.5 after a 10 ms sleep (`docs/benchmarks.md`, "Issue 11's bars").
 
     python -m roverd.tools.bench_cold [--samples 600] [--cpu N]
 """
