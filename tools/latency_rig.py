@@ -564,6 +564,40 @@ def latency_rig(**kwargs: Any) -> Any:
         shutil.rmtree(directory, ignore_errors=True)
 
 
+def quantiles_text(values: Any, unit: str, digits: int) -> str:
+    """A status's ``[p50, p99, max]`` as a reader wants it: ``p50 521, p99 1,215, max 1,731 us``."""
+    if not isinstance(values, list | tuple) or len(values) != 3:
+        return "not reported"
+    p50, p99, top = (f"{float(v):,.{digits}f}" for v in values)
+    return f"p50 {p50}, p99 {p99}, max {top} {unit}"
+
+
+RUN_MAXIMA = (  # the status's run_max keys, named and scaled for the printout
+    ("period_error_us", "period error", 1e-3, "ms"),
+    ("exec_time_us", "tick execution", 1e-3, "ms"),
+    ("sample_age_ms", "sample age", 1.0, "ms"),
+)
+
+
+def run_maxima_text(run_max: Any) -> str:
+    """The status's ``run_max`` in milliseconds; a key it lacks is left out."""
+    if not isinstance(run_max, dict):
+        return "not reported"
+    parts = [
+        f"{name} {float(run_max[key]) * scale:,.2f} {unit}"
+        for key, name, scale, unit in RUN_MAXIMA
+        if isinstance(run_max.get(key), int | float)
+    ]
+    return ", ".join(parts) or "not reported"
+
+
+def failsafes_text(by_reason: Any) -> str:
+    """The status's failsafes by reason: ``none``, or ``nav420: stale x 2, ...``."""
+    if not isinstance(by_reason, dict):
+        return "not reported"
+    return ", ".join(f"{reason} x {count}" for reason, count in by_reason.items()) or "none"
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--pulses", type=int, default=337)
@@ -601,14 +635,16 @@ def main() -> int:
         )
     print(
         f"  loop ({'sensor-driven' if not args.old_loop else 'own clock'}, realtime "
-        f"{args.realtime}): exec p50/p99/max {loop.get('exec_time_us')} us, sample age at "
-        f"actuation p50/p99/max {loop.get('sample_age_ms')} ms, "
+        f"{args.realtime}): tick execution {quantiles_text(loop.get('exec_time_us'), 'us', 0)}; "
+        f"sample age at actuation {quantiles_text(loop.get('sample_age_ms'), 'ms', 2)}; "
         f"sample ticks {loop.get('sample_ticks')} of {loop.get('ticks')}, "
-        f"overruns {loop.get('overruns')}, failsafes {loop.get('failsafes_by_reason')}"
+        f"overruns {loop.get('overruns')}, "
+        f"failsafes {failsafes_text(loop.get('failsafes_by_reason'))}"
     )
     silence_ms, silence_at_s = result.longest_silence()
     print(
-        f"  the run's maxima (the daemon's): {loop.get('run_max')}; the rig's NAV420 longest "
+        f"  the run's maxima (the daemon's): {run_maxima_text(loop.get('run_max'))}; "
+        f"the rig's NAV420 longest "
         f"silence {silence_ms:.1f} ms, ending {silence_at_s:.1f} s into the drive"
     )
     rtt = sorted(result.round_trips_ms)
