@@ -276,7 +276,14 @@ class GroundStation:
                 f"no such rover: nothing answers as rover/{self.rover} "
                 "(is roverd running, and is --connect right?)"
             )
-        raise GroundError(f"rover/{self.rover} did not answer within {self.timeout_s} s")
+        # the rover's access list drops a command it does not allow without a word, so a
+        # rover that is up and silent is most often that, not a slow one
+        raise GroundError(
+            f"rover/{self.rover} is up but did not answer within {self.timeout_s} s: its "
+            f"access list drops commands from a station that is not one of its operators, "
+            f"or whose --station ({self.station}) is not the name its certificate or user "
+            "gives; or it is overloaded"
+        )
 
     def subscribe(self, what: str, callback: Callable[[dict[str, Any]], None]) -> None:
         """``what`` is "telemetry" or "status"; the callback gets the decoded message."""
