@@ -2,15 +2,34 @@
 
 from __future__ import annotations
 
-from roverd.tools.latency_rig import failsafes_text, quantiles_text, run_maxima_text
+import math
+
+from roverd.tools.latency_rig import failsafes_text, loop_lines, quantiles_text, run_maxima_text
+
+STATUS_LOOP = {  # the shape of a status's "loop" section, figures from a run of turn 14
+    "exec_time_us": [520.727, 1214.8704799999998, 1731.46],
+    "sample_age_ms": [0.5776974994660122, 1.2595288884404, 1.8005839992838446],
+    "sample_ticks": 8999,
+    "ticks": 9002,
+    "overruns": 0,
+    "failsafes_by_reason": {},
+    "run_max": {"period_error_us": 3573.942, "exec_time_us": 2435.677, "sample_age_ms": 13.5575},
+}
 
 
-def test_quantiles_are_rounded_and_named() -> None:
-    text = quantiles_text([520.727, 1214.8704799999998, 1731.46], "us", 0)
-    assert text == "p50 521, p99 1,215, max 1,731 us"
-    assert quantiles_text([0.5776974994660122, 1.2595, 1.8005], "ms", 2) == (
-        "p50 0.58, p99 1.26, max 1.80 ms"
+def test_the_rig_prints_the_loop_through_the_formatters() -> None:
+    first, second = loop_lines(STATUS_LOOP, 20, old_loop=False)
+    assert first == (
+        "  loop (sensor-driven, realtime 20): tick execution p50 521, p99 1,215, max 1,731 us; "
+        "sample age at actuation p50 0.58, p99 1.26, max 1.80 ms; sample ticks 8999 of 9002, "
+        "overruns 0, failsafes none"
     )
+    assert second == (
+        "  the run's maxima (the daemon's): period error 3.57 ms, tick execution 2.44 ms, "
+        "sample age 13.56 ms"
+    )
+    assert "1214.87" not in first + second  # no raw float reaches the reader
+    assert loop_lines({}, 0, old_loop=True)[0].startswith("  loop (own clock, realtime 0)")
 
 
 def test_a_figure_the_status_lacks_says_so() -> None:
@@ -19,18 +38,19 @@ def test_a_figure_the_status_lacks_says_so() -> None:
     assert run_maxima_text(None) == "not reported"
     assert run_maxima_text({}) == "not reported"
     assert failsafes_text(None) == "not reported"
+    assert "not reported" in loop_lines({}, 0, old_loop=False)[0]
 
 
-def test_run_maxima_in_milliseconds_and_partial() -> None:
-    run_max = {"period_error_us": 3573.942, "exec_time_us": 2435.677, "sample_age_ms": 13.5575}
-    assert run_maxima_text(run_max) == (
-        "period error 3.57 ms, tick execution 2.44 ms, sample age 13.56 ms"
-    )
-    assert run_maxima_text({"sample_age_ms": 9.0, "exec_time_us": None}) == "sample age 9.00 ms"
+def test_a_figure_that_is_not_one_is_shown_as_unknown_not_a_crash() -> None:
+    # the status's JSON writes a NaN as null; a bool or a string is no figure either
+    assert quantiles_text([None, 2.0, "3"], "us", 0) == "p50 ?, p99 2, max ? us"
+    assert quantiles_text([math.nan, math.inf, True], "ms", 2) == "p50 ?, p99 ?, max ? ms"
+    run_max = {"period_error_us": True, "exec_time_us": math.nan, "sample_age_ms": 9}
+    assert run_maxima_text(run_max) == "sample age 9.00 ms"
 
 
 def test_failsafes_by_reason() -> None:
     assert failsafes_text({}) == "none"
-    assert failsafes_text({"nav420: stale": 2, "ground station lost": 1}) == (
-        "nav420: stale x 2, ground station lost x 1"
+    assert failsafes_text({"nav420: stale": 2, "maestro: link down, retrying": 1}) == (
+        "nav420: stale x 2; maestro: link down, retrying x 1"
     )

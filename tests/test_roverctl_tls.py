@@ -24,9 +24,9 @@ def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[SecureRig]:
         yield running
 
 
-def _ctl(rig: SecureRig, station: str, *command: str, endpoint: str | None = None) -> list[str]:
+def _ctl(rig: SecureRig, station: str, *command: str) -> list[str]:
     base = ["--tls-dir", str(rig.certs), "--station", station, "--timeout", "3"]
-    return [*base, "--connect", endpoint or rig.endpoint(), *command]
+    return [*base, "--connect", rig.endpoint(), *command]
 
 
 def test_an_operator_reads_status_and_arms_with_the_readme_options(
@@ -37,6 +37,7 @@ def test_an_operator_reads_status_and_arms_with_the_readme_options(
     assert roverctl(_ctl(rig, "laptop-1", "--take", "arm")) == 0
     assert "arm: accepted" in capsys.readouterr().out
     assert roverctl(_ctl(rig, "laptop-1", "--take", "disarm")) == 0
+    assert "disarm: accepted" in capsys.readouterr().out
 
 
 def test_an_observer_reads_but_cannot_arm(
@@ -54,7 +55,8 @@ def test_a_station_without_the_certificates_gets_nothing(
 ) -> None:
     # the README's note: tcp/ is for a rover with security.mode = "none"
     plain = ["--station", "laptop-1", "--timeout", "1", "--connect", f"tcp/127.0.0.1:{rig.port}"]
-    assert roverctl([*plain, "status"]) != 0
+    assert roverctl([*plain, "status"]) == 1
+    assert "no such rover" in capsys.readouterr().err
     missing = ["--tls-dir", str(tmp_path), "--station", "laptop-1", "--connect", rig.endpoint()]
     assert roverctl([*missing, "status"]) == 1
     assert "laptop-1.pem" in capsys.readouterr().err

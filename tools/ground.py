@@ -271,18 +271,18 @@ class GroundStation:
                     str(body.get("mode", "")),
                     None if controller is None else str(controller),
                 )
-        if not self.rover_alive(0.5):
+        # a rover that is up and silent has most often dropped the command: with security
+        # on, its access list drops, without a reply, what it does not allow
+        if not self.rover_alive(max(0.5, self.timeout_s / 2)):
             raise GroundError(
                 f"no such rover: nothing answers as rover/{self.rover} "
                 "(is roverd running, and is --connect right?)"
             )
-        # the rover's access list drops a command it does not allow without a word, so a
-        # rover that is up and silent is most often that, not a slow one
         raise GroundError(
-            f"rover/{self.rover} is up but did not answer within {self.timeout_s} s: its "
-            f"access list drops commands from a station that is not one of its operators, "
-            f"or whose --station ({self.station}) is not the name its certificate or user "
-            "gives; or it is overloaded"
+            f"rover/{self.rover} is up but did not answer within {self.timeout_s} s: with "
+            "security on, the rover drops commands from a station that is not one of its "
+            f"operators, or whose station name ({self.station}) is not its certificate's or "
+            "user's name; or the rover is overloaded"
         )
 
     def subscribe(self, what: str, callback: Callable[[dict[str, Any]], None]) -> None:

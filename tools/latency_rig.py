@@ -564,12 +564,20 @@ def latency_rig(**kwargs: Any) -> Any:
         shutil.rmtree(directory, ignore_errors=True)
 
 
+def _figure(value: Any) -> float | None:
+    """A status figure as a float, or None where it is absent, not a number or not finite
+    (the status's JSON writes a NaN as null; a bool is not a figure)."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return None
+    return float(value) if math.isfinite(value) else None
+
+
 def quantiles_text(values: Any, unit: str, digits: int) -> str:
     """A status's ``[p50, p99, max]`` as a reader wants it: ``p50 521, p99 1,215, max 1,731 us``."""
     if not isinstance(values, list | tuple) or len(values) != 3:
         return "not reported"
-    p50, p99, top = (f"{float(v):,.{digits}f}" for v in values)
-    return f"p50 {p50}, p99 {p99}, max {top} {unit}"
+    shown = ["?" if (x := _figure(v)) is None else f"{x:,.{digits}f}" for v in values]
+    return f"p50 {shown[0]}, p99 {shown[1]}, max {shown[2]} {unit}"
 
 
 RUN_MAXIMA = (  # the status's run_max keys, named and scaled for the printout
@@ -580,22 +588,36 @@ RUN_MAXIMA = (  # the status's run_max keys, named and scaled for the printout
 
 
 def run_maxima_text(run_max: Any) -> str:
-    """The status's ``run_max`` in milliseconds; a key it lacks is left out."""
+    """The status's ``run_max`` in milliseconds; a key it lacks (or no figure) is left out."""
     if not isinstance(run_max, dict):
         return "not reported"
-    parts = [
-        f"{name} {float(run_max[key]) * scale:,.2f} {unit}"
-        for key, name, scale, unit in RUN_MAXIMA
-        if isinstance(run_max.get(key), int | float)
-    ]
+    parts = []
+    for key, name, scale, unit in RUN_MAXIMA:
+        value = _figure(run_max.get(key))
+        if value is not None:
+            parts.append(f"{name} {value * scale:,.2f} {unit}")
     return ", ".join(parts) or "not reported"
 
 
 def failsafes_text(by_reason: Any) -> str:
-    """The status's failsafes by reason: ``none``, or ``nav420: stale x 2, ...``."""
+    """The status's failsafes by reason: ``none``, or ``nav420: stale x 2; ...``."""
     if not isinstance(by_reason, dict):
         return "not reported"
-    return ", ".join(f"{reason} x {count}" for reason, count in by_reason.items()) or "none"
+    # "; " between reasons: a reason's own text may hold commas
+    return "; ".join(f"{reason} x {count}" for reason, count in by_reason.items()) or "none"
+
+
+def loop_lines(loop: dict[str, Any], realtime: int, old_loop: bool) -> list[str]:
+    """The daemon's own loop figures from its last status, as the rig prints them."""
+    return [
+        f"  loop ({'own clock' if old_loop else 'sensor-driven'}, realtime {realtime}): "
+        f"tick execution {quantiles_text(loop.get('exec_time_us'), 'us', 0)}; "
+        f"sample age at actuation {quantiles_text(loop.get('sample_age_ms'), 'ms', 2)}; "
+        f"sample ticks {loop.get('sample_ticks')} of {loop.get('ticks')}, "
+        f"overruns {loop.get('overruns')}, "
+        f"failsafes {failsafes_text(loop.get('failsafes_by_reason'))}",
+        f"  the run's maxima (the daemon's): {run_maxima_text(loop.get('run_max'))}",
+    ]
 
 
 def main() -> int:
@@ -620,6 +642,10 @@ def main() -> int:
         rig.run(pulses=args.pulses)
         result = rig.result()
     lat = result.latencies_ms
+    if args.json:  # first: nothing printed below can lose it
+        args.json.write_text(
+            json.dumps({"latencies_ms": lat, "round_trips_ms": sorted(result.round_trips_ms)})
+        )
     missed = len(result.pulses) - len(lat)
     intervals = sorted(result.command_intervals_ms())
     loop = result.status.get("loop", {})
@@ -633,19 +659,12 @@ def main() -> int:
             f"  interval between Maestro commands: p50 {intervals[len(intervals) // 2]:.2f} ms, "
             f"p99 {intervals[int(len(intervals) * 0.99)]:.2f} ms, max {intervals[-1]:.2f} ms"
         )
-    print(
-        f"  loop ({'sensor-driven' if not args.old_loop else 'own clock'}, realtime "
-        f"{args.realtime}): tick execution {quantiles_text(loop.get('exec_time_us'), 'us', 0)}; "
-        f"sample age at actuation {quantiles_text(loop.get('sample_age_ms'), 'ms', 2)}; "
-        f"sample ticks {loop.get('sample_ticks')} of {loop.get('ticks')}, "
-        f"overruns {loop.get('overruns')}, "
-        f"failsafes {failsafes_text(loop.get('failsafes_by_reason'))}"
-    )
+    for line in loop_lines(loop, args.realtime, args.old_loop):
+        print(line)
     silence_ms, silence_at_s = result.longest_silence()
     print(
-        f"  the run's maxima (the daemon's): {run_maxima_text(loop.get('run_max'))}; "
-        f"the rig's NAV420 longest "
-        f"silence {silence_ms:.1f} ms, ending {silence_at_s:.1f} s into the drive"
+        f"  the rig's NAV420 longest silence {silence_ms:.1f} ms, "
+        f"ending {silence_at_s:.1f} s into the drive"
     )
     rtt = sorted(result.round_trips_ms)
     if rtt:
@@ -659,8 +678,6 @@ def main() -> int:
             f"  drive commands refused: {len(result.refused)} (the rover held; the first: "
             f"{result.refused[0]}); AUTO granted again {result.reengaged} times"
         )
-    if args.json:
-        args.json.write_text(json.dumps({"latencies_ms": lat, "round_trips_ms": rtt}))
     return 0
 
 
