@@ -14,6 +14,7 @@ import pytest
 from roverd.tools.certs import make_all, write_secret
 from roverd.tools.ground import Credentials, GroundError, GroundStation, client_config
 from roverd.tools.hil import HilRig
+from roverd.tools.roverctl import main as roverctl
 from roverd.tools.security_rig import mtls_security
 
 from .daemons import hil_daemon
@@ -127,6 +128,12 @@ def test_user_password_roles(tmp_path: Path) -> None:
             assert guesser.latest("telemetry", 1.0) is None
             assert operator.take().accepted
             assert operator.send({"type": "arm"}).accepted
+            assert operator.release().accepted
+            # roverctl as docs/security.md prints it, without --station: it is the user
+            password = tmp_path / "op.password"
+            write_secret(password, b"op-secret\n")
+            cli = ["--user", "op", "--password-file", str(password), "--timeout", "3"]
+            assert roverctl([*cli, "--connect", f"tcp/127.0.0.1:{port}", "--take", "disarm"]) == 0
         finally:
             for gs in (operator, watcher, guesser):
                 gs.close()

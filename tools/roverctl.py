@@ -71,7 +71,9 @@ def _parser() -> argparse.ArgumentParser:
         default=None,
         help="rover endpoint, e.g. tcp/192.0.2.5:7447 (repeatable)",
     )
-    p.add_argument("--station", help="this ground station's name (default: host name)")
+    p.add_argument(
+        "--station", help="this ground station's name (default: the --user name, else host name)"
+    )
     p.add_argument("--timeout", type=float, default=2.0, help="answer timeout [s]")
     p.add_argument(
         "--tls-dir",
@@ -469,7 +471,9 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     if args.command == "certs":
         return certs(args)
-    station = args.station or default_station_name()
+    # with user/password, the rover knows a station by its user name (its access list binds
+    # the keys to it): a command under the host name would be dropped
+    station = args.station or args.user or default_station_name()
     default = "tls/127.0.0.1:7447" if args.tls_dir else "tcp/127.0.0.1:7447"
     connect = args.connect or [default]
     try:
