@@ -32,11 +32,13 @@ class HoldLatch:
     slow_since_s: float | None = None
     stopped: bool = True
 
-    def enter(self, heading_rad: float) -> None:
-        """HOLD begins: hold this heading, and the rover is not yet known to be stopped."""
+    def enter(self, heading_rad: float, stopped: bool = False) -> None:
+        """HOLD begins: hold this heading. ``stopped``: the rover is known to be at rest
+        already (armed at a standstill), so neutral at once and nothing to brake; else
+        not yet known to be stopped."""
         self.heading_rad = heading_rad
         self.slow_since_s = None
-        self.stopped = False
+        self.stopped = stopped
 
     def update(self, speed_m_s: float, now_s: float) -> bool:
         """True once stopped (write neutral); False while the controller must brake."""

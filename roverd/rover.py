@@ -244,17 +244,17 @@ class Rover:
         outcome = self.modes.handle(event, guard_failure=self._guard(event), why=why)
         if outcome.accepted and self.mode is not before:
             self._held_by = []
-            self._enter(self.mode, now_s)
+            self._enter(self.mode, now_s, before)
             log.info("mode", transition=self.modes.last_transition)
         return outcome.accepted, "" if outcome.accepted else outcome.reason
 
-    def _enter(self, mode: Mode, now_s: float) -> None:
+    def _enter(self, mode: Mode, now_s: float, before: Mode) -> None:
         self.manoeuvre = None  # any mode change ends an identification manoeuvre
         state = self.state
         heading = state.heading_rad if state else 0.0
         self.last_operator_s = now_s
         if mode is Mode.HOLD:
-            self.hold.enter(heading)
+            self._enter_hold(state, heading, before)
         elif mode is Mode.AUTO:
             self.drive_setpoint = Command(0.0, heading)
         elif mode is Mode.MANUAL:
@@ -264,6 +264,19 @@ class Rover:
             self.follower = PathFollower(self.path, self.lookahead_m)
         if mode in (Mode.AUTO, Mode.PATH):
             self.controller.reset(state)
+
+    def _enter_hold(self, state: VehicleState | None, heading: float, before: Mode) -> None:
+        """HOLD from a drive brakes on that drive's references. From any other mode the
+        controller last ran before a disarm, an ESTOP or MANUAL driving: its references
+        are those of a drive that ended, and stepping them would drive the rover on (arming
+        after an ESTOP did, 0.7 m on the HIL), so they start at the rover as it is; and a
+        rover at rest there has nothing to brake: neutral at once."""
+        if before in (Mode.AUTO, Mode.PATH):
+            self.hold.enter(heading)
+            return
+        self.controller.reset(state)
+        at_rest = state is not None and abs(state.speed_m_s) < self.hold.stop_speed_m_s
+        self.hold.enter(heading, stopped=at_rest)
 
     # -- failsafes -----------------------------------------------------------------------
 

@@ -258,3 +258,26 @@ def test_every_failsafe_hold_keeps_its_reason_until_the_next_mode_change() -> No
     rig.send({"type": "mode", "mode": "HOLD"})  # still HOLD: no mode change, the cause stays
     rig.send({"type": "mode", "mode": "AUTO"})
     assert rig.rover.failsafes == []
+
+
+def test_arming_after_an_estop_does_not_drive_on_the_interrupted_drive() -> None:
+    """Was: ESTOP mid-drive, reset, arm: HOLD stepped the controller from the references of
+    the drive the ESTOP had cut, and the rover, at rest, drove off (0.7 m on the HIL)."""
+    rig = Rig()
+    assert rig.send({"type": "arm"})["accepted"]
+    assert rig.send({"type": "mode", "mode": "AUTO"})["accepted"]
+    for _ in range(5):  # streamed, as an operator does (0.5 s of silence is a failsafe)
+        assert rig.send({"type": "drive", "speed_m_s": 1.0, "heading_rad": 0.5})["accepted"]
+        rig.run(0.2)  # the fake rover stays at rest: the speed reference rises towards 1 m/s
+    assert rig.rover.mode is Mode.AUTO and rig.last_pulses()[0] > NEUTRAL_US
+    assert rig.send({"type": "estop"})["accepted"]
+    assert rig.send({"type": "reset"})["accepted"]
+    assert rig.rover.mode is Mode.DISARMED
+    before = len(rig.servo.written)
+    assert rig.send({"type": "arm"})["accepted"]
+    assert rig.rover.mode is Mode.HOLD
+    rig.run(1.0)
+    # at rest when armed: neutral from the first tick in HOLD, on every channel
+    after_arm = rig.servo.written[before:]
+    assert after_arm and all(set(p.values()) == {NEUTRAL_US} for p in after_arm), after_arm[:3]
+    assert rig.rover.hold_stopped
