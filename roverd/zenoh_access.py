@@ -52,8 +52,15 @@ def station_rules(rover: str, station: str, operator: bool) -> list[dict[str, An
     tag = "any" if station == "*" else station
     rules = [
         _rule(f"{tag}-read", ["put"], "egress", [f"{p}/telemetry", f"{p}/status"]),
+        # the fleet's subscriptions too (roverctl list, the console: rover/*/status): a
+        # declaration is allowed only on a key expression a rule's includes, and this
+        # rover publishes only its own telemetry and status (egress above) whatever the
+        # wildcard matches
         _rule(
-            f"{tag}-subscribe", ["declare_subscriber"], "ingress", [f"{p}/telemetry", f"{p}/status"]
+            f"{tag}-subscribe",
+            ["declare_subscriber"],
+            "ingress",
+            [f"{p}/telemetry", f"{p}/status", "rover/*/telemetry", "rover/*/status"],
         ),
         _rule(f"{tag}-see-rover", ["liveliness_token"], "egress", [f"{p}/alive"]),
         # discovery: a station lists the rovers with a liveliness query on rover/*/alive

@@ -60,3 +60,14 @@ def test_a_station_without_the_certificates_gets_nothing(
     missing = ["--tls-dir", str(tmp_path), "--station", "laptop-1", "--connect", rig.endpoint()]
     assert roverctl([*missing, "status"]) == 1
     assert "laptop-1.pem" in capsys.readouterr().err
+
+
+def test_list_shows_each_rovers_status_over_mtls(
+    rig: SecureRig, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Was: the fleet's status subscription (rover/*/status) was outside the rover's access
+    list, so `roverctl list` (and the console) saw every rover with "no status yet"."""
+    for station in ("laptop-1", "watcher"):
+        assert roverctl(_ctl(rig, station, "list", "--wait", "3")) == 0
+        out = capsys.readouterr().out
+        assert out.startswith("max1") and "no status yet" not in out, out
