@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import tomllib
 from pathlib import Path
+from typing import Any
 
 import pytest
+from pydantic import BaseModel
 
 from roverd.config import RoverConfig, load_rover_config, parse_rover_config
 from roverd.errors import ConfigError, ScenarioError
@@ -16,6 +19,23 @@ ROOT = Path(__file__).resolve().parent.parent
 
 def test_shipped_rover_config_documents_exactly_the_defaults() -> None:
     assert load_rover_config(ROOT / "config/rover.toml") == RoverConfig()
+
+
+def _keys_missing(model: BaseModel, table: dict[str, Any], text: str, prefix: str) -> list[str]:
+    missing = []
+    for name in type(model).model_fields:
+        value = getattr(model, name)
+        if isinstance(value, BaseModel):
+            missing += _keys_missing(value, table.get(name, {}), text, f"{prefix}{name}.")
+        elif name not in table and f"# {name} =" not in text:  # unset keys are shown commented
+            missing.append(prefix + name)
+    return missing
+
+
+def test_shipped_rover_config_names_every_key() -> None:
+    """A key left out still loads its default, so the test above cannot see it missing."""
+    text = (ROOT / "config/rover.toml").read_text()
+    assert _keys_missing(RoverConfig(), tomllib.loads(text), text, "") == []
 
 
 @pytest.mark.parametrize("path", sorted((ROOT / "config/scenarios").glob("*.toml")))
