@@ -329,7 +329,7 @@ def test_a_station_leaves_the_network_at_its_own_certificates_expiry(tmp_path: P
             expires = _cert(tmp_path / "laptop-1.pem").not_valid_after_utc.timestamp()
             assert _wait_for(lambda: bool(list(rover.info.peers_zid())), 10.0), "never linked"
             assert time.time() < expires - 2.0, "connected too late to tell"
-            with pytest.raises(GroundError, match=r"did not answer|no such rover"):
+            with pytest.raises(GroundError, match=r"sent no reply|no such rover"):
                 gs.send({"type": "heartbeat"})  # the bare peer answers nothing, but it is up
             down_at = _first_time(lambda: not list(rover.info.peers_zid()), expires + 5.0)
             assert down_at is not None, "the station stayed linked 5 s past its expiry"

@@ -47,7 +47,8 @@ def test_an_observer_reads_but_cannot_arm(
     capsys.readouterr()
     # the rover's access list drops an observer's command: roverctl says why that may be
     assert roverctl(_ctl(rig, "watcher", "--take", "arm")) == 1
-    assert "not one of its operators" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "is up but sent no reply" in err and "not one of its operators" in err, err
 
 
 def test_a_station_without_the_certificates_gets_nothing(

@@ -256,6 +256,7 @@ class GroundStation:
 
     def send_raw(self, payload: bytes) -> Answer:
         self._require_current()
+        asked = time.monotonic()
         replies = list(
             self.session.get(
                 f"rover/{self.rover}/cmd/{self.station}", payload=payload, timeout=self.timeout_s
@@ -275,14 +276,17 @@ class GroundStation:
         # on, its access list drops, without a reply, what it does not allow
         if not self.rover_alive(max(0.5, self.timeout_s / 2)):
             raise GroundError(
-                f"no such rover: nothing answers as rover/{self.rover} "
-                "(is roverd running, and is --connect right?)"
+                f"no such rover: nothing answers as rover/{self.rover} (is roverd running, is "
+                f"--connect right, and, with security on, is this station ({self.station}) "
+                "among its operators or observers?)"
             )
+        # a query the access list drops ends early, with no reply: say when, not the timeout
+        waited = time.monotonic() - asked
         raise GroundError(
-            f"rover/{self.rover} is up but did not answer within {self.timeout_s} s: with "
-            "security on, the rover drops commands from a station that is not one of its "
-            f"operators, or whose station name ({self.station}) is not its certificate's or "
-            "user's name; or the rover is overloaded"
+            f"rover/{self.rover} is up but sent no reply (the query ended after {waited:.1f} "
+            f"of {self.timeout_s} s): with security on, the rover drops commands from a station "
+            f"that is not one of its operators, or whose station name ({self.station}) is not "
+            "its certificate's or user's name; or the rover is overloaded"
         )
 
     def subscribe(self, what: str, callback: Callable[[dict[str, Any]], None]) -> None:
