@@ -66,10 +66,12 @@ def test_a_heading_that_flips_every_packet_is_refused_and_throttle_stays() -> No
     cruise = unchecked.trace[unchecked.start - 1]
     # the measured speed flips sign with the heading: the speed loop pushes the throttle up
     # (0.50 -> 0.54 with issue 10's margin-designed speed loop; 0.46 -> 0.62 with the old
-    # gains) and the heading loop steers (to 0.29 rad in 1 s with the designed gains)
+    # gains) and the heading loop steers (to 0.29 rad in 1 s with the designed gains; 0.24
+    # since arming at rest no longer steps the controller in HOLD, which had let the
+    # network adapt at a standstill before the drive: four times the checked loop's 0.05)
     window = unchecked.during(unchecked.start)
     assert max(t["throttle"] for t in window) > cruise["throttle"] + 0.03
-    assert max(t["steer"] for t in window) > 0.25
+    assert max(t["steer"] for t in window) > 0.2
 
     loop = _attacked(None, flipping_heading)
     before = loop.trace[loop.start - 1]

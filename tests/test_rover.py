@@ -269,13 +269,16 @@ def test_arming_after_an_estop_does_not_drive_on_the_interrupted_drive() -> None
     for _ in range(5):  # streamed, as an operator does (0.5 s of silence is a failsafe)
         assert rig.send({"type": "drive", "speed_m_s": 1.0, "heading_rad": 0.5})["accepted"]
         rig.run(0.2)  # the fake rover stays at rest: the speed reference rises towards 1 m/s
-    assert rig.rover.mode is Mode.AUTO and rig.last_pulses()[0] > NEUTRAL_US
+    driving = rig.rover.mode  # (each mode read into a name of its own: mypy narrows)
+    assert driving is Mode.AUTO and rig.last_pulses()[0] > NEUTRAL_US
     assert rig.send({"type": "estop"})["accepted"]
     assert rig.send({"type": "reset"})["accepted"]
-    assert rig.rover.mode is Mode.DISARMED
+    reset_to = rig.rover.mode
+    assert reset_to is Mode.DISARMED
     before = len(rig.servo.written)
     assert rig.send({"type": "arm"})["accepted"]
-    assert rig.rover.mode is Mode.HOLD
+    armed_in = rig.rover.mode
+    assert armed_in is Mode.HOLD
     rig.run(1.0)
     # at rest when armed: neutral from the first tick in HOLD, on every channel
     after_arm = rig.servo.written[before:]
