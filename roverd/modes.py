@@ -34,6 +34,7 @@ class Event(StrEnum):
 
 
 DRIVING = (Mode.MANUAL, Mode.AUTO, Mode.PATH)
+CONTROLLED = (Mode.AUTO, Mode.PATH)  # the modes the controller steers in
 _TO_MODE = {
     Event.HOLD: Mode.HOLD,
     Event.MANUAL: Mode.MANUAL,

@@ -35,7 +35,7 @@ from roverd.messages import (
     Status,
     Telemetry,
 )
-from roverd.modes import DRIVING, Event, ModeMachine
+from roverd.modes import CONTROLLED, DRIVING, Event, ModeMachine
 from roverd.navcheck import NavPlausibility
 from roverd.navintake import NavIntake
 from roverd.ports import GroundLink, NavSource, ServoSink
@@ -262,7 +262,7 @@ class Rover:
             self.manual_allocator.reset(self.outputs)
         elif mode is Mode.PATH and self.path is not None:
             self.follower = PathFollower(self.path, self.lookahead_m)
-        if mode in (Mode.AUTO, Mode.PATH):
+        if mode in CONTROLLED:
             self.controller.reset(state)
 
     def _enter_hold(self, state: VehicleState | None, heading: float, before: Mode) -> None:
@@ -271,7 +271,7 @@ class Rover:
         are those of a drive that ended, and stepping them would drive the rover on (arming
         after an ESTOP did, 0.7 m on the HIL), so they start at the rover as it is; and a
         rover at rest there has nothing to brake: neutral at once."""
-        if before in (Mode.AUTO, Mode.PATH):
+        if before in CONTROLLED:
             self.hold.enter(heading)
             return
         self.controller.reset(state)

@@ -425,7 +425,7 @@ class LatencyRig:
             )
             if due is not None and now >= due:
                 if self._silent(now):
-                    self._send_packet(nav_fd, False, send=False)
+                    self._skip_packet()
                 else:
                     self._send_packet(nav_fd, pulse_wanted)
                     pulse_wanted = False
@@ -448,12 +448,14 @@ class LatencyRig:
         start, end = self._silence_ns
         return start <= now_ns - self.driving_ns < end
 
-    def _send_packet(self, nav_fd: int, pulse: bool, send: bool = True) -> None:
+    def _skip_packet(self) -> None:
+        """A packet the sensor does not send (a dropout): its clock and position go on."""
+        self._north += 1.0 * self.sensor_period_s
+        self._k += 1
+
+    def _send_packet(self, nav_fd: int, pulse: bool) -> None:
         dt = self.sensor_period_s
         self._north += 1.0 * dt
-        if not send:  # dropped out: the clock and the position go on, nothing is written
-            self._k += 1
-            return
         rate = PULSE_YAW_RATE if pulse else 0.0
         # the heading moved as the yaw rate says, and comes back with the next packet
         heading = HEADING_RAD + rate * dt
