@@ -18,10 +18,7 @@ from abc import ABC, abstractmethod
 from collections import Counter
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Generic, TypeVar
-
-if TYPE_CHECKING:
-    from roverd.drivers.nav440 import Nav440Status
+from typing import Generic, TypeVar
 
 HEADER = b"\x55\x55"
 ANGLE_SCALE = 2.0 * math.pi / 65536.0  # rad per LSB
@@ -117,6 +114,58 @@ class Nav420Status:
             "receive_error": self.receive_error,
             "accuracy": self.accuracy,
         }
+
+
+_BIT_NAMES = {
+    0: "masterFail",
+    1: "hardwareError",
+    2: "comError",
+    3: "softwareError",
+    8: "masterStatus",
+    9: "hardwareStatus",
+    10: "comStatus",
+    11: "softwareStatus",
+    12: "sensorStatus",
+}
+# softwareStatus bit 11 is the OR of the software status field under its enable mask
+# (field 0x0012): bit 0 algorithmInit, bit 2 attitudeOnlyAlgorithm mean "no navigation"
+SOFTWARE_STATUS_ENABLE_FIELD = 0x0012
+SOFTWARE_STATUS_NO_NAVIGATION = 0b0101
+
+
+@dataclass(frozen=True, slots=True)
+class Nav440Status:
+    """The 440 series' BITstatus word (NAV440 manual pp. 93-94)."""
+
+    raw: int
+
+    def _bit(self, n: int) -> bool:
+        return bool(self.raw & (1 << n))
+
+    @property
+    def master_fail(self) -> bool:
+        """A fatal error: the outputs cannot be trusted."""
+        return self._bit(0)
+
+    @property
+    def software_error(self) -> bool:
+        return self._bit(3)
+
+    @property
+    def software_status(self) -> bool:
+        """An enabled software alert: algorithm initialising or attitude only (no navigation)."""
+        return self._bit(11)
+
+    @property
+    def accuracy(self) -> int:
+        """The 440 word has no accuracy code (bits 13-15 are reserved): always 0."""
+        return 0
+
+    def set_bits(self, mask: int = 0xFFFF) -> list[str]:
+        return [name for bit, name in _BIT_NAMES.items() if self.raw & mask & (1 << bit)]
+
+    def flags(self) -> dict[str, bool | int]:
+        return {name: self._bit(bit) for bit, name in _BIT_NAMES.items()}
 
 
 @dataclass(frozen=True, slots=True)

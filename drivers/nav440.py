@@ -55,6 +55,9 @@ from roverd.drivers.nav420 import (
     encode_nav_payload,
 )
 
+# the BITstatus word is defined beside the NAV420's, whose sample type holds either
+from roverd.drivers.nav420 import Nav440Status as Nav440Status  # noqa: PLC0414 (re-export)
+
 CRC_SEED = 0x1D0F
 N0_SIZE = 32
 # roll pitch yaw, 3 rates, 3 accels, vN vE vD (12 x I2), lon lat (2 x I4), altitude U2
@@ -81,58 +84,6 @@ def crc16_ccitt(data: bytes | bytearray | memoryview, seed: int = CRC_SEED) -> i
     for byte in data:
         crc = ((crc << 8) & 0xFFFF) ^ _TABLE[(crc >> 8) ^ byte]
     return crc
-
-
-_BIT_NAMES = {
-    0: "masterFail",
-    1: "hardwareError",
-    2: "comError",
-    3: "softwareError",
-    8: "masterStatus",
-    9: "hardwareStatus",
-    10: "comStatus",
-    11: "softwareStatus",
-    12: "sensorStatus",
-}
-# softwareStatus bit 11 is the OR of the software status field under its enable mask
-# (field 0x0012): bit 0 algorithmInit, bit 2 attitudeOnlyAlgorithm mean "no navigation"
-SOFTWARE_STATUS_ENABLE_FIELD = 0x0012
-SOFTWARE_STATUS_NO_NAVIGATION = 0b0101
-
-
-@dataclass(frozen=True, slots=True)
-class Nav440Status:
-    """The 440 series' BITstatus word (NAV440 manual pp. 93-94)."""
-
-    raw: int
-
-    def _bit(self, n: int) -> bool:
-        return bool(self.raw & (1 << n))
-
-    @property
-    def master_fail(self) -> bool:
-        """A fatal error: the outputs cannot be trusted."""
-        return self._bit(0)
-
-    @property
-    def software_error(self) -> bool:
-        return self._bit(3)
-
-    @property
-    def software_status(self) -> bool:
-        """An enabled software alert: algorithm initialising or attitude only (no navigation)."""
-        return self._bit(11)
-
-    @property
-    def accuracy(self) -> int:
-        """The 440 word has no accuracy code (bits 13-15 are reserved): always 0."""
-        return 0
-
-    def set_bits(self, mask: int = 0xFFFF) -> list[str]:
-        return [name for bit, name in _BIT_NAMES.items() if self.raw & mask & (1 << bit)]
-
-    def flags(self) -> dict[str, bool | int]:
-        return {name: self._bit(bit) for bit, name in _BIT_NAMES.items()}
 
 
 @dataclass(frozen=True, slots=True)

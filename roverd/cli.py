@@ -3,13 +3,18 @@
 roverd --config /etc/roverd/rover.toml      run the daemon
 roverd check-config /etc/roverd/rover.toml  validate a config and say what it sets
 roverd demo [--seconds 60]                  the daemon on the built-in fake rover
+
+Subcommands other than check-config are plugins: entry points of the group
+``roverd.commands`` (``demo`` is ``roverd.tools.demo:main``, which needs the simulator's
+extra). The daemon's own code imports none of them.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from importlib.metadata import entry_points
 from pathlib import Path
 
 from roverd.config import RoverConfig, load_rover_config
@@ -22,7 +27,7 @@ def _check(path: Path) -> int:
     except ConfigError as err:
         print(f"{err}", file=sys.stderr)
         return 2
-    from roverd.zenoh_session import check_security  # noqa: PLC0415
+    from roverd.link.zenoh_session import check_security  # noqa: PLC0415
 
     try:
         check_security(cfg.zenoh, cfg.security)
@@ -63,7 +68,7 @@ def _run(path: Path) -> int:
     configure_logging()
     import structlog  # noqa: PLC0415
 
-    from roverd.realtime import limit_footprint  # noqa: PLC0415
+    from roverd.loop.realtime import limit_footprint  # noqa: PLC0415
 
     footprint = limit_footprint()  # before Zenoh, numpy or the daemon start a thread
     structlog.get_logger("roverd").info("process footprint limited", **footprint)
@@ -80,20 +85,36 @@ def _run(path: Path) -> int:
     return daemon.run()
 
 
+PLUGIN_GROUP = "roverd.commands"
+
+
+def _run_plugin(name: str, load: Callable[[], Callable[[list[str]], int]], argv: list[str]) -> int:
+    try:
+        command = load()
+    except ImportError as err:
+        # a subcommand whose extra is not installed (a rover's install has the daemon only)
+        print(
+            f"roverd {name}: needs {err.name or 'a package'} that is not installed "
+            f"(pip install 'roverd[sim,ground]')",
+            file=sys.stderr,
+        )
+        return 2
+    return command(argv)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = list(sys.argv[1:] if argv is None else argv)
     if args and args[0] == "check-config":
         parser = argparse.ArgumentParser(prog="roverd check-config")
         parser.add_argument("config", type=Path)
         return _check(parser.parse_args(args[1:]).config)
-    if args and args[0] == "demo":
-        from roverd.tools.demo import main as demo_main  # noqa: PLC0415
-
-        return demo_main(args[1:])
+    plugins = {ep.name: ep for ep in entry_points(group=PLUGIN_GROUP)}
+    if args and args[0] in plugins:
+        return _run_plugin(args[0], plugins[args[0]].load, args[1:])
     parser = argparse.ArgumentParser(
         prog="roverd",
         description=__doc__.split("\n")[0],
-        epilog="subcommands: check-config PATH, demo",
+        epilog=f"subcommands: check-config PATH{''.join(', ' + name for name in sorted(plugins))}",
     )
     parser.add_argument("--config", type=Path, required=True, help="rover config (TOML)")
     return _run(parser.parse_args(args).config)

@@ -26,7 +26,7 @@ class Parsed:
 # A path of 2,000 waypoints in full double precision is about 130 kB; every
 # other command fits in a few dozen bytes. Both bounds sit far below what one
 # tick can parse (about 1.5 ms for 160 kB here) and below the session's
-# ``max_message_size`` (roverd.zenoh_session), which drops anything bigger unread.
+# ``max_message_size`` (roverd.link.zenoh_session), which drops anything bigger unread.
 MAX_PATH_BYTES = 160_000
 MAX_COMMAND_BYTES = 1024
 

@@ -66,7 +66,7 @@ class _Frozen(BaseModel):
 
 
 class PlausibilityConfig(_Frozen):
-    """What a sample may claim (``roverd/navcheck.py``); defaults from the rover's physics,
+    """What a sample may claim (``roverd/loop/navcheck.py``); defaults from the rover's physics,
     derived in docs/security.md. A sample beyond them is refused and counted; ``max_refused``
     of them within ``window_s`` is the NAV420 failsafe."""
 
@@ -265,7 +265,7 @@ class LogConfig(_Frozen):
     # tick records encoded this many at a time on the post-tick thread (the first of each
     # batch runs cold, the rest warm): cheaper, but a process killed outright loses up to
     # this many ticks less one (a loop that stops ticking, none). 1: none lost to a kill -9,
-    # as tests/test_faults.py holds the shipped daemon to (roverd.logfeed)
+    # as tests/test_faults.py holds the shipped daemon to (roverd.loop.logfeed)
     batch_ticks: Annotated[int, Field(ge=1, le=100)] = 1
 
     @model_validator(mode="after")

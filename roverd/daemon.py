@@ -1,7 +1,7 @@
 """The process: open the devices and Zenoh, run the fixed-rate loop, shut down cleanly.
 
 Each tick runs on this (the main) thread within its budget. What the tick
-reports is built after it on the post-tick thread (``roverd/posttick.py``:
+reports is built after it on the post-tick thread (``roverd/loop/posttick.py``:
 telemetry and status JSON, flight-log records), which the loop wakes once the
 tick is done, and which writes the tick's flight-log records to the file
 (one write into the page cache; the recorder's own thread takes over after
@@ -25,23 +25,23 @@ import structlog
 
 from roverd import native
 from roverd.config import RoverConfig
-from roverd.devices import neutral_targets
 from roverd.drivers.maestro import MaestroEncoder, Protocol
 from roverd.drivers.maestro_link import MaestroLink
 from roverd.drivers.nav420_link import Nav420Link
-from roverd.flightlog import FlightRecorder
-from roverd.posttick import PostTick
-from roverd.realtime import ProcessSettings, prepare_process
-from roverd.rover import Rover
-from roverd.timing import Scheduler
+from roverd.log.flightlog import FlightRecorder
+from roverd.loop.devices import neutral_targets
+from roverd.loop.posttick import PostTick
+from roverd.loop.realtime import ProcessSettings, prepare_process
+from roverd.loop.rover import Rover
+from roverd.loop.timing import Scheduler
+from roverd.loop.watchdog import Notifier
 from roverd.tomlwrite import dumps
-from roverd.watchdog import Notifier
 
 log = structlog.get_logger("roverd")
 MAX_CONSECUTIVE_TICK_ERRORS = 100
 NEUTRAL_REPEATS = 3
 # the recorder writes after every tick: a kill -9 then loses at most the tick being written
-# (tools/fault_suite.py holds it to no tick lost); every 10th tick lost up to 10
+# (tools/dev/fault_suite.py holds it to no tick lost); every 10th tick lost up to 10
 
 
 def make_devices(cfg: RoverConfig) -> tuple[Nav420Link, MaestroLink]:
@@ -99,7 +99,7 @@ def make_scheduler(cfg: RoverConfig) -> Scheduler:
 
 class Daemon:
     def __init__(self, cfg: RoverConfig) -> None:
-        from roverd.bridge import ZenohLink  # noqa: PLC0415 (zenoh is imported only to run)
+        from roverd.link.bridge import ZenohLink  # noqa: PLC0415 (zenoh is imported only to run)
 
         self.cfg = cfg
         self.stop_requested = False

@@ -1,6 +1,6 @@
 """Whether the compiled (mypyc) controller modules run, or their Python source.
 
-The build (``tools/build_native.py``) compiles :data:`COMPILED` next to their
+The build (``tools/dev/build_native.py``) compiles :data:`COMPILED` next to their
 source and records each source's hash in ``native_manifest.json``. Python
 would import a compiled module in preference to its source even after the
 source changed, so :func:`install` (run by ``roverd/__init__.py``, before any
@@ -45,8 +45,8 @@ COMPILED = (
     "roverd.control.inversion",
     "roverd.control.baseline",
     "roverd.control.adaptive",
-    "roverd.hold",
-    "roverd.guidance",
+    "roverd.loop.hold",
+    "roverd.control.guidance",
     "roverd.sim.ackermann",
     "roverd.sim.plants",
     "roverd.sim.simplant",
@@ -56,7 +56,7 @@ COMPILED = (
 
 _ROOT = Path(__file__).resolve().parent.parent  # the directory that holds roverd/
 MANIFEST = "native_manifest.json"  # in roverd/
-GROUP = "roverd._compiled"  # mypyc's group name (tools/build_native.py builds it)
+GROUP = "roverd._compiled"  # mypyc's group name (tools/dev/build_native.py builds it)
 RUNTIME = f"{GROUP}__mypyc"  # the group's shared runtime: a compiled file, not a module's twin
 _decided = {"mode": "pure Python: install() not run"}
 
@@ -86,7 +86,7 @@ def why_source(
         return "ROVERD_NATIVE=0"
     missing = [m for m in modules if not _is_compiled(m, root)]
     if len(missing) == len(modules):
-        return "not compiled (no C compiler at install, or ROVERD_PURE_PYTHON)"
+        return _why_none_compiled(root)
     if missing:
         return f"not compiled: {', '.join(missing)}"
     try:
@@ -97,6 +97,21 @@ def why_source(
     if stale:
         return f"source changed since the build: {', '.join(stale)} (pip install -e . again)"
     return ""
+
+
+def _why_none_compiled(root: Path) -> str:
+    """A build that chose pure Python says why in the manifest; no manifest means no build
+    ran in this tree (its source was imported as it is, e.g. by ``python -m`` in a clone)."""
+    try:
+        why_pure = json.loads((root / "roverd" / MANIFEST).read_text()).get("pure", "")
+    except (OSError, ValueError, AttributeError):
+        why_pure = ""
+    if why_pure:
+        return f"not compiled: built as pure Python ({why_pure})"
+    return (
+        f"not compiled: roverd was imported from {root}, where no build has run "
+        "(pip install -e . there compiles it)"
+    )
 
 
 def stray_extensions(root: Path = _ROOT, compiled: Sequence[str] = COMPILED) -> dict[str, Path]:

@@ -4,7 +4,7 @@ CPython before 3.14 keeps ``threading.Thread(name=...)`` to itself: every thread
 starts shows the interpreter's name in ``/proc/<pid>/task/<tid>/comm`` (and in
 ``top -H``, ``ps -L``, py-spy's thread list). ``prctl(PR_SET_NAME)`` gives the
 calling thread a name of its own there (Linux keeps 15 bytes of it).
-``roverd.tools.bench_recorder`` reads the daemon's CPU per thread by these names.
+``tools.dev.bench_recorder`` reads the daemon's CPU per thread by these names.
 """
 
 from __future__ import annotations

@@ -29,9 +29,9 @@ from roverd.drivers.maestro_link import MaestroHealth
 from roverd.drivers.nav420 import Nav420Decoder, NavSample
 from roverd.drivers.nav420_link import Nav420Health
 from roverd.drivers.nav440 import Nav440Decoder, nav_samples
-from roverd.flightlog_reader import LoadedLog
-from roverd.ports import Incoming
-from roverd.rover import Rover
+from roverd.log.flightlog_reader import LoadedLog
+from roverd.loop.ports import Incoming
+from roverd.loop.rover import Rover
 from roverd.sim.runner import ControllerKind, make_controller
 
 

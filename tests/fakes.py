@@ -9,7 +9,7 @@ from dataclasses import dataclass, field, replace
 from roverd.drivers.maestro_link import MaestroHealth
 from roverd.drivers.nav420 import Nav420Status, NavSample
 from roverd.drivers.nav420_link import Nav420Health
-from roverd.ports import Incoming
+from roverd.loop.ports import Incoming
 
 ORIGIN = (math.radians(37.41), math.radians(-122.06))
 

@@ -1,7 +1,7 @@
 """Issue 12's attacks, each by an authenticated insider on an mTLS rig on loopback.
 
 Operator A is ``laptop-1``, operator B ``laptop-2``, the observer ``watcher``
-(``roverd.tools.security_rig``). Each test names the attack and what it did
+(``tools.dev.security_rig``). Each test names the attack and what it did
 before; the assertions are what it does now.
 """
 
@@ -19,7 +19,7 @@ import pytest
 import zenoh
 
 from roverd.tools.ground import GroundError, GroundStation
-from roverd.tools.security_rig import SecureRig
+from tools.dev.security_rig import SecureRig
 
 pytestmark = pytest.mark.slow
 

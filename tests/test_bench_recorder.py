@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from roverd.osthread import name_this_thread
-from roverd.tools.bench_recorder import (
+from tools.dev.bench_recorder import (
     cpu_by_group,
     measure,
     process_cpu_s,

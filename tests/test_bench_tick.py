@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from roverd.tools import bench_tick
+from tools.dev import bench_tick
 
 
 def test_each_gap_gets_its_blocks_of_ticks_in_turn(monkeypatch: pytest.MonkeyPatch) -> None:

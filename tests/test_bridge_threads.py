@@ -6,7 +6,7 @@ from __future__ import annotations
 import threading
 import time
 
-from roverd.bridge import REPLY_QUEUE, _Outbox, _ReplyWorker
+from roverd.link.bridge import REPLY_QUEUE, _Outbox, _ReplyWorker
 
 
 class BlockingQuery:
@@ -74,7 +74,7 @@ def test_a_blocked_publication_never_blocks_the_loop_and_the_newest_wins() -> No
 
 def test_a_reply_thread_places_itself_before_it_replies() -> None:
     """The loop thread starts each station's reply thread: the placement (the helpers'
-    priority and CPUs, roverd.realtime.HelperPlacement) runs on that thread, first."""
+    priority and CPUs, roverd.loop.realtime.HelperPlacement) runs on that thread, first."""
     calls: list[tuple[int, int]] = []
     release = threading.Event()
     release.set()

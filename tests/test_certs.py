@@ -20,6 +20,8 @@ from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
 from roverd.config import SecurityConfig, ZenohConfig
 from roverd.errors import ConfigError
+from roverd.link.zenoh_access import access_control
+from roverd.link.zenoh_session import check_security
 from roverd.tools.certs import (
     CA_DAYS,
     LEAF_DAYS,
@@ -33,9 +35,7 @@ from roverd.tools.certs import (
 from roverd.tools.demo import free_port
 from roverd.tools.ground import GroundError, GroundStation, client_config
 from roverd.tools.roverctl import main as roverctl
-from roverd.tools.security_rig import mtls_security
-from roverd.zenoh_access import access_control
-from roverd.zenoh_session import check_security
+from tools.dev.security_rig import mtls_security
 
 from .test_security import (
     cannot_command,

@@ -16,7 +16,7 @@ from typing import Any
 
 import pytest
 
-from roverd.flightlog_reader import read_log
+from roverd.log.flightlog_reader import read_log
 from roverd.tools.ground import GroundStation, client_config
 from roverd.tools.hil import HilRig
 
@@ -224,7 +224,7 @@ def test_check_config_names_the_bad_key(tmp_path: Path) -> None:
 
 
 def test_the_daemons_flight_log_replays_bit_exact(running: Running) -> None:
-    from roverd.flightlog_reader import load_log  # noqa: PLC0415
+    from roverd.log.flightlog_reader import load_log  # noqa: PLC0415
     from roverd.replay import replay_rover  # noqa: PLC0415
 
     gs = running.gs
@@ -254,7 +254,7 @@ def test_the_daemons_flight_log_replays_bit_exact(running: Running) -> None:
 def test_roverctl_record_writes_an_mcap_of_what_it_receives(
     running: Running, tmp_path: Path
 ) -> None:
-    from roverd.flightlog_reader import read_log  # noqa: PLC0415
+    from roverd.log.flightlog_reader import read_log  # noqa: PLC0415
 
     out = tmp_path / "ground.mcap"
     cmd = [

@@ -1,11 +1,11 @@
-"""The fault-injection suite (tools/fault_suite.py): every case reaches its safe state in time,
+"""The fault-injection suite (tools/dev/fault_suite.py): every case reaches its safe state in time,
 and the flight log holds every tick before the fault."""
 
 from __future__ import annotations
 
 import pytest
 
-from roverd.tools.fault_suite import run_suite, table
+from tools.dev.fault_suite import run_suite, table
 
 pytestmark = pytest.mark.slow
 

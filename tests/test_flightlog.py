@@ -11,13 +11,13 @@ import numpy as np
 import pytest
 
 from roverd.config import RoverConfig, deep_merge, parse_rover_config
-from roverd.flightlog import FlightRecorder
-from roverd.flightlog_reader import load_log, read_log
-from roverd.logformat import TICK_FIELDS
+from roverd.log.flightlog import FlightRecorder
+from roverd.log.flightlog_reader import load_log, read_log
+from roverd.log.logformat import TICK_FIELDS
 from roverd.replay import replay, summary
 from roverd.sim.runner import ControllerKind, run_scenario
 from roverd.sim.scenario import load_scenario
-from roverd.sysid import fit_first_order, fit_output_error
+from roverd.sim.sysid import fit_first_order, fit_output_error
 from roverd.tomlwrite import dumps
 from roverd.tools import flightlog_fixtures
 from roverd.tools.report import write_report
@@ -56,7 +56,7 @@ def test_round_trip_reads_back_equal(tmp_path: Path) -> None:
 def test_full_queue_drops_and_counts_instead_of_blocking(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from roverd import flightlog  # noqa: PLC0415
+    from roverd.log import flightlog  # noqa: PLC0415
 
     original = flightlog._Pending.take
 
@@ -237,7 +237,7 @@ def test_a_disk_that_refuses_writes_is_counted_not_raised(tmp_path: Path) -> Non
 def test_the_daemons_flat_tick_record_is_the_composed_one() -> None:
     """Reporter builds /tick as one literal (cheaper cold); the simulator composes it from
     state_fields and diagnostics_fields: the two must be the same record, key for key."""
-    from roverd.logformat import diagnostics_fields, state_fields  # noqa: PLC0415
+    from roverd.log.logformat import diagnostics_fields, state_fields  # noqa: PLC0415
 
     from .test_posttick import _drive  # noqa: PLC0415
     from .test_rover import Rig  # noqa: PLC0415
@@ -279,8 +279,8 @@ def test_the_daemons_flat_tick_record_is_the_composed_one() -> None:
 def test_a_tick_record_says_what_started_the_tick_and_how_old_its_sample_was() -> None:
     """by_sample and sample_age_us: enough to tell, from the log alone, a tick that waited
     for its sample from one whose sample waited for it."""
-    from roverd.rover import Rover  # noqa: PLC0415
-    from roverd.timing import Scheduler  # noqa: PLC0415
+    from roverd.loop.rover import Rover  # noqa: PLC0415
+    from roverd.loop.timing import Scheduler  # noqa: PLC0415
 
     from .fakes import FakeLink, FakeNav, FakeServo  # noqa: PLC0415
 

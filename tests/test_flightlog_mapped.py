@@ -17,8 +17,8 @@ from typing import Any
 import pytest
 from mcap.reader import make_reader
 
-from roverd.flightlog import MAP_WINDOW_BYTES, FlightRecorder
-from roverd.flightlog_reader import _DataOnly, read_log
+from roverd.log.flightlog import MAP_WINDOW_BYTES, FlightRecorder
+from roverd.log.flightlog_reader import _DataOnly, read_log
 
 from .test_flightlog import _recorder
 

@@ -1,7 +1,7 @@
 """Nothing on the network stalls the loop: the three floods of issue 12 on the mTLS rig.
 
 A real roverd, operator A driving in MANUAL; operator B's downlink that never
-drains, 20,000 liveliness tokens, 100 MB payloads (``roverd.tools.bench_floods``,
+drains, 20,000 liveliness tokens, 100 MB payloads (``tools.dev.bench_floods``,
 which prints the same figures with longer phases). Before: 5.0 s with the
 throttle pulse frozen, one tick of 3.4 s, +285 MB of RSS. The bar of the issue
 is tick p99 within 1.5x of quiet; on this loaded 2-core machine the test
@@ -14,8 +14,8 @@ from pathlib import Path
 
 import pytest
 
-from roverd.tools import bench_floods
-from roverd.tools.bench_floods import PHASES, run
+from tools.dev import bench_floods
+from tools.dev.bench_floods import PHASES, run
 
 pytestmark = pytest.mark.slow
 

@@ -1,10 +1,10 @@
-"""Short versions of tools/fuzz.py: the decoders and the command intake under random input."""
+"""Short versions of tools/dev/fuzz.py: the decoders and the command intake under random input."""
 
 from __future__ import annotations
 
 import structlog
 
-from roverd.tools.fuzz import fuzz_commands, fuzz_decoders
+from tools.dev.fuzz import fuzz_commands, fuzz_decoders
 
 
 def test_decoders_raise_nothing_on_random_and_mutated_streams() -> None:

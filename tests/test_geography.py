@@ -9,8 +9,8 @@ from typing import Any
 
 import pytest
 
-from roverd.foxglove_schemas import enu_yaw_quaternion, pose_messages
 from roverd.geodesy import EARTH_RADIUS_M, from_local, to_local
+from roverd.log.foxglove_schemas import enu_yaw_quaternion, pose_messages
 from roverd.tools.console.server import same_origin
 from roverd.tools.roverctl import load_path_file
 from roverd.tools.waypoints import WaypointError, parse

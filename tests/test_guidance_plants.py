@@ -8,8 +8,8 @@ from typing import Any
 import numpy as np
 import pytest
 
+from roverd.control.guidance import Path, PathFollower, rounded_rectangle, window_clearances
 from roverd.control.mathutil import FloatArray
-from roverd.guidance import Path, PathFollower, rounded_rectangle, window_clearances
 from roverd.sim.plants import (
     Dynamics,
     LowFiParams,

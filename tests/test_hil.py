@@ -14,10 +14,10 @@ from pathlib import Path
 
 from roverd.config import parse_rover_config
 from roverd.control.types import ActuatorOutputs
-from roverd.devices import calibrations, pulse_targets
 from roverd.drivers.maestro_link import MaestroLink
 from roverd.drivers.nav420 import NavSample
 from roverd.drivers.nav420_link import Nav420Link
+from roverd.loop.devices import calibrations, pulse_targets
 from roverd.tools.hil import HilRig
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from roverd.tools.latency_rig import failsafes_text, loop_lines, quantiles_text, run_maxima_text
+from tools.dev.latency_rig import failsafes_text, loop_lines, quantiles_text, run_maxima_text
 
 STATUS_LOOP = {  # the shape of a status's "loop" section, figures from a run of turn 14
     "exec_time_us": [520.727, 1214.8704799999998, 1731.46],

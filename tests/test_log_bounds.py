@@ -7,10 +7,10 @@ import os
 import time
 from pathlib import Path
 
-from roverd.flightlog import FlightRecorder
-from roverd.flightlog_reader import read_log
-from roverd.intake import LOGGED_REFUSAL_BYTES
-from roverd.rover import Rover
+from roverd.log.flightlog import FlightRecorder
+from roverd.log.flightlog_reader import read_log
+from roverd.loop.intake import LOGGED_REFUSAL_BYTES
+from roverd.loop.rover import Rover
 
 from .fakes import FakeLink
 from .test_rover import Rig

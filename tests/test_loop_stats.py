@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import json
 
+from roverd.loop.reporting import failsafe_kind
+from roverd.loop.timing import Histogram, Scheduler
 from roverd.messages import Mode, Status
-from roverd.reporting import failsafe_kind
-from roverd.timing import Histogram, Scheduler
 
 from .test_rover import Rig
 from .test_timing import FakeClock

@@ -6,8 +6,8 @@ import itertools
 
 import pytest
 
+from roverd.loop.modes import TRANSITIONS, Event, ModeMachine
 from roverd.messages import Mode
-from roverd.modes import TRANSITIONS, Event, ModeMachine
 
 
 def machine_in(mode: Mode) -> ModeMachine:

@@ -12,7 +12,7 @@ from roverd.sim.ackermann import wheel_angles
 from roverd.sim.mujoco_plant import MujocoParams, MujocoPlant, mjcf
 from roverd.sim.scenario import FaultSpec, InitialState, PlantSpec
 from roverd.sim.simplant import FaultSchedule, make_plant
-from roverd.sysid import fit_speed, fit_yaw
+from roverd.sim.sysid import fit_speed, fit_yaw
 
 DT = 0.01
 

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from roverd import native
-from roverd.tools import build_native
+from tools.dev import build_native
 
 ROOT = Path(__file__).resolve().parent.parent
 MODULES = ("roverd.control.alpha", "roverd.control.beta")
@@ -59,7 +59,7 @@ def test_an_edited_source_runs_as_source_whatever_was_compiled(tmp_path: Path) -
 @pytest.mark.parametrize(
     ("compiled", "manifest", "environ", "reason"),
     [
-        ((), False, {}, "not compiled (no C compiler"),
+        ((), False, {}, "not compiled: roverd was imported from"),  # no build ran there
         (MODULES[:1], True, {}, "not compiled: roverd.control.beta"),
         (MODULES, False, {}, "no valid native_manifest.json (FileNotFoundError)"),
         (MODULES, True, {"ROVERD_NATIVE": "0"}, "ROVERD_NATIVE=0"),
@@ -76,6 +76,15 @@ def test_the_source_runs_and_says_why(
     if manifest:
         _write_manifest(root)
     assert native.why_source(environ, root, MODULES).startswith(reason)
+
+
+def test_a_pure_build_says_why_it_compiled_nothing(tmp_path: Path) -> None:
+    root = _tree(tmp_path, compiled=())
+    manifest = {"group": native.GROUP, "pure": "no C compiler ('cc' is not on PATH)"}
+    (root / "roverd" / native.MANIFEST).write_text(json.dumps(manifest))
+    assert native.why_source({}, root, MODULES) == (
+        "not compiled: built as pure Python (no C compiler ('cc' is not on PATH))"
+    )
 
 
 def test_a_garbled_manifest_runs_the_source(tmp_path: Path) -> None:

@@ -12,10 +12,10 @@ from roverd.config import RoverConfig
 from roverd.drivers.nav420 import Nav420Status, NavSample
 from roverd.drivers.nav440 import Nav440Status
 from roverd.geodesy import from_local
+from roverd.loop.navcheck import NavLimits, NavPlausibility
+from roverd.loop.rover import Rover
 from roverd.messages import Mode
-from roverd.navcheck import NavLimits, NavPlausibility
-from roverd.rover import Rover
-from roverd.tools.nav_attacks import (
+from tools.dev.nav_attacks import (
     UNCHECKED,
     ClosedLoop,
     _attacked,

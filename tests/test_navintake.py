@@ -7,7 +7,7 @@ from dataclasses import dataclass, field, replace
 
 from roverd.config import RoverConfig
 from roverd.drivers.nav420 import NavSample
-from roverd.navintake import NO_SAMPLE_YET, NavIntake
+from roverd.loop.navintake import NO_SAMPLE_YET, NavIntake
 from tests.fakes import ORIGIN, FakeNav, nav_sample
 
 

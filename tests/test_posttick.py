@@ -11,10 +11,10 @@ from typing import Any
 
 import pytest
 
-from roverd import logfeed
-from roverd.flightlog import FlightRecorder
-from roverd.flightlog_reader import read_log
-from roverd.posttick import PostTick
+from roverd.log.flightlog import FlightRecorder
+from roverd.log.flightlog_reader import read_log
+from roverd.loop import logfeed
+from roverd.loop.posttick import PostTick
 
 from .test_rover import Rig
 

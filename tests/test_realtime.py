@@ -11,10 +11,10 @@ from pathlib import Path
 
 import pytest
 
-from roverd import realtime
 from roverd.config import LoopConfig, load_rover_config, parse_rover_config
 from roverd.errors import ConfigError
-from roverd.realtime import PmQosRequest, prepare_process, sched_fifo, sched_pin
+from roverd.loop import realtime
+from roverd.loop.realtime import PmQosRequest, prepare_process, sched_fifo, sched_pin
 from roverd.tools.roverctl import format_status
 
 from .test_rover import Rig
@@ -255,7 +255,7 @@ def test_sched_pin_pins_the_calling_thread_only() -> None:
 def test_a_thread_the_pinned_loop_starts_goes_back_to_the_processs_cpus() -> None:
     """prepare_process pins the loop thread; a thread that thread starts later (a station's
     reply thread) inherits the pin, and HelperPlacement.apply undoes it on itself."""
-    from roverd.realtime import HelperPlacement  # noqa: PLC0415
+    from roverd.loop.realtime import HelperPlacement  # noqa: PLC0415
 
     cpus = os.sched_getaffinity(0)
     loop_cpu = max(cpus)

@@ -8,8 +8,8 @@ from dataclasses import replace
 
 import numpy as np
 
+from roverd.loop.timing import RollingStats
 from roverd.messages import Mode, Telemetry
-from roverd.timing import RollingStats
 
 from .test_rover import Rig
 
@@ -31,7 +31,7 @@ def _same_as_the_model(rig: Rig, finite: bool = True) -> None:
 def test_telemetry_json_is_what_the_model_writes_in_every_mode() -> None:
     rig = Rig()
     _same_as_the_model(rig)  # disarmed
-    # moving before arming: a 1 m/s step in one sample is implausible (roverd.navcheck)
+    # moving before arming: a 1 m/s step in one sample is implausible (roverd.loop.navcheck)
     rig.nav.set(v_north_m_s=1.0)
     rig.run(2.0)
     rig.send({"type": "arm"})

@@ -1,7 +1,7 @@
 """Deployment through a Zenoh router: the router enforces each station's keys.
 
 A Python session in mode "router" (no zenohd here) listens for the stations
-on mutual TLS with ``roverd.zenoh_access.router_access_control``; the rover connects
+on mutual TLS with ``roverd.link.zenoh_access.router_access_control``; the rover connects
 to it as a client and its own access list trusts only the router's
 certificate. The same insider attacks as peer to peer fail the same way.
 """
@@ -15,7 +15,7 @@ from typing import Any
 
 import pytest
 
-from roverd.tools.security_rig import SecureRig
+from tools.dev.security_rig import SecureRig
 
 from .test_attacks import wait_for
 

@@ -10,8 +10,8 @@ import pytest
 
 from roverd.config import RoverConfig
 from roverd.drivers.nav420 import Nav420Status
+from roverd.loop.rover import Rover
 from roverd.messages import Mode
-from roverd.rover import Rover
 
 from .fakes import FakeLink, FakeNav, FakeServo
 

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from roverd.tools.roverctl import main as roverctl
-from roverd.tools.security_rig import SecureRig
+from tools.dev.security_rig import SecureRig
 
 pytestmark = pytest.mark.slow
 

@@ -119,7 +119,7 @@ def test_adaptive_beats_the_tuned_baseline_on_the_faults(scenario: str, key: str
     "old adaptive controller and needs re-deciding (the baseline's tuning is unchanged)",
 )
 def test_baseline_activity_is_within_the_fairness_bound_on_nominal() -> None:
-    """The baseline's gains were tuned under this constraint (tools/tune_baseline.py)."""
+    """The baseline's gains were tuned under this constraint (tools/dev/tune_baseline.py)."""
     adaptive = metrics("nominal", "adaptive")
     baseline = metrics("nominal", "baseline")
     for key in ("throttle_activity", "steering_activity"):

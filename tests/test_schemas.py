@@ -19,7 +19,7 @@ import jsonschema
 import pytest
 
 from roverd.commands import MAX_COMMAND_BYTES, parse_command
-from roverd.tools.fuzz import _mutate_command
+from tools.dev.fuzz import _mutate_command
 
 from .test_rover import Rig
 

@@ -15,7 +15,7 @@ from roverd.tools.certs import make_all, write_secret
 from roverd.tools.ground import Credentials, GroundError, GroundStation, client_config
 from roverd.tools.hil import HilRig
 from roverd.tools.roverctl import main as roverctl
-from roverd.tools.security_rig import mtls_security
+from tools.dev.security_rig import mtls_security
 
 from .daemons import hil_daemon
 

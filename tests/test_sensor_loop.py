@@ -1,6 +1,6 @@
 """The NAV420 starts the tick: latency measured from outside the daemon, on real ptys.
 
-The rig (``roverd.tools.latency_rig``) has its own NAV420 encoder on a clock
+The rig (``tools.dev.latency_rig``) has its own NAV420 encoder on a clock
 250 ppm slow and its own Maestro decoder; figures here have loaded-machine
 margins (the benchmark prints the real ones).
 """
@@ -19,8 +19,8 @@ import pytest
 
 from roverd.drivers.nav420_link import Nav420Link
 from roverd.messages import Mode
-from roverd.tools.latency_rig import HEADING_RAD, latency_rig, nav_packet
 from roverd.tools.pty_device import PtyDevice
+from tools.dev.latency_rig import HEADING_RAD, latency_rig, nav_packet
 
 from .fakes import FakeNav, nav_sample
 from .test_rover import Rig

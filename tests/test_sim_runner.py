@@ -11,7 +11,7 @@ import pytest
 
 from roverd.control.types import Command, StepResult, VehicleState
 from roverd.errors import ScenarioError
-from roverd.flightlog_reader import load_log
+from roverd.log.flightlog_reader import load_log
 from roverd.replay import replay
 from roverd.sim.runner import (
     NOISE_FLOOR,
@@ -24,8 +24,8 @@ from roverd.sim.runner import (
 )
 from roverd.sim.scenario import Scenario, load_scenario, parse_scenario
 from roverd.tools import flightlog_fixtures
-from roverd.tools.bench_sim import LOOP_PIECES, timed_loop
 from roverd.tools.sim_cli import main as sim_main
+from tools.dev.bench_sim import LOOP_PIECES, timed_loop
 
 SQUARE = [[0.0, 0.0, 1.0], [8.0, 0.0, 1.0], [8.0, 8.0, 1.0], [0.0, 8.0, 1.0], [0.0, 0.0, 1.0]]
 

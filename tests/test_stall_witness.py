@@ -10,10 +10,10 @@ from typing import Any
 
 import pytest
 
-from roverd.flightlog_reader import read_log
-from roverd.realtime import cpu_pinning
+from roverd.log.flightlog_reader import read_log
+from roverd.loop.realtime import cpu_pinning
 from roverd.tools.hil import _place
-from roverd.tools.stall_witness import coincident, run_witness
+from tools.dev.stall_witness import coincident, run_witness
 
 
 def test_a_stall_overlapping_a_late_wakeup_is_the_machines() -> None:
@@ -87,7 +87,7 @@ def test_the_fake_rover_reports_a_placement_it_cannot_have_and_runs_on(
 def test_the_witness_will_not_watch_another_cpu_and_runs_on_at_normal_priority(
     capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from roverd.tools import stall_witness  # noqa: PLC0415
+    from tools.dev import stall_witness  # noqa: PLC0415
 
     with pytest.raises(OSError, match="no CPU 100000 here"):
         run_witness(0.1, 100.0, threshold_ms=1000.0, realtime=0, stop=[False], cpu=100_000)
@@ -108,7 +108,7 @@ def test_the_witness_will_not_watch_another_cpu_and_runs_on_at_normal_priority(
 
 
 def test_a_stale_failsafe_while_the_witness_was_late_is_the_machines() -> None:
-    from roverd.tools.soak import failsafe_verdicts  # noqa: PLC0415
+    from tools.dev.soak import failsafe_verdicts  # noqa: PLC0415
 
     stale = ["nav420: stale, last sample 0.11 s ago"]
     onsets = [
@@ -127,7 +127,7 @@ def test_a_stale_failsafe_while_the_witness_was_late_is_the_machines() -> None:
 def tick_log(path: Path, ticks: list[dict[str, Any]]) -> None:
     """A flight log of ``/tick`` records (each ``ticks`` entry: the fields the soak reads)."""
     from roverd.config import RoverConfig  # noqa: PLC0415
-    from roverd.flightlog import FlightRecorder  # noqa: PLC0415
+    from roverd.log.flightlog import FlightRecorder  # noqa: PLC0415
     from roverd.tomlwrite import dumps  # noqa: PLC0415
 
     recorder = FlightRecorder(
@@ -140,7 +140,7 @@ def tick_log(path: Path, ticks: list[dict[str, Any]]) -> None:
 
 
 def test_failsafe_onsets_are_read_from_the_flight_log(tmp_path: Path) -> None:
-    from roverd.tools.soak import FailsafeOnsets, read_ticks  # noqa: PLC0415
+    from tools.dev.soak import FailsafeOnsets, read_ticks  # noqa: PLC0415
 
     directory = tmp_path / "logs"
     directory.mkdir()
@@ -169,7 +169,7 @@ def test_one_pass_over_the_flight_log_finds_the_stalls_and_the_failsafe_onsets(
 ) -> None:
     """Both findings of the soak's analysis from one read of each file, the same as the
     two passes before them gave (``log_stalls``, ``failsafe_onsets``), across a rotation."""
-    from roverd.tools import soak  # noqa: PLC0415
+    from tools.dev import soak  # noqa: PLC0415
 
     stale = "nav420: stale, last sample 0.05 s ago"
     lost = "ground station lost"
@@ -219,7 +219,7 @@ def test_one_pass_over_the_flight_log_finds_the_stalls_and_the_failsafe_onsets(
 def test_a_failsafe_after_the_witness_stopped_is_not_watched_and_files_go_in_rotation_order(
     tmp_path: Path,
 ) -> None:
-    from roverd.tools.soak import failsafe_verdicts, log_files_in_order  # noqa: PLC0415
+    from tools.dev.soak import failsafe_verdicts, log_files_in_order  # noqa: PLC0415
 
     stale = ["nav420: stale, last sample 0.11 s ago"]
     verdicts = failsafe_verdicts([(50.0, 49.9, stale), (500.0, 499.9, stale)], [], (10.0, 400.0))
@@ -235,7 +235,7 @@ def test_witnesses_on_two_cpus_judge_together(tmp_path: Path) -> None:
     when either was late; the span watched is the one all of them watched."""
     import json  # noqa: PLC0415
 
-    from roverd.tools.soak import failsafe_verdicts, witness_verdict, witnesses_seen  # noqa: PLC0415
+    from tools.dev.soak import failsafe_verdicts, witness_verdict, witnesses_seen  # noqa: PLC0415
 
     loop_cpu, rig_cpu = tmp_path / "w1.json", tmp_path / "w0.json"
     loop_cpu.write_text(
@@ -284,7 +284,7 @@ def test_the_witness_leaves_realtime_before_its_exit_work() -> None:
     import sys  # noqa: PLC0415
 
     probe = (
-        "import os; from roverd.tools.stall_witness import run_witness; "
+        "import os; from tools.dev.stall_witness import run_witness; "
         "r = run_witness(0.05, 100.0, 2.0, 1, [False]); "
         "print(int(r.realtime), os.sched_getscheduler(0))"
     )

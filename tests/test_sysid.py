@@ -17,10 +17,10 @@ import numpy as np
 import pytest
 
 from roverd.config import ControllerConfig
-from roverd.flightlog_reader import load_log
+from roverd.log.flightlog_reader import load_log
 from roverd.sim.runner import run_scenario
 from roverd.sim.scenario import Scenario, load_scenario, parse_scenario
-from roverd.sysid import (
+from roverd.sim.sysid import (
     MANOEUVRES,
     AveragedLaggedFit,
     fit_lagged,

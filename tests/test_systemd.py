@@ -13,9 +13,9 @@ from pathlib import Path
 
 import pytest
 
-from roverd.tools import sandbox
+from roverd.loop.watchdog import Notifier
 from roverd.tools.ground import GroundStation, client_config
-from roverd.watchdog import Notifier
+from tools.dev import sandbox
 
 from .daemons import hil_daemon
 
@@ -92,7 +92,7 @@ except OSError as err:
 @pytest.mark.skipif(bool(SANDBOX_WHY), reason=SANDBOX_WHY or "-")
 def test_the_units_seccomp_lines_refuse_what_they_say_and_let_numpy_mujoco_zenoh_load() -> None:
     result = subprocess.run(
-        [sys.executable, "-m", "roverd.tools.sandbox", "--", sys.executable, "-c", PROBE],
+        [sys.executable, "-m", "tools.dev.sandbox", "--", sys.executable, "-c", PROBE],
         capture_output=True,
         text=True,
         timeout=120,
@@ -111,7 +111,7 @@ def test_the_units_seccomp_lines_refuse_what_they_say_and_let_numpy_mujoco_zenoh
 def test_the_daemon_drives_under_the_units_seccomp_lines(tmp_path: Path) -> None:
     """The real daemon on the HIL rig, inside the unit's system-call filter, W+X ban and
     address families: it comes up, talks Zenoh, and drives."""
-    wrapper = [sys.executable, "-m", "roverd.tools.sandbox", "--"]
+    wrapper = [sys.executable, "-m", "tools.dev.sandbox", "--"]
     with (
         hil_daemon(tmp_path, wrapper=wrapper) as hil,
         GroundStation(
@@ -167,9 +167,9 @@ def test_notifier_without_socket_is_silent() -> None:
 
 
 def test_published_schemas_are_current() -> None:
-    from roverd.tools.export_schemas import DOCS, rendered  # noqa: PLC0415
+    from tools.dev.export_schemas import DOCS, rendered  # noqa: PLC0415
 
     for filename, text in rendered().items():
         assert (DOCS / filename).read_text() == text, (
-            f"run python -m roverd.tools.export_schemas ({filename})"
+            f"run python -m tools.dev.export_schemas ({filename})"
         )

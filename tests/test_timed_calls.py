@@ -1,4 +1,4 @@
-"""The benchmarks' in-place timers (``roverd.tools.timed_calls``), in a child process."""
+"""The benchmarks' in-place timers (``tools.dev.timed_calls``), in a child process."""
 
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from roverd.tools import bench_recorder, tick_sections
-from roverd.tools.timed_calls import Timed, daemon_rows, timed_calls
+from tools.dev import bench_recorder, tick_sections
+from tools.dev.timed_calls import Timed, daemon_rows, timed_calls
 
 TARGET = """\
 import time

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import itertools
 
-from roverd.timing import RollingStats, Scheduler
+from roverd.loop.timing import RollingStats, Scheduler
 
 
 class FakeClock:

@@ -33,7 +33,7 @@ from pathlib import Path
 from typing import Any
 
 from roverd.config import deep_merge, parse_rover_config
-from roverd.guidance import rounded_rectangle
+from roverd.control.guidance import rounded_rectangle
 from roverd.tomlwrite import dumps
 from roverd.tools.ground import GroundStation, client_config
 from roverd.tools.roverctl import format_status, format_telemetry

@@ -6,7 +6,7 @@ from pathlib import Path
 from typing import Any
 
 from roverd.config import RoverConfig
-from roverd.flightlog import FlightRecorder
+from roverd.log.flightlog import FlightRecorder
 from roverd.sim.runner import build_path
 from roverd.sim.scenario import Scenario
 from roverd.tomlwrite import dumps

@@ -29,8 +29,8 @@ from typing import Any
 import foxglove
 import orjson
 
-from roverd.foxglove_schemas import POSE_SCHEMAS, pose_messages
-from roverd.logformat import SCHEMAS
+from roverd.log.foxglove_schemas import POSE_SCHEMAS, pose_messages
+from roverd.log.logformat import SCHEMAS
 from roverd.tools.ground import GroundStation
 
 QUEUE_MAX = 1024

@@ -23,7 +23,7 @@ connect, station, timeout_s, config)``, ``send(command) -> Answer``,
 - a station whose own certificate (``connect_certificate`` in its config)
   expires closes its session then, and every call after raises GroundError
   saying so (Zenoh's check on the rover alone can miss a reconnect inside the
-  expiry second: :func:`roverd.zenoh_session.certificate_not_after`).
+  expiry second: :func:`roverd.link.zenoh_session.certificate_not_after`).
 """
 
 from __future__ import annotations
@@ -40,11 +40,11 @@ from typing import Any
 import zenoh
 
 from roverd.errors import ConfigError
-from roverd.messages import SCHEMA_VERSION
-from roverd.zenoh_session import (  # the station's limit is the rover's
+from roverd.link.zenoh_session import (  # the station's limit is the rover's
     MAX_MESSAGE_BYTES,
     certificate_not_after,
 )
+from roverd.messages import SCHEMA_VERSION
 
 
 class GroundError(Exception):

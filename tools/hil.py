@@ -27,13 +27,13 @@ from types import FrameType
 import numpy as np
 
 from roverd.config import RoverConfig, load_rover_config
-from roverd.devices import calibrations, outputs_from_pulses
 from roverd.drivers.fake_maestro import FakeMaestro
 from roverd.drivers.fake_nav420 import FakeNav420
 from roverd.drivers.nav420 import Nav420Status, NavSample
 from roverd.errors import ConfigError
 from roverd.geodesy import from_local
-from roverd.realtime import mlockall, sched_fifo, sched_pin
+from roverd.loop.devices import calibrations, outputs_from_pulses
+from roverd.loop.realtime import mlockall, sched_fifo, sched_pin
 from roverd.sim.scenario import Scenario, load_scenario, parse_scenario
 from roverd.sim.sensors import SensorParams, measure_nav
 from roverd.sim.simplant import FaultSchedule, Plant, make_plant

@@ -14,7 +14,7 @@ from pathlib import Path
 
 from roverd.config import load_rover_config
 from roverd.errors import ConfigError
-from roverd.flightlog_reader import load_log
+from roverd.log.flightlog_reader import load_log
 from roverd.replay import replay, summary
 
 

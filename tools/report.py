@@ -25,7 +25,7 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
-from roverd.flightlog_reader import LoadedLog, load_log
+from roverd.log.flightlog_reader import LoadedLog, load_log
 from roverd.replay import ReplayResult
 
 COLOURS = ("tab:blue", "tab:red", "tab:green")

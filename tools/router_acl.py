@@ -17,7 +17,7 @@ from pathlib import Path
 
 from roverd.config import load_rover_config
 from roverd.errors import ConfigError
-from roverd.zenoh_access import router_access_control
+from roverd.link.zenoh_access import router_access_control
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -38,9 +38,9 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-from roverd.flightlog import FlightRecorder
-from roverd.foxglove_schemas import pose_messages
-from roverd.sysid import manoeuvre_duration
+from roverd.log.flightlog import FlightRecorder
+from roverd.log.foxglove_schemas import pose_messages
+from roverd.loop.manoeuvres import manoeuvre_duration
 from roverd.tools.certs import CA_DAYS, LEAF_DAYS, CertError, add_station, describe, make_all
 from roverd.tools.ground import (
     Answer,

@@ -18,7 +18,7 @@ from typing import Any
 
 from roverd.config import RoverConfig, load_rover_config
 from roverd.errors import ConfigError
-from roverd.flightlog import FlightRecorder
+from roverd.log.flightlog import FlightRecorder
 from roverd.sim.runner import ControllerKind, RunResult, run_scenario
 from roverd.sim.scenario import Scenario, load_scenario
 from roverd.tools.flightlog_fixtures import sim_recorder

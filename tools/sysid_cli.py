@@ -8,7 +8,7 @@ throttle-steps``); steering data the stretches at throttle 0.35 with the
 steering changing (``roverctl sysid steering-steps``). Each stretch is fitted
 over several windows with different start and end points (paper section
 5.1) by output-error least squares of eq. 22 / eq. 24 behind a first-order
-actuator lag (:func:`roverd.sysid.fit_lagged`); the coefficients are
+actuator lag (:func:`roverd.sim.sysid.fit_lagged`); the coefficients are
 averaged and their spread and the worst R^2 reported. The averaged plant
 goes to :func:`roverd.control.tuning.design_controller`, and the complete
 ``[controller]`` table it returns (model, feedback gains, reference
@@ -32,8 +32,8 @@ import numpy as np
 from roverd.config import RoverConfig, load_rover_config
 from roverd.control.tuning import PlantEstimate, Tuning, design_controller
 from roverd.errors import ConfigError
-from roverd.flightlog_reader import load_log
-from roverd.sysid import (
+from roverd.log.flightlog_reader import load_log
+from roverd.sim.sysid import (
     AveragedLaggedFit,
     LaggedFit,
     average_lagged,

@@ -4,7 +4,7 @@ Every error is measured against one yardstick for every controller: the
 un-hedged reference models (the rover config's reference parameters) driven by
 the commands the scenario issued, compared with the plant's true state.
 
-A path ends as the daemon's does (roverd/hold.py): PATH hands over to HOLD
+A path ends as the daemon's does (roverd/loop/hold.py): PATH hands over to HOLD
 once the follower is past the end and the rover is nearly stopped; HOLD
 brakes to zero speed at the heading it entered with, then writes neutral
 and no longer steps the controller. Tracking errors count the ticks before
@@ -24,13 +24,13 @@ from numpy.typing import NDArray
 from roverd.config import ControllerConfig, RoverConfig
 from roverd.control.allocation import Allocator
 from roverd.control.factory import Controller, ControllerKind, make_controller
+from roverd.control.guidance import Path, PathFollower, rounded_rectangle
 from roverd.control.mathutil import FloatArray
 from roverd.control.reference import HeadingReference, SpeedReference
 from roverd.control.types import NEUTRAL, Command, Diagnostics, StepResult, VehicleState
-from roverd.flightlog import FlightRecorder
-from roverd.guidance import Path, PathFollower, rounded_rectangle
-from roverd.hold import HoldLatch, path_complete
-from roverd.logformat import diagnostics_fields, state_fields
+from roverd.log.flightlog import FlightRecorder
+from roverd.log.logformat import diagnostics_fields, state_fields
+from roverd.loop.hold import HoldLatch, path_complete
 from roverd.sim.scenario import PathSpec, Scenario
 from roverd.sim.sensors import NavSensor, SensorParams
 from roverd.sim.simplant import FaultSchedule, make_plant

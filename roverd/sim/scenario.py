@@ -23,7 +23,7 @@ from roverd.config import (
 )
 from roverd.errors import ConfigError, ScenarioError
 from roverd.sim.plants import CHANNEL_NAMES
-from roverd.sysid import MANOEUVRES
+from roverd.sim.sysid import MANOEUVRES
 
 
 class _Strict(BaseModel):
@@ -141,7 +141,7 @@ class Scenario(_Strict):
     commands: list[CommandStep] = Field(default_factory=list)
     path: PathSpec | None = None
     manual: list[ManualStep] = Field(default_factory=list)
-    # the daemon's identification manoeuvres (roverd/sysid.py MANOEUVRES), one after the other
+    # the daemon's identification manoeuvres (roverd/sim/sysid.py MANOEUVRES), one after the other
     manoeuvres: list[str] = Field(default_factory=list)
     # what the faults are about, for the suite's ratios and recovery time
     fault_channel: Literal["speed", "heading"] | None = None

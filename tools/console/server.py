@@ -56,7 +56,7 @@ STALE_SETPOINT_S = 0.3  # a setpoint older than this when its turn comes is drop
 CLIENT_QUEUE = 256  # messages waiting for one slow page before the oldest go
 FLEET_PERIOD_S = 1.0
 MAX_FILE_CHARS = 2_000_000
-NOBODY_IN_CONTROL = "nobody is in control"  # the rover's refusal (roverd/authority.py)
+NOBODY_IN_CONTROL = "nobody is in control"  # the rover's refusal (roverd/loop/authority.py)
 
 
 @dataclass(eq=False)  # identity: a set of connected pages

@@ -1,0 +1,354 @@
+"""The rover's Zenoh session: key space ``rover/<name>/...``; callbacks never touch state.
+
+- ``rover/<name>/cmd/<station>``: one queryable per operator (a wildcard ``cmd/*``
+  with ``security.mode = "none"``), each with its own small ring: a station that
+  floods fills only its own. The loop takes a bounded share per tick and
+  answers through a per-station reply thread, so a station whose downlink
+  never drains blocks only its own replies, never the loop;
+- ``rover/<name>/estop/<station>``: a put on it latches ESTOP (no reply, no
+  parsing), drained whole every tick;
+- ``rover/<name>/telemetry`` and ``.../status``: put from a thread of their own, with congestion
+  control DROP (a frozen receiver never blocks the loop);
+- ``rover/<name>/alive``: the rover's liveliness token;
+- ``station/<station>/alive``: ground stations' tokens, watched with history,
+  one ring of one sample per operator (the latest change is what counts).
+
+At the rover's own certificate's ``notAfter`` the link leaves the network: every
+present station reads as gone (the rover holds), nothing more is polled or
+published, and the session is closed on a thread of its own. Zenoh's
+``close_link_on_expiration`` on the stations is not enough alone (a reconnect
+inside the expiry second can outlive it: :func:`roverd.link.zenoh_session.certificate_not_after`).
+
+Who may use which key is :mod:`roverd.link.zenoh_access`; the session's settings
+and the security start-up checks are :mod:`roverd.link.zenoh_session`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import queue
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+import structlog
+import zenoh
+
+from roverd.config import SecurityConfig, ZenohConfig
+from roverd.link.zenoh_access import alive_key, cmd_key, estop_key, station_from_key
+from roverd.link.zenoh_session import certificate_not_after, session_config
+from roverd.loop.ports import Incoming
+
+log = structlog.get_logger("roverd")
+
+COMMAND_QUEUE = 8  # per station: queries waiting for the loop (a ring: a flood drops its oldest)
+WILDCARD_COMMAND_QUEUE = 64  # security "none": all stations share one ring
+ESTOP_QUEUE = 16
+REPLY_QUEUE = 8  # per station: answers waiting for that station's reply thread
+PRESENCE_CAP = 256  # security "none": presence changes that may wait for the loop
+MAX_REPLY_THREADS = 64
+
+
+class _ReplyWorker:
+    """One station's answers, sent from its own thread: a reply (and the query's final
+    message) can block for seconds on a link that does not drain; the loop must not."""
+
+    def __init__(self, key: str, placement: Callable[[], None] | None = None) -> None:
+        self.key = key
+        self._placement = placement  # applied by the thread to itself, first
+        self.queue: queue.Queue[tuple[Any, bytes] | None] = queue.Queue(REPLY_QUEUE)
+        self.errors = 0
+        self.thread = threading.Thread(target=self._run, name=f"reply {key}", daemon=True)
+        self.thread.start()
+
+    def room(self) -> int:
+        return REPLY_QUEUE - self.queue.qsize()
+
+    def hand(self, query: Any, data: bytes) -> None:
+        try:
+            self.queue.put_nowait((query, data))
+        except queue.Full:
+            self.errors += 1  # cannot happen: the loop takes no more than room() allows
+
+    def _run(self) -> None:
+        if self._placement is not None:
+            self._placement()
+        while (item := self.queue.get()) is not None:
+            query, data = item
+            try:
+                if data:
+                    query.reply(self.key, data)
+            except zenoh.ZError:
+                self.errors += 1
+            finally:
+                with contextlib.suppress(zenoh.ZError):
+                    query.drop()
+
+    def stop(self) -> None:
+        with contextlib.suppress(queue.Full):
+            self.queue.put(None, timeout=0.5)
+
+
+class _Outbox:
+    """Telemetry and status, put from a thread of their own: even a DROP put takes Zenoh's
+    routing lock, which 20,000 token declarations held for seconds. The newest sample of
+    each topic wins; the loop only swaps a reference."""
+
+    def __init__(self) -> None:
+        self._latest: dict[str, tuple[Any, bytes]] = {}
+        self._lock = threading.Lock()
+        self._wake = threading.Event()
+        self._stop = False
+        self.errors = 0
+        self.superseded = 0
+        self.thread = threading.Thread(target=self._run, name="publish", daemon=True)
+        self.thread.start()
+
+    def hand(self, topic: str, publisher: Any, payload: bytes) -> None:
+        with self._lock:
+            if topic in self._latest:
+                self.superseded += 1
+            self._latest[topic] = (publisher, payload)
+        self._wake.set()
+
+    def _run(self) -> None:
+        while not self._stop:
+            self._wake.wait(0.5)
+            self._wake.clear()
+            with self._lock:
+                batch, self._latest = self._latest, {}
+            for publisher, payload in batch.values():
+                try:
+                    publisher.put(payload)
+                except zenoh.ZError:
+                    self.errors += 1
+
+    def stop(self) -> None:
+        self._stop = True
+        self._wake.set()
+        self.thread.join(timeout=1.0)
+
+
+class ZenohLink:
+    """Implements :class:`roverd.loop.ports.GroundLink` on a Zenoh session."""
+
+    def __init__(
+        self,
+        rover_name: str,
+        cfg: ZenohConfig,
+        security: SecurityConfig | None = None,
+        expires_at_s: float | None = None,
+        wall_clock: Callable[[], float] = time.time,
+    ) -> None:
+        """``expires_at_s`` (epoch seconds): when the link leaves the network; by default the
+        ``notAfter`` of the rover's certificate with mutual TLS, else never."""
+        self.rover = rover_name
+        self.prefix = f"rover/{rover_name}"
+        secured = security is not None and security.mode != "none"
+        self._operators = frozenset(security.active_operators) if secured and security else None
+        conf = session_config(cfg, security, rover_name)  # the start-up checks come first
+        if expires_at_s is None and security is not None and security.mode == "mtls":
+            expires_at_s = certificate_not_after(security.certificate).timestamp()
+        self._expires_at_s = expires_at_s
+        self._wall_clock = wall_clock
+        self.offline_reason = ""  # why the link left the network ("" while it is on it)
+        self._present: set[str] = set()
+        self._close_lock = threading.Lock()
+        self._closed = False
+        self.session = zenoh.open(conf)
+        self._workers: dict[str, _ReplyWorker] = {}
+        # run by each reply thread on itself: the loop thread starts them, and they would
+        # inherit its priority and CPU (the daemon sets it: realtime.HelperPlacement)
+        self.helper_placement: Callable[[], None] | None = None
+        self._outbox = _Outbox()
+        self._turn = 0
+        try:
+            names = sorted(self._operators) if self._operators is not None else ["*"]
+            ring = COMMAND_QUEUE if self._operators is not None else WILDCARD_COMMAND_QUEUE
+            self._queryables = {
+                name: self.session.declare_queryable(
+                    cmd_key(rover_name, name), zenoh.handlers.RingChannel(ring)
+                )
+                for name in names
+            }
+            self._estops = self.session.declare_subscriber(
+                estop_key(rover_name, "*"), zenoh.handlers.RingChannel(ESTOP_QUEUE)
+            )
+            drop = zenoh.CongestionControl.DROP
+            self._telemetry = self.session.declare_publisher(
+                f"{self.prefix}/telemetry", congestion_control=drop, express=True
+            )
+            self._status = self.session.declare_publisher(
+                f"{self.prefix}/status", congestion_control=drop
+            )
+            self._token = self.session.liveliness().declare_token(f"{self.prefix}/alive")
+            # one ring of one per operator: only the latest change counts, and no Python
+            # callback runs per token (20,000 tokens from a station were 20,000 GIL grabs)
+            self._presence_subs = {
+                name: self.session.liveliness().declare_subscriber(
+                    alive_key(name),
+                    zenoh.handlers.RingChannel(1 if name != "*" else PRESENCE_CAP),
+                    history=True,
+                )
+                for name in names
+            }
+        except Exception:
+            self._outbox.stop()
+            self.session.close()
+            raise
+
+    # -- presence ----------------------------------------------------------------------
+
+    @property
+    def thread_ids(self) -> list[int]:
+        """Native ids of the link's Python threads so far (the publisher's, the repliers')."""
+        threads = [self._outbox.thread, *(w.thread for w in self._workers.values())]
+        return [t.native_id for t in threads if t.native_id is not None]
+
+    def poll_presence(self, limit: int) -> list[tuple[str, bool]]:
+        """The latest liveliness change of each station, from rings Zenoh fills in Rust.
+
+        Polled first in every drain, so it is where the certificate's expiry is noticed:
+        then every station present reads as gone, once."""
+        if self.offline_reason:
+            return []
+        if self._expires_at_s is not None and self._wall_clock() >= self._expires_at_s:
+            return self._leave_network()
+        events: list[tuple[str, bool]] = []
+        for name, subscriber in self._presence_subs.items():
+            if len(events) >= limit:
+                break
+            while len(events) < limit and (sample := subscriber.try_recv()) is not None:
+                station = name if name != "*" else station_from_key(str(sample.key_expr))
+                if station:
+                    alive = sample.kind == zenoh.SampleKind.PUT
+                    events.append((station, alive))
+                    if alive:
+                        self._present.add(station)
+                    else:
+                        self._present.discard(station)
+        return events
+
+    def _leave_network(self) -> list[tuple[str, bool]]:
+        """The rover's certificate has expired: off the network, on the loop's own thread's
+        word (so no poll races the close), with the close itself on another thread."""
+        assert self._expires_at_s is not None
+        expired = time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime(self._expires_at_s))
+        self.offline_reason = f"certificate expired at {expired} UTC"
+        log.error(
+            "the rover's certificate has expired: it leaves the network and holds; renew "
+            "security.certificate (roverctl certs DIR --rover NAME ...) and restart roverd",
+            expired_utc=expired,
+        )
+        threading.Thread(target=self.close, name="link close (expired)", daemon=True).start()
+        gone = [(station, False) for station in sorted(self._present)]
+        self._present.clear()
+        return gone
+
+    # -- ESTOP key -------------------------------------------------------------------
+
+    def poll_estops(self) -> list[str]:
+        if self.offline_reason:
+            return []
+        stations = []
+        while (sample := self._estops.try_recv()) is not None:
+            station = station_from_key(str(sample.key_expr))
+            if station and (self._operators is None or station in self._operators):
+                stations.append(station)
+        return stations
+
+    # -- commands --------------------------------------------------------------------
+
+    def _worker(self, station: str) -> _ReplyWorker | None:
+        worker = self._workers.get(station)
+        if worker is None and len(self._workers) < MAX_REPLY_THREADS:
+            worker = self._workers[station] = _ReplyWorker(
+                cmd_key(self.rover, station), self.helper_placement
+            )
+        return worker
+
+    def poll_commands(self, limit: int, max_bytes: int) -> list[Incoming]:
+        """Round robin over the stations' rings: at most one command each per round."""
+        if self.offline_reason:
+            return []
+        out: list[Incoming] = []
+        used = 0
+        names = list(self._queryables)
+        self._turn = (self._turn + 1) % len(names)
+        order = names[self._turn :] + names[: self._turn]
+        busy: set[str] = set()
+        progress = True
+        while progress and len(out) < limit and used < max_bytes:
+            progress = False
+            for name in order:
+                if len(out) >= limit or used >= max_bytes or name in busy:
+                    continue
+                incoming = self._take(name)
+                if incoming is None:
+                    busy.add(name)
+                    continue
+                progress = True
+                used += len(incoming.payload)
+                if incoming.station:
+                    out.append(incoming)
+        return out
+
+    def _take(self, name: str) -> Incoming | None:
+        """The next command of ``name``'s ring, if its reply thread has room for the answer."""
+        if name != "*":
+            worker = self._worker(name)
+            if worker is None or worker.room() <= 0:
+                return None
+        query = self._queryables[name].try_recv()
+        if query is None:
+            return None
+        station = name if name != "*" else station_from_key(str(query.key_expr))
+        worker = self._worker(station) if station else None
+        if worker is None or worker.room() <= 0:
+            # security "none" only: a bad key, or that station's answers are stuck; the
+            # query is finished on the reaper's thread, never here
+            reaper = self._worker("_reaper")
+            if reaper is not None and reaper.room() > 0:
+                reaper.hand(query, b"")
+            return Incoming(b"", "", lambda _data: None)
+        payload = query.payload.to_bytes() if query.payload is not None else b""
+        return Incoming(payload, station, lambda data: worker.hand(query, data))
+
+    # -- outputs ---------------------------------------------------------------------
+
+    def publish_telemetry(self, payload: bytes) -> None:
+        if not self.offline_reason:
+            self._outbox.hand("telemetry", self._telemetry, payload)
+
+    def publish_status(self, payload: bytes) -> None:
+        if not self.offline_reason:
+            self._outbox.hand("status", self._status, payload)
+
+    @property
+    def publish_errors(self) -> int:
+        return self._outbox.errors
+
+    @property
+    def reply_errors(self) -> int:
+        return sum(w.errors for w in self._workers.values())
+
+    def close(self) -> None:
+        """Idempotent: the expiry's thread and the daemon's shutdown may both call it."""
+        with self._close_lock:
+            if self._closed:
+                return
+            self._closed = True
+            self._close()
+
+    def _close(self) -> None:
+        self._outbox.stop()
+        for worker in self._workers.values():
+            worker.stop()
+        entities: list[Any] = [self._estops, self._telemetry, self._status, self._token]
+        for entity in [*entities, *self._presence_subs.values(), *self._queryables.values()]:
+            with contextlib.suppress(Exception):
+                entity.undeclare()
+        for worker in self._workers.values():
+            worker.thread.join(timeout=1.0)
+        self.session.close()

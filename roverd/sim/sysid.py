@@ -1,0 +1,270 @@
+"""System identification of the low-fidelity model (paper section 5.1), pure numpy.
+
+Eq. 22, ``dV/dt = -Kdv V + Kv d_th``, and eq. 24, ``dr/dt = -Kdr r + Kw V d_wh``,
+are fitted in discrete time (exact for a zero-order-held input):
+``x[k+1] = a x[k] + b w[k]`` with ``w = d_th`` or ``V d_wh``, by least
+squares; then ``Kd = -ln(a) / dt`` and ``K = b Kd / (1 - a)``. The fit
+quality is the R^2 of the *simulated* response of the fitted model against
+the measurement (an output-error R^2; a one-step-ahead R^2 is near 1 for any
+smooth signal and says little). As the paper does, windows are fitted
+separately and the coefficients averaged; their spread is reported.
+
+What the inversion cannot cancel is the actuator's own lag (ESC and motor on
+throttle, servo and linkage on steering). :func:`fit_lagged` fits, by
+output-error least squares, the cascade of a first-order actuator lag and
+eq. 22 or 24, ``lag dw_a/dt = w - w_a``, ``dx/dt = -Kd x + K w_a``,
+discretised exactly for the zero-order-held input. The two poles of that
+cascade can be swapped without changing the response (input-output data do
+not say which pole is the actuator's): by convention the slower one is the
+rover's damping ``Kd`` (what the controller inverts) and the faster one the
+actuator lag.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import least_squares
+from scipy.signal import lfilter
+
+from roverd.control.mathutil import FloatArray
+from roverd.loop.manoeuvres import MANOEUVRES, manoeuvre_duration, manoeuvre_setpoint
+
+__all__ = ["MANOEUVRES", "manoeuvre_duration", "manoeuvre_setpoint"]
+
+MIN_LAG_S = 1e-3  # a lag below a tenth of a sample at 100 Hz is no lag
+
+
+@dataclass(frozen=True)
+class ChannelFit:
+    damping: float  # Kdv or Kdr [1/s]
+    gain: float  # Kv or Kw
+    r_squared: float
+    samples: int
+
+
+@dataclass(frozen=True)
+class AveragedFit:
+    damping: float
+    gain: float
+    damping_spread: float  # standard deviation over windows
+    gain_spread: float
+    r_squared_min: float
+    windows: tuple[ChannelFit, ...]
+
+
+def fit_first_order(x: FloatArray, w: FloatArray, dt_s: float) -> ChannelFit:
+    """Fit ``dx/dt = -Kd x + K w`` to samples of ``x`` and the input ``w``."""
+    if len(x) < 10 or len(x) != len(w):
+        raise ValueError("need at least 10 samples of x and w, of equal length")
+    design = np.column_stack([x[:-1], w[:-1]])
+    (a, b), *_ = np.linalg.lstsq(design, x[1:], rcond=None)
+    if not 0.0 < a < 1.0:
+        raise ValueError(f"fit gave a pole at {a:.4f}: not a stable first-order response")
+    damping = -math.log(a) / dt_s
+    gain = b * damping / (1.0 - a)
+    simulated = np.empty_like(x)
+    simulated[0] = x[0]
+    for k in range(len(x) - 1):
+        simulated[k + 1] = a * simulated[k] + b * w[k]
+    ss_res = float(np.sum((x - simulated) ** 2))
+    ss_tot = float(np.sum((x - np.mean(x)) ** 2))
+    r2 = 1.0 - ss_res / ss_tot if ss_tot > 0 else float("nan")
+    return ChannelFit(float(damping), float(gain), r2, len(x))
+
+
+def fit_speed(speed_m_s: FloatArray, throttle: FloatArray, dt_s: float) -> ChannelFit:
+    """Eq. 22: ``Kdv`` and ``Kv`` (the sum of front and rear throttle gains)."""
+    return fit_first_order(speed_m_s, throttle, dt_s)
+
+
+def fit_yaw(
+    yaw_rate_rad_s: FloatArray, speed_m_s: FloatArray, steer_rad: FloatArray, dt_s: float
+) -> ChannelFit:
+    """Eq. 24: ``Kdr`` and ``Kw`` (the sum of front and rear steering gains)."""
+    return fit_first_order(yaw_rate_rad_s, speed_m_s * steer_rad, dt_s)
+
+
+def average(fits: Sequence[ChannelFit]) -> AveragedFit:
+    if not fits:
+        raise ValueError("no windows to average")
+    damping = np.array([f.damping for f in fits])
+    gain = np.array([f.gain for f in fits])
+    return AveragedFit(
+        float(damping.mean()),
+        float(gain.mean()),
+        float(damping.std()),
+        float(gain.std()),
+        float(min(f.r_squared for f in fits)),
+        tuple(fits),
+    )
+
+
+def windows(n: int, count: int, min_len: int) -> list[slice]:
+    """``count`` overlapping windows over ``n`` samples (different start and end points)."""
+    if n < min_len:
+        return []
+    out = []
+    for i in range(count):
+        start = (i * (n - min_len)) // max(1, 2 * count)
+        end = n - ((count - 1 - i) * (n - min_len)) // max(1, 2 * count)
+        out.append(slice(start, max(end, start + min_len)))
+    return out
+
+
+def _simulate(
+    a: float, b: float, x0: float, w: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Response and its sensitivities to a and b."""
+    n = len(w)
+    sim = np.empty(n)
+    da = np.empty(n)
+    db = np.empty(n)
+    sim[0], da[0], db[0] = x0, 0.0, 0.0
+    for k in range(n - 1):
+        sim[k + 1] = a * sim[k] + b * w[k]
+        da[k + 1] = a * da[k] + sim[k]
+        db[k + 1] = a * db[k] + w[k]
+    return sim, da, db
+
+
+def fit_output_error(x: FloatArray, w: FloatArray, dt_s: float, iterations: int = 12) -> ChannelFit:
+    """As :func:`fit_first_order`, refined by Gauss-Newton on the simulated response.
+
+    The equation-error fit is biased when ``x`` is noisy (the regressor is
+    noisy too: with 0.02 m/s of noise at 100 Hz, Kdv comes out 15% high);
+    minimising the error of the simulated response is not.
+    """
+    start = fit_first_order(x, w, dt_s)
+    a = math.exp(-start.damping * dt_s)
+    b = start.gain * (1.0 - a) / start.damping
+    x0 = float(np.mean(x[: min(10, len(x))]))
+    for _ in range(iterations):
+        sim, da, db = _simulate(a, b, x0, w)
+        jac = np.column_stack([da, db])
+        step, *_ = np.linalg.lstsq(jac, x - sim, rcond=None)
+        a = min(max(a + float(step[0]), 1e-9), 1.0 - 1e-12)
+        b += float(step[1])
+        if abs(step[0]) < 1e-12 and abs(step[1]) < 1e-12:
+            break
+    sim, _, _ = _simulate(a, b, x0, w)
+    ss_tot = float(np.sum((x - np.mean(x)) ** 2))
+    r2 = 1.0 - float(np.sum((x - sim) ** 2)) / ss_tot if ss_tot > 0 else float("nan")
+    damping = -math.log(a) / dt_s
+    return ChannelFit(damping, b * damping / (1.0 - a), r2, len(x))
+
+
+@dataclass(frozen=True)
+class LaggedFit:
+    damping: float  # Kdv or Kdr [1/s]: the slower pole
+    gain: float  # Kv or Kw
+    lag_s: float  # the actuator's first-order lag: the faster pole
+    r_squared: float
+    samples: int
+
+
+def _cascade(
+    damping: float, gain: float, lag_s: float, dt_s: float
+) -> tuple[FloatArray, FloatArray]:
+    """Exact ZOH discretisation of ``K / ((s + Kd)(lag s + 1))``: (A, B) of state (w_a, x)."""
+    p = 1.0 / lag_s
+    a_w = math.exp(-p * dt_s)
+    a_x = math.exp(-damping * dt_s)
+    # A[1, 0]: x after one sample from w_a = 1; B[1]: from rest, w = 1 held for one sample
+    if abs(p - damping) > 1e-9:
+        coupling = gain * (a_w - a_x) / (damping - p)
+        step = gain * (
+            (1.0 - a_x) / damping - (a_w - a_x) / (damping - p)
+            if damping > 1e-12
+            else dt_s - (1.0 - a_w) / p
+        )
+    else:  # a double pole
+        coupling = gain * dt_s * a_x
+        step = gain * ((1.0 - a_x) / damping - dt_s * a_x)
+    a_mat = np.array([[a_w, 0.0], [coupling, a_x]])
+    b_vec = np.array([1.0 - a_w, step])
+    return a_mat, b_vec
+
+
+def simulate_lagged(
+    damping: float, gain: float, lag_s: float, x0: float, w: FloatArray, dt_s: float
+) -> FloatArray:
+    """Response of the lagged model to ``w``, the actuator settled at ``w[0]`` at the start."""
+    a_mat, b_vec = _cascade(damping, gain, lag_s, dt_s)
+    # transfer function of the 2-state system from w to x (C = [0, 1], D = 0)
+    den = np.array([1.0, -(a_mat[0, 0] + a_mat[1, 1]), a_mat[0, 0] * a_mat[1, 1]])
+    b1 = b_vec[1]
+    b2 = a_mat[1, 0] * b_vec[0] - a_mat[0, 0] * b_vec[1]
+    num = np.array([0.0, b1, b2])
+    s0 = np.array([w[0], x0])
+    y0 = s0[1]
+    y1 = (a_mat @ s0 + b_vec * w[0])[1]
+    # lfilter's transposed direct form II state that reproduces the physical initial state
+    zi = np.array([y0, y1 - b1 * w[0] + den[1] * y0])
+    out, _ = lfilter(num, den, w, zi=zi)
+    result: FloatArray = np.asarray(out, dtype=float)
+    return result
+
+
+def fit_lagged(x: FloatArray, w: FloatArray, dt_s: float) -> LaggedFit:
+    """Output-error fit of ``Kd``, ``K`` and the actuator lag to ``x`` driven by ``w``."""
+    start = fit_output_error(x, w, dt_s)
+    x0_guess = float(x[0])
+    ss_tot = float(np.sum((x - np.mean(x)) ** 2))
+    best: tuple[float, FloatArray] | None = None
+    # the static gain K / Kd as a parameter: it is well determined whatever the poles do
+    static = start.gain / start.damping
+    for lag0 in (0.02, 0.1, 0.4):
+        theta0 = np.array([math.log(start.damping), static, math.log(lag0), x0_guess])
+
+        def residual(theta: FloatArray) -> FloatArray:
+            kd, lag = math.exp(theta[0]), math.exp(theta[2])
+            sim = simulate_lagged(kd, theta[1] * kd, lag, float(theta[3]), w, dt_s)
+            res: FloatArray = x - sim
+            return res
+
+        lower = [math.log(1e-3), -np.inf, math.log(MIN_LAG_S), -np.inf]
+        upper = [math.log(1e3), np.inf, math.log(10.0), np.inf]
+        sol = least_squares(residual, theta0, bounds=(lower, upper), x_scale="jac")
+        cost = float(np.sum(sol.fun**2))
+        if best is None or cost < best[0]:
+            best = (cost, sol.x)
+    assert best is not None
+    cost, theta = best
+    kd, static_gain, lag = math.exp(theta[0]), float(theta[1]), math.exp(theta[2])
+    if 1.0 / lag < kd:  # the convention: the slower pole is the rover's, the faster the lag
+        kd, lag = 1.0 / lag, 1.0 / kd
+    r2 = 1.0 - cost / ss_tot if ss_tot > 0 else float("nan")
+    return LaggedFit(kd, static_gain * kd, lag, r2, len(x))
+
+
+@dataclass(frozen=True)
+class AveragedLaggedFit:
+    damping: float
+    gain: float
+    lag_s: float
+    damping_spread: float
+    gain_spread: float
+    lag_spread: float
+    r_squared_min: float
+    windows: tuple[LaggedFit, ...]
+
+
+def average_lagged(fits: Sequence[LaggedFit]) -> AveragedLaggedFit:
+    if not fits:
+        raise ValueError("no windows to average")
+    cols = np.array([[f.damping, f.gain, f.lag_s] for f in fits])
+    mean, std = cols.mean(axis=0), cols.std(axis=0)
+    return AveragedLaggedFit(
+        float(mean[0]),
+        float(mean[1]),
+        float(mean[2]),
+        float(std[0]),
+        float(std[1]),
+        float(std[2]),
+        float(min(f.r_squared for f in fits)),
+        tuple(fits),
+    )
