@@ -36,7 +36,7 @@ from roverd.control.types import Command, VehicleState
 from roverd.sim.runner import Controller, ControllerKind, make_controller, run_scenario
 from roverd.sim.scenario import load_scenario
 
-SCENARIOS = Path(__file__).resolve().parent.parent / "config/scenarios"
+SCENARIOS = Path(__file__).resolve().parents[2] / "config/scenarios"
 
 
 def _trajectory(n: int) -> list[tuple[VehicleState, Command]]:

@@ -89,7 +89,7 @@ def loop_figures(
 
 
 def gc_figures() -> tuple[float, float]:
-    sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
     from roverd.config import RoverConfig  # noqa: PLC0415
     from roverd.loop.rover import Rover  # noqa: PLC0415
     from tests.fakes import FakeLink, FakeNav, FakeServo  # noqa: PLC0415

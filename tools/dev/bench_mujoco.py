@@ -24,7 +24,7 @@ from roverd.sim.mujoco_plant import MujocoParams, MujocoPlant
 from roverd.sim.runner import ControllerKind, run_scenario
 from roverd.sim.scenario import InitialState, load_scenario
 
-SCENARIOS = Path(__file__).resolve().parent.parent / "config/scenarios"
+SCENARIOS = Path(__file__).resolve().parents[2] / "config/scenarios"
 
 
 def plant_factor(seconds: float = 60.0) -> float:

@@ -84,7 +84,7 @@ from roverd.tools.demo import add_cpu_dma_latency_argument, fake_rover, wait_for
 from roverd.tools.flightlog_fixtures import sim_recorder
 from tools.dev.timed_calls import Timed, daemon_rows, sitecustomize_for_children, timed_calls
 
-SCENARIOS = Path(__file__).resolve().parent.parent / "config/scenarios"
+SCENARIOS = Path(__file__).resolve().parents[2] / "config/scenarios"
 GROUPS = ("loop", "post-tick", "flight-recorder", "python, other", "zenoh", "exited")
 WARM_UP_S = 2.0
 

@@ -62,7 +62,7 @@ from roverd.sim.simplant import FaultSchedule, make_plant
 LOOP_PIECES = ("plant state and sensor", "path follower and HOLD", "controller step",
                "trace row", "yardstick", "faults and plant step")  # fmt: skip
 
-DEFAULT = Path(__file__).resolve().parent.parent / "config/scenarios/nominal.toml"
+DEFAULT = Path(__file__).resolve().parents[2] / "config/scenarios/nominal.toml"
 
 
 class NullController:

@@ -14,7 +14,7 @@ from pydantic import BaseModel
 
 from roverd.messages import CommandReply, CommandRequest, Status, Telemetry, WireSchema
 
-DOCS = Path(__file__).resolve().parent.parent / "docs/schemas"
+DOCS = Path(__file__).resolve().parents[2] / "docs/schemas"
 MESSAGES: dict[str, type[BaseModel]] = {
     "command-request": CommandRequest,
     "command-reply": CommandReply,

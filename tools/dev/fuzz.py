@@ -208,7 +208,7 @@ def _fingerprint(rover: Rover) -> tuple[Any, ...]:
 
 
 def fuzz_commands(count: int, seed: int) -> dict[str, int]:
-    sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
     from tests.fakes import FakeLink, FakeNav, FakeServo  # noqa: PLC0415
 
     structlog.configure(logger_factory=structlog.ReturnLoggerFactory())  # quiet: 10^5 refusals

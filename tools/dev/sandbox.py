@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 from functools import cache
 from pathlib import Path
 
-UNIT = Path(__file__).resolve().parent.parent / "systemd/roverd.service"
+UNIT = Path(__file__).resolve().parents[2] / "systemd/roverd.service"
 
 SCMP_ACT_ALLOW = 0x7FFF0000
 SCMP_CMP_EQ = 4

@@ -33,7 +33,7 @@ from roverd.control.params import ControllerConfig
 from roverd.sim.runner import run_scenario
 from roverd.sim.scenario import Scenario, load_scenario
 
-DEFAULT_SCENARIO = Path(__file__).resolve().parent.parent / "config/scenarios/nominal.toml"
+DEFAULT_SCENARIO = Path(__file__).resolve().parents[2] / "config/scenarios/nominal.toml"
 EXTEND = 1.6
 
 Grid = dict[str, list[float]]
