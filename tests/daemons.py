@@ -47,12 +47,14 @@ def hil_daemon(
     scheme: str = "tcp",
     wrapper: Sequence[str] = (),
     maestro_timeout_s: float | None = None,
+    daemon_command: Sequence[str] = (sys.executable, "-m", "roverd.cli"),
 ) -> Iterator[HilDaemon]:
     """The daemon on the rig, listening on ``scheme/127.0.0.1:<free port>``.
 
     ``overrides`` is merged over the rig's config (after the loopback
     endpoint and the no-real-time loop settings, so a test may change those
-    too); ``wrapper`` is a command the daemon runs under (the sandbox).
+    too); ``wrapper`` is a command the daemon runs under (the sandbox);
+    ``daemon_command`` starts roverd (another installation's ``bin/roverd``).
     """
     rig = (
         HilRig(tmp_path)
@@ -73,7 +75,7 @@ def hil_daemon(
     config = tmp_path / "daemon.toml"
     config.write_text(dumps(deep_merge(data, overrides or {})))
     log_path = tmp_path / "roverd.log"
-    command = [*wrapper, sys.executable, "-m", "roverd.cli", "--config", str(config)]
+    command = [*wrapper, *daemon_command, "--config", str(config)]
     with log_path.open("wb") as log:
         daemon = subprocess.Popen(command, stdout=log, stderr=log)
         try:

@@ -16,6 +16,7 @@ the console, ``--seconds 0`` skips the mission.
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import shutil
 import signal
@@ -276,6 +277,14 @@ def flight_logs(directory: Path, since: float) -> list[Path]:
     return sorted(p for p in directory.glob("*.mcap") if p.stat().st_mtime >= since)
 
 
+# what the fake rover (roverd-hil: plants, scenarios, identification) imports beyond the daemon
+SIM_PACKAGES = ("mujoco", "scipy")
+
+
+def missing_sim_packages() -> list[str]:
+    return [name for name in SIM_PACKAGES if importlib.util.find_spec(name) is None]
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="roverd demo", description=__doc__.split("\n")[0])
     parser.add_argument("--seconds", type=float, default=90.0, help="how long to drive at most")
@@ -290,6 +299,14 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--console-port", type=int, default=8080)
     args = parser.parse_args(argv)
+    missing = missing_sim_packages()
+    if missing:
+        print(
+            f"roverd demo: the fake rover needs the simulator's packages ({', '.join(missing)} "
+            "missing): pip install 'roverd[sim]'",
+            file=sys.stderr,
+        )
+        return 2
     log_dir = args.log_dir.resolve()
     log_dir.mkdir(parents=True, exist_ok=True)
     started = time.time() - 1.0
