@@ -29,8 +29,13 @@ from typing import Any
 
 ENV_DIR = "ROVERD_TIMED_CALLS_DIR"
 SPEC_FILE = "spec.json"
-SITECUSTOMIZE = """\
+# tools/dev is not installed: the child finds it in this checkout, after its own packages
+CHECKOUT = Path(__file__).resolve().parents[2]
+SITECUSTOMIZE = f"""\
 # written by tools.dev.timed_calls: methods of this process timed in place
+import sys
+
+sys.path.append({str(CHECKOUT)!r})
 from tools.dev.timed_calls import install_from_environment
 
 install_from_environment()
