@@ -67,7 +67,7 @@ class _Frozen(BaseModel):
 
 class PlausibilityConfig(_Frozen):
     """What a sample may claim (``roverd/loop/navcheck.py``); defaults from the rover's physics,
-    derived in docs/security.md. A sample beyond them is refused and counted; ``max_refused``
+    derived in docs/security-guide.md. A sample beyond them is refused and counted; ``max_refused``
     of them within ``window_s`` is the NAV420 failsafe."""
 
     max_speed_m_s: Positive = 6.0
@@ -242,7 +242,7 @@ class LoopConfig(_Frozen):
     # the loop thread runs on this CPU only (sched_setaffinity); None: wherever the kernel puts it
     cpu: Annotated[int, Field(ge=0, le=1023)] | None = None
     # the NAV420's packets start the ticks (deadlines still bound them); false: the loop
-    # sleeps to its own deadlines and takes whatever bytes arrived (before issue 11)
+    # sleeps to its own deadlines and takes whatever bytes arrived
     sensor_driven: bool = True
     # while waiting for a tick, commands are answered this often (0: only in the tick)
     command_poll_s: Annotated[float, Field(ge=0.0, le=0.1)] = 0.002

@@ -2,7 +2,7 @@
 
 Every message carries ``schema`` (this module's ``SCHEMA_VERSION``); a rover
 refuses a command whose schema it does not speak, with a reason. Key space
-and examples: ``docs/zenoh.md``.
+and examples: ``docs/protocol.md``.
 
 Parsing is strict: no type coercion (``"0.5"``, ``true`` and ``1.0`` are not
 integers; a string is not a number), unknown fields refused, and duplicate

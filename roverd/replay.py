@@ -14,7 +14,6 @@ show, open loop, what those gains would have done on the same inputs.
 
 from __future__ import annotations
 
-import json
 import math
 import tomllib
 from collections.abc import Mapping
@@ -226,7 +225,3 @@ def summary(result: ReplayResult, other: bool) -> dict[str, Any]:
         ),
         "config": "other" if other else "logged",
     }
-
-
-def dumps_summary(data: dict[str, Any]) -> str:
-    return json.dumps(data)

@@ -1,9 +1,8 @@
-"""A recorded trace of the adaptive controller, to pin its law while its code is rewritten.
+"""A recorded trace of the adaptive controller, to pin its law whatever form its code takes.
 
-The trace was recorded from the controller as it was before issue 11's
-rewrite for speed (``python -m tests.controller_trace --write``, main at
-3f687e7, the tree checked out apart and run with this file): closed-loop
-runs on the nonlinear plant with sensor noise, a
+The trace was recorded (``python -m tests.controller_trace --write``) from
+the controller in its general form, calls and loops, which the written-out
+steps must reproduce: closed-loop runs on the nonlinear plant with sensor noise, a
 gyro bias, a stuck rear steering and a halved rear throttle (both channels
 saturate), speed steps up to beyond the throttle's authority, reverse and
 standstill, a loop period that jitters as the daemon's measured ``dt`` does,

@@ -1,8 +1,8 @@
-"""Issue 12's attacks, each by an authenticated insider on an mTLS rig on loopback.
+"""Attacks, each by an authenticated insider on an mTLS rig on loopback.
 
 Operator A is ``laptop-1``, operator B ``laptop-2``, the observer ``watcher``
-(``tools.dev.security_rig``). Each test names the attack and what it did
-before; the assertions are what it does now.
+(``tools.dev.security_rig``). Each test names the attack and the harm it does
+to a daemon without the defence; the assertions are what roverd does.
 """
 
 from __future__ import annotations
@@ -70,7 +70,7 @@ def wait_for(predicate: Any, timeout_s: float) -> bool:
 
 
 def test_a_flooding_operator_cannot_block_estop_nor_reset_it(rig: SecureRig) -> None:
-    """Was: B flooding 120/s as "laptop-1" got A's ESTOP refused "rate limited" 8 of 8."""
+    """B flooding 120/s as "laptop-1" would get A's ESTOP refused "rate limited" 8 of 8."""
     a, b = rig.station("laptop-1"), rig.station("laptop-2", timeout_s=0.3)
     rig.wait_healthy(a)
     rig.wait_healthy(b)  # B's flood must reach the rover (see the estop-put test below)
@@ -132,11 +132,11 @@ def test_estop_put_stops_even_when_the_command_queue_is_flooded(rig: SecureRig) 
 
 
 def test_a_second_operator_cannot_speak_as_the_first(rig: SecureRig) -> None:
-    """Was: B streamed setpoints as "laptop-1", switched modes under A, logged "by laptop-1"."""
+    """Undefended, B streams setpoints as "laptop-1", switches modes under A, logs "by laptop-1"."""
     a, b = rig.station("laptop-1"), rig.station("laptop-2", timeout_s=3.0)
     rig.wait_healthy(a)
     # B's session must be up before it speaks: on a machine with heavy steal time, B's
-    # first query got no answer in 3 s, nor its liveliness query in 0.5 s (CI, turn 13)
+    # first query got no answer in 3 s, nor its liveliness query in 0.5 s (in CI)
     rig.wait_healthy(b)
     drive_manual(rig, a, 0.2)
     with streaming(a, {"type": "manual", "throttle": 0.2, "steer": 0.0}):
@@ -180,7 +180,7 @@ def _b_tries_to_speak_as_a(a: GroundStation, b: GroundStation) -> None:
 
 
 def test_a_forged_presence_token_keeps_nothing_alive(rig: SecureRig) -> None:
-    """Was: B kept a PATH rover alive with a station/laptop-1/alive token after A left."""
+    """Undefended, B keeps a PATH rover alive with a station/laptop-1/alive token after A left."""
     a, b = rig.station("laptop-1"), rig.station("laptop-2")
     rig.wait_healthy(a)
     rig.wait_healthy(b)  # a token declared before B's session is up would prove nothing
@@ -205,7 +205,7 @@ def test_a_forged_presence_token_keeps_nothing_alive(rig: SecureRig) -> None:
 
 
 def test_nobody_but_the_rover_speaks_for_the_rover(rig: SecureRig) -> None:
-    """Was: an observer's telemetry reached others; B's queryable answered A's commands."""
+    """Undefended, an observer's telemetry reaches others; B's queryable answers A's commands."""
     a, b = rig.station("laptop-1"), rig.station("laptop-2")
     w = rig.station("watcher")
     rig.wait_healthy(a)
@@ -234,7 +234,7 @@ def test_nobody_but_the_rover_speaks_for_the_rover(rig: SecureRig) -> None:
 
 
 def test_an_observer_certificate_cannot_pose_as_the_rover(rig: SecureRig, tmp_path: Path) -> None:
-    """Was: an observer's certificate posed as the rover and `roverctl arm` printed accepted."""
+    """Undefended, an observer's certificate poses as the rover; `roverctl arm` says accepted."""
     from roverd.tools.demo import free_port  # noqa: PLC0415
 
     port = free_port()
@@ -273,7 +273,7 @@ def test_an_observer_certificate_cannot_pose_as_the_rover(rig: SecureRig, tmp_pa
 
 
 def test_discovery_works_under_mtls_for_operators_and_observers(rig: SecureRig) -> None:
-    """Was: rover/*/alive returned nothing under mTLS."""
+    """rover/*/alive answers under mTLS, for operators and observers alike."""
     a, w = rig.station("laptop-1"), rig.station("watcher")
     rig.wait_healthy(a)
     # a liveliness query answers within its 1 s timeout; retried on a loaded machine
@@ -282,7 +282,7 @@ def test_discovery_works_under_mtls_for_operators_and_observers(rig: SecureRig) 
 
 
 def test_command_timeout_hold_keeps_its_reason(rig: SecureRig) -> None:
-    """Was: the command-timeout HOLD's reason was missing from failsafes."""
+    """The command-timeout HOLD's reason is in the status's failsafes."""
     a = rig.station("laptop-1")
     rig.wait_healthy(a)
     for _attempt in range(3):

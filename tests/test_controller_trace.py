@@ -1,11 +1,11 @@
-"""The rewritten controller reproduces the trace recorded from the one before it.
+"""The written-out controller reproduces the trace recorded from its general form.
 
-Tolerance: relative 1e-9 (absolute 1e-12 for values near zero). The rewrite
-keeps the order of operations, so the replay was bit for bit, with one
-exception made last: the heading reference's transition matrix for a
-``dt`` other than the first one seen is now in closed form where it was a
-series ``expm`` (the two agree to 1e-12, tests/test_reference_transition.py;
-the first ``dt`` keeps the series). In the trace's stretches of jittering
+Tolerance: relative 1e-9 (absolute 1e-12 for values near zero). The written-out
+steps keep the order of operations, so the replay is bit for bit, with one
+exception: the heading reference's transition matrix for a ``dt`` other than
+the first one seen is in closed form, where the general form takes a series
+``expm`` (the two agree to 1e-12, tests/test_reference_transition.py; the
+first ``dt`` keeps the series). In the trace's stretches of jittering
 ``dt`` that difference in the last bits of a matrix moved the replay's
 values by at most 5e-12 relative (the integrators and the learning carry it
 along). The margin above

@@ -201,7 +201,7 @@ def test_check_config_names_the_bad_key(tmp_path: Path) -> None:
         timeout=30,
         check=False,
     )
-    # the shipped config asks for mutual TLS with certificates this machine does not have
+    # the shipped config asks for mutual TLS with certificates a test host does not have
     assert shipped.returncode == 2 and "security.ca_certificate" in shipped.stderr
     demo = tmp_path / "demo.toml"
     demo.write_text('[security]\nmode = "none"\n')

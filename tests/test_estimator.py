@@ -1,4 +1,4 @@
-"""Issue 10, composite adaptation: the plant estimate (b, k, d) and the gyro-bias observer.
+"""Composite adaptation: the plant estimate (b, k, d) and the gyro-bias observer.
 
 Pure, deterministic checks of the laws' signs and discretisations on the
 discrete plant the estimator is derived for, then closed loops on the

@@ -1,10 +1,10 @@
-"""Nothing on the network stalls the loop: the three floods of issue 12 on the mTLS rig.
+"""Nothing on the network stalls the loop: three floods on the mTLS rig.
 
 A real roverd, operator A driving in MANUAL; operator B's downlink that never
 drains, 20,000 liveliness tokens, 100 MB payloads (``tools.dev.bench_floods``,
-which prints the same figures with longer phases). Before: 5.0 s with the
-throttle pulse frozen, one tick of 3.4 s, +285 MB of RSS. The bar of the issue
-is tick p99 within 1.5x of quiet; on this loaded 2-core machine the test
+which prints the same figures with longer phases). Undefended: 5.0 s with the
+throttle pulse frozen, one tick of 3.4 s, +285 MB of RSS. The bar is tick p99
+within 1.5x of quiet; on a loaded 2-core machine the test
 allows 2x plus 3 ms, and no tick gap near what the attacks caused.
 """
 

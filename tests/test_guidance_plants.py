@@ -108,7 +108,7 @@ def test_sign_reversal_counting_uses_hysteresis() -> None:
 
 
 def test_a_dip_of_a_few_cm_s_below_zero_is_no_reversal() -> None:
-    """The review's case: a surge that dipped to -0.054 m/s once is not a reversal."""
+    """A surge that dipped to -0.054 m/s once is not a reversal."""
     assert count_sign_reversals(np.array([1.0, 0.2, -0.054, 0.5, 1.2])) == 0
     assert count_sign_reversals(np.array([1.0, -0.2, 0.5])) == 2
 

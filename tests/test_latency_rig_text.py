@@ -6,7 +6,7 @@ import math
 
 from tools.dev.latency_rig import failsafes_text, loop_lines, quantiles_text, run_maxima_text
 
-STATUS_LOOP = {  # the shape of a status's "loop" section, figures from a run of turn 14
+STATUS_LOOP = {  # the shape of a status's "loop" section, figures from a HIL run
     "exec_time_us": [520.727, 1214.8704799999998, 1731.46],
     "sample_age_ms": [0.5776974994660122, 1.2595288884404, 1.8005839992838446],
     "sample_ticks": 8999,

@@ -1,4 +1,4 @@
-"""Plausibility of NAV420 data: the issue's three attacks in a closed loop, each shown to
+"""Plausibility of NAV420 data: three attacks in a closed loop, each shown to
 do its harm without the checks (so the test can fail) and to be refused with them; no
 refusal of honest data from the noisy sensor model; the pure checker on its own."""
 
@@ -65,10 +65,9 @@ def test_a_heading_that_flips_every_packet_is_refused_and_throttle_stays() -> No
     unchecked = _attacked(UNCHECKED, flipping_heading)
     cruise = unchecked.trace[unchecked.start - 1]
     # the measured speed flips sign with the heading: the speed loop pushes the throttle up
-    # (0.50 -> 0.54 with issue 10's margin-designed speed loop; 0.46 -> 0.62 with the old
-    # gains) and the heading loop steers (to 0.29 rad in 1 s with the designed gains; 0.24
-    # since arming at rest no longer steps the controller in HOLD, which had let the
-    # network adapt at a standstill before the drive: four times the checked loop's 0.05)
+    # (0.50 -> 0.54 with the margin-designed speed loop) and the heading loop steers (0.24
+    # rad in 1 s: arming at rest does not step the controller in HOLD, so the network has
+    # not adapted at a standstill before the drive; four times the checked loop's 0.05)
     window = unchecked.during(unchecked.start)
     assert max(t["throttle"] for t in window) > cruise["throttle"] + 0.03
     assert max(t["steer"] for t in window) > 0.2
@@ -76,10 +75,10 @@ def test_a_heading_that_flips_every_packet_is_refused_and_throttle_stays() -> No
     loop = _attacked(None, flipping_heading)
     before = loop.trace[loop.start - 1]
     window = loop.during(loop.start)
-    # +0.0107 measured with issue 10's composite estimator (+0.01 was the bar before);
-    # a likely cause, not isolated: a refused sample between two accepted ones makes the
-    # estimator's speed difference span two ticks (the controller is not stepped then).
-    # Still well below the unchecked surge above (> +0.03)
+    # the throttle rises +0.0107 with the composite estimator; a likely cause of the rise,
+    # not isolated: a refused sample between two accepted ones makes the estimator's speed
+    # difference span two ticks (the controller is not stepped then). Still well below the
+    # unchecked surge above (> +0.03)
     assert max(t["throttle"] for t in window) <= before["throttle"] + 0.015
     assert max(t["steer"] for t in window) < 0.05  # HOLD keeps its heading: small corrections
     assert loop.rover.mode is Mode.HOLD

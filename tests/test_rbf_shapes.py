@@ -14,7 +14,7 @@ RANGES = [(-0.5, 2.5), (-1.0, 1.0), (-1.5, 1.5), (-2.0, 2.0)]
 
 
 def _reference(basis: RbfBasis, inputs: tuple[float, ...]) -> list[float]:
-    """The basis as it was written before issue 11: per-input factors, itertools.product."""
+    """The basis in its general form: per-input factors, itertools.product."""
     xs, factors = [], []
     for i, value in enumerate(inputs):
         x = (value - basis._mid[i]) / basis._half[i]

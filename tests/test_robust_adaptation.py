@@ -1,4 +1,4 @@
-"""Issue 10: projection binds, the fall-back says why and comes back, bias does not drift,
+"""Projection binds, the fall-back says why and comes back, bias does not drift,
 and identify-then-tune gives the margins it claims."""
 
 from __future__ import annotations

@@ -261,8 +261,8 @@ def test_every_failsafe_hold_keeps_its_reason_until_the_next_mode_change() -> No
 
 
 def test_arming_after_an_estop_does_not_drive_on_the_interrupted_drive() -> None:
-    """Was: ESTOP mid-drive, reset, arm: HOLD stepped the controller from the references of
-    the drive the ESTOP had cut, and the rover, at rest, drove off (0.7 m on the HIL)."""
+    """ESTOP mid-drive, reset, arm: HOLD must not step the controller from the references of
+    the drive the ESTOP cut, or the rover, at rest, drives off (0.7 m on the HIL)."""
     rig = Rig()
     assert rig.send({"type": "arm"})["accepted"]
     assert rig.send({"type": "mode", "mode": "AUTO"})["accepted"]

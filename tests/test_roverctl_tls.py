@@ -1,6 +1,6 @@
-"""roverctl as the README prints it, against a rover with the shipped security (mutual TLS).
+"""roverctl as docs/operating.md prints it, against a rover with the shipped security (mutual TLS).
 
-The README's examples pass ``--tls-dir tls --station NAME --connect tls/HOST:7447``;
+The handbook's examples pass ``--tls-dir tls --station NAME --connect tls/HOST:7447``;
 these run roverctl's own ``main`` with exactly those options on an mTLS rig on loopback.
 """
 
@@ -54,7 +54,7 @@ def test_an_observer_reads_but_cannot_arm(
 def test_a_station_without_the_certificates_gets_nothing(
     rig: SecureRig, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    # the README's note: tcp/ is for a rover with security.mode = "none"
+    # the handbook's note: tcp/ is for a rover with security.mode = "none"
     plain = ["--station", "laptop-1", "--timeout", "1", "--connect", f"tcp/127.0.0.1:{rig.port}"]
     assert roverctl([*plain, "status"]) == 1
     assert "no such rover" in capsys.readouterr().err
@@ -66,8 +66,8 @@ def test_a_station_without_the_certificates_gets_nothing(
 def test_list_shows_each_rovers_status_over_mtls(
     rig: SecureRig, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    """Was: the fleet's status subscription (rover/*/status) was outside the rover's access
-    list, so `roverctl list` (and the console) saw every rover with "no status yet"."""
+    """The fleet's status subscription (rover/*/status) is inside the rover's access list:
+    outside it, `roverctl list` (and the console) would see every rover with "no status yet"."""
     for station in ("laptop-1", "watcher"):
         assert roverctl(_ctl(rig, station, "list", "--wait", "3")) == 0
         out = capsys.readouterr().out

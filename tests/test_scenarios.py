@@ -18,14 +18,14 @@ from roverd.sim.scenario import load_scenario
 SCENARIOS = Path(__file__).resolve().parent.parent / "config/scenarios"
 SPEED_NOISE_FLOOR_M_S = 0.01
 HEADING_NOISE_FLOOR_RAD = 0.002
-YAW_RATE_NOISE_FLOOR_RAD_S = 0.001  # not given by the issue: a fifth of the rate noise
+YAW_RATE_NOISE_FLOOR_RAD_S = 0.001  # a fifth of the rate noise
 
 pytestmark = pytest.mark.slow
 
 
-# Measured 2026-12-16: with the baseline retuned without grid edges (speed I 7.68, was 1.0)
+# Measured: with the baseline retuned without grid edges (speed I 7.68, was 1.0)
 # the adaptive speed error on friction-mismatch is 0.79 x (MuJoCo 0.80 x) the baseline's,
-# not 0.7 x. A known miss, said in the README; strict, so that passing again is noticed.
+# not 0.7 x. A known miss; strict, so that passing again is noticed.
 @cache
 def metrics(name: str, kind: str) -> dict[str, Any]:
     return run_scenario(load_scenario(SCENARIOS / f"{name}.toml"), ControllerKind(kind)).metrics
@@ -61,10 +61,10 @@ NO_HARM_KEYS = [
 
 
 def no_harm_floor(fixed_error: float, noise_floor: float) -> float:
-    """The issue's noise floor, but never more than a quarter of the fixed controller's error.
+    """The channel's noise floor, but never more than a quarter of the fixed controller's error.
 
     A floor above the fixed controller's own error would let a controller twice as bad
-    pass (the review found 0.002 rad against a fixed error of 0.0018).
+    pass (0.002 rad against a fixed error of 0.0018).
     """
     return min(noise_floor, 0.25 * fixed_error)
 
@@ -114,9 +114,9 @@ def test_adaptive_beats_the_tuned_baseline_on_the_faults(scenario: str, key: str
 
 @pytest.mark.xfail(
     strict=True,
-    reason="issue 10: the composite adaptive controller is smoother (throttle activity "
-    "0.0101), so the baseline's 0.0152 is beyond 1.5 x it; the bound was set against the "
-    "old adaptive controller and needs re-deciding (the baseline's tuning is unchanged)",
+    reason="the composite adaptive controller is smoother (throttle activity "
+    "0.0101), so the baseline's 0.0152 is beyond 1.5 x it; the bound, which the "
+    "baseline's gains were tuned under, needs re-deciding for this controller",
 )
 def test_baseline_activity_is_within_the_fairness_bound_on_nominal() -> None:
     """The baseline's gains were tuned under this constraint (tools/dev/tune_baseline.py)."""

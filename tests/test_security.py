@@ -129,7 +129,7 @@ def test_user_password_roles(tmp_path: Path) -> None:
             assert operator.take().accepted
             assert operator.send({"type": "arm"}).accepted
             assert operator.release().accepted
-            # roverctl as docs/security.md prints it, without --station: it is the user
+            # roverctl as docs/security-guide.md prints it, without --station: it is the user
             password = tmp_path / "op.password"
             write_secret(password, b"op-secret\n")
             cli = ["--user", "op", "--password-file", str(password), "--timeout", "3"]

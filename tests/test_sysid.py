@@ -128,7 +128,7 @@ def test_the_crisp_mujoco_rover_is_identified(tmp_path: Path) -> None:
     assert kw / kdr == pytest.approx(2.0 / 0.44, rel=0.05)  # kinematic yaw rate per V d
     poles = sorted([1.0 / kdr, lag])
     assert poles[1] == pytest.approx(0.1, rel=0.15)  # the servo
-    assert poles[0] + poles[1] == pytest.approx(1.0 / 7.6, rel=0.10)  # the 1st-order fit
+    assert poles[0] + poles[1] == pytest.approx(1.0 / 7.6, rel=0.10)  # a 1st-order fit's lag
     assert speed.lag_s == pytest.approx(0.1, rel=0.15)  # the ESC
 
 

@@ -33,7 +33,8 @@ def test_unit_file_runs_the_daemon_with_notify_and_watchdog() -> None:
     assert "check-config" in service["ExecStartPre"]
     assert float(service["WatchdogSec"].rstrip("s")) >= 1.0
     assert service["KillSignal"] == "SIGTERM"
-    # real time through resource limits, not capabilities (README "Running on the rover")
+    # real time through resource limits, not capabilities (docs/deploying.md, "Real time
+    # without capabilities")
     assert service["AmbientCapabilities"] == "" and service["CapabilityBoundingSet"] == ""
     assert service["LimitRTPRIO"] == "50" and service["LimitMEMLOCK"] == "infinity"
     assert "RestrictRealtime" not in service  # it would forbid SCHED_FIFO

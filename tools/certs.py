@@ -185,7 +185,7 @@ def make_leaf(
     """A rover (serverAuth only) or station (clientAuth only) certificate and its key.
 
     ``also_client``: a rover (or router) that also connects out over mutual TLS, as
-    a rover does to a Zenoh router, needs clientAuth as well (docs/security.md).
+    a rover does to a Zenoh router, needs clientAuth as well (docs/security-guide.md).
     """
     ca_cert, ca_key = ca
     key = _key()

@@ -1,17 +1,17 @@
 """A ground-station session: commands as queries, telemetry and status subscriptions.
 
 Used by ``roverctl``, by ``roverd demo`` and by the end-to-end tests; anyone
-writing their own ground station can read it with ``docs/zenoh.md``.
+writing their own ground station can read it with ``docs/protocol.md``.
 
 Client API (stable: the browser console builds on it): ``GroundStation(rover,
 connect, station, timeout_s, config)``, ``send(command) -> Answer``,
 ``send_raw(payload)``, ``subscribe(what, callback)``, ``latest(what)``,
-``rovers()``, ``rover_alive()``, ``close()``. Since issue 12:
+``rovers()``, ``rover_alive()``, ``close()``. Security:
 
 - a command goes on ``rover/<rover>/cmd/<station>``; the rover takes the
   sender from that key (bound to this session's certificate or user name by
   its access list), so ``station`` must be the name the credentials carry;
-  the JSON no longer names the station;
+  the JSON does not name the station;
 - one station is in control at a time: ``take()`` first, ``release()`` at the
   end (``Answer.controller`` says who holds it); other operators are refused
   "controlled by X";

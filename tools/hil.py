@@ -117,10 +117,6 @@ class HilRig:
         )
         return header + dumps(self.rover.model_dump(mode="json"))
 
-    @property
-    def sim_time_s(self) -> float:
-        return self._physics_s
-
     def _nav_sample(self) -> NavSample:
         m = measure_nav(self.plant.state, self._sensor, self._rng)
         lat, lon = from_local(m.north_m, m.east_m, *self._origin)

@@ -5,7 +5,7 @@
 The output is the ``access_control`` object of zenohd's configuration (JSON,
 which is JSON5): each operator and observer gets exactly the keys the rover
 would give it peer to peer, the rover's certificate (or user) the mirror
-image. See ``docs/security.md``, "Through a router".
+image. See ``docs/security-guide.md``, "Through a router".
 """
 
 from __future__ import annotations

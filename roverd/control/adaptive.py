@@ -15,7 +15,7 @@ hedge only slows the references' own propagation. That way the error dynamics
 are free of actuator saturation exactly, and there is no one-step hedge loop
 in the feed-forward.
 
-Design (issue 10): adaptive augmentation of a margin-designed fixed controller
+Design: adaptive augmentation of a margin-designed fixed controller
 (Lavretsky and Wise's architecture). With adaptation off, or after a fall-back,
 what runs is the fixed controller whose gains :mod:`roverd.control.tuning`
 chose for phase and gain margins; the network only adds what that loop
@@ -225,10 +225,10 @@ class AdaptiveController:
         return StepResult(result.outputs, d)
 
     def _step(self, state: VehicleState, command: Command, dt_s: float) -> StepResult:
-        # Issue 11's step budget: configuration read once (``__init__``), the references
-        # and the allocator as plain tuples, the inversion written out. The arithmetic is
-        # the same, in the same order, as the calls it replaces (pinned by
-        # tests/test_controller_trace.py).
+        # The step budget (the lockstep simulator at 200 x real time leaves 50 us a tick):
+        # configuration read once (``__init__``), the references and the allocator as
+        # plain tuples, the inversion written out. The arithmetic is the same, in the same
+        # order, as the general calls (pinned by tests/test_controller_trace.py).
         kp_v, ki_v, kp_r, ki_psi = self._gains
         kdv, kv, kdr, kw, min_steer = self._model
         estimator_on, network_on, gyro_on, hedging = self._switches

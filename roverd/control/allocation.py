@@ -106,7 +106,7 @@ class Allocator:
         """:meth:`allocate` as a plain tuple: the four outputs, the effective means, saturated.
 
         The same arithmetic as :func:`split_pair` and the rate-limited pairs, written
-        out (issue 11's step budget: the controller calls this every tick).
+        out (the step budget: the controller calls this every tick).
         """
         held_tf, held_tr, held_sf, held_sr = self._held
         th_f, th_r = _split(throttle, held_tf, held_tr)

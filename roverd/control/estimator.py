@@ -1,4 +1,4 @@
-"""Composite adaptation: estimate the plant, not the error (issue 10).
+"""Composite adaptation: estimate the plant, not the error.
 
 Two faults the suite cares about are *control-effectiveness* faults: a
 doubled mass or one axle's drive lost gives half the acceleration for the
@@ -166,8 +166,8 @@ class EffectivenessEstimator:
         self._u_prev = (control_term, damping_term)
 
     def _rls(self, phi: list[float], y: float) -> bool:
-        # Written out on floats (issue 11's step budget): the same operations in the same
-        # order as the loops over rows it replaces, so the same bits. The covariance is
+        # Written out on floats (the step budget): the same operations in the same order
+        # as loops over the rows would do, so the same bits. The covariance is
         # kept whole, not as its upper triangle: ``p - gain pf^T`` is symmetric only up to
         # rounding, and the triangle would round differently.
         (p00, p01, p02), (p10, p11, p12), (p20, p21, p22) = self._p

@@ -40,7 +40,7 @@ What the paper leaves out and this design adds:
   the error does.
 
 Plain floats and lists: the arrays are 10-31 long, where numpy's per-call cost
-is larger than the arithmetic (issue 11's step budget).
+is larger than the arithmetic (the step budget: 50 us a tick in the simulator).
 """
 
 from __future__ import annotations
@@ -88,7 +88,7 @@ class RbfBasis:
         x = (value - self._mid[i]) / self._half[i]
         return -2.0 if x < -2.0 else 2.0 if x > 2.0 else x
 
-    # The two shapes the controller uses, written out (issue 11's step budget): the same
+    # The two shapes the controller uses, written out (the step budget): the same
     # operations as the general case, (a b) c in itertools.product's order, a b made once.
     def _two(self, inputs: Sequence[float]) -> list[float]:
         k, axis, exp = self._k, self._axis, math.exp

@@ -111,7 +111,7 @@ class StepResult:
     diagnostics: Diagnostics
 
 
-# The value types made every tick of the lockstep loop (issue 11's 200 x bar: 50 us a
+# The value types made every tick of the lockstep loop (the 200 x real-time bar: 50 us a
 # tick), by the same generated constructor: all fields, positionally, in field order;
 # 0.1-0.25 us less each than their __init__.
 vehicle_state_of: Callable[[float, float, float, float, float], VehicleState] = _frozen_constructor(

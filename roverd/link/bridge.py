@@ -325,14 +325,6 @@ class ZenohLink:
         if not self.offline_reason:
             self._outbox.hand("status", self._status, payload)
 
-    @property
-    def publish_errors(self) -> int:
-        return self._outbox.errors
-
-    @property
-    def reply_errors(self) -> int:
-        return sum(w.errors for w in self._workers.values())
-
     def close(self) -> None:
         """Idempotent: the expiry's thread and the daemon's shutdown may both call it."""
         with self._close_lock:

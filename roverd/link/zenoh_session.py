@@ -53,7 +53,7 @@ def certificate_not_after(path: str, key: str = "certificate") -> datetime.datet
     The rover and the stations leave the network at their own certificate's
     ``notAfter`` rather than trust Zenoh's ``close_link_on_expiration`` alone: in
     Zenoh 1.10.2 a link that reconnects within the expiry second (the handshake
-    checks whole seconds) can outlive the certificate for good (docs/security.md).
+    checks whole seconds) can outlive the certificate for good (docs/security-guide.md).
     """
     return _load_certificate(key, path).not_valid_after_utc
 

@@ -42,7 +42,7 @@ _pack_header_into = MESSAGE_HEADER.pack_into
 _DUMPS_OPTION = orjson.OPT_SERIALIZE_NUMPY
 # a mapped window of a log file: 4.6 s of ticks at 100 Hz (about 1.1 kB a tick); the file
 # runs up to two windows past its data while it is written, and is cut back when finished.
-# Mapping one costs about 290 us and 0.9 us a kB (scratch measurement): 128 kB windows cost
+# Mapping one costs about 290 us and 0.9 us a kB (measured): 128 kB windows cost
 # the writer thread 3.6 us a tick, these 1.6.
 MAP_WINDOW_BYTES = 512 * 1024
 

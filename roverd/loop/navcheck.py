@@ -57,7 +57,7 @@ from roverd.geodesy import to_local
 @dataclass(frozen=True, slots=True)
 class NavLimits:
     """Defaults from the rover's physics (20 kg, wheelbase 0.44 m, 4WS +-0.5 rad, wheels
-    0.08 m, motors' free speed 37.5 rad/s, tyre friction 0.9): see docs/security.md."""
+    0.08 m, motors' free speed 37.5 rad/s, tyre friction 0.9): see docs/security-guide.md."""
 
     max_speed_m_s: float = 6.0
     max_accel_m_s2: float = 15.0

@@ -268,9 +268,6 @@ class Reporter:
                 kind = "other"
             self.failsafes_by_reason[kind] = self.failsafes_by_reason.get(kind, 0) + 1
 
-    def loop_stats(self) -> LoopStats:
-        return self._loop_stats(self._loop_parts())
-
     def _loop_parts(self) -> dict[str, Any]:
         """Copies of the loop's figures (the loop goes on adding to the originals)."""
         sched = self.rover.scheduler

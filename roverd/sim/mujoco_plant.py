@@ -19,7 +19,7 @@ Frames: MuJoCo world x = north, y = west, z = up; the plant's state is given
 in the NED convention of the rest of roverd (heading clockwise from north,
 positive yaw rate turning right).
 
-What had to be chosen to make eq. 27 fit (see README): the paper's
+What had to be chosen to make eq. 27 fit (docs/scenarios.md, "The MuJoCo 5-body rover"): the paper's
 identified yaw damping Kdr = 0.35 1/s is a 2.9 s yaw lag, far slower than a
 rigid four-wheel rover on grippy tyres (about 0.1 s here). That lag must come
 from the actuation chain on the real MAX (servo, linkage compliance,

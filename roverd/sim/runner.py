@@ -42,7 +42,7 @@ from roverd.sim.simplant import FaultSchedule, make_plant
 REVERSAL_THRESHOLD_M_S = 0.15
 # Recovery: the faulted run's error, in windows of RECOVERY_WINDOW_S stepped by
 # RECOVERY_STEP_S, within RECOVERY_FACTOR x the unfaulted run's in the same
-# window plus the channel's noise floor (the issue's 0.01 m/s, 0.002 rad).
+# window plus the channel's noise floor (0.01 m/s, 0.002 rad).
 RECOVERY_WINDOW_S = 10.0
 RECOVERY_STEP_S = 1.0
 RECOVERY_FACTOR = 1.25
@@ -393,7 +393,7 @@ def run_scenario(
     # one tuple a tick (TRACE_ROW), made into the trace's arrays once at the end: a dozen
     # numpy element writes a tick cost more than the tuple
     rows: list[tuple[Any, ...]] = []
-    # the calls of every tick, looked up once (issue 11's 200 x bar: 50 us a tick)
+    # the calls of every tick, looked up once (the 200 x real-time bar: 50 us a tick)
     append_row, measure = rows.append, sensor.measure
     plant_values, step_plant = plant.values, plant.step
     advance_speed, advance_heading = yard_speed.advance, yard_heading.advance

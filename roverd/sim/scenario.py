@@ -1,6 +1,6 @@
 """Scenarios as data: a TOML file says plant, faults, commands or path, duration, seed.
 
-The format is documented in the README ("Writing a scenario"). Validation is
+The format is documented in docs/scenarios.md ("Writing a scenario"). Validation is
 strict, like the rover's own configuration: an unknown key or a bad value is a
 :class:`roverd.errors.ScenarioError` that names the key.
 """

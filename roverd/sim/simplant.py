@@ -136,9 +136,9 @@ class NonlinearPlant:
         cos, sin, tan, tanh = math.cos, math.sin, math.tan, math.tanh
         n, e, v, psi, r, mf, mr, sf, sr = self._x
         h2, h6 = 0.5 * h, h / 6.0
-        # The four RK4 stages written out (no call, no tuple a stage: issue 11's 200x bar).
-        # Each stage is nonlinear_dynamics at (v, psi, r, mf, mr, sf, sr) + h' k, in the
-        # same operations as the function it replaces, so the same bits; the clamps are
+        # The four RK4 stages written out (no call, no tuple a stage: the 200x real-time
+        # bar). Each stage is nonlinear_dynamics at (v, psi, r, mf, mr, sf, sr) + h' k, in
+        # the same operations as that function, so the same bits; the clamps are
         # min(max(x, -m), m) as comparisons, which give the same value.
         for _ in range(self._substeps):
             # stage 1, at the state

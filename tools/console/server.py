@@ -10,7 +10,7 @@ every sample), ``status`` (every rover), ``rovers`` (the fleet, each second),
 (the path last accepted by the selected rover from this console),
 ``waypoints`` (a loaded file, converted to the local frame), ``selected``.
 
-Page -> server: ``command`` (``id`` and a command body as in docs/zenoh.md),
+Page -> server: ``command`` (``id`` and a command body as in docs/protocol.md),
 ``select`` (another rover), ``load`` (a CSV/GeoJSON file's text).
 
 Safety: no setpoint is ever repeated here. The page streams drive setpoints

@@ -1,15 +1,15 @@
 """Benchmark: the machine's own price for code that starts cold, with no roverd code in it.
 
 Method: one fixed piece of plain Python (300 dictionary reads and additions, and
-a numpy expression on 64 floats: about 41 us warm on turn 12's machine)
+a numpy expression on 64 floats: about 41 us warm on a 2-vCPU VM)
 timed with ``perf_counter_ns`` ``--samples`` times in each of four settings:
 back to back; after a 1 ms and after a 10 ms ``time.sleep`` (as the daemon's
 loop waits for its sensor); and after a 10 ms busy wait (the thread never
 leaves its CPU). Prints p50/p99 of each and the p50's ratio to back to back.
 The daemon's tick is such a piece of code run every 10 ms: read its
 ``bench_tick --sleep-ms 10`` figure beside this one. A ratio near 1 is a
-machine that keeps a sleeping thread's code and data warm; on turn 12's
-machine (a VM) it was 3.5 after a 10 ms sleep (`docs/benchmarks.md`, "Issue 11's bars").
+machine that keeps a sleeping thread's code and data warm; on a 2-vCPU VM it
+was 3.5 after a 10 ms sleep.
 
     python -m tools.dev.bench_cold [--samples 600] [--cpu N]
 """

@@ -1,4 +1,4 @@
-"""The console's figures and the README's picture, from the code the browser tests run.
+"""The console's figures and its picture (docs/console.png), from the code the browser tests run.
 
     python -m tools.dev.console_bench [--png docs/console.png] [--clicks 60] [--seconds 30]
 

@@ -2,7 +2,7 @@
 
 Shared by ``tests/test_console.py``, ``python -m roverd.tools.console.screenshot``
 (the README's picture) and ``python -m tools.dev.console_bench`` (the
-README's figures), so the picture and the figures come from the code the tests
+handbook's figures), so the picture and the figures come from the code the tests
 run. Playwright's own browser download cannot work on these machines: it is
 pointed at the system's Chromium (``apt-get install chromium``).
 """

@@ -370,7 +370,7 @@ class LatencyRig:
                 previous = os.sched_getscheduler(0), os.sched_getparam(0)
                 os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.rig_priority))
         # No cyclic collection while the rig is the devices: a full one over its heap took
-        # 124 ms, 22 s into a drive on turn 13's machine, and the rig's NAV420 went silent
+        # 124 ms, 22 s into a drive on a 2-vCPU VM, and the rig's NAV420 went silent
         # for that long (a stale-sensor failsafe in the daemon, of the rig's own making).
         # What the run allocates (commands, timestamps) holds no cycles.
         collecting = gc.isenabled()

@@ -1,4 +1,4 @@
-"""The issue-12 attacks on the NAV420 data, in a closed loop, with and without the checks.
+"""Three attacks on the NAV420 data, in a closed loop, with and without the checks.
 
     python -m tools.dev.nav_attacks        (from the repository root)
 

@@ -139,7 +139,7 @@ def _floor_note(results: list[dict[str, Any]]) -> list[str]:
     slow = value > 2.0
     text = (
         f"Plain Python with no roverd code in it ran {value:.1f} times slower after a 10 ms "
-        "sleep than back to back on this machine"
+        "sleep than back to back on the machine measured"
     )
     if slow:
         text += (

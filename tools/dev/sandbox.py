@@ -210,7 +210,7 @@ def apply(unit: UnitFilter) -> None:
 
 
 def available() -> str:
-    """'' when this machine can run the emulation, else why not."""
+    """'' when the host can run the emulation, else why not."""
     if shutil.which("systemd-analyze") is None:
         return "systemd-analyze not installed"
     if ctypes.util.find_library("seccomp") is None:

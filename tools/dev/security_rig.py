@@ -214,12 +214,6 @@ class SecureRig:
             ticks += [rec for _topic, _t, rec in read_log(path, ["/tick"])]
         return ticks
 
-    def commands_logged(self) -> list[dict[str, Any]]:
-        out = []
-        for path in sorted((self.hil.directory / "logs").glob("*.mcap")):
-            out += [rec for _topic, _t, rec in read_log(path, ["/command"])]
-        return out
-
 
 def tick_figures(ticks: list[dict[str, Any]], t0: float, t1: float) -> dict[str, float]:
     """Tick execution and start lateness in [t0, t1) (rover monotonic time = ours)."""

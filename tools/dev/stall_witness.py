@@ -104,8 +104,8 @@ def run_witness(
     if is_rt:
         # back to normal before the exit's own work (the JSON, the interpreter's teardown,
         # the locked memory's unmapping): above the loop's priority that work held a
-        # SCHED_FIFO 20 thread on this CPU off it for 128-142 ms (3 trials), and ended turn
-        # 8's soak with a NAV420 failsafe
+        # SCHED_FIFO 20 thread on this CPU off it for 128-142 ms (3 trials), and
+        # ended a soak with a NAV420 failsafe
         sched_normal()
     return result
 

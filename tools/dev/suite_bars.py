@@ -1,8 +1,8 @@
-"""Issue 10's bars, judged on a ``roverd-sim suite ... --json`` output: one Markdown table.
+"""The suite's bars, judged on a ``roverd-sim suite ... --json`` output: one Markdown table.
 
     .venv/bin/python tools/dev/suite_bars.py suite.json
 
-Which bar a scenario is held to comes from its name, as in the README:
+Which bar a scenario is held to comes from its name, as in docs/tuning.md (the scenario suite):
 ``crisp-tuned-*`` at most 1.0 x the baseline on both channels; the other
 ``crisp-*`` (the paper's model on the crisp rover, no tuning) "no harm": at
 most 1.0 x fixed plus the floor; ``noise-*`` at most 1.1 x fixed plus the

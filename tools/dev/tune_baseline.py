@@ -40,8 +40,8 @@ Grid = dict[str, list[float]]
 Gains = dict[str, float]
 
 # D terms stay 0 (ArduPilot Rover's defaults; a derivative of a noisy INS speed is noise)
-# the grids the 2026-12-16 search ended on (README "Baseline tuning"), so that a rerun
-# starts where that one found every optimum interior
+# the grids a full search ends on (docs/tuning.md, "Baseline tuning"), so that a rerun starts
+# where every optimum is interior
 SPEED_GRID: Grid = {
     "speed_p": [0.3, 0.6, 1.2, 2.0],
     "speed_i": [0.8, 1.6, 3.0, 4.8, 7.68, 12.288],
