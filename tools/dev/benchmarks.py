@@ -46,6 +46,7 @@ DEFAULT_OUT = ROOT / "docs/performance.json"
 SHIPPED = {"realtime_priority": 20, "cpu_dma_latency_us": 0}
 NORMAL = {"realtime_priority": 0, "cpu_dma_latency_us": -1}
 SCHEMA = 1
+PYTHON = ".venv/bin/python"  # as the commands run from a checkout
 
 
 def figure(
@@ -130,7 +131,7 @@ def cold_figures(samples: int) -> list[dict[str, Any]]:
         bench_cold.workload()
     back_to_back = statistics.median(bench_cold.timings_us(samples, None))
     after_sleep = statistics.median(bench_cold.timings_us(samples, lambda: time.sleep(0.01)))
-    command = "python -m tools.dev.bench_cold"
+    command = f"{PYTHON} -m tools.dev.bench_cold"
     return [
         figure("cold code, back to back, p50", back_to_back, "us", command=command),
         figure("cold code, after a 10 ms sleep, p50", after_sleep, "us", command=command),
@@ -159,7 +160,7 @@ def controller_figures(steps: int) -> list[dict[str, Any]]:
             make_controller(kind, scenario.controller_config()), samples, warmup
         )
         medians[kind.value] = statistics.median(costs) / 1000.0
-    command = f"python -m tools.dev.bench_controller --steps {steps} --repeats 0"
+    command = f"{PYTHON} -m tools.dev.bench_controller --steps {steps} --repeats 0"
     return [
         figure(
             f"controller step, {kind}, median",
@@ -186,7 +187,7 @@ def simulator_figures(repeats: int) -> list[dict[str, Any]]:
             f"lockstep simulator, {scenario.name}, adaptive controller",
             statistics.median(factors),
             "x real time",
-            command=f"python -m tools.dev.bench_sim --repeats {repeats}",
+            command=f"{PYTHON} -m tools.dev.bench_sim --repeats {repeats}",
             target=200.0,
             better="higher",
             note="CPU time; median of the repeats",
@@ -204,7 +205,7 @@ def loop_figures(seconds: float, loop: dict[str, int]) -> list[dict[str, Any]]:
         cpu_dma_latency_us=loop["cpu_dma_latency_us"],
     )
     command = (
-        f"python -m tools.dev.bench_loop --seconds {seconds:g} --realtime "
+        f"{PYTHON} -m tools.dev.bench_loop --seconds {seconds:g} --realtime "
         f"{loop['realtime_priority']} --cpu-dma-latency-us {loop['cpu_dma_latency_us']}"
     )
     ex, pe = stats["exec_time_us"], stats["period_error_us"]
@@ -232,7 +233,7 @@ def latency_figures(pulses: int, loop: dict[str, int]) -> list[dict[str, Any]]:
         result = rig.result()
     rtt = sorted(result.round_trips_ms)
     command = (
-        f"python -m tools.dev.latency_rig --pulses {pulses} --realtime "
+        f"{PYTHON} -m tools.dev.latency_rig --pulses {pulses} --realtime "
         f"{loop['realtime_priority']} --cpu-dma-latency-us {loop['cpu_dma_latency_us']}"
     )
     reacted = len(result.latencies_ms)
@@ -281,7 +282,7 @@ def recorder_figures(seconds: float, pairs: int, loop: dict[str, int]) -> list[d
 
     summary = bench_recorder.summarise(bench_recorder.measure(seconds, pairs, loop=dict(loop)))
     command = (
-        f"python -m tools.dev.bench_recorder --seconds {seconds:g} --repeats {pairs} "
+        f"{PYTHON} -m tools.dev.bench_recorder --seconds {seconds:g} --repeats {pairs} "
         f"--no-replay --realtime {loop['realtime_priority']} "
         f"--cpu-dma-latency-us {loop['cpu_dma_latency_us']}"
     )
@@ -313,7 +314,7 @@ def cyclictest_figures(seconds: float, loop: dict[str, int]) -> list[dict[str, A
     from tools.dev.bench_cyclictest import one_run  # noqa: PLC0415
 
     run = one_run(seconds, loop["realtime_priority"], sensor_driven=True)
-    command = f"python -m tools.dev.bench_cyclictest --seconds {seconds:g}"
+    command = f"{PYTHON} -m tools.dev.bench_cyclictest --seconds {seconds:g}"
     return [
         figure("cyclictest p99 (the machine's floor)", run["cyclic_p99_us"], "us", command=command),
         figure(
@@ -344,6 +345,7 @@ def main(argv: list[str] | None = None) -> int:
         ("recorder", lambda: recorder_figures(5.0 if quick else 20.0, 1 if quick else 3, loop)),
     ]
     results: list[dict[str, Any]] = []
+    run_started = time.monotonic()
     for section, run in sections:
         started = time.monotonic()
         for item in run():
@@ -351,6 +353,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{section:10} {item['name']:52} {item['value']:10.2f} {item['unit']}")
         print(f"{section:10} ({time.monotonic() - started:.0f} s)", flush=True)
     env["load_average_at_end"] = list(os.getloadavg())
+    env["wall_s"] = round(time.monotonic() - run_started, 1)
     env["quick"] = quick
     args.out.write_text(
         json.dumps({"schema": SCHEMA, "environment": env, "results": results}, indent=1) + "\n"

@@ -47,7 +47,7 @@ root for the shipped priority):
 .venv/bin/python -m tools.dev.performance_page
 ```
 
-The command takes about ten minutes. Each figure's own command, in the tables, runs that
+{duration}Each figure's own command, in the tables, runs that
 benchmark alone with more options; its module's docstring gives the method. What the
 figures mean, and what was tried against the cold tick, is in
 [The loop and its timing](loop-timing.md).
@@ -151,8 +151,11 @@ def _floor_note(results: list[dict[str, Any]]) -> list[str]:
 
 def _table(items: list[dict[str, Any]]) -> list[str]:
     lines = ["| figure | measured | target | verdict | command |", "|---|---|---|---|---|"]
+    noted: set[str] = set()
     for item in items:
-        name = item["name"] + (f" ({item['note']})" if item.get("note") else "")
+        note = item.get("note", "")
+        name = item["name"] + (f" ({note})" if note and note not in noted else "")
+        noted.add(note)
         lines.append(
             f"| {name} | {_number(float(item['value']), item['unit'])} | {_target(item)} | "
             f"{verdict(item)} | `{item['command']}` |"
@@ -162,7 +165,13 @@ def _table(items: list[dict[str, Any]]) -> list[str]:
 
 def render(data: dict[str, Any]) -> str:
     results: list[dict[str, Any]] = data["results"]
-    lines = [INTRO.rstrip(), "", *_environment(data["environment"]), "", "## The targets", ""]
+    env = data["environment"]
+    wall_s = env.get("wall_s")
+    duration = (
+        f"This run took {wall_s / 60:.0f} min ({wall_s:.0f} s). " if wall_s is not None else ""
+    )
+    lines = [INTRO.format(duration=duration).rstrip(), "", *_environment(env)]
+    lines += ["", "## The targets", ""]
     lines += _summary(results)
     for section, title in SECTIONS.items():
         items = [r for r in results if r["section"] == section]
