@@ -2,9 +2,11 @@
 
 The device side (the fake) holds the master; the driver opens the stable
 ``link`` path, as it would open ``/dev/serial/by-id/...`` on a rover.
-``unplug()`` closes the master (the driver then sees EIO) and ``replug()``
-makes a new pair and re-points the link, as a USB adapter gets a new
-``/dev/ttyUSB<n>`` when it comes back.
+``unplug()`` closes the master (the driver then sees EIO) and removes the link, as
+udev removes ``/dev/serial/by-id/...`` with the adapter: a driver that tries to reopen
+finds nothing, rather than the pseudo-terminal that the kernel may give the freed
+``/dev/pts/<n>`` to next. ``replug()`` makes a new pair and points the link at it, as a
+USB adapter gets a new ``/dev/ttyUSB<n>`` when it comes back.
 """
 
 from __future__ import annotations
@@ -37,6 +39,8 @@ class PtyDevice:
         os.replace(tmp, self.link)
 
     def unplug(self) -> None:
+        with contextlib.suppress(FileNotFoundError):
+            self.link.unlink()
         for fd in (self.master_fd, self._slave_fd):
             if fd is not None:
                 with contextlib.suppress(OSError):
@@ -79,5 +83,3 @@ class PtyDevice:
 
     def close(self) -> None:
         self.unplug()
-        with contextlib.suppress(FileNotFoundError):
-            self.link.unlink()
