@@ -111,17 +111,30 @@ def test_the_base_install_brings_the_daemons_packages_only(
     assert size_mb < MAX_SITE_PACKAGES_MB
 
 
-def test_the_base_install_says_what_the_demo_needs(base_install: Path, tmp_path: Path) -> None:
+@pytest.mark.parametrize(
+    ("command", "extra"),
+    [
+        (["roverd", "demo", "--seconds", "1"], "sim"),
+        (["roverd-sim", "run", str(ROOT / "config/scenarios/nominal.toml")], "sim"),
+        (["roverd-report", "nowhere.mcap"], "sim"),
+        (["roverctl", "--connect", "tcp/127.0.0.1:9", "console"], "ground"),
+    ],
+    ids=lambda c: c[0] if isinstance(c, list) else c,
+)
+def test_the_base_install_says_which_extra_a_program_needs(
+    base_install: Path, tmp_path: Path, command: list[str], extra: str
+) -> None:
     result = subprocess.run(
-        [str(base_install / "bin/roverd"), "demo", "--seconds", "1"],
+        [str(base_install / "bin" / command[0]), *command[1:]],
         capture_output=True,
         text=True,
         cwd=tmp_path,
         timeout=120,
         check=False,
     )
-    assert result.returncode == 2
-    assert "pip install 'roverd[sim]'" in result.stderr
+    assert result.returncode == 2, result.stdout + result.stderr
+    assert f"pip install 'roverd[{extra}]'" in result.stderr
+    assert "Traceback" not in result.stderr
 
 
 def test_the_base_install_checks_a_config_and_runs_the_daemon(
