@@ -94,8 +94,8 @@ def _run_plugin(name: str, load: Callable[[], Callable[[list[str]], int]], argv:
     except ImportError as err:
         # a subcommand whose extra is not installed (a rover's install has the daemon only)
         print(
-            f"roverd {name}: needs {err.name or 'a package'} that is not installed "
-            f"(pip install 'roverd[sim,ground]')",
+            f"roverd {name}: needs {err.name or 'a package'}, which is not installed: "
+            "install roverd's extras (pip install '.[sim,ground]' in a checkout)",
             file=sys.stderr,
         )
         return 2

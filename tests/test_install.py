@@ -133,7 +133,7 @@ def test_the_base_install_says_which_extra_a_program_needs(
         check=False,
     )
     assert result.returncode == 2, result.stdout + result.stderr
-    assert f"pip install 'roverd[{extra}]'" in result.stderr
+    assert f"pip install '.[{extra}]' in a checkout" in result.stderr
     assert "Traceback" not in result.stderr
 
 

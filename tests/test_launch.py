@@ -37,7 +37,8 @@ def test_a_missing_package_of_an_extra_names_the_extra(
     module = _module_whose_main(monkeypatch, _missing(package))
     assert launch.run("roverd-sim", module) == 2
     assert capsys.readouterr().err == (
-        f"roverd-sim: needs {package}, which is not installed: pip install 'roverd[{extra}]'\n"
+        f"roverd-sim: needs {package}, which is not installed: install roverd's {extra} extra "
+        f"(pip install '.[{extra}]' in a checkout)\n"
     )
 
 

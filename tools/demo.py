@@ -37,6 +37,7 @@ from roverd.config import deep_merge, parse_rover_config
 from roverd.control.guidance import rounded_rectangle
 from roverd.tomlwrite import dumps
 from roverd.tools.ground import GroundStation, client_config
+from roverd.tools.launch import install_hint
 from roverd.tools.roverctl import format_status, format_telemetry
 
 
@@ -303,7 +304,7 @@ def main(argv: list[str] | None = None) -> int:
     if missing:
         print(
             f"roverd demo: the fake rover needs the simulator's packages ({', '.join(missing)} "
-            "missing): pip install 'roverd[sim]'",
+            f"missing): {install_hint('sim')}",
             file=sys.stderr,
         )
         return 2
@@ -343,5 +344,7 @@ def main(argv: list[str] | None = None) -> int:
         print("  " + line)
     for path in flight_logs(log_dir, started):
         print(f"flight log: {path}")
-        print(f"  figures:  roverd-report {path} --out {path.with_suffix('')}-report/")
+        # the full path: it runs as printed from a shell where the venv is not activated
+        report = Path(sys.executable).parent / "roverd-report"
+        print(f"  figures:  {report} {path} --out {path.with_suffix('')}-report/")
     return 0 if code == 0 else 1

@@ -24,6 +24,11 @@ EXTRA_OF = {
 }
 
 
+def install_hint(extra: str) -> str:
+    """How to install an extra (roverd is installed from a checkout, not an index)."""
+    return f"install roverd's {extra} extra (pip install '.[{extra}]' in a checkout)"
+
+
 def run(program: str, module: str) -> int:
     """``module.main()``, or 2 with the extra to install when one of its packages is missing."""
     try:
@@ -34,7 +39,7 @@ def run(program: str, module: str) -> int:
         if extra is None:
             raise
         print(
-            f"{program}: needs {err.name}, which is not installed: pip install 'roverd[{extra}]'",
+            f"{program}: needs {err.name}, which is not installed: {install_hint(extra)}",
             file=sys.stderr,
         )
         return 2

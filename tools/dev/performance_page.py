@@ -35,9 +35,10 @@ INTRO = """\
 The figures below are one run of the benchmark command on the machine its header
 describes, written to `docs/performance.json` and turned into this page by
 `tools/dev/performance_page.py`; nothing on the page is typed by hand. Each target is
-judged on that run alone. The machines these run on are shared and noisy: a
-figure that misses on a slow machine is reported beside the machine's own floor
-(the first section), not hidden.
+judged on that run alone. Timings move with the machine's load and with its
+price for code that starts cold: a figure that misses on a slow machine is
+shown beside that machine's own floor ("The machine's floor" below), not
+hidden.
 
 Reproduce them from a checkout, on a quiet machine, with nothing else running (as
 root for the shipped priority):
@@ -49,7 +50,7 @@ root for the shipped priority):
 
 {duration}Each figure's own command, in the tables, runs that
 benchmark alone with more options; its module's docstring gives the method. What the
-figures mean, and what was tried against the cold tick, is in
+figures mean, and what bounds the tick's time, is explained in
 [The loop and its timing](loop-timing.md).
 """
 
@@ -128,7 +129,12 @@ def _summary(results: list[dict[str, Any]]) -> list[str]:
             f"{r['name']} ({_number(float(r['value']), r['unit'])} against {_target(r)})"
             for r in missed
         )
-    return [line + "."]
+    lines = [line + ".", "", "| target | measured | verdict |", "|---|---|---|"]
+    lines += [
+        f"| {r['name']} {_target(r)} | {_number(float(r['value']), r['unit'])} | {verdict(r)} |"
+        for r in judged
+    ]
+    return lines
 
 
 def _floor_note(results: list[dict[str, Any]]) -> list[str]:
