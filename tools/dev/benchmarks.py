@@ -288,6 +288,8 @@ def recorder_figures(seconds: float, pairs: int, loop: dict[str, int]) -> list[d
     )
     added = (summary.core_on - summary.core_off) * 100.0
     threads = summary.added_us["post-tick"] + summary.added_us["flight-recorder"]
+    # each pair's own difference, as a share of a core: whether the sign holds run to run
+    pairs_core = [s * summary.core_off * 100.0 for s in summary.pair_added_share]
     return [
         figure(
             "flight recorder, added CPU",
@@ -296,7 +298,8 @@ def recorder_figures(seconds: float, pairs: int, loop: dict[str, int]) -> list[d
             command=command,
             target=0.5,
             note=f"median of {pairs} runs each, off and on alternated; the daemon "
-            f"{summary.core_off * 100:.1f}% of a core without it",
+            f"{summary.core_off * 100:.1f}% of a core without it; the pairs' own differences "
+            f"{min(pairs_core):+.2f} to {max(pairs_core):+.2f} points",
         ),
         figure(
             "flight recorder, its threads' CPU a tick",
@@ -342,7 +345,9 @@ def main(argv: list[str] | None = None) -> int:
         ("simulator", lambda: simulator_figures(1 if quick else 3)),
         ("loop", lambda: loop_figures(5.0 if quick else 30.0, loop)),
         ("latency", lambda: latency_figures(40 if quick else 337, loop)),
-        ("recorder", lambda: recorder_figures(5.0 if quick else 20.0, 1 if quick else 3, loop)),
+        # five pairs, as bench_recorder's own default: the daemon's CPU moves by a few
+        # tenths of a point of a core from run to run, the size of the target itself
+        ("recorder", lambda: recorder_figures(5.0 if quick else 20.0, 1 if quick else 5, loop)),
     ]
     results: list[dict[str, Any]] = []
     run_started = time.monotonic()
