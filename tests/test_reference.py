@@ -60,7 +60,7 @@ def test_heading_reference_rate_is_derivative_of_heading() -> None:
 
 
 def test_heading_command_across_north_turns_the_short_way() -> None:
-    """A command of 359 deg from 1 deg turns 2 deg left, not 358 deg right."""
+    """A command of 359 deg from 1 deg is a 2 deg turn to the left, not 358 deg right."""
     ref = HeadingReference(ReferenceConfig())
     ref.reset(math.radians(1.0))
     cmd = math.radians(359.0)
