@@ -113,7 +113,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _run_plugin(args[0], plugins[args[0]].load, args[1:])
     parser = argparse.ArgumentParser(
         prog="roverd",
-        description=__doc__.split("\n")[0],
+        description=__doc__.split("\n")[0].replace("``", ""),
         epilog=f"subcommands: check-config PATH{''.join(', ' + name for name in sorted(plugins))}",
     )
     parser.add_argument("--config", type=Path, required=True, help="rover config (TOML)")

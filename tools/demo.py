@@ -287,7 +287,9 @@ def missing_sim_packages() -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="roverd demo", description=__doc__.split("\n")[0])
+    parser = argparse.ArgumentParser(
+        prog="roverd demo", description=__doc__.split("\n")[0].replace("``", "")
+    )
     parser.add_argument("--seconds", type=float, default=90.0, help="how long to drive at most")
     parser.add_argument("--scenario", type=Path, help="plant and faults for the fake rover")
     parser.add_argument(

@@ -176,7 +176,9 @@ class HilRig:
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="roverd-hil", description=__doc__.split("\n")[0])
+    parser = argparse.ArgumentParser(
+        prog="roverd-hil", description=__doc__.split("\n")[0].replace("``", "")
+    )
     parser.add_argument("--scenario", type=Path, help="take plant, parameters and faults from it")
     parser.add_argument("--config", type=Path, help="rover config to start from")
     parser.add_argument("--dir", type=Path, help="where the device links and config go")

@@ -86,7 +86,9 @@ def record(port: str, path: Path, baud: int, seconds: float | None, configure: b
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="roverd-nav420", description=__doc__.split("\n")[0])
+    parser = argparse.ArgumentParser(
+        prog="roverd-nav420", description=__doc__.split("\n")[0].replace("``", "")
+    )
     sub = parser.add_subparsers(dest="command", required=True)
     rec = sub.add_parser("record", help="write the raw bytes from PORT into FILE (Ctrl-C stops)")
     rec.add_argument("port")

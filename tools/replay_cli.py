@@ -19,7 +19,9 @@ from roverd.replay import replay, summary
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="roverd-replay", description=__doc__.split("\n")[0])
+    parser = argparse.ArgumentParser(
+        prog="roverd-replay", description=__doc__.split("\n")[0].replace("``", "")
+    )
     parser.add_argument("log", type=Path)
     parser.add_argument("--config", type=Path, help="replay with this rover config instead")
     parser.add_argument("--json", action="store_true")

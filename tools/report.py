@@ -219,7 +219,9 @@ def plot_replay(result: ReplayResult, out: Path) -> Path:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="roverd-report", description=__doc__.split("\n")[0])
+    parser = argparse.ArgumentParser(
+        prog="roverd-report", description=__doc__.split("\n")[0].replace("``", "")
+    )
     parser.add_argument("log", type=Path)
     parser.add_argument("--compare", type=Path, help="a second log to overlay")
     parser.add_argument("--out", type=Path, default=Path("report"))

@@ -60,7 +60,7 @@ SETPOINT_PERIOD_S = 0.1  # 10 Hz: well inside the rover's 0.5 s command timeout
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="roverctl",
-        description=__doc__.split("\n")[0],
+        description=__doc__.split("\n")[0].replace("``", ""),
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog="\n".join(__doc__.split("\n")[4:]),
     )

@@ -40,7 +40,9 @@ SUMMARY_KEYS = (
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="roverd-sim", description=__doc__.split("\n")[0])
+    parser = argparse.ArgumentParser(
+        prog="roverd-sim", description=__doc__.split("\n")[0].replace("``", "")
+    )
     sub = parser.add_subparsers(dest="command", required=True)
     run = sub.add_parser("run", help="run a scenario file in lockstep (not on the wall clock)")
     run.add_argument("scenario", type=Path, help="scenario TOML (see config/scenarios/)")

@@ -191,7 +191,9 @@ def _max_speed(args: argparse.Namespace) -> float:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="roverd-sysid", description=__doc__.split("\n")[0])
+    parser = argparse.ArgumentParser(
+        prog="roverd-sysid", description=__doc__.split("\n")[0].replace("``", "")
+    )
     parser.add_argument("logs", type=Path, nargs="+")
     parser.add_argument("--windows", type=int, default=5, help="fit windows per stretch")
     parser.add_argument("--out", type=Path, help="write the [controller] TOML to this file")
