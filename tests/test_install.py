@@ -109,6 +109,10 @@ def test_the_base_install_brings_the_daemons_packages_only(
         listing = ", ".join(f"{n} {v}" for n, v in sorted(installed.items()))
         print(f"\nbase install: {size_mb:.0f} MB in site-packages (without pip); {listing}")
     assert size_mb < MAX_SITE_PACKAGES_MB
+    # the shipped programs are there, the development tools (tools/dev) are not
+    assert (site / "roverd/tools/roverctl.py").is_file()
+    assert not (site / "roverd/tools/dev").exists()
+    assert not (site / "tools").exists() and not (site / "drivers").exists()
 
 
 @pytest.mark.parametrize(
