@@ -114,7 +114,7 @@ def test_adaptive_beats_the_tuned_baseline_on_the_faults(scenario: str, key: str
 
 @pytest.mark.xfail(
     strict=True,
-    reason="the composite adaptive controller is smoother (throttle activity "
+    reason="the composite adaptive controller is smoother (steering activity "
     "0.0101), so the baseline's 0.0152 is beyond 1.5 x it; the bound, which the "
     "baseline's gains were tuned under, needs re-deciding for this controller",
 )
