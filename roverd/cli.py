@@ -91,7 +91,9 @@ PLUGIN_GROUP = "roverd.commands"
 def _run_plugin(name: str, load: Callable[[], Callable[[list[str]], int]], argv: list[str]) -> int:
     try:
         command = load()
-    except ImportError as err:
+    except ModuleNotFoundError as err:
+        if (err.name or "").startswith("roverd"):
+            raise  # roverd's own module missing is a fault, not a missing extra
         # a subcommand whose extra is not installed (a rover's install has the daemon only)
         print(
             f"roverd {name}: needs {err.name or 'a package'}, which is not installed: "

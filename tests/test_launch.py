@@ -62,3 +62,30 @@ def test_every_console_script_goes_through_the_launcher() -> None:
         assert scripts[program].startswith("roverd.tools.launch:"), program
         target = getattr(launch, scripts[program].split(":")[1])
         assert callable(target)
+
+
+def test_roverd_finds_its_subcommands_as_entry_points(capsys: pytest.CaptureFixture[str]) -> None:
+    from roverd import cli  # noqa: PLC0415
+
+    with pytest.raises(SystemExit) as exited:
+        cli.main(["demo", "--help"])
+    assert exited.value.code == 0
+    assert "usage: roverd demo" in capsys.readouterr().out
+
+
+def test_a_subcommand_whose_package_is_missing_names_the_extras(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    from roverd import cli  # noqa: PLC0415
+
+    def load() -> object:
+        raise ModuleNotFoundError("No module named 'mujoco'", name="mujoco")
+
+    assert cli._run_plugin("demo", load, []) == 2  # type: ignore[arg-type]
+    assert "roverd demo: needs mujoco" in capsys.readouterr().err
+
+    def broken() -> object:
+        raise ModuleNotFoundError("No module named 'roverd.nothing'", name="roverd.nothing")
+
+    with pytest.raises(ModuleNotFoundError):
+        cli._run_plugin("demo", broken, [])  # type: ignore[arg-type]
