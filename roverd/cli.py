@@ -1,4 +1,4 @@
-"""``roverd``: the daemon's command line.
+"""roverd: the daemon's command line.
 
 roverd --config /etc/roverd/rover.toml      run the daemon
 roverd check-config /etc/roverd/rover.toml  validate a config and say what it sets
@@ -115,7 +115,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _run_plugin(args[0], plugins[args[0]].load, args[1:])
     parser = argparse.ArgumentParser(
         prog="roverd",
-        description=__doc__.split("\n")[0].replace("``", ""),
+        description=__doc__.split("\n")[0],
         epilog=f"subcommands: check-config PATH{''.join(', ' + name for name in sorted(plugins))}",
     )
     parser.add_argument("--config", type=Path, required=True, help="rover config (TOML)")

@@ -1,4 +1,4 @@
-"""``roverd demo``: the daemon on the built-in fake rover, driven around the paper's path.
+"""roverd demo: the daemon on the built-in fake rover, driven around the paper's path.
 
 Starts ``roverd-hil`` (the simulated rover behind pseudo-terminals) and
 ``roverd`` (pointed at it, Zenoh on a free loopback port) as child processes,
@@ -287,9 +287,7 @@ def missing_sim_packages() -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="roverd demo", description=__doc__.split("\n")[0].replace("``", "")
-    )
+    parser = argparse.ArgumentParser(prog="roverd demo", description=__doc__.split("\n")[0])
     parser.add_argument("--seconds", type=float, default=90.0, help="how long to drive at most")
     parser.add_argument("--scenario", type=Path, help="plant and faults for the fake rover")
     parser.add_argument(

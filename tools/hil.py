@@ -1,4 +1,4 @@
-"""``roverd-hil``: a simulated rover behind two pseudo-terminals.
+"""roverd-hil: a simulated rover behind two pseudo-terminals.
 
 It opens a NAV420 and a Maestro pseudo-terminal pair, each behind a stable
 symlink, runs a plant from ``roverd/sim`` in real time behind the fake NAV420
@@ -176,9 +176,7 @@ class HilRig:
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="roverd-hil", description=__doc__.split("\n")[0].replace("``", "")
-    )
+    parser = argparse.ArgumentParser(prog="roverd-hil", description=__doc__.split("\n")[0])
     parser.add_argument("--scenario", type=Path, help="take plant, parameters and faults from it")
     parser.add_argument("--config", type=Path, help="rover config to start from")
     parser.add_argument("--dir", type=Path, help="where the device links and config go")

@@ -1,4 +1,4 @@
-"""``roverd-nav420``: capture raw bytes from a NAV420, and decode a capture.
+"""roverd-nav420: capture raw bytes from a NAV420, and decode a capture.
 
     roverd-nav420 record PORT FILE [--baud 57600] [--seconds N] [--configure]
     roverd-nav420 decode FILE [--framing nav420|nav440]
@@ -86,9 +86,7 @@ def record(port: str, path: Path, baud: int, seconds: float | None, configure: b
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="roverd-nav420", description=__doc__.split("\n")[0].replace("``", "")
-    )
+    parser = argparse.ArgumentParser(prog="roverd-nav420", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
     rec = sub.add_parser("record", help="write the raw bytes from PORT into FILE (Ctrl-C stops)")
     rec.add_argument("port")

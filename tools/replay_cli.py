@@ -1,4 +1,4 @@
-"""``roverd-replay``: re-run a flight log through the same decoder and controller.
+"""roverd-replay: re-run a flight log through the same decoder and controller.
 
 roverd-replay LOG.mcap                       the logged config: outputs must match exactly
 roverd-replay LOG.mcap --config OTHER.toml   what those gains would have done, side by side
@@ -19,9 +19,7 @@ from roverd.replay import replay, summary
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="roverd-replay", description=__doc__.split("\n")[0].replace("``", "")
-    )
+    parser = argparse.ArgumentParser(prog="roverd-replay", description=__doc__.split("\n")[0])
     parser.add_argument("log", type=Path)
     parser.add_argument("--config", type=Path, help="replay with this rover config instead")
     parser.add_argument("--json", action="store_true")

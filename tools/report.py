@@ -1,4 +1,4 @@
-"""``roverd-report``: the paper's figures from flight logs, as PNGs a person reads at a glance.
+"""roverd-report: the paper's figures from flight logs, as PNGs a person reads at a glance.
 
     roverd-report LOG.mcap [--compare OTHER.mcap] [--out report/]
 
@@ -219,9 +219,7 @@ def plot_replay(result: ReplayResult, out: Path) -> Path:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="roverd-report", description=__doc__.split("\n")[0].replace("``", "")
-    )
+    parser = argparse.ArgumentParser(prog="roverd-report", description=__doc__.split("\n")[0])
     parser.add_argument("log", type=Path)
     parser.add_argument("--compare", type=Path, help="a second log to overlay")
     parser.add_argument("--out", type=Path, default=Path("report"))

@@ -21,7 +21,7 @@ from roverd.link.zenoh_access import router_access_control
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0].replace("``", ""))
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("config", type=Path, help="the rover's configuration (TOML)")
     args = parser.parse_args(argv)
     try:

@@ -1,4 +1,4 @@
-"""``roverctl``: drive and watch a rover from the ground-station laptop.
+"""roverctl: drive and watch a rover from the ground-station laptop.
 
     roverctl [--rover max1] [--connect tcp/192.0.2.5:7447] COMMAND ...
 
@@ -60,7 +60,7 @@ SETPOINT_PERIOD_S = 0.1  # 10 Hz: well inside the rover's 0.5 s command timeout
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="roverctl",
-        description=__doc__.split("\n")[0].replace("``", ""),
+        description=__doc__.split("\n")[0],
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog="\n".join(__doc__.split("\n")[4:]),
     )

@@ -1,4 +1,4 @@
-"""``roverd-sim``: run a scenario in lockstep and say how each controller did.
+"""roverd-sim: run a scenario in lockstep and say how each controller did.
 
 roverd-sim run config/scenarios/friction-mismatch.toml
 roverd-sim run SCENARIO --controller adaptive --json
@@ -40,9 +40,7 @@ SUMMARY_KEYS = (
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="roverd-sim", description=__doc__.split("\n")[0].replace("``", "")
-    )
+    parser = argparse.ArgumentParser(prog="roverd-sim", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
     run = sub.add_parser("run", help="run a scenario file in lockstep (not on the wall clock)")
     run.add_argument("scenario", type=Path, help="scenario TOML (see config/scenarios/)")

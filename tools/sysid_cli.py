@@ -1,4 +1,4 @@
-"""``roverd-sysid``: identify the rover from flight logs, then tune the controller for it.
+"""roverd-sysid: identify the rover from flight logs, then tune the controller for it.
 
     roverd-sysid LOG.mcap [LOG2.mcap ...] [--out controller.toml] [--max-speed 2.5] [--json]
 
@@ -191,9 +191,7 @@ def _max_speed(args: argparse.Namespace) -> float:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="roverd-sysid", description=__doc__.split("\n")[0].replace("``", "")
-    )
+    parser = argparse.ArgumentParser(prog="roverd-sysid", description=__doc__.split("\n")[0])
     parser.add_argument("logs", type=Path, nargs="+")
     parser.add_argument("--windows", type=int, default=5, help="fit windows per stretch")
     parser.add_argument("--out", type=Path, help="write the [controller] TOML to this file")
