@@ -5,8 +5,8 @@ roverd check-config /etc/roverd/rover.toml  validate a config and say what it se
 roverd demo [--seconds 60]                  the daemon on the built-in fake rover
 
 Subcommands other than check-config are plugins: entry points of the group
-``roverd.commands`` (``demo`` is ``roverd.tools.demo:main``, which needs the simulator's
-extra). The daemon's own code imports none of them.
+``roverd.commands`` (``demo`` is ``roverd.tools.launch:demo``, which says which extra to
+install when one of its packages is missing). The daemon's own code imports none of them.
 """
 
 from __future__ import annotations
@@ -88,22 +88,6 @@ def _run(path: Path) -> int:
 PLUGIN_GROUP = "roverd.commands"
 
 
-def _run_plugin(name: str, load: Callable[[], Callable[[list[str]], int]], argv: list[str]) -> int:
-    try:
-        command = load()
-    except ModuleNotFoundError as err:
-        if (err.name or "").startswith("roverd"):
-            raise  # roverd's own module missing is a fault, not a missing extra
-        # a subcommand whose extra is not installed (a rover's install has the daemon only)
-        print(
-            f"roverd {name}: needs {err.name or 'a package'}, which is not installed: "
-            "install roverd's extras (pip install '.[sim,ground]' in a checkout)",
-            file=sys.stderr,
-        )
-        return 2
-    return command(argv)
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     args = list(sys.argv[1:] if argv is None else argv)
     if args and args[0] == "check-config":
@@ -112,7 +96,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _check(parser.parse_args(args[1:]).config)
     plugins = {ep.name: ep for ep in entry_points(group=PLUGIN_GROUP)}
     if args and args[0] in plugins:
-        return _run_plugin(args[0], plugins[args[0]].load, args[1:])
+        command: Callable[[list[str]], int] = plugins[args[0]].load()
+        return command(args[1:])
     parser = argparse.ArgumentParser(
         prog="roverd",
         description=__doc__.split("\n")[0],

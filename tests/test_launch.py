@@ -73,19 +73,23 @@ def test_roverd_finds_its_subcommands_as_entry_points(capsys: pytest.CaptureFixt
     assert "usage: roverd demo" in capsys.readouterr().out
 
 
-def test_a_subcommand_whose_package_is_missing_names_the_extras(
-    capsys: pytest.CaptureFixture[str],
+def test_a_subcommand_whose_package_is_missing_names_the_extra(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    from roverd import cli  # noqa: PLC0415
+    seen: list[list[str]] = []
 
-    def load() -> object:
+    def main(argv: list[str]) -> int:
+        seen.append(argv)
         raise ModuleNotFoundError("No module named 'mujoco'", name="mujoco")
 
-    assert cli._run_plugin("demo", load, []) == 2  # type: ignore[arg-type]
-    assert "roverd demo: needs mujoco" in capsys.readouterr().err
+    module = _module_whose_main(monkeypatch, main)
+    assert launch.run("roverd demo", module, ["--seconds", "1"]) == 2
+    assert seen == [["--seconds", "1"]]  # the subcommand's arguments reach its main
+    assert capsys.readouterr().err.startswith("roverd demo: needs mujoco, which is not installed")
 
-    def broken() -> object:
-        raise ModuleNotFoundError("No module named 'roverd.nothing'", name="roverd.nothing")
 
-    with pytest.raises(ModuleNotFoundError):
-        cli._run_plugin("demo", broken, [])  # type: ignore[arg-type]
+def test_roverds_subcommands_go_through_the_launcher() -> None:
+    from importlib.metadata import entry_points  # noqa: PLC0415
+
+    commands = {ep.name: ep.value for ep in entry_points(group="roverd.commands")}
+    assert commands["demo"] == "roverd.tools.launch:demo"

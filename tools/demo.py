@@ -342,9 +342,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"roverd exited with {code}; the last lines of its log ({log_path}):")
     for line in log_path.read_text().splitlines()[-5:]:
         print("  " + line)
+    # the full path: it runs as printed from a shell where the venv is not activated
+    report = Path(sys.executable).parent / "roverd-report"
     for path in flight_logs(log_dir, started):
         print(f"flight log: {path}")
-        # the full path: it runs as printed from a shell where the venv is not activated
-        report = Path(sys.executable).parent / "roverd-report"
         print(f"  figures:  {report} {path} --out {path.with_suffix('')}-report/")
     return 0 if code == 0 else 1

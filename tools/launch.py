@@ -29,11 +29,12 @@ def install_hint(extra: str) -> str:
     return f"install roverd's {extra} extra (pip install '.[{extra}]' in a checkout)"
 
 
-def run(program: str, module: str) -> int:
-    """``module.main()``, or 2 with the extra to install when one of its packages is missing."""
+def run(program: str, module: str, argv: list[str] | None = None) -> int:
+    """``module.main()`` (with ``argv`` when given), or 2 with the extra to install when one
+    of its packages is missing."""
     try:
-        main: Callable[[], int] = importlib.import_module(module).main
-        return main()
+        main: Callable[..., int] = importlib.import_module(module).main
+        return main() if argv is None else main(argv)
     except ModuleNotFoundError as err:
         extra = EXTRA_OF.get((err.name or "").split(".")[0])
         if extra is None:
@@ -43,6 +44,11 @@ def run(program: str, module: str) -> int:
             file=sys.stderr,
         )
         return 2
+
+
+def demo(argv: list[str]) -> int:
+    """``roverd demo``: a subcommand of ``roverd`` (the entry-point group ``roverd.commands``)."""
+    return run("roverd demo", "roverd.tools.demo", argv)
 
 
 def roverctl() -> int:
