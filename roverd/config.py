@@ -259,6 +259,10 @@ class LogConfig(_Frozen):
     enabled: bool = True
     directory: str = "/var/lib/roverd/logs"
     max_file_mb: Annotated[float, Field(gt=0.0, le=100_000.0)] = 256.0
+    # the live segment rotates after this long (or max_file_mb of data, whichever first)
+    segment_s: Annotated[float, Field(ge=1.0, le=86_400.0)] = 600.0
+    # closed segments rewritten as compressed, indexed MCAP (roverd.log.compact)
+    compact: bool = True
     # the directory's *.mcap files together: beyond it the oldest are deleted
     max_total_mb: Annotated[float, Field(gt=0.0, le=10_000_000.0)] = 4096.0
     queue_size: Annotated[int, Field(ge=16, le=1_000_000)] = 8192

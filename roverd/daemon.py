@@ -80,6 +80,8 @@ def open_recorder(cfg: RoverConfig) -> FlightRecorder | None:
         max_total_bytes=round(cfg.log.max_total_mb * 1024 * 1024),
         queue_size=cfg.log.queue_size,
         write_at_once=True,  # by the post-tick thread that logs, each record as it logs it
+        segment_s=cfg.log.segment_s,
+        compact="process" if cfg.log.compact else "off",  # off the loop's process
     )
     log.info("flight log", path=str(path))
     return recorder

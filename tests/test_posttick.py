@@ -52,7 +52,9 @@ def test_reports_built_late_equal_reports_built_in_the_tick(tmp_path: Path) -> N
     for deferred in (False, True):
         rig = Rig()
         path = tmp_path / f"log-{deferred}.mcap"
-        rig.rover.recorder = FlightRecorder(path, {"source": "test"}, "")
+        rig.rover.recorder = FlightRecorder(
+            path, {"source": "test"}, "", epoch_offset_ns=0, clock_ns=lambda: 0
+        )
         jobs: list[tuple[Callable[[Any], None], Any]] = []
         if deferred:
             rig.rover.reporter.defer_to(_collect_into(jobs))
@@ -134,7 +136,9 @@ def test_batched_log_equals_the_log_written_each_tick(tmp_path: Path) -> None:
     for batch in (1, 10):
         rig = Rig()
         path = tmp_path / f"log-{batch}.mcap"
-        rig.rover.recorder = FlightRecorder(path, {"source": "test"}, "")
+        rig.rover.recorder = FlightRecorder(
+            path, {"source": "test"}, "", epoch_offset_ns=0, clock_ns=lambda: 0
+        )
         drains = [0]
         drain = rig.rover.reporter.log._drain
 
@@ -168,7 +172,9 @@ def test_batched_log_equals_the_log_written_each_tick(tmp_path: Path) -> None:
 def test_a_batch_is_handed_over_when_full_and_not_before(tmp_path: Path) -> None:
     rig = Rig()
     path = tmp_path / "log.mcap"
-    rig.rover.recorder = FlightRecorder(path, {"source": "test"}, "")
+    rig.rover.recorder = FlightRecorder(
+        path, {"source": "test"}, "", epoch_offset_ns=0, clock_ns=lambda: 0
+    )
     jobs: list[tuple[Callable[[Any], None], Any]] = []
     rig.rover.reporter.defer_to(_collect_into(jobs), batch_ticks=5)
     rig.run(0.04)
@@ -189,7 +195,7 @@ def test_the_idle_call_writes_the_records_of_a_loop_that_stopped(
     monkeypatch.setattr(PostTick, "IDLE_TIMEOUT_S", 0.05)
     rig = Rig()
     path = tmp_path / "log.mcap"
-    recorder = FlightRecorder(path, {"source": "test"}, "")
+    recorder = FlightRecorder(path, {"source": "test"}, "", epoch_offset_ns=0, clock_ns=lambda: 0)
     rig.rover.recorder = recorder
     post = PostTick()
     try:
@@ -229,7 +235,9 @@ def test_a_record_that_raises_is_counted_and_the_rest_of_its_batch_written(
 ) -> None:
     rig = Rig()
     path = tmp_path / "log.mcap"
-    rig.rover.recorder = FlightRecorder(path, {"source": "test"}, "")
+    rig.rover.recorder = FlightRecorder(
+        path, {"source": "test"}, "", epoch_offset_ns=0, clock_ns=lambda: 0
+    )
     feed = rig.rover.reporter.log
     built = feed.tick_record
     calls = [0]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 from typing import Any
 
@@ -28,4 +29,12 @@ def sim_recorder(
     # a lockstep run writes far faster than real time: let the queue (in kB, a tick
     # record is about 1 kB) hold all of it
     n = 2 * round(scenario.duration_s * scenario.rate_hz) + 64
-    return FlightRecorder(path, meta, dumps(cfg.model_dump(mode="json")), queue_size=n)
+    # simulated time starts at 0: the log's epoch times start at the wall clock now
+    return FlightRecorder(
+        path,
+        meta,
+        dumps(cfg.model_dump(mode="json")),
+        queue_size=n,
+        epoch_offset_ns=time.time_ns(),
+        clock_ns=lambda: 0,
+    )

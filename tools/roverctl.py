@@ -298,7 +298,11 @@ def watch(gs: GroundStation) -> int:
 def record(gs: GroundStation, path: Path, seconds: float | None) -> int:
     """Telemetry and status as received, into an MCAP flight log (Foxglove opens it)."""
     recorder = FlightRecorder(
-        path, {"source": "roverctl", "rover": gs.rover, "station": gs.station}, ""
+        path,
+        {"source": "roverctl", "rover": gs.rover, "station": gs.station},
+        "",
+        epoch_offset_ns=0,  # it logs the wall clock's times as they are
+        clock_ns=time.time_ns,
     )
 
     origin: dict[str, Any] = {}

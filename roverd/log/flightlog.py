@@ -5,8 +5,15 @@ The post-tick thread hands records to :meth:`FlightRecorder.log`, which
 never blocks: it encodes them (orjson) into the file's mapped window or into
 a bounded buffer that :meth:`FlightRecorder.kick` or a writer thread writes
 (the class says which when); when the buffer is full the record is dropped
-and counted. Files rotate by size, each one
-self-contained (schemas, config and metadata are written again).
+and counted.
+
+The file being written (the live segment) is unchunked, so that a kill loses
+nothing of it. Segments rotate by duration and by size, each one
+self-contained (schemas, config and metadata are written again); each closed
+one is rewritten as a compressed, indexed MCAP file (``roverd.log.compact``),
+in a child process under ``SCHED_IDLE`` in the daemon. Log times are on the
+Unix epoch: the wall clock when the recorder started plus the caller's clock
+since, so a step of the wall clock does not reorder a log.
 """
 
 from __future__ import annotations
@@ -15,7 +22,9 @@ import contextlib
 import json
 import os
 import select
+import signal
 import struct
+import sys
 import threading
 import time
 from collections import deque
@@ -28,6 +37,13 @@ import orjson
 import structlog
 from mcap.writer import CompressionType, Writer
 
+from roverd.log.compact import (
+    LIVE_LIBRARY,
+    CompactResult,
+    SegmentInUseError,
+    compact_segment,
+    leftover_segments,
+)
 from roverd.log.logformat import LOG_SCHEMA_VERSION, SCHEMAS, to_json
 from roverd.log.mapped_file import WindowedFile
 from roverd.osthread import name_this_thread
@@ -58,6 +74,10 @@ class RecorderStats:
     write_errors: int = 0  # writes the disk refused (their bytes lost)
     windows_mapped: int = 0  # stretches of the files mapped for writing (see FlightRecorder)
     map_failures: int = 0  # files that could not be mapped (written with pwrite instead)
+    compacted: int = 0  # closed segments rewritten as compressed, indexed files
+    compact_failures: int = 0  # segments left unchunked (the reason is logged)
+    bytes_before_compaction: int = 0  # the compacted segments' size unchunked
+    bytes_after_compaction: int = 0
 
 
 class _Pending:
@@ -103,7 +123,11 @@ class _Segment:
     """One output file: its MCAP writer (fed by the loop) and its pending bytes."""
 
     def __init__(
-        self, path: Path, header: list[tuple[str, dict[str, Any]]], wake: Callable[[], None]
+        self,
+        path: Path,
+        header: list[tuple[str, dict[str, Any]]],
+        header_time_ns: int,
+        wake: Callable[[], None],
     ) -> None:
         self.path = path
         self.pending = _Pending()
@@ -116,9 +140,13 @@ class _Segment:
         self.writer = Writer(
             stream, use_chunking=False, compression=CompressionType.NONE, use_statistics=False
         )
-        self.writer.start(profile="", library="roverd")
+        # the compactor rewrites only files that name this library
+        self.writer.start(profile="", library=LIVE_LIBRARY)
         self.data_bytes = 0
         self.finished = False
+        # the caller's clock at which the segment is due to rotate: armed by its first record
+        self.rotate_at_ns = 0
+        self.armed = False
         # the file and its mapped windows (FlightRecorder's docstring); opened by the first
         # write; the writer thread prepares the windows, woken by wake
         self.file = WindowedFile(path, MAP_WINDOW_BYTES, wake)
@@ -134,7 +162,12 @@ class _Segment:
             # through the writer: it also flushes the schema and channel records it
             # holds, which must precede any message framed directly (see add)
             data = to_json(record)
-            self.writer.add_message(self.channels[topic], log_time=0, data=data, publish_time=0)
+            self.writer.add_message(
+                self.channels[topic],
+                log_time=header_time_ns,
+                data=data,
+                publish_time=header_time_ns,
+            )
 
     def finish(self) -> None:
         self.writer.finish()
@@ -177,6 +210,14 @@ class FlightRecorder:
       kicking thread (in the daemon: the telemetry it builds) at most once; the
       loop is never held up by a write, and by a stalled copy at most once.
 
+    Closed segments are compacted (``compact``): ``"process"`` (the daemon) spawns
+    ``python -m roverd.log.compact`` under ``SCHED_IDLE`` for each, one at a time,
+    from the writer thread, and at start-up for the live segments a kill left in the
+    folder; ``"thread"`` (the simulator, ``roverctl record``) compacts them on the
+    writer thread; ``"off"`` keeps them as written. :meth:`close` compacts the last
+    one before it returns (in ``"process"``, waiting at most ``COMPACT_WAIT_S``; a
+    segment not done by then is compacted at the next start).
+
     Pruning old logs is the writer thread's. When more than ``queue_size`` kB
     wait (a disk that cannot keep up), records are dropped and counted instead.
     A write the disk refuses (full, an I/O error) is counted and logged, and its
@@ -191,6 +232,7 @@ class FlightRecorder:
     # to pwrite, which releases the GIL, at the price of the pre-mapping cost if it was
     # only preemption
     SLOW_COPY_S = 0.005
+    COMPACT_WAIT_S = 60.0
 
     def __init__(
         self,
@@ -202,18 +244,42 @@ class FlightRecorder:
         queue_size: int = 8192,
         max_total_bytes: int | None = None,
         write_at_once: bool = False,
+        segment_s: float | None = None,
+        epoch_offset_ns: int | None = None,
+        clock_ns: Callable[[], int] = time.monotonic_ns,
+        compact: str = "thread",
     ) -> None:
+        """``clock_ns``: the clock the caller logs its times on; ``epoch_offset_ns``:
+        what turns them into Unix epoch times (default: the wall clock less
+        ``clock_ns()``, now). A segment's header records are stamped when it starts,
+        on that clock. ``segment_s``: rotate after this long of the caller's clock (None:
+        by size only). ``compact``: ``"process"``, ``"thread"`` or ``"off"`` (the
+        class)."""
+        if compact not in ("process", "thread", "off"):
+            raise ValueError(f"compact must be process, thread or off, not {compact!r}")
         self.base_path = path
         self.max_bytes = max_bytes
         self.max_total_bytes = max_total_bytes
         self.stats = RecorderStats()
+        start_ns = clock_ns()
+        if epoch_offset_ns is None:
+            epoch_offset_ns = time.time_ns() - start_ns
+        self.epoch_offset_ns = epoch_offset_ns
+        self._segment_ns = round(segment_s * 1e9) if segment_s is not None else None
+        self._compact = compact
+        self._to_compact: deque[Path] = deque()
+        self._compactor: _Compactor | None = None
+        self.compacted: list[CompactResult] = []  # in "thread" mode (the child's, logged)
         self._header = [
-            ("/meta", {"log_schema": LOG_SCHEMA_VERSION, **meta}),
+            (
+                "/meta",
+                {"log_schema": LOG_SCHEMA_VERSION, **meta, "log_time_offset_ns": epoch_offset_ns},
+            ),
             ("/config", {"toml": config_toml}),
         ]
         self._limit_bytes = queue_size * 1024
         path.parent.mkdir(parents=True, exist_ok=True)
-        self._segments: deque[_Segment] = deque([_Segment(path, self._header, self._wake_writer)])
+        self._segments: deque[_Segment] = deque([self._new_segment(path, start_ns)])
         self.stats.files = 1
         self.paths = [path]
         self._stop = threading.Event()
@@ -226,6 +292,10 @@ class FlightRecorder:
         os.set_blocking(self._wake_w, False)
         self._thread = threading.Thread(target=self._run, name="flight-recorder", daemon=True)
         self._thread.start()
+
+    def _new_segment(self, path: Path, t_ns: int) -> _Segment:
+        """A segment starting at ``t_ns`` on the caller's clock."""
+        return _Segment(path, self._header, t_ns + self.epoch_offset_ns, self._wake_writer)
 
     def log(self, topic: str, t_ns: int, record: dict[str, Any]) -> bool:
         """Encode a record into the file's mapped window, else into memory; False (and
@@ -251,6 +321,7 @@ class FlightRecorder:
         size = MESSAGE_HEADER.size + n
         channel = segment.channels[topic]
         file = segment.file
+        log_time = t_ns + self.epoch_offset_ns
         with pending.lock:
             window = file.window
             at = pending.flushed - window.start if window is not None else 0
@@ -260,7 +331,7 @@ class FlightRecorder:
                 t0 = time.monotonic_ns()
                 mapped = window.map
                 _pack_header_into(
-                    mapped, at, MESSAGE_OPCODE, MESSAGE_FIXED + n, channel, 0, t_ns, t_ns
+                    mapped, at, MESSAGE_OPCODE, MESSAGE_FIXED + n, channel, 0, log_time, log_time
                 )
                 mapped[at + MESSAGE_HEADER.size : at + size] = data
                 pending.flushed += size
@@ -270,7 +341,9 @@ class FlightRecorder:
                 copied = True
             else:
                 buffer = pending.data
-                buffer += _pack_header(MESSAGE_OPCODE, MESSAGE_FIXED + n, channel, 0, t_ns, t_ns)
+                buffer += _pack_header(
+                    MESSAGE_OPCODE, MESSAGE_FIXED + n, channel, 0, log_time, log_time
+                )
                 buffer += data
                 copied = False
         pending.offset += size
@@ -278,8 +351,8 @@ class FlightRecorder:
         stats = self.stats
         stats.written += 1
         stats.bytes_written += n
-        if segment.data_bytes > self.max_bytes:
-            self._rotate()
+        if segment.data_bytes > self.max_bytes or t_ns >= segment.rotate_at_ns:
+            self._rotate_when_due(segment, t_ns)
         if copied:
             # ask's own checks first, written out: this runs every tick, cold
             if file.next_window is None and not file.asked:
@@ -288,14 +361,27 @@ class FlightRecorder:
             self.kick()  # the rest of the kicked mode: written now, on this thread
         return True
 
-    def _rotate(self) -> None:
+    def _rotate_when_due(self, segment: _Segment, t_ns: int) -> None:
+        """Rotate past the size limit or the segment's duration; a segment's first record
+        sets when it is due (the caller's clock is the caller's: no clock read here)."""
+        if self._segment_ns is not None and not segment.armed:
+            segment.armed = True
+            segment.rotate_at_ns = t_ns + self._segment_ns
+            if segment.data_bytes <= self.max_bytes:
+                return
+        elif self._segment_ns is None and segment.data_bytes <= self.max_bytes:
+            segment.rotate_at_ns = 2**63  # by size only
+            return
+        self._rotate(t_ns)
+
+    def _rotate(self, t_ns: int) -> None:
         self._segments[-1].finish()
         path = self.base_path.with_name(
             f"{self.base_path.stem}-{len(self.paths):04d}{self.base_path.suffix}"
         )
         self.paths.append(path)
         self.stats.files += 1
-        self._segments.append(_Segment(path, self._header, self._wake_writer))
+        self._segments.append(self._new_segment(path, t_ns))
 
     def kick(self) -> None:
         """Write what was logged so far to the file now, on this thread (see the class).
@@ -374,6 +460,8 @@ class FlightRecorder:
                     self._close_file(segment)
                     self._segments.popleft()
                     self._prune_due = True
+                    if self._compact != "off":
+                        self._to_compact.append(segment.path)
                     continue
                 break
 
@@ -440,6 +528,8 @@ class FlightRecorder:
     def _run(self) -> None:
         name_this_thread(self._thread.name)
         self._prune({self.base_path})
+        if self._compact == "process":  # what a kill or a crash left unchunked
+            self._to_compact.extend(leftover_segments(self.base_path.parent, {self.base_path}))
         while True:
             # select on the wake pipe, not Event.wait(timeout), which allocates a lock and
             # does Python-level bookkeeping on each of its 100 wake-ups a second
@@ -454,11 +544,90 @@ class FlightRecorder:
             if self._prune_due:
                 self._prune_due = False
                 self._prune({s.path for s in self._segments})
+            if not stopping:
+                self._service_compaction()
             if stopping:
                 break
         with self._write_lock:
             for segment in self._segments:
                 self._close_file(segment)
+                if self._compact != "off" and segment.path not in self._to_compact:
+                    self._to_compact.append(segment.path)
+
+    def _service_compaction(self) -> None:
+        """Writer thread: reap a finished compactor, start the next (``"process"``), or
+        compact the next closed segment here (``"thread"``)."""
+        if self._compactor is not None:
+            if not self._compactor.done():
+                return
+            self._compacted_by_child(self._compactor)
+            self._compactor = None
+        if not self._to_compact:
+            return
+        if self._compact == "process":
+            self._compactor = _Compactor.start([self._to_compact.popleft()])
+            if self._compactor is None:
+                self.stats.compact_failures += 1
+        else:
+            self._compact_here(self._to_compact.popleft())
+
+    def _compact_here(self, path: Path) -> None:
+        size = _size(path)
+        try:
+            result = compact_segment(path)
+        except SegmentInUseError:
+            return
+        except (OSError, ValueError) as err:
+            self.stats.compact_failures += 1
+            log.warning("flight log: segment left unchunked", path=str(path), error=str(err))
+            return
+        self.compacted.append(result)
+        self._count_compacted(path, size, result.compacted_bytes)
+
+    def _compacted_by_child(self, child: _Compactor) -> None:
+        for path, before in child.sizes.items():
+            after = _size(path)
+            if child.returncode == 0 and after is not None and after != before:
+                self._count_compacted(path, before, after)
+            elif child.returncode != 0:
+                self.stats.compact_failures += 1
+                log.warning(
+                    "flight log: segment left unchunked (the compactor failed)",
+                    path=str(path),
+                    returncode=child.returncode,
+                )
+
+    def _count_compacted(self, path: Path, before: int | None, after: int) -> None:
+        self.stats.compacted += 1
+        self.stats.bytes_before_compaction += before or 0
+        self.stats.bytes_after_compaction += after
+        log.info("flight log: segment compacted", path=str(path), bytes=after, unchunked=before)
+
+    def _compact_rest(self, timeout_s: float) -> None:
+        """After the writer thread: every segment not yet compacted, before returning."""
+        deadline = time.monotonic() + timeout_s
+        if self._compactor is not None:
+            if self._compactor.wait(deadline - time.monotonic()):
+                self._compacted_by_child(self._compactor)
+            self._compactor = None
+        paths = list(self._to_compact)
+        self._to_compact.clear()
+        if not paths:
+            return
+        if self._compact == "thread":
+            for path in paths:
+                self._compact_here(path)
+            return
+        child = _Compactor.start(paths)
+        if child is None:
+            self.stats.compact_failures += len(paths)
+        elif child.wait(deadline - time.monotonic()):
+            self._compacted_by_child(child)
+        else:
+            log.warning(
+                "flight log: compaction not done at exit; the next start compacts it",
+                paths=[str(p) for p in paths],
+            )
 
     @property
     def writer_thread_id(self) -> int | None:
@@ -466,6 +635,7 @@ class FlightRecorder:
         return self._thread.native_id
 
     def close(self, timeout_s: float = 10.0) -> None:
+        """Finish the files, join the writer thread, compact what is left (the class)."""
         if not self._segments[-1].finished:
             self._segments[-1].finish()
         self._stop.set()
@@ -475,6 +645,72 @@ class FlightRecorder:
             for fd in (self._wake_r, self._wake_w):
                 with contextlib.suppress(OSError):
                     os.close(fd)
+            self._compact_rest(self.COMPACT_WAIT_S)
+
+
+def _size(path: Path) -> int | None:
+    try:
+        return path.stat().st_size
+    except OSError:
+        return None
+
+
+class _Compactor:
+    """``python -m roverd.log.compact`` for some closed segments, started under
+    ``SCHED_IDLE`` (``posix_spawn``: no copy of the daemon's memory; the child takes
+    none of its locked pages or real-time priority)."""
+
+    def __init__(self, pid: int, sizes: dict[Path, int | None]) -> None:
+        self.pid = pid
+        self.sizes = sizes
+        self.returncode: int | None = None
+
+    @classmethod
+    def start(cls, paths: list[Path]) -> _Compactor | None:
+        argv = [sys.executable, "-m", "roverd.log.compact", "--idle", *map(str, paths)]
+        sizes = {p: _size(p) for p in paths}
+        idle = (os.SCHED_IDLE, os.sched_param(0))
+        # its summary lines to nowhere (the recorder logs its own); its errors, to ours
+        quiet = [(os.POSIX_SPAWN_OPEN, 1, os.devnull, os.O_WRONLY, 0)]
+        try:
+            pid = os.posix_spawn(
+                sys.executable, argv, os.environ, file_actions=quiet, scheduler=idle
+            )
+        except OSError:  # a policy the system refuses: the child makes itself idle (--idle)
+            try:
+                pid = os.posix_spawn(sys.executable, argv, os.environ, file_actions=quiet)
+            except OSError as err:
+                log.warning("flight log: the compactor could not start", error=repr(err))
+                return None
+        return cls(pid, sizes)
+
+    def done(self) -> bool:
+        if self.returncode is not None:
+            return True
+        try:
+            pid, status = os.waitpid(self.pid, os.WNOHANG)
+        except ChildProcessError:  # reaped elsewhere (SIGCHLD ignored): its files say
+            self.returncode = 0
+            return True
+        if pid == 0:
+            return False
+        self.returncode = os.waitstatus_to_exitcode(status)
+        return True
+
+    def wait(self, timeout_s: float) -> bool:
+        """Wait until it exits (True) or ``timeout_s`` passes (False: killed, which leaves
+        its segments unchunked, as a kill of the daemon would: the next start compacts
+        them)."""
+        deadline = time.monotonic() + max(0.0, timeout_s)
+        while not self.done():
+            if time.monotonic() >= deadline:
+                with contextlib.suppress(OSError):
+                    os.kill(self.pid, signal.SIGKILL)
+                with contextlib.suppress(ChildProcessError):
+                    os.waitpid(self.pid, 0)
+                return False
+            time.sleep(0.01)
+        return True
 
 
 def prune_logs(directory: Path, max_total_bytes: int, keep: set[Path]) -> int:
@@ -500,4 +736,11 @@ def prune_logs(directory: Path, max_total_bytes: int, keep: set[Path]) -> int:
             continue
         total -= sizes[path]
         deleted += 1
+        log.info(
+            "flight log: oldest log removed to keep the folder under max_total_mb",
+            path=str(path),
+            bytes=sizes[path],
+            folder_bytes=total,
+            max_total_bytes=max_total_bytes,
+        )
     return deleted

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 import orjson
 
 from roverd.control.types import Diagnostics, VehicleState
@@ -118,6 +119,11 @@ SCHEMAS: dict[str, dict[str, Any]] = {
 POSE_EVERY_TICKS = 20  # 5 Hz at 100 Hz: enough for the 3D and Map panels; 10 Hz cost ~5 us a tick
 
 
+# a diagnostic value as logged: float32, whose shortest repr orjson writes (about 9
+# digits against 17; a log at 100 Hz compresses to 0.7 times the bytes with it)
+f32 = np.float32
+
+
 def to_json(record: dict[str, Any]) -> bytes:
     """JSON bytes; non-finite numbers become null (JSON has none; Foxglove reads JSON).
 
@@ -143,24 +149,29 @@ def state_fields(state: VehicleState | None) -> dict[str, Any]:
 
 
 def diagnostics_fields(d: Diagnostics) -> dict[str, Any]:
-    """The controller part of a tick record: references, errors, network, hedge."""
+    """The controller part of a tick record: references, errors, network, hedge.
+
+    At float32 precision (``f32``), as PX4's ULog logs its estimates: seven
+    significant digits say everything these hold, in about half the bytes; the state,
+    the commands and the outputs, which replay compares to the bit, stay float64.
+    """
     return {
-        "speed_ref_m_s": d.speed_ref_m_s,
-        "speed_ref_accel_m_s2": d.speed_ref_accel_m_s2,
-        "heading_ref_rad": d.heading_ref_rad,
-        "yaw_rate_ref_rad_s": d.yaw_rate_ref_rad_s,
-        "yaw_accel_ref_rad_s2": d.yaw_accel_ref_rad_s2,
-        "speed_error_m_s": d.speed_error_m_s,
-        "heading_error_rad": d.heading_error_rad,
-        "yaw_rate_error_rad_s": d.yaw_rate_error_rad_s,
-        "pseudo_control_speed_m_s2": d.pseudo_control_speed_m_s2,
-        "pseudo_control_yaw_rad_s2": d.pseudo_control_yaw_rad_s2,
-        "nn_speed_m_s2": d.nn_speed_m_s2,
-        "nn_yaw_rad_s2": d.nn_yaw_rad_s2,
-        "weight_norm_speed": d.weight_norm_speed,
-        "weight_norm_yaw": d.weight_norm_yaw,
-        "hedge_speed_m_s2": d.hedge_speed_m_s2,
-        "hedge_yaw_rad_s2": d.hedge_yaw_rad_s2,
+        "speed_ref_m_s": f32(d.speed_ref_m_s),
+        "speed_ref_accel_m_s2": f32(d.speed_ref_accel_m_s2),
+        "heading_ref_rad": f32(d.heading_ref_rad),
+        "yaw_rate_ref_rad_s": f32(d.yaw_rate_ref_rad_s),
+        "yaw_accel_ref_rad_s2": f32(d.yaw_accel_ref_rad_s2),
+        "speed_error_m_s": f32(d.speed_error_m_s),
+        "heading_error_rad": f32(d.heading_error_rad),
+        "yaw_rate_error_rad_s": f32(d.yaw_rate_error_rad_s),
+        "pseudo_control_speed_m_s2": f32(d.pseudo_control_speed_m_s2),
+        "pseudo_control_yaw_rad_s2": f32(d.pseudo_control_yaw_rad_s2),
+        "nn_speed_m_s2": f32(d.nn_speed_m_s2),
+        "nn_yaw_rad_s2": f32(d.nn_yaw_rad_s2),
+        "weight_norm_speed": f32(d.weight_norm_speed),
+        "weight_norm_yaw": f32(d.weight_norm_yaw),
+        "hedge_speed_m_s2": f32(d.hedge_speed_m_s2),
+        "hedge_yaw_rad_s2": f32(d.hedge_yaw_rad_s2),
         "throttle_saturated": d.throttle_saturated,
         "steer_saturated": d.steer_saturated,
     }

@@ -23,6 +23,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import ctypes.util
+import fcntl
 import mmap
 import os
 import threading
@@ -105,6 +106,10 @@ class WindowedFile:
     def open(self) -> int:
         """Create (truncate) the file; raises ``OSError``."""
         fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_TRUNC | os.O_CLOEXEC, 0o644)
+        # held while the file is written, released by its close or the process's death:
+        # the compactor (roverd.log.compact) leaves a locked file alone
+        with contextlib.suppress(OSError):
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         self.fd = fd
         return fd
 

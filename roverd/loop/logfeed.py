@@ -27,7 +27,7 @@ from roverd.control.types import VehicleState
 from roverd.drivers.maestro import ChannelCalibration
 from roverd.log.flightlog import FlightRecorder
 from roverd.log.foxglove_schemas import pose_messages
-from roverd.log.logformat import POSE_EVERY_TICKS
+from roverd.log.logformat import POSE_EVERY_TICKS, f32
 from roverd.loop.posttick import Runner, log_now_and_then, run_now
 from roverd.loop.snapshot import TickSnapshot
 from roverd.messages import Origin
@@ -162,6 +162,7 @@ class LogFeed:
 
     def tick_record(self, snap: TickSnapshot) -> dict[str, Any]:
         """Everything the tick did, flat (``roverd.log.logformat.TICK_FIELDS``)."""
+        # The diagnostics at float32 (logformat.diagnostics_fields says why).
         # One flat literal, not state_fields/diagnostics_fields merged: on the post-tick
         # thread the code runs cold every tick, where each call and merge costs several
         # times its warm price (34 us against 3 us in all, measured); the same record
@@ -171,6 +172,7 @@ class LogFeed:
         s = snap.state
         d = snap.diagnostics
         targets = snap.targets
+        age = snap.sample_age_us
         ft, rt, fs, rs = self._channels
         return {
             "t_s": snap.t_s,
@@ -187,22 +189,22 @@ class LogFeed:
             "east_m": s.east_m if s else None,
             "speed_cmd_m_s": cmd.speed_m_s,
             "heading_cmd_rad": cmd.heading_rad,
-            "speed_ref_m_s": d.speed_ref_m_s,
-            "speed_ref_accel_m_s2": d.speed_ref_accel_m_s2,
-            "heading_ref_rad": d.heading_ref_rad,
-            "yaw_rate_ref_rad_s": d.yaw_rate_ref_rad_s,
-            "yaw_accel_ref_rad_s2": d.yaw_accel_ref_rad_s2,
-            "speed_error_m_s": d.speed_error_m_s,
-            "heading_error_rad": d.heading_error_rad,
-            "yaw_rate_error_rad_s": d.yaw_rate_error_rad_s,
-            "pseudo_control_speed_m_s2": d.pseudo_control_speed_m_s2,
-            "pseudo_control_yaw_rad_s2": d.pseudo_control_yaw_rad_s2,
-            "nn_speed_m_s2": d.nn_speed_m_s2,
-            "nn_yaw_rad_s2": d.nn_yaw_rad_s2,
-            "weight_norm_speed": d.weight_norm_speed,
-            "weight_norm_yaw": d.weight_norm_yaw,
-            "hedge_speed_m_s2": d.hedge_speed_m_s2,
-            "hedge_yaw_rad_s2": d.hedge_yaw_rad_s2,
+            "speed_ref_m_s": f32(d.speed_ref_m_s),
+            "speed_ref_accel_m_s2": f32(d.speed_ref_accel_m_s2),
+            "heading_ref_rad": f32(d.heading_ref_rad),
+            "yaw_rate_ref_rad_s": f32(d.yaw_rate_ref_rad_s),
+            "yaw_accel_ref_rad_s2": f32(d.yaw_accel_ref_rad_s2),
+            "speed_error_m_s": f32(d.speed_error_m_s),
+            "heading_error_rad": f32(d.heading_error_rad),
+            "yaw_rate_error_rad_s": f32(d.yaw_rate_error_rad_s),
+            "pseudo_control_speed_m_s2": f32(d.pseudo_control_speed_m_s2),
+            "pseudo_control_yaw_rad_s2": f32(d.pseudo_control_yaw_rad_s2),
+            "nn_speed_m_s2": f32(d.nn_speed_m_s2),
+            "nn_yaw_rad_s2": f32(d.nn_yaw_rad_s2),
+            "weight_norm_speed": f32(d.weight_norm_speed),
+            "weight_norm_yaw": f32(d.weight_norm_yaw),
+            "hedge_speed_m_s2": f32(d.hedge_speed_m_s2),
+            "hedge_yaw_rad_s2": f32(d.hedge_yaw_rad_s2),
             "throttle_saturated": d.throttle_saturated,
             "steer_saturated": d.steer_saturated,
             "adapting": snap.adapting,
@@ -217,7 +219,7 @@ class LogFeed:
             "period_error_us": snap.period_error_us,
             "exec_time_us": snap.exec_time_us,
             "by_sample": snap.by_sample,
-            "sample_age_us": snap.sample_age_us,
+            "sample_age_us": None if age is None else f32(age),
             # binascii, not base64.b64encode (a Python wrapper round it: a call more, cold)
             "nav420_raw_b64": binascii.b2a_base64(raw, newline=False).decode() if raw else "",
         }
