@@ -170,7 +170,7 @@ def test_report_writes_its_figures_from_a_short_log(tmp_path: Path) -> None:
     rec = flightlog_fixtures.sim_recorder(tmp_path / "n.mcap", scenario, "adaptive")
     run_scenario(scenario, recorder=rec)
     rec.close()
-    written = write_report([tmp_path / "n.mcap", tmp_path / "n.mcap"], tmp_path / "report")
+    written = write_report([[tmp_path / "n.mcap"], [tmp_path / "n.mcap"]], tmp_path / "report")
     names = {p.name for p in written}
     assert {
         "fig4-path.png",

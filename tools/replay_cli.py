@@ -20,7 +20,7 @@ from roverd.replay import replay, summary
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="roverd-replay", description=__doc__.split("\n")[0])
-    parser.add_argument("log", type=Path)
+    parser.add_argument("log", type=Path, nargs="+", help="a flight log, or a run's segments")
     parser.add_argument("--config", type=Path, help="replay with this rover config instead")
     parser.add_argument("--json", action="store_true")
     parser.add_argument("--plot", type=Path, metavar="DIR", help="logged vs replayed outputs")
@@ -30,7 +30,7 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as err:
         print(f"roverd-replay: {err}", file=sys.stderr)
         return 2
-    log = load_log(args.log)
+    log = load_log(*args.log)
     t0 = time.perf_counter()
     result = replay(log, other)
     wall = time.perf_counter() - t0

@@ -15,7 +15,6 @@ import argparse
 import json
 import sys
 from pathlib import Path
-from typing import Any
 
 import matplotlib
 
@@ -181,14 +180,15 @@ def fig_first_last(run: Series, out: Path, span_s: float = 100.0) -> Path:
     return _save(fig, out / "fig11-12-first-last.png")
 
 
-def write_report(log_paths: list[Path], out: Path) -> list[Path]:
+def write_report(logs: list[list[Path]], out: Path) -> list[Path]:
+    """The figures for the first run, with the others overlaid (a run: a log's segments)."""
     out.mkdir(parents=True, exist_ok=True)
     runs = []
-    for path in log_paths:
-        log = load_log(path)
+    for paths in logs:
+        log = load_log(*paths)
         if not log.ticks:
-            raise ValueError(f"{path}: no tick records")
-        label = str(log.meta.get("controller") or path.stem)
+            raise ValueError(f"{paths[0]}: no tick records")
+        label = str(log.meta.get("controller") or paths[0].stem)
         runs.append(Series(log, label))
     written = [
         fig_path(runs, out),
@@ -220,11 +220,13 @@ def plot_replay(result: ReplayResult, out: Path) -> Path:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="roverd-report", description=__doc__.split("\n")[0])
-    parser.add_argument("log", type=Path)
-    parser.add_argument("--compare", type=Path, help="a second log to overlay")
+    parser.add_argument("log", type=Path, nargs="+", help="a flight log, or a run's segments")
+    parser.add_argument(
+        "--compare", type=Path, nargs="+", help="a second log (or its segments) to overlay"
+    )
     parser.add_argument("--out", type=Path, default=Path("report"))
     args = parser.parse_args(argv)
-    logs: list[Any] = [args.log] + ([args.compare] if args.compare else [])
+    logs: list[list[Path]] = [args.log] + ([args.compare] if args.compare else [])
     try:
         written = write_report(logs, args.out)
     except (OSError, ValueError) as err:
