@@ -27,12 +27,15 @@ import mmap
 import os
 import struct
 import sys
+import threading
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import BinaryIO
+from typing import Any, BinaryIO
 
+import mcap.writer
+import zstandard
 from mcap.writer import CompressionType, Writer
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -43,6 +46,10 @@ COMPACT_LIBRARY = "roverd"
 # more than it needs; larger chunks compress no better (zstd's level 3, measured)
 CHUNK_BYTES = 1024 * 1024
 PARTIAL_SUFFIX = ".partial"
+# zstd's level for the chunks. On an hour of the daemon's log at 100 Hz, level 3 (the mcap
+# writer's own) came to 98.9 MB and level 9 to about 15% less, for 0.1% of a core more
+# in the compactor (tools/dev/bench_flightlog.py)
+ZSTD_LEVEL = 9
 
 _RECORD = struct.Struct("<BQ")
 _MESSAGE = struct.Struct("<HIQQ")  # channel, sequence, log time, publish time
@@ -186,8 +193,41 @@ def is_live_segment(path: Path) -> bool:
     return header_library(path) == LIVE_LIBRARY
 
 
+class _LeveledZstd:
+    """What the mcap writer calls to compress a chunk (``zstandard.compress``), at a level."""
+
+    def __init__(self, level: int) -> None:
+        self._compressor = zstandard.ZstdCompressor(level=level)
+
+    def compress(self, data: bytes) -> bytes:
+        return self._compressor.compress(data)
+
+
+_level_lock = threading.Lock()
+
+
+@contextlib.contextmanager
+def _zstd_at(level: int) -> Iterator[None]:
+    """The mcap writer (1.6) compresses at zstd's default level and takes no other: for
+    the time of one file, under a lock, its module's ``zstandard`` is one that uses
+    ``level``."""
+    with _level_lock:
+        module: Any = mcap.writer  # (its zstandard is an import, not an export)
+        saved = module.zstandard
+        module.zstandard = _LeveledZstd(level)
+        try:
+            yield
+        finally:
+            module.zstandard = saved
+
+
 def write_compacted(segment: RawSegment, buf: bytes | mmap.mmap, out: BinaryIO) -> None:
     """The segment as a chunked, indexed MCAP file (the ``mcap`` library's writer)."""
+    with _zstd_at(ZSTD_LEVEL):
+        _write_compacted(segment, buf, out)
+
+
+def _write_compacted(segment: RawSegment, buf: bytes | mmap.mmap, out: BinaryIO) -> None:
     writer = Writer(
         out,
         chunk_size=CHUNK_BYTES,

@@ -202,6 +202,9 @@ def run_order(paths: Iterable[Path]) -> list[Path]:
     return sorted(paths, key=key)
 
 
+LOADED_TOPICS = ["/meta", "/config", "/tick", "/command", "/presence"]  # not the Foxglove ones
+
+
 def load_log(*paths: Path) -> LoadedLog:
     """One run from one file or from its segments (in any order: ``run_order``)."""
     meta: dict[str, Any] = {}
@@ -211,7 +214,7 @@ def load_log(*paths: Path) -> LoadedLog:
     commands: dict[int, list[dict[str, Any]]] = {}
     presence: dict[int, list[tuple[str, bool]]] = {}
     for path in run_order(paths):
-        for topic, _t, rec in read_log(path):
+        for topic, _t, rec in read_log(path, LOADED_TOPICS):
             if topic == "/tick":
                 ticks.append(rec)
                 if rec.get("nav420_raw_b64"):

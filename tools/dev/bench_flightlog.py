@@ -11,7 +11,8 @@ numbered and its times shifted on, until an hour of log time is written, through
 - the index records the ``mcap`` library finds in one closed segment;
 - the time to load the hour for ``roverd-report`` and ``roverd-replay``
   (``load_log``), from the unchunked and from the compacted segments;
-- the time to read ten seconds from the middle of the hour (``read_log`` with a window).
+- the time to read ten seconds from the middle of the hour (``read_log`` with a window);
+- the time ``roverd-report`` takes to draw the hour, from either form.
 
 Each time is the median of ``--repeats`` runs, in a fresh process each.
 """
@@ -116,6 +117,20 @@ def seek_seconds(paths: list[Path], start_ns: int, repeats: int) -> float:
     return _timed(code, repeats)
 
 
+def report_seconds(paths: list[Path], out: Path, repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        subprocess.run(
+            [sys.executable, "-m", "roverd.tools.report", *map(str, paths), "--out", str(out)],
+            check=True,
+            cwd=ROOT,
+            capture_output=True,
+        )
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
 def index_records(path: Path) -> dict[str, Any]:
     with path.open("rb") as fh:
         summary = make_reader(fh, validate_crcs=True).get_summary()
@@ -137,6 +152,7 @@ def main() -> None:
     parser.add_argument("--segment-s", type=float, default=600.0)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--json", action="store_true")
+    parser.add_argument("--keep", type=Path, help="keep the hour's logs in this folder")
     args = parser.parse_args()
     work = Path(tempfile.mkdtemp(prefix="roverd-bench-log-"))
     try:
@@ -167,7 +183,11 @@ def main() -> None:
             "load_s_compacted": round(load_seconds(packed.paths, args.repeats), 2),
             "seek_10s_s_unchunked": round(seek_seconds(raw.paths, middle_ns, args.repeats), 3),
             "seek_10s_s_compacted": round(seek_seconds(packed.paths, middle_ns, args.repeats), 3),
+            "report_s_unchunked": round(report_seconds(raw.paths, work / "r1", args.repeats), 1),
+            "report_s_compacted": round(report_seconds(packed.paths, work / "r2", args.repeats), 1),
         }
+        if args.keep:
+            shutil.copytree(work, args.keep, dirs_exist_ok=True)
     finally:
         shutil.rmtree(work, ignore_errors=True)
     if args.json:
