@@ -288,3 +288,33 @@ def test_the_daemons_log_reads_with_the_mcap_library(tmp_path: Path) -> None:
         ticks += [orjson.loads(m[2])["tick"] for m in messages if m[0] == "/tick"]
     assert len(ticks) > 200 and ticks == list(range(ticks[0], ticks[0] + len(ticks)))
     assert "segment compacted" in run.log()
+
+
+def test_a_daemon_killed_outright_loses_no_tick_before_the_kill(tmp_path: Path) -> None:
+    """SIGKILL mid-run, segments rotating every second: every tick up to the kill is in the
+    log, and the next start turns what the kill left into indexed files."""
+    from .daemons import hil_daemon  # noqa: PLC0415
+
+    with hil_daemon(tmp_path, {"log": {"segment_s": 1.0}}) as run:
+        time.sleep(3.5)
+        killed_at = time.monotonic()
+        os.kill(run.daemon.pid, signal.SIGKILL)
+        run.daemon.wait(timeout=10)
+    logs = tmp_path / "logs"
+    recorder = FlightRecorder(logs / "next.mcap", {"source": "test"}, "", compact="process")
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and any(
+        header_library(p) == LIVE_LIBRARY for p in logs.glob("*.mcap") if p.name != "next.mcap"
+    ):
+        time.sleep(0.05)
+    recorder.close()
+    ticks: list[dict[str, Any]] = []
+    for path in run_order(p for p in logs.glob("*.mcap") if p.name != "next.mcap"):
+        _summary, messages = independent_read(path)
+        assert_indexed(path, len(messages))
+        ticks += [orjson.loads(m[2]) for m in messages if m[0] == "/tick"]
+    numbers = [t["tick"] for t in ticks]
+    assert len(numbers) > 150 and numbers == list(range(numbers[0], numbers[0] + len(numbers)))
+    # the last tick logged came at most a few periods before the kill (the loop's clock is
+    # the monotonic one, shared with this process)
+    assert killed_at - 0.1 < ticks[-1]["t_s"] <= killed_at

@@ -2,7 +2,7 @@
 
 Method. An hour of log is made from a real daemon log (``--source``, by default a fresh
 ``roverd demo`` drive): its records are repeated end to end, each repeat with its ticks
-numbered and its times shifted on, until an hour of log time is written, through
+numbered and its times shifted on, until exactly an hour of log time is written, through
 ``FlightRecorder`` as the daemon writes it (live segments of ``--segment-s``). A chunk
 (1 MiB, about 7 s) is shorter than the source, so no chunk sees a repeat. Printed:
 
@@ -74,6 +74,8 @@ def write_hour(source: Path, out: Path, segment_s: float, compact: str) -> Fligh
         shift_ns = repeat * span_ns
         shift_ticks = repeat * (max(ticks) + 1)
         for topic, t, record in body:
+            if t - t0 + shift_ns >= HOUR_NS:
+                break
             moved = dict(record)
             if "tick" in moved:
                 moved["tick"] = moved["tick"] + shift_ticks
