@@ -278,6 +278,10 @@ def test_roverctl_record_writes_an_mcap_of_what_it_receives(
     # Foxglove's well-known pose with every telemetry message; the fix once the origin is known
     assert topics.count("/tf") == topics.count("/pose") == topics.count("/telemetry")
     assert topics.count("/fix") >= 1
+    # compacted when it closed: the mcap library reads it through its index, CRCs checked
+    from .test_flightlog_compact import assert_indexed  # noqa: PLC0415
+
+    assert_indexed(out, len(topics))
 
 
 def test_the_readme_demo_runs_and_leaves_nothing_behind(tmp_path: Path) -> None:
