@@ -232,6 +232,14 @@ class FailsafeConfig(_Frozen):
     # control is lost when the station in control has neither a liveliness token nor sent
     # anything for this long (then another operator may take it)
     control_lease_s: Annotated[float, Field(gt=0.0, le=60.0)] = 3.0
+    # uncommanded motion (roverd.loop.motionwatch): moving while the outputs say stand still
+    # (DISARMED, ESTOP, HOLD once stopped) faster than a coast-down from where it was, by
+    # more than these, for uncommanded_time_s: ESTOP and no throttle pulses until reset
+    uncommanded_motion: bool = True
+    uncommanded_speed_m_s: Annotated[float, Field(gt=0.0, le=10.0)] = 0.1
+    uncommanded_yaw_rate_rad_s: Annotated[float, Field(gt=0.0, le=10.0)] = 0.1
+    uncommanded_time_s: Annotated[float, Field(gt=0.0, le=10.0)] = 0.3
+    uncommanded_coast_s: Annotated[float, Field(gt=0.0, le=30.0)] = 2.5
 
 
 class LoopConfig(_Frozen):

@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from roverd.config import deep_merge
+from roverd.sim.scenario import Scenario
 from roverd.tomlwrite import dumps
 from roverd.tools.demo import free_port
 from roverd.tools.hil import HilRig
@@ -48,18 +49,20 @@ def hil_daemon(
     wrapper: Sequence[str] = (),
     maestro_timeout_s: float | None = None,
     daemon_command: Sequence[str] = (sys.executable, "-m", "roverd.cli"),
+    scenario: Scenario | None = None,
 ) -> Iterator[HilDaemon]:
     """The daemon on the rig, listening on ``scheme/127.0.0.1:<free port>``.
 
     ``overrides`` is merged over the rig's config (after the loopback
     endpoint and the no-real-time loop settings, so a test may change those
     too); ``wrapper`` is a command the daemon runs under (the sandbox);
-    ``daemon_command`` starts roverd (another installation's ``bin/roverd``).
+    ``daemon_command`` starts roverd (another installation's ``bin/roverd``);
+    ``scenario``: the fake rover's plant and faults.
     """
     rig = (
-        HilRig(tmp_path)
+        HilRig(tmp_path, scenario)
         if maestro_timeout_s is None
-        else HilRig(tmp_path, maestro_timeout_s=maestro_timeout_s)
+        else HilRig(tmp_path, scenario, maestro_timeout_s=maestro_timeout_s)
     )
     stop = [False]
     thread = threading.Thread(target=rig.run, args=(None, stop), daemon=True)

@@ -21,6 +21,10 @@ NEUTRAL_US = 6000  # quarter-microseconds of 1500 us
 class Rig:
     def __init__(self, take: bool = True, **cfg: Any) -> None:
         cfg.setdefault("security", {"mode": "none"})
+        # this rig's navigation moves as a test sets it, not as the outputs drive it: a
+        # speed set while disarmed is not a stuck drive (tests/test_motionwatch.py turns
+        # the watch on where it is the subject)
+        cfg["failsafe"] = {"uncommanded_motion": False, **cfg.get("failsafe", {})}
         self.cfg = RoverConfig.model_validate(cfg)
         self.nav, self.servo, self.link = FakeNav(), FakeServo(), FakeLink()
         self.rover = Rover(self.cfg, self.nav, self.servo, self.link)

@@ -145,8 +145,9 @@ class HilRig:
         self.fake_maestro.tick(t)
         pulses = {ch: self.fake_maestro.pulse_us(ch) for ch in range(24)}
         u = np.array(outputs_from_pulses(pulses, self.cals).as_tuple())
+        signal = [pulses.get(cal.channel, 0.0) != 0.0 for cal in self.cals]  # 0: no pulses
         while self._physics_s + PHYSICS_PERIOD_S <= t:
-            u_faulted = self.faults.apply(self._physics_s, u, self.plant)
+            u_faulted = self.faults.apply(self._physics_s, u, self.plant, signal)
             self.plant.step(u_faulted, PHYSICS_PERIOD_S)
             self._physics_s += PHYSICS_PERIOD_S
             if self._physics_s < t - 0.5:

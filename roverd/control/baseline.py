@@ -78,6 +78,9 @@ class BaselineController:
             return StepResult(NEUTRAL, Diagnostics(input_fault="non-finite input or bad dt"))
         if not self._initialised or dt_s > 0.2:
             self.reset(state)
+        # a step longer than that (a stalled caller) is integrated as 0.2 s, as the adaptive
+        # controller's: the reference models' exact transition overflows on a dt of 1e308
+        dt_s = 0.2 if dt_s > 0.2 else dt_s
         b, cfg = self.cfg.baseline, self.cfg
         sref = self.speed_ref.output(command.speed_m_s)
         href = self.heading_ref.output(command.heading_rad)

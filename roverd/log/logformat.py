@@ -39,6 +39,8 @@ TICK_FIELDS: dict[str, dict[str, Any]] = {
     "mode": _STRING,
     "hold_stopped": _BOOL,
     "failsafes": {"type": "array", "items": _STRING},
+    # "adaptive", "fixed" or "baseline": the controller that ran ("" when none was stepped)
+    "controller_active": _STRING,
     "state_valid": _BOOL,
     "speed_m_s": _NUMBER,
     "heading_rad": _NUMBER,

@@ -181,6 +181,7 @@ class LogFeed:
             "mode": str(snap.mode),
             "hold_stopped": snap.hold_stopped,
             "failsafes": snap.failsafes,
+            "controller_active": snap.controller_active,
             "state_valid": s is not None,
             "speed_m_s": s.speed_m_s if s else None,
             "heading_rad": s.heading_rad if s else None,

@@ -29,6 +29,7 @@ from roverd.loop.hold import HoldLatch, path_complete
 from roverd.loop.intake import GroundIntake
 from roverd.loop.manoeuvres import manoeuvre_setpoint
 from roverd.loop.modes import CONTROLLED, DRIVING, Event, ModeMachine
+from roverd.loop.motionwatch import MotionWatch
 from roverd.loop.navcheck import NavPlausibility
 from roverd.loop.navintake import NavIntake
 from roverd.loop.ports import GroundLink, NavSource, ServoSink
@@ -85,6 +86,11 @@ class Rover:
         self.manoeuvre: str | None = None
         self.manoeuvre_start_s = 0.0
         self.hold = HoldLatch(cfg.failsafe.hold_stop_speed_m_s, cfg.failsafe.hold_settle_s)
+        fs = cfg.failsafe
+        self.motion = MotionWatch(
+            fs.uncommanded_speed_m_s, fs.uncommanded_yaw_rate_rad_s, fs.uncommanded_time_s,
+            fs.uncommanded_coast_s,
+        )  # fmt: skip
         self.path: Path | None = None
         self.lookahead_m = 2.0
         self.follower: PathFollower | None = None
@@ -226,6 +232,8 @@ class Rover:
         """Ask the mode table for ``event`` (guards checked here); enter the new mode if any."""
         before = self.mode
         outcome = self.modes.handle(event, guard_failure=self._guard(event), why=why)
+        if outcome.accepted and event is Event.RESET:
+            self.motion.clear()  # the operator has seen it: watch afresh (throttle pulses back)
         if outcome.accepted and self.mode is not before:
             self._held_by = []
             self._enter(self.mode, now_s, before)
@@ -284,9 +292,33 @@ class Rover:
             reasons.append("nobody in control")
         if self.controller.adaptation_fault:
             reasons.append(f"adaptation off: {self.controller.adaptation_fault}")
+        if self.motion.fault:
+            reasons.append(self.motion.fault)
         return reasons
 
+    @property
+    def standing_still(self) -> bool:
+        """The outputs say stand still: DISARMED, ESTOP, or HOLD once stopped (neutral)."""
+        mode = self.mode
+        return mode in (Mode.DISARMED, Mode.ESTOP) or (mode is Mode.HOLD and self.hold.stopped)
+
+    def _watch_motion(self, now_s: float) -> None:
+        """Uncommanded motion (``roverd.loop.motionwatch``) under last tick's outputs: an
+        ESTOP, and no throttle pulses until ``reset``, so that the drives' own
+        loss-of-signal failsafe stops them."""
+        if not self.cfg.failsafe.uncommanded_motion or self.motion.fault:
+            return
+        state = self.state
+        if state is None:
+            return
+        if self.motion.update(self.standing_still, state.speed_m_s, state.yaw_rate_rad_s, now_s):
+            self.counters.failsafes += 1
+            self.reporter.failsafe([self.motion.fault])
+            log.error("failsafe", reasons=[self.motion.fault], mode=str(self.mode))
+            self.transition(Event.ESTOP, now_s, why=self.motion.fault)
+
     def _apply_failsafes(self, now_s: float) -> None:
+        self._watch_motion(now_s)
         reasons = self._current_failsafes(now_s)
         stopping = [r for r in reasons if not r.startswith("adaptation off")]
         if self.mode in DRIVING and stopping:
@@ -378,6 +410,8 @@ class Rover:
             outputs = NEUTRAL
         self.outputs = outputs
         self.targets = pulse_targets(outputs, self.cals)
+        if self.motion.fault:  # no throttle pulses: what a drive's loss of signal sees
+            self.targets[self.cals[0].channel] = self.targets[self.cals[1].channel] = 0
         if not self.servo.write_targets(self.targets, now_s):
             self.counters.servo_write_failures += 1
         self.servo.service(now_s)

@@ -31,6 +31,7 @@ from roverd.control.types import NEUTRAL, Command, Diagnostics, StepResult, Vehi
 from roverd.log.flightlog import FlightRecorder
 from roverd.log.logformat import diagnostics_fields, state_fields
 from roverd.loop.hold import HoldLatch, path_complete
+from roverd.loop.motionwatch import MotionWatch
 from roverd.sim.scenario import PathSpec, Scenario
 from roverd.sim.sensors import NavSensor, SensorParams
 from roverd.sim.simplant import FaultSchedule, make_plant
@@ -382,7 +383,21 @@ def run_scenario(
     schedule = CommandSchedule(scenario) if scenario.commands else None
     hold = HoldLatch(failsafe.hold_stop_speed_m_s, failsafe.hold_settle_s)
     holding = False
-    neutral = StepResult(NEUTRAL, Diagnostics())
+    # the daemon's uncommanded-motion failsafe: in HOLD once stopped, a rover that moves
+    # anyway is stopped (ESTOP: neutral, and no throttle pulses: the drives' loss of signal)
+    watch = (
+        MotionWatch(
+            failsafe.uncommanded_speed_m_s,
+            failsafe.uncommanded_yaw_rate_rad_s,
+            failsafe.uncommanded_time_s,
+            failsafe.uncommanded_coast_s,
+        )
+        if failsafe.uncommanded_motion
+        else None
+    )
+    report = RunReport()
+    standing = False  # last tick's outputs said stand still
+    neutral = StepResult(NEUTRAL, Diagnostics(controller_active=""))
     yard_speed = SpeedReference(cfg.reference)
     yard_heading = HeadingReference(cfg.reference)
     yard_speed.reset(float(plant.state[2]))
@@ -405,7 +420,16 @@ def run_scenario(
         meas = measure(x)
         was_holding = holding
         cross_track = 0.0
-        if holding:
+        if (
+            watch is not None
+            and not report.estop_reason
+            and watch.update(standing, meas.speed_m_s, meas.yaw_rate_rad_s, t)
+        ):
+            report.stopped_by(watch.fault, t, x[0], x[1])
+        if report.estop_reason:
+            cmd = Command(0.0, meas.heading_rad)
+            result = neutral
+        elif holding:
             cmd = Command(0.0, hold.heading_rad)
             result = neutral if hold.update(meas.speed_m_s, t) else ctrl.step(meas, cmd, dt)
         else:
@@ -422,6 +446,8 @@ def run_scenario(
             result = ctrl.step(meas, cmd, dt)
         outputs = result.outputs.as_tuple()
         d = result.diagnostics
+        standing = bool(report.estop_reason) or (holding and hold.stopped)
+        report.observe(d.controller_active, d.fallback_reason, t)
         speed_cmd, heading_cmd = cmd.speed_m_s, cmd.heading_rad
         append_row(
             (
@@ -433,19 +459,81 @@ def run_scenario(
             )
         )  # fmt: skip
         if recorder is not None:
-            mode = "HOLD" if was_holding else "SIM"
+            mode = "ESTOP" if report.estop_reason else "HOLD" if was_holding else "SIM"
             record = sim_tick_record(k, t, dt, meas, cmd, result, mode, hold.stopped and holding)
+            record["failsafes"] = report.failsafes(d.fallback_reason)
             recorder.log("/tick", round(t * 1e9), record)
         advance_speed(speed_cmd, dt)
         advance_heading(heading_cmd, dt)
-        step_plant(outputs if apply_faults is None else apply_faults(t, outputs, plant), dt)
+        if apply_faults is None:
+            step_plant(outputs, dt)
+        else:
+            signal = NO_THROTTLE_SIGNAL if report.estop_reason else None
+            step_plant(apply_faults(t, outputs, plant, signal), dt)
     wall = time.perf_counter() - wall0
     tr = Trace.from_rows(rows, n)
     if follower is not None:
         tr.path_points = follower.path.points
     metrics = compute_metrics(tr, follower is not None, window_s)
+    metrics.update(report.metrics(tr, n))
     metrics["realtime_factor"] = scenario.duration_s / wall if wall > 0 else math.inf
     return RunResult(scenario.name, label, tr, metrics)
+
+
+NO_THROTTLE_SIGNAL = (False, False, True, True)  # the failsafe's pulses: none to the drives
+
+
+class RunReport:
+    """What the daemon reports that a lockstep run also must: failsafes, the controller
+    running, its fall-backs (counts, reasons, times) and what the uncommanded-motion
+    failsafe did."""
+
+    def __init__(self) -> None:
+        self.active_ticks: dict[str, int] = {}
+        self.fallbacks: list[tuple[float, str]] = []  # (time, reason) each time one began
+        self._reason = ""
+        self.estop_reason = ""
+        self.estop_t_s: float | None = None
+        self.estop_at: tuple[float, float] = (0.0, 0.0)
+
+    def observe(self, active: str, fallback_reason: str, t_s: float) -> None:
+        if active:  # "" while the controller is not stepped (HOLD stopped, ESTOP)
+            self.active_ticks[active] = self.active_ticks.get(active, 0) + 1
+        if fallback_reason != self._reason:
+            if fallback_reason:
+                self.fallbacks.append((t_s, fallback_reason))
+            self._reason = fallback_reason
+
+    def stopped_by(self, reason: str, t_s: float, north_m: float, east_m: float) -> None:
+        self.estop_reason, self.estop_t_s, self.estop_at = reason, t_s, (north_m, east_m)
+
+    def failsafes(self, fallback_reason: str) -> list[str]:
+        """The tick's failsafe reasons, worded as the daemon's."""
+        reasons = [f"adaptation off: {fallback_reason}"] if fallback_reason else []
+        if self.estop_reason:
+            reasons.append(self.estop_reason)
+        return reasons
+
+    def metrics(self, tr: Trace, n: int) -> dict[str, Any]:
+        stepped = sum(self.active_ticks.values())
+        drift = 0.0
+        if self.estop_t_s is not None:
+            after = tr.t_s >= self.estop_t_s
+            n0, e0 = self.estop_at
+            drift = float(np.max(np.hypot(tr.north_m[after] - n0, tr.east_m[after] - e0)))
+        return {
+            "controller_active": {
+                name: round(ticks / stepped, 4) for name, ticks in self.active_ticks.items()
+            }
+            if stepped
+            else {},
+            "fallbacks": len(self.fallbacks),
+            "fallback_reasons": sorted({reason for _t, reason in self.fallbacks}),
+            "first_fallback_s": self.fallbacks[0][0] if self.fallbacks else None,
+            "uncommanded_motion_s": self.estop_t_s,
+            "uncommanded_motion": self.estop_reason,
+            "drift_after_failsafe_m": drift,
+        }
 
 
 def sim_tick_record(
@@ -471,6 +559,7 @@ def sim_tick_record(
         "mode": mode,
         "hold_stopped": hold_stopped,
         "failsafes": [],
+        "controller_active": d.controller_active,
         **state_fields(meas),
         "speed_cmd_m_s": cmd.speed_m_s,
         "heading_cmd_rad": cmd.heading_rad,

@@ -71,6 +71,10 @@ class FaultSpec(_Strict):
     channel: str | None = None
     param: str | None = None
     value: float
+    # a stuck channel: by default the fault is in what drives the actuator (an ESC that
+    # latched a value), so the drive's own loss-of-signal failsafe still stops it when the
+    # pulses stop; true: stuck whatever it receives (a jammed linkage)
+    holds_without_signal: bool = False
 
     @model_validator(mode="after")
     def _target_matches_kind(self) -> Self:

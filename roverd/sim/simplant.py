@@ -252,7 +252,7 @@ class FaultSchedule:
             (f for f in faults if f.kind is FaultKind.PARAM), key=lambda f: f.at_s
         )
         self._channel_faults = [
-            (f.at_s, CHANNEL_NAMES.index(f.channel or ""), f.kind, f.value)
+            (f.at_s, CHANNEL_NAMES.index(f.channel or ""), f.kind, f.value, f.holds_without_signal)
             for f in faults
             if f.kind is not FaultKind.PARAM
         ]
@@ -262,10 +262,16 @@ class FaultSchedule:
         """Whether there are any faults at all (without, :meth:`apply` returns ``u``)."""
         return bool(self._pending_params or self._channel_faults)
 
-    def apply(self, t_s: float, u: PlantInput, plant: Plant) -> PlantInput:
+    def apply(
+        self, t_s: float, u: PlantInput, plant: Plant, signal: Sequence[bool] | None = None
+    ) -> PlantInput:
         """``u`` with the channel faults active at ``t_s``; due parameter faults applied.
 
-        ``u`` is not modified: a faulted copy is returned (a list, or an array for an array).
+        ``signal[i]`` False: no pulses reach channel ``i`` (``u[i]`` is then neutral), so
+        a stuck drive is stopped by its loss-of-signal failsafe, unless the fault
+        ``holds_without_signal`` (steering stays stuck either way); None: every channel
+        has its pulses. ``u`` is not modified: a faulted copy is returned
+        (a list, or an array for an array).
         """
         while self._pending_params and self._pending_params[0].at_s <= t_s:
             fault = self._pending_params.pop(0)
@@ -273,7 +279,12 @@ class FaultSchedule:
         if not self._channel_faults:
             return u
         out = u.copy() if isinstance(u, np.ndarray) else list(u)
-        for at_s, index, kind, value in self._channel_faults:
-            if t_s >= at_s:
-                out[index] = value if kind is FaultKind.STUCK else out[index] * value
+        for at_s, index, kind, value, holds in self._channel_faults:
+            if t_s < at_s:
+                continue
+            if kind is FaultKind.STUCK:
+                if signal is None or signal[index] or index >= 2 or holds:
+                    out[index] = value
+            else:
+                out[index] = out[index] * value
         return out
