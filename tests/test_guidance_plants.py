@@ -136,6 +136,53 @@ def test_the_scalar_nonlinear_plant_is_the_ode_plant() -> None:
     assert fast.params.mass_kg == 40.0
 
 
+def test_grip_limits_the_lateral_acceleration_and_the_fast_plant_agrees() -> None:
+    """A turn asking more than grip_mu g slides: the yaw rate settles at grip g / V."""
+    from roverd.sim.simplant import NonlinearPlant, OdePlant  # noqa: PLC0415
+
+    free = _simulate(
+        nonlinear_dynamics,
+        NonlinearParams(),
+        [0, 0, 1.5, 0, 0, 0, 0, 0, 0],
+        [0.7] * 2 + [0.3] * 2,
+        20,
+    )
+    p = NonlinearParams(grip_mu=0.05)
+    slid = _simulate(
+        nonlinear_dynamics, p, [0, 0, 1.5, 0, 0, 0, 0, 0, 0], [0.7] * 2 + [0.3] * 2, 20
+    )
+    assert free[2] * free[4] > 1.0  # the turn asks 1.5 m/s^2 and more
+    assert slid[2] * slid[4] == pytest.approx(0.05 * 9.80665, rel=1e-3)
+    x0 = np.array([0.0, 0.0, 1.5, 0.0, 0.0, 0.5, 0.5, 0.2, 0.2])
+    fast, ode = NonlinearPlant(p, x0, 2), OdePlant(nonlinear_dynamics, p, x0, 2)
+    rng = np.random.default_rng(5)
+    for _ in range(500):
+        u = rng.uniform([0.2, 0.2, -0.5, -0.5], [0.8, 0.8, 0.5, 0.5])
+        fast.step(u, 0.01)
+        ode.step(u, 0.01)
+    assert np.max(np.abs(fast.state - ode.state)) < 1e-10
+
+
+def test_a_transport_delay_fault_delivers_each_value_that_late() -> None:
+    from roverd.sim.scenario import FaultKind, FaultSpec  # noqa: PLC0415
+    from roverd.sim.simplant import FaultSchedule  # noqa: PLC0415
+
+    faults = FaultSchedule(
+        [FaultSpec(at_s=1.0, kind=FaultKind.DELAY, channel="steer_front", value=0.1)]
+    )
+    plant = object()
+    seen = []
+    for k in range(300):
+        t = k * 0.01
+        u = [0.0, 0.0, float(k), float(k)]  # each tick's command is its number
+        seen.append(faults.apply(t, u, plant)[2:])  # type: ignore[arg-type]
+    assert seen[50] == [50.0, 50.0]  # before the onset: as sent
+    assert seen[150] == [140.0, 150.0]  # after it: what was sent 0.1 s before, front only
+    assert seen[299] == [289.0, 299.0]
+    with pytest.raises(ValueError, match="delay"):
+        FaultSpec(kind=FaultKind.DELAY, channel="steer_front", value=-1.0)
+
+
 def _vectorised_closest(
     follower: PathFollower, north_m: float, east_m: float
 ) -> tuple[int, float, float]:

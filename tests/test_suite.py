@@ -79,6 +79,9 @@ def test_the_shipped_suite_covers_every_class_on_both_plants() -> None:
         "friction-rising",
         "friction-mismatch",
         "rear-steer-stuck",
+        "throttle-stuck",
+        "steer-delay",
+        "grip-loss",
     ]
     for cls in classes:
         for plant in ("nonlinear", "mujoco"):

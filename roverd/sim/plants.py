@@ -61,6 +61,9 @@ class NonlinearParams:
     steer_rate_limit_rad_s: float = 3.0
     steer_max_rad: float = 0.5
     steer_efficiency: float = 1.0  # fraction of the commanded angle the linkage delivers
+    # tyre-road grip: the most lateral acceleration the tyres give, in g; a turn that asks
+    # more slides (the yaw rate the steering asks is cut to grip g / V). 5: never binds
+    grip_mu: float = 5.0
 
 
 class Dynamics(Protocol):
@@ -102,6 +105,9 @@ def nonlinear_dynamics(
     coulomb_n = p.mu * p.mass_kg * GRAVITY_M_S2 * math.tanh(v / p.coulomb_smoothing_m_s)
     accel = (drive_n - coulomb_n - p.viscous_drag_n_s_m * v) / p.mass_kg
     yaw_rate_kinematic = v * (math.tan(steer_f) + math.tan(steer_r)) / p.wheelbase_m
+    grip_m_s2 = p.grip_mu * GRAVITY_M_S2
+    if abs(v * yaw_rate_kinematic) > grip_m_s2:  # the tyres slide: no more than grip
+        yaw_rate_kinematic = math.copysign(grip_m_s2 / abs(v), yaw_rate_kinematic)
     return np.array(
         [
             v * math.cos(psi),

@@ -63,6 +63,7 @@ class FaultKind(StrEnum):
     STUCK = "stuck"  # the channel's output is held at ``value``
     SCALE = "scale"  # the channel's output is multiplied by ``value``
     PARAM = "param"  # the plant parameter ``param`` becomes ``value``
+    DELAY = "delay"  # the channel's output arrives ``value`` seconds late (a transport delay)
 
 
 class FaultSpec(_Strict):
@@ -83,6 +84,8 @@ class FaultSpec(_Strict):
                 raise ValueError("a 'param' fault needs 'param' (a plant parameter name)")
         elif self.channel not in CHANNEL_NAMES:
             raise ValueError(f"'channel' must be one of {list(CHANNEL_NAMES)}")
+        if self.kind is FaultKind.DELAY and not 0.0 <= self.value <= 5.0:
+            raise ValueError("a 'delay' fault's value is its delay in seconds, 0 to 5")
         return self
 
 

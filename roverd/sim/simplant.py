@@ -7,6 +7,7 @@ plant does not know about clocks (``step`` advances it by the ``dt`` given).
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Sequence
 from typing import Any, Protocol
 
@@ -115,6 +116,7 @@ class NonlinearPlant:
                 p.mu * p.mass_kg * GRAVITY_M_S2, p.coulomb_smoothing_m_s,
                 1.0 / p.motor_lag_s, 1.0 / p.steer_servo_lag_s, 1.0 / p.wheelbase_m,
                 p.yaw_lag_s, p.yaw_lag_full_speed_m_s, min(STANDSTILL_YAW_LAG_S, p.yaw_lag_s),
+                p.grip_mu * GRAVITY_M_S2,
             )  # fmt: skip
         return self._derived
 
@@ -122,7 +124,7 @@ class NonlinearPlant:
         h = dt_s / self._substeps
         (
             eff, smax, rate_max, half_force, mass, drag, coulomb, smooth,
-            inv_motor, inv_servo, inv_wheelbase, yaw_lag, full_speed, standstill_lag,
+            inv_motor, inv_servo, inv_wheelbase, yaw_lag, full_speed, standstill_lag, grip,
         ) = self._constants()  # fmt: skip
         # typed as floats: numpy's tolist() is Any, and compiled (roverd.native) Any makes
         # every operation below a boxed one
@@ -146,7 +148,10 @@ class NonlinearPlant:
             lag = yaw_lag if av >= full_speed else max(yaw_lag * (av / full_speed), standstill_lag)
             n1, e1 = v * cos(psi), v * sin(psi)
             v1 = (half_force * (mf + mr) - coulomb * tanh(v / smooth) - drag * v) / mass
-            p1, r1 = r, (v * (tan(sf) + tan(sr)) * inv_wheelbase - r) / lag
+            rk = v * (tan(sf) + tan(sr)) * inv_wheelbase
+            if abs(v * rk) > grip:  # the tyres slide (nonlinear_dynamics)
+                rk = math.copysign(grip / abs(v), rk)
+            p1, r1 = r, (rk - r) / lag
             mf1, mr1 = (th_f - mf) * inv_motor, (th_r - mr) * inv_motor
             x = (target_f - sf) * inv_servo
             sf1 = -rate_max if x < -rate_max else rate_max if x > rate_max else x
@@ -165,7 +170,10 @@ class NonlinearPlant:
             lag = yaw_lag if av >= full_speed else max(yaw_lag * (av / full_speed), standstill_lag)
             n2, e2 = sv * cos(spsi), sv * sin(spsi)
             v2 = (half_force * (smf + smr) - coulomb * tanh(sv / smooth) - drag * sv) / mass
-            p2, r2 = sr_, (sv * (tan(ssf) + tan(ssr)) * inv_wheelbase - sr_) / lag
+            rk = sv * (tan(ssf) + tan(ssr)) * inv_wheelbase
+            if abs(sv * rk) > grip:
+                rk = math.copysign(grip / abs(sv), rk)
+            p2, r2 = sr_, (rk - sr_) / lag
             mf2, mr2 = (th_f - smf) * inv_motor, (th_r - smr) * inv_motor
             x = (target_f - ssf) * inv_servo
             sf2 = -rate_max if x < -rate_max else rate_max if x > rate_max else x
@@ -184,7 +192,10 @@ class NonlinearPlant:
             lag = yaw_lag if av >= full_speed else max(yaw_lag * (av / full_speed), standstill_lag)
             n3, e3 = sv * cos(spsi), sv * sin(spsi)
             v3 = (half_force * (smf + smr) - coulomb * tanh(sv / smooth) - drag * sv) / mass
-            p3, r3 = sr_, (sv * (tan(ssf) + tan(ssr)) * inv_wheelbase - sr_) / lag
+            rk = sv * (tan(ssf) + tan(ssr)) * inv_wheelbase
+            if abs(sv * rk) > grip:
+                rk = math.copysign(grip / abs(sv), rk)
+            p3, r3 = sr_, (rk - sr_) / lag
             mf3, mr3 = (th_f - smf) * inv_motor, (th_r - smr) * inv_motor
             x = (target_f - ssf) * inv_servo
             sf3 = -rate_max if x < -rate_max else rate_max if x > rate_max else x
@@ -203,7 +214,10 @@ class NonlinearPlant:
             lag = yaw_lag if av >= full_speed else max(yaw_lag * (av / full_speed), standstill_lag)
             n4, e4 = sv * cos(spsi), sv * sin(spsi)
             v4 = (half_force * (smf + smr) - coulomb * tanh(sv / smooth) - drag * sv) / mass
-            p4, r4 = sr_, (sv * (tan(ssf) + tan(ssr)) * inv_wheelbase - sr_) / lag
+            rk = sv * (tan(ssf) + tan(ssr)) * inv_wheelbase
+            if abs(sv * rk) > grip:
+                rk = math.copysign(grip / abs(sv), rk)
+            p4, r4 = sr_, (rk - sr_) / lag
             mf4, mr4 = (th_f - smf) * inv_motor, (th_r - smr) * inv_motor
             x = (target_f - ssf) * inv_servo
             sf4 = -rate_max if x < -rate_max else rate_max if x > rate_max else x
@@ -254,13 +268,19 @@ class FaultSchedule:
         self._channel_faults = [
             (f.at_s, CHANNEL_NAMES.index(f.channel or ""), f.kind, f.value, f.holds_without_signal)
             for f in faults
-            if f.kind is not FaultKind.PARAM
+            if f.kind not in (FaultKind.PARAM, FaultKind.DELAY)
+        ]
+        # transport delays: each channel's values as sent, (time, value), oldest first
+        self._delays = [
+            (f.at_s, CHANNEL_NAMES.index(f.channel or ""), f.value, deque[tuple[float, float]]())
+            for f in faults
+            if f.kind is FaultKind.DELAY
         ]
 
     @property
     def scheduled(self) -> bool:
         """Whether there are any faults at all (without, :meth:`apply` returns ``u``)."""
-        return bool(self._pending_params or self._channel_faults)
+        return bool(self._pending_params or self._channel_faults or self._delays)
 
     def apply(
         self, t_s: float, u: PlantInput, plant: Plant, signal: Sequence[bool] | None = None
@@ -276,9 +296,15 @@ class FaultSchedule:
         while self._pending_params and self._pending_params[0].at_s <= t_s:
             fault = self._pending_params.pop(0)
             plant.set_param(fault.param or "", fault.value)
-        if not self._channel_faults:
+        if not self._channel_faults and not self._delays:
             return u
         out = u.copy() if isinstance(u, np.ndarray) else list(u)
+        for at_s, index, delay_s, sent in self._delays:
+            sent.append((t_s, out[index]))
+            while len(sent) > 1 and sent[1][0] <= t_s - delay_s + 1e-9:
+                sent.popleft()
+            if t_s >= at_s:  # from the onset, what was sent delay_s ago arrives now
+                out[index] = sent[0][1]
         for at_s, index, kind, value, holds in self._channel_faults:
             if t_s < at_s:
                 continue

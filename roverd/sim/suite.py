@@ -40,6 +40,13 @@ KEPT_METRICS = (
     "standstill_drift_m",
     "standstill_heading_change_rad",
     "realtime_factor",
+    # what the daemon would have reported (roverd.sim.runner.RunReport)
+    "controller_active",
+    "fallbacks",
+    "fallback_reasons",
+    "first_fallback_s",
+    "uncommanded_motion_s",
+    "drift_after_failsafe_m",
 )
 
 
@@ -97,6 +104,10 @@ def run_case(case: Case) -> dict[str, Any]:
         "seed": case.seed,
         **{k: faulted.metrics[k] for k in KEPT_METRICS if k in faulted.metrics},
     }
+    fired = faulted.metrics.get("uncommanded_motion_s")
+    if fired is not None and faulted.metrics["standstill_s"] > 0.0:  # after the path's end
+        hold_entry_s = scenario.duration_s - faulted.metrics["standstill_s"]
+        out["failsafe_after_hold_s"] = fired - hold_entry_s
     onset = scenario.fault_onset_s
     if onset is not None:
         clean = run_scenario(scenario.without_faults(), kind, rover)
@@ -189,6 +200,14 @@ def summarise(results: Sequence[dict[str, Any]]) -> dict[str, dict[str, Any]]:
             entry[f"drift_deg_{kind.value}"] = _spread(
                 math.degrees(r["standstill_heading_change_rad"]) for r in mine
             )
+            entry[f"fallbacks_{kind.value}"] = _spread(r.get("fallbacks", 0) for r in mine)
+            fired = [r["failsafe_after_hold_s"] for r in mine if "failsafe_after_hold_s" in r]
+            if fired:
+                entry[f"failsafe_after_hold_s_{kind.value}"] = _spread(fired)
+                entry[f"drift_after_failsafe_m_{kind.value}"] = _spread(
+                    r["drift_after_failsafe_m"] for r in mine if "failsafe_after_hold_s" in r
+                )
+                entry[f"failsafe_fired_{kind.value}"] = f"{len(fired)} of {len(mine)}"
             if "fault_onset_s" in first:
                 channel = first["fault_channel"] or "speed"
                 entry[f"recovery_s_{kind.value}"] = _spread(
@@ -228,6 +247,25 @@ def table(summary: dict[str, dict[str, Any]]) -> str:
             if f"recovery_s_{kind.value}" in e:
                 quantity_rows.append(
                     (f"recovery s, {kind.value}", _cell(e[f"recovery_s_{kind.value}"], 1))
+                )
+        for kind in ControllerKind:
+            if f"failsafe_after_hold_s_{kind.value}" in e:
+                fired = e[f"failsafe_fired_{kind.value}"]
+                quantity_rows.append(
+                    (
+                        f"uncommanded-motion failsafe s after HOLD ({fired}), {kind.value}",
+                        _cell(e[f"failsafe_after_hold_s_{kind.value}"], 1),
+                    )
+                )
+                quantity_rows.append(
+                    (
+                        f"drift after the failsafe m, {kind.value}",
+                        _cell(e[f"drift_after_failsafe_m_{kind.value}"], 3),
+                    )
+                )
+            if (e[f"fallbacks_{kind.value}"].get("max") or 0) > 0:
+                quantity_rows.append(
+                    (f"fall-backs, {kind.value}", _cell(e[f"fallbacks_{kind.value}"], 0))
                 )
         for kind in ControllerKind:
             drift, turn = e[f"drift_m_{kind.value}"], e[f"drift_deg_{kind.value}"]
