@@ -237,7 +237,7 @@ def test_a_disk_that_refuses_writes_is_counted_not_raised(tmp_path: Path) -> Non
 def test_the_daemons_flat_tick_record_is_the_composed_one() -> None:
     """Reporter builds /tick as one literal (cheaper cold); the simulator composes it from
     state_fields and diagnostics_fields: the two must be the same record, key for key."""
-    from roverd.log.logformat import diagnostics_fields, state_fields  # noqa: PLC0415
+    from roverd.log.logformat import diagnostics_fields, f32, state_fields  # noqa: PLC0415
 
     from .test_posttick import _drive  # noqa: PLC0415
     from .test_rover import Rig  # noqa: PLC0415
@@ -256,6 +256,7 @@ def test_the_daemons_flat_tick_record_is_the_composed_one() -> None:
             "mode": str(snap.mode),
             "hold_stopped": snap.hold_stopped,
             "failsafes": snap.failsafes,
+            "controller_active": snap.controller_active,
             **state_fields(snap.state),
             "speed_cmd_m_s": snap.command.speed_m_s,
             "heading_cmd_rad": snap.command.heading_rad,
@@ -267,7 +268,8 @@ def test_the_daemons_flat_tick_record_is_the_composed_one() -> None:
             "period_error_us": snap.period_error_us,
             "exec_time_us": snap.exec_time_us,
             "by_sample": snap.by_sample,
-            "sample_age_us": snap.sample_age_us,
+            # a timing figure, logged at float32 as the diagnostics are
+            "sample_age_us": None if snap.sample_age_us is None else f32(snap.sample_age_us),
             "nav420_raw_b64": "VVVyYXc=",
         }
         flat = reporter.log.tick_record(snap)
