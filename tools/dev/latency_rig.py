@@ -320,6 +320,9 @@ class LatencyRig:
             "maestro": {"port": str(self.maestro.link)},
             "zenoh": {"listen": [f"tcp/127.0.0.1:{self.port}"], "connect": []},
             "security": {"mode": "none"},
+            # the rig's NAV420 drives a straight line whatever the outputs say: moving
+            # while disarmed is the script, not a stuck drive
+            "failsafe": {"uncommanded_motion": False},
             "loop": {
                 "realtime_priority": priority,
                 "lock_memory": False,
