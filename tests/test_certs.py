@@ -462,3 +462,37 @@ def test_revoked_and_expiring_stations_against_the_daemon(tmp_path: Path) -> Non
         finally:
             operator.close()
             revoked.close()
+
+
+@pytest.mark.parametrize("mode", [0o777, 0o770, 0o1777])
+def test_daemon_refuses_a_private_key_in_a_folder_others_may_write(
+    tmp_path: Path, mode: int
+) -> None:
+    """A 0600 key is no safer than its folder: a writable one lets others swap the key."""
+    make_all(tmp_path, "max1", ["laptop-1"], [])
+    keys = tmp_path / "keys"
+    keys.mkdir(mode=0o700)
+    (tmp_path / "max1.key").rename(keys / "max1.key")
+    security = _mtls(tmp_path).model_copy(update={"private_key": str(keys / "max1.key")})
+    check_security(ZENOH, security)  # a 0600 key in a 0700 folder: fine
+    keys.chmod(mode)
+    try:
+        with pytest.raises(
+            ConfigError, match=r"security\.private_key: .*folder .*keys is writable by group"
+        ):
+            check_security(ZENOH, security)
+    finally:
+        keys.chmod(0o700)
+
+
+def test_a_writable_folder_higher_up_is_refused_unless_sticky(tmp_path: Path) -> None:
+    make_all(tmp_path / "etc" / "tls", "max1", ["laptop-1"], [])
+    parent = tmp_path / "etc"
+    try:
+        parent.chmod(0o1777)  # like /tmp: nobody may rename what they do not own
+        check_security(ZENOH, _mtls(parent / "tls"))
+        parent.chmod(0o777)
+        with pytest.raises(ConfigError, match=r"security\.ca_certificate: .*etc is writable"):
+            check_security(ZENOH, _mtls(parent / "tls"))
+    finally:
+        parent.chmod(0o755)

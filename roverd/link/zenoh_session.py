@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import datetime
 import json
+import stat
 from pathlib import Path
 
 import zenoh
@@ -38,6 +39,24 @@ def _require_private(key: str, path: str) -> None:
             f"security.{key}: {path} is accessible by group or others (mode {mode:04o}): "
             f"chmod 600 {path} (and consider it leaked if others could read it)"
         )
+
+
+def _require_safe_folders(key: str, path: str) -> None:
+    """A file is only as safe as its folders: in one that group or others may write, they can
+    rename the file away and put their own key (or CA) in its place, whatever the file's
+    own mode. The file's folder and every folder above it must be writable by the owner
+    only; a folder above with the sticky bit (``/tmp``) is allowed, since there nobody may
+    rename what they do not own, but never the file's own folder."""
+    folder = Path(path).resolve().parent
+    for level, directory in enumerate([folder, *folder.parents]):
+        mode = directory.stat().st_mode
+        writable = mode & (stat.S_IWGRP | stat.S_IWOTH)
+        if writable and (level == 0 or not mode & stat.S_ISVTX):
+            raise ConfigError(
+                f"security.{key}: {path}: the folder {directory} is writable by group or "
+                f"others (mode {stat.S_IMODE(mode):04o}), so they could replace the file: "
+                f"chmod go-w {directory}"
+            )
 
 
 def _load_certificate(key: str, path: str) -> x509.Certificate:
@@ -82,11 +101,13 @@ def check_security(cfg: ZenohConfig, security: SecurityConfig) -> None:
             )
         for key in ("ca_certificate", "certificate", "private_key"):
             _require_file(key, getattr(security, key))
+            _require_safe_folders(key, getattr(security, key))
         _require_private("private_key", security.private_key)
         _require_current_certificate("certificate", security.certificate)
     else:
         for key in ("password_file", "credentials_file"):
             _require_file(key, getattr(security, key))
+            _require_safe_folders(key, getattr(security, key))
             _require_private(key, getattr(security, key))
     if not security.active_operators:
         revoked = " (all revoked)" if security.operators else ""
