@@ -9,8 +9,16 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from collections.abc import Mapping
 from typing import Any
+
+_BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
+
+
+def _key(key: str) -> str:
+    """A bare key as is; any other (``[zenoh.json5]`` paths have slashes) quoted."""
+    return key if _BARE_KEY.fullmatch(key) else json.dumps(key)
 
 
 def _value(value: Any) -> str:
@@ -40,8 +48,8 @@ def _table(data: Mapping[str, Any], path: list[str], lines: list[str]) -> None:
     tables = {k: v for k, v in data.items() if isinstance(v, Mapping)}
     if path and scalars:
         lines.append("")
-        lines.append("[" + ".".join(path) + "]")
+        lines.append("[" + ".".join(_key(p) for p in path) + "]")
     for key, value in scalars.items():
-        lines.append(f"{key} = {_value(value)}")
+        lines.append(f"{_key(key)} = {_value(value)}")
     for key, value in tables.items():
         _table(value, [*path, key], lines)

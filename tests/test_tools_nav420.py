@@ -41,3 +41,9 @@ def test_toml_writer_round_trips_the_rover_config() -> None:
     cfg = RoverConfig()
     text = dumps(cfg.model_dump(mode="json"))
     assert parse_rover_config(tomllib.loads(text)) == cfg
+
+
+def test_toml_writer_quotes_keys_that_are_not_bare() -> None:
+    """[zenoh] json5 keys are Zenoh config paths, with slashes."""
+    data = {"zenoh": {"json5": {"transport/unicast/accept_pending": 50, "plain": True}}}
+    assert tomllib.loads(dumps(data)) == data
