@@ -74,13 +74,21 @@ class PlausibilityConfig(_Frozen):
     max_accel_m_s2: Positive = 15.0
     max_yaw_rate_rad_s: Positive = 6.0
     max_yaw_accel_rad_s2: Positive = 80.0
-    velocity_tolerance_m_s: NonNegative = 0.2
+    velocity_tolerance_m_s: NonNegative = 0.3
     yaw_rate_tolerance_rad_s: NonNegative = 0.2
     heading_tolerance_rad: Annotated[float, Field(gt=0.0, le=math.pi)] = 0.05
     position_tolerance_m: Positive = 10.0
     window_s: Annotated[float, Field(gt=0.0, le=60.0)] = 1.0
     max_refused: Annotated[int, Field(ge=1, le=10_000)] = 5
     reanchor_after_s: Annotated[float, Field(gt=0.0, le=60.0)] = 1.0
+    # the windowed consistency check: over up to consistency_window_s, the heading must
+    # follow the integrated yaw rate and the position the integrated velocity, within
+    # a fixed part (noise, a GPS update's step) plus a drift that grows with the span
+    consistency_window_s: Annotated[float, Field(gt=0.0, le=60.0)] = 2.0
+    heading_consistency_rad: Annotated[float, Field(gt=0.0, le=math.pi)] = 0.1
+    heading_drift_rad_s: NonNegative = 0.05
+    position_consistency_m: Positive = 5.0
+    velocity_drift_m_s: NonNegative = 0.5
 
 
 class Nav420Config(_Frozen):

@@ -5,6 +5,7 @@ refusal of honest data from the noisy sensor model; the pure checker on its own.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import pytest
 
@@ -15,14 +16,20 @@ from roverd.geodesy import from_local
 from roverd.loop.navcheck import NavLimits, NavPlausibility
 from roverd.loop.rover import Rover
 from roverd.messages import Mode
+from roverd.sim.scenario import load_scenario
 from tools.dev.nav_attacks import (
     UNCHECKED,
     ClosedLoop,
     _attacked,
     flipping_heading,
+    heading_creep,
     jump_637_km,
+    position_creep,
     yaw_rate_11,
 )
+from tools.dev.nav_consistency import SUITE, forged, honest_stream, judge
+from tools.dev.nav_consistency import heading_creep as creep_heading
+from tools.dev.nav_consistency import position_creep as creep_position
 
 from .fakes import ORIGIN, FakeServo
 
@@ -85,6 +92,38 @@ def test_a_heading_that_flips_every_packet_is_refused_and_throttle_stays() -> No
     assert any("implausible" in f and "heading" in f for f in loop.rover.failsafes)
     # half the packets were the honest ones and were accepted
     assert loop.rover.counters.nav_samples_refused <= 110
+
+
+def _hold_after_s(loop: ClosedLoop) -> float:
+    window = loop.during(loop.start)
+    return (next(i for i, t in enumerate(window) if t["hold"]) + 1) * 0.01
+
+
+def test_a_heading_creeping_0_04_rad_a_packet_is_refused_within_half_a_second() -> None:
+    """Each packet's step is within the 0.05 rad tolerance; unchecked, the sum steers to
+    full lock and opens the throttle."""
+    unchecked = _attacked(UNCHECKED, heading_creep)
+    window = unchecked.during(unchecked.start)
+    assert max(t["steer"] for t in window) > 0.4 and unchecked.rover.mode is Mode.PATH
+
+    loop = _attacked(None, heading_creep)
+    assert loop.rover.mode is Mode.HOLD
+    assert _hold_after_s(loop) <= 0.5
+    assert any("implausible" in f and "heading drifted" in f for f in loop.rover.failsafes)
+    # the few forged packets accepted before the sum passed the threshold (0.1 rad and more)
+    assert max(t["steer"] for t in loop.during(loop.start)) < 0.2
+
+
+def test_a_position_creeping_9_m_a_packet_is_refused_within_half_a_second() -> None:
+    unchecked = _attacked(UNCHECKED, position_creep)
+    assert max(t["east"] for t in unchecked.during(unchecked.start)) > 1000.0
+
+    loop = _attacked(None, position_creep)
+    assert loop.rover.mode is Mode.HOLD
+    assert _hold_after_s(loop) <= 0.5
+    assert any("implausible" in f and "position" in f for f in loop.rover.failsafes)
+    easts = [t["east"] for t in loop.during(loop.start) if math.isfinite(t["east"])]
+    assert max(easts, default=0.0) < 10.0  # the state took at most the first forged step
 
 
 def test_one_outlier_is_refused_held_and_adapts_nothing_without_a_failsafe() -> None:
@@ -206,3 +245,58 @@ def test_nav440_bit_status_maps_to_the_invalid_solution_fault() -> None:
     nav.set(status=Nav440Status(1 << 9))
     rover.tick(1.02)
     assert rover.nav_fault == ""
+
+
+# -- the windowed consistency check -----------------------------------------------------
+
+
+@pytest.mark.parametrize("creep", [creep_heading, creep_position])
+def test_the_window_refuses_a_creep_each_packet_of_which_passes(creep: object) -> None:
+    caught = forged(creep, NavLimits())  # type: ignore[arg-type]
+    assert caught.first_refusal_s is not None and caught.first_refusal_s <= 0.1
+    assert caught.failsafe_s is not None and caught.failsafe_s <= 0.5
+    assert "drifted" in caught.reason
+    # the same creep without the window (its thresholds out of reach) is never refused
+    off = NavLimits(heading_consistency_rad=1e9, position_consistency_m=1e12)
+    assert forged(creep, off).first_refusal_s is None  # type: ignore[arg-type]
+
+
+def test_a_drift_within_the_sensors_own_is_accepted() -> None:
+    """A heading 0.0005 rad a packet (0.05 rad/s, the yaw-rate bias allowed) off the rate:
+    the limit of the check, documented, not a forgery it can tell."""
+    check = NavPlausibility(NavLimits())
+    for k in range(500):
+        assert check.check(_s(heading=0.0005 * k, north=0.01 * k, ms=10 * k), 0.01 * k).accepted
+
+
+def test_a_gap_in_a_hard_turn_is_not_a_drift() -> None:
+    """0.3 s without a sample while the yaw rate swings from 0 to 4 rad/s: the trapezoid
+    over the gap misses by up to a_r dt^2 / 4, which the window allows as the packet does."""
+    check = NavPlausibility(NavLimits())
+    for k in range(100):
+        assert check.check(_s(north=0.01 * k, ms=10 * k), 0.01 * k).accepted
+    # during the gap the rate rose at 38 rad/s^2 for 0.1 s and held 3.8: 0.19 + 0.76 rad
+    heading = 0.5 * 3.8 * 0.1 + 3.8 * 0.2
+    assert check.check(_s(heading=heading, r=3.8, north=1.3, ms=1290), 1.29).accepted
+    for k in range(1, 50):
+        sample = _s(heading=heading + 3.8 * 0.01 * k, r=3.8, north=1.3, ms=1290 + 10 * k)
+        assert check.check(sample, 1.29 + 0.01 * k).accepted, k
+
+
+SCENARIOS = sorted(SUITE.glob("*.toml"))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("path", SCENARIOS, ids=[p.stem for p in SCENARIOS])
+def test_honest_suite_scenarios_are_never_refused(path: Path) -> None:
+    """Each suite scenario as driven in the simulator, through its noise model, GPS updates
+    and the real NAV420 codec: not one sample refused, every drift under 0.9 of its
+    threshold."""
+    scenario = load_scenario(path)
+    if scenario.open_loop:
+        pytest.skip("open loop")
+    if scenario.plant.kind == "mujoco":
+        pytest.importorskip("mujoco")
+    outcome = judge(honest_stream(scenario), NavLimits())
+    assert outcome.refused == 0, outcome.reasons
+    assert outcome.heading_share < 0.9 and outcome.position_share < 0.9, outcome

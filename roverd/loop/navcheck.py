@@ -30,6 +30,23 @@ when that is no more than the host saw plus two periods, else the host's
 interval (at least one period): samples read in one batch share a host time,
 and a forged time stamp cannot buy a larger allowance than the host allows.
 
+Over a window, as an INS's innovation check: a drift too slow for any one
+packet's tolerance adds up. Every accepted sample extends a running integral
+of the yaw rate and of the velocity (the same trapezoids); a sample is compared
+with the oldest accepted one at most ``consistency_window_s`` before it, over
+the span ``T`` between them:
+
+- heading drift: ``|wrap(psi - psi_0 - integral r dt)| <= heading_consistency_rad
+  + heading_drift_rad_s * T``;
+- position drift: ``|p - p_0 - integral v dt| <= position_consistency_m
+  + velocity_drift_m_s * T``.
+
+The fixed parts take the noise and a GPS update's step, the parts that grow
+with ``T`` the yaw-rate bias and the velocity error. A drift slower than its
+fixed part over the window plus its growing part (0.1 rad/s of heading,
+3 m/s of position with the defaults) is within what the sensor may do and
+is not caught: the limits are the sensor's, not a model of the rover.
+
 Recovery: the first sample, and the first after a gap of ``reanchor_after_s``
 with no sample at all (an unplugged port), is taken as the new reference
 after only the absolute checks. Refusal after refusal (a forged stream, or a
@@ -63,14 +80,49 @@ class NavLimits:
     max_accel_m_s2: float = 15.0
     max_yaw_rate_rad_s: float = 6.0
     max_yaw_accel_rad_s2: float = 80.0
-    velocity_tolerance_m_s: float = 0.2
+    velocity_tolerance_m_s: float = 0.3
     yaw_rate_tolerance_rad_s: float = 0.2
     heading_tolerance_rad: float = 0.05
     position_tolerance_m: float = 10.0
     window_s: float = 1.0
     max_refused: int = 5
     reanchor_after_s: float = 1.0
+    consistency_window_s: float = 2.0
+    heading_consistency_rad: float = 0.1
+    heading_drift_rad_s: float = 0.05
+    position_consistency_m: float = 5.0
+    velocity_drift_m_s: float = 0.5
     sample_period_s: float = 0.01
+
+
+@dataclass(slots=True)  # not frozen: a frozen one's __init__ cost 1 us a sample more
+class _Track:
+    """An accepted sample's place on the track, every field summed from the window's start:
+    time, heading (unwrapped), the integral of the yaw rate, the position (north, east), the
+    integral of the velocity, and the trapezoids' worst error over gaps in the samples."""
+
+    t_s: float
+    heading_rad: float
+    turned_rad: float
+    north_m: float
+    east_m: float
+    run_north_m: float
+    run_east_m: float
+    gap_heading_rad: float
+    gap_position_m: float
+
+
+@dataclass(slots=True)
+class _Step:
+    """What :meth:`NavPlausibility._relative` measured between the reference and a sample."""
+
+    dt_s: float
+    dpsi_rad: float  # heading change (wrapped)
+    turned_rad: float  # the yaw rate's trapezoid
+    north_m: float  # position change
+    east_m: float
+    run_north_m: float  # the velocity's trapezoid
+    run_east_m: float
 
 
 @dataclass(frozen=True, slots=True)
@@ -96,6 +148,11 @@ class NavPlausibility:
         self._ref_t_s = -math.inf
         self._last_seen_t_s = -math.inf
         self._refusals: deque[float] = deque()
+        self._track: deque[_Track] = deque()  # accepted samples within the window, oldest first
+        self._step: _Step | None = None  # the last _relative's measurements
+        # the last windowed check's drifts as shares of their thresholds (1.0: refused)
+        self._heading_share = 0.0
+        self._position_share = 0.0
         self.refused = 0
         self.refused_by: Counter[str] = Counter()
         self.reanchors = 0
@@ -111,17 +168,79 @@ class NavPlausibility:
             refused_long = t_s - self._ref_t_s > lim.reanchor_after_s
             if gap or (refused_long and may_reanchor):
                 self.reanchors += 1  # start over from this sample
+                self._track.clear()
             else:
                 verdict = self._relative(self._ref, sample, self._elapsed(sample, t_s))
+                if verdict.accepted:
+                    verdict = self._windowed()
         self._last_seen_t_s = t_s
         if verdict.accepted:
             self._ref, self._ref_t_s = sample, t_s
+            if not self._track:
+                self._track.append(
+                    _Track(0.0, sample.heading_rad, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+                )
         else:
             self.refused += 1
             self.refused_by[verdict.check] += 1
             self.last_reason = verdict.reason
             self._refusals.append(t_s)
         return verdict
+
+    def _windowed(self) -> Verdict:
+        """The sample ``_relative`` just passed, against the oldest accepted one within the
+        window; accepted, it extends the track."""
+        step, track, lim = self._step, self._track, self.limits
+        if step is None or not track:
+            return ACCEPT
+        last, first = track[-1], track[0]
+        # a gap in the samples (a loaded host, a sensor hiccup) in a hard turn: the trapezoid
+        # over it may miss by a dt^2 / 4, as the per-packet check allows; at the sensor's own
+        # rate the term is left out (over a window of steps it would swamp the fixed parts)
+        late = max(step.dt_s - lim.sample_period_s, 0.0)
+        new = _Track(
+            last.t_s + step.dt_s,
+            last.heading_rad + step.dpsi_rad,
+            last.turned_rad + step.turned_rad,
+            last.north_m + step.north_m,
+            last.east_m + step.east_m,
+            last.run_north_m + step.run_north_m,
+            last.run_east_m + step.run_east_m,
+            last.gap_heading_rad + lim.max_yaw_accel_rad_s2 * late * late / 4,
+            last.gap_position_m + lim.max_accel_m_s2 * late * late / 4,
+        )
+        span = new.t_s - first.t_s
+        drift = (new.heading_rad - first.heading_rad) - (new.turned_rad - first.turned_rad)
+        gaps = new.gap_heading_rad - first.gap_heading_rad
+        allowed = lim.heading_consistency_rad + lim.heading_drift_rad_s * span + gaps
+        self._heading_share = abs(drift) / allowed
+        if not abs(drift) <= allowed:
+            return Verdict(
+                False,
+                "heading_drift",
+                f"heading drifted {drift:.3g} rad from the integrated yaw rate in {span:.2f} s",
+            )
+        off_north = (new.north_m - first.north_m) - (new.run_north_m - first.run_north_m)
+        off_east = (new.east_m - first.east_m) - (new.run_east_m - first.run_east_m)
+        off = math.hypot(off_north, off_east)
+        gaps = new.gap_position_m - first.gap_position_m
+        allowed = lim.position_consistency_m + lim.velocity_drift_m_s * span + gaps
+        self._position_share = off / allowed
+        if not off <= allowed:
+            return Verdict(
+                False,
+                "position_drift",
+                f"position drifted {off:.4g} m from the integrated velocity in {span:.2f} s",
+            )
+        track.append(new)
+        while new.t_s - track[0].t_s > lim.consistency_window_s:
+            track.popleft()
+        return ACCEPT
+
+    def window_shares(self) -> tuple[float, float]:
+        """The last windowed check's heading and position drift, each as a share of its
+        threshold (above 1: refused); for benchmarks and the flight log's readers."""
+        return self._heading_share, self._position_share
 
     def fault(self, now_s: float) -> str:
         """The NAV420 failsafe's reason while too many samples were refused lately, or ''."""
@@ -169,7 +288,8 @@ class NavPlausibility:
                 False, "yaw_accel", f"yaw rate jumped {dr:.3g} rad/s in {dt * 1000:.0f} ms"
             )
         turned = 0.5 * (s.yaw_rate_rad_s + ref.yaw_rate_rad_s) * dt
-        dpsi = math.remainder(s.heading_rad - ref.heading_rad - turned, math.tau)
+        change = math.remainder(s.heading_rad - ref.heading_rad, math.tau)
+        dpsi = math.remainder(change - turned, math.tau)
         if not abs(dpsi) <= lim.heading_tolerance_rad + lim.max_yaw_accel_rad_s2 * dt * dt / 4:
             return Verdict(
                 False,
@@ -177,11 +297,12 @@ class NavPlausibility:
                 f"heading moved {dpsi:.3g} rad beyond what the yaw rate explains",
             )
         north, east = to_local(s.latitude_rad, s.longitude_rad, ref.latitude_rad, ref.longitude_rad)
-        north -= 0.5 * (s.v_north_m_s + ref.v_north_m_s) * dt
-        east -= 0.5 * (s.v_east_m_s + ref.v_east_m_s) * dt
-        jump = math.hypot(north, east)
+        run_north = 0.5 * (s.v_north_m_s + ref.v_north_m_s) * dt
+        run_east = 0.5 * (s.v_east_m_s + ref.v_east_m_s) * dt
+        jump = math.hypot(north - run_north, east - run_east)
         if not jump <= lim.position_tolerance_m + lim.max_accel_m_s2 * dt * dt / 4:
             return Verdict(
                 False, "position", f"position jumped {jump:.4g} m beyond what the velocity explains"
             )
+        self._step = _Step(dt, change, turned, north, east, run_north, run_east)
         return ACCEPT

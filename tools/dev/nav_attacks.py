@@ -47,6 +47,8 @@ UNCHECKED = PlausibilityConfig(
     max_yaw_accel_rad_s2=1e9,
     heading_tolerance_rad=math.pi,
     position_tolerance_m=1e12,
+    heading_drift_rad_s=1e9,
+    velocity_drift_m_s=1e12,
 )
 
 
@@ -178,16 +180,33 @@ def _attacked(plausibility: PlausibilityConfig | None, attack: Attack) -> Closed
     loop = ClosedLoop(plausibility)
     loop.drive_path()
     start = len(loop.trace)
+    CREEP_FROM[0] = loop.k
     loop.attack = attack
     loop.run(2.0)
     loop.start = start
     return loop
 
 
+def heading_creep(s: NavSample, k: int) -> NavSample:
+    """+0.04 rad more each packet (4 rad/s), the yaw rate untouched: each step is within the
+    per-packet tolerance, the sum is not."""
+    return replace(s, heading_rad=s.heading_rad + 0.04 * (k - CREEP_FROM[0] + 1))
+
+
+def position_creep(s: NavSample, k: int) -> NavSample:
+    """+9 m east more each packet, the velocity untouched."""
+    lat, lon = from_local(0.0, 9.0 * (k - CREEP_FROM[0] + 1), s.latitude_rad, s.longitude_rad)
+    return replace(s, latitude_rad=lat, longitude_rad=lon)
+
+
+CREEP_FROM = [0]  # the packet index the attack begins at (set by _attacked)
+
 ATTACKS: dict[str, Attack] = {
     "yaw rate 10.99 rad/s": yaw_rate_11,
     "position +637 km": jump_637_km,
     "heading flips every packet": flipping_heading,
+    "heading +0.04 rad a packet": heading_creep,
+    "position +9 m a packet": position_creep,
 }
 
 
