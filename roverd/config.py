@@ -167,6 +167,17 @@ class ZenohConfig(_Frozen):
     lease_s: Annotated[float, Field(ge=0.5, le=60.0)] = 2.5
     telemetry_hz: Annotated[float, Field(gt=0.0, le=200.0)] = 50.0
     status_hz: Annotated[float, Field(gt=0.0, le=10.0)] = 1.0
+    # the transport's limits (docs/security-guide.md, "Sessions and memory"): what one
+    # session may make the rover hold, and how long a connection may take to become one.
+    # A message (a query, a put) over this is dropped by Zenoh unread; a path upload is
+    # at most 160 kB of JSON (roverd.commands.MAX_PATH_BYTES)
+    max_message_bytes: Annotated[int, Field(ge=4096, le=1 << 30)] = 262_144
+    batch_bytes: Annotated[int, Field(ge=1024, le=65_535)] = 65_535  # one link batch
+    queue_batches: Annotated[int, Field(ge=1, le=16)] = 2  # batches queued per priority
+    max_sessions: Annotated[int, Field(ge=1, le=10_000)] = 32  # open at once
+    accept_pending: Annotated[int, Field(ge=1, le=10_000)] = 100  # handshakes in progress
+    accept_timeout_s: Annotated[float, Field(gt=0.0, le=60.0)] = 2.0  # Zenoh's handshake
+    tls_handshake_timeout_s: Annotated[float, Field(gt=0.0, le=60.0)] = 2.0  # TLS's, before
     json5: dict[str, Any] = Field(default_factory=dict)  # expert: extra session settings
 
 

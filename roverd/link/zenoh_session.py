@@ -21,7 +21,41 @@ from roverd.link.zenoh_access import access_control
 
 # Zenoh's default is 1 GiB: a 300 MB query raised the rover's RSS by 285 MB. A path
 # upload is at most roverd.commands.MAX_PATH_BYTES; anything bigger is refused unread.
+# The stations' limit (roverd.tools.ground); the rover's own is [zenoh] max_message_bytes.
 MAX_MESSAGE_BYTES = 256 * 1024
+PRIORITIES = (
+    "control",
+    "real_time",
+    "interactive_high",
+    "interactive_low",
+    "data_high",
+    "data",
+    "data_low",
+    "background",
+)
+
+
+def listen_endpoint(endpoint: str, cfg: ZenohConfig) -> str:
+    """A ``tls/`` listener with its TLS handshake timeout (Zenoh's default: 10 s); others as
+    they are. The timeout is an endpoint setting, after ``#``."""
+    if not endpoint.startswith("tls/") or "tls_handshake_timeout_ms" in endpoint:
+        return endpoint
+    joiner = ";" if "#" in endpoint else "#"
+    return f"{endpoint}{joiner}tls_handshake_timeout_ms={round(cfg.tls_handshake_timeout_s * 1000)}"
+
+
+def transport_limits(cfg: ZenohConfig) -> dict[str, object]:
+    """Zenoh's settings for what a session may cost, from ``[zenoh]`` (each documented in
+    docs/security-guide.md)."""
+    return {
+        "transport/link/rx/max_message_size": cfg.max_message_bytes,
+        "transport/link/rx/buffer_size": cfg.batch_bytes,
+        "transport/link/tx/batch_size": cfg.batch_bytes,
+        "transport/link/tx/queue/size": {p: cfg.queue_batches for p in PRIORITIES},
+        "transport/unicast/max_sessions": cfg.max_sessions,
+        "transport/unicast/accept_pending": cfg.accept_pending,
+        "transport/unicast/accept_timeout": round(cfg.accept_timeout_s * 1000),
+    }
 
 
 def _require_file(key: str, path: str) -> str:
@@ -119,11 +153,13 @@ def session_config(
 ) -> zenoh.Config:
     conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps(cfg.mode))
-    conf.insert_json5("listen/endpoints", json.dumps(cfg.listen))
+    listen = [listen_endpoint(e, cfg) for e in cfg.listen]
+    conf.insert_json5("listen/endpoints", json.dumps(listen))
     conf.insert_json5("connect/endpoints", json.dumps(cfg.connect))
     conf.insert_json5("scouting/multicast/enabled", json.dumps(cfg.multicast_scouting))
     conf.insert_json5("transport/link/tx/lease", json.dumps(round(cfg.lease_s * 1000)))
-    conf.insert_json5("transport/link/rx/max_message_size", json.dumps(MAX_MESSAGE_BYTES))
+    for path, value in transport_limits(cfg).items():
+        conf.insert_json5(path, json.dumps(value))
     if security is not None and security.mode != "none":
         check_security(cfg, security)
         if security.mode == "mtls":
