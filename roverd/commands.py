@@ -56,10 +56,35 @@ def _command_type(document: Any) -> str:
     return ""
 
 
+def refused_by_length(size: int) -> str:
+    """Why a payload of ``size`` bytes is refused unread ("" if it is not): no command is
+    bigger than a path. The link asks this of a query's length before it copies a byte."""
+    if size > MAX_PATH_BYTES:
+        return f"command too large: {size} bytes (at most {MAX_PATH_BYTES})"
+    return ""
+
+
+def refused_unparsed(payload: bytes) -> str:
+    """Why ``payload`` is refused before it is parsed ("" if it is not): beyond its length,
+    a payload over ``MAX_COMMAND_BYTES`` can only be a path, and a path's JSON names its
+    type, so one without ``"path"`` anywhere in it is refused by a byte search (156 kB of
+    junk took 1.5 ms to parse, and the search 10 us). A path whose type is spelt with JSON
+    escapes is refused too: the published schemas spell it plainly."""
+    size = len(payload)
+    if reason := refused_by_length(size):
+        return reason
+    if size > MAX_COMMAND_BYTES and b'"path"' not in payload:
+        return (
+            f"command too large: {size} bytes for a command other than a path "
+            f"(at most {MAX_COMMAND_BYTES})"
+        )
+    return ""
+
+
 def parse_command(payload: bytes) -> Parsed:
     """A request, or the reason it is not one (never raises)."""
-    if len(payload) > MAX_PATH_BYTES:
-        return Parsed(None, f"command too large: {len(payload)} bytes (at most {MAX_PATH_BYTES})")
+    if reason := refused_unparsed(payload):
+        return Parsed(None, reason)
     try:
         document = json.loads(
             payload, object_pairs_hook=_refuse_duplicates, parse_constant=_constant

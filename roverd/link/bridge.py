@@ -2,9 +2,12 @@
 
 - ``rover/<name>/cmd/<station>``: one queryable per operator (a wildcard ``cmd/*``
   with ``security.mode = "none"``), each with its own small ring: a station that
-  floods fills only its own. The loop takes a bounded share per tick and
-  answers through a per-station reply thread, so a station whose downlink
-  never drains blocks only its own replies, never the loop;
+  floods fills only its own. A thread per queryable takes each query from its
+  ring: one over any command's size is refused by its length alone, unread; the
+  rest are decoded, checked and parsed there (:class:`_Intake`), so the loop's
+  thread gets only small parsed commands. The loop takes a bounded share per
+  tick and answers through a per-station reply thread, so a station whose
+  downlink never drains blocks only its own replies, never the loop;
 - ``rover/<name>/estop/<station>``: a put on it latches ESTOP (no reply, no
   parsing), drained whole every tick;
 - ``rover/<name>/telemetry`` and ``.../status``: put from a thread of their own, with congestion
@@ -29,12 +32,22 @@ import contextlib
 import queue
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import structlog
 import zenoh
 
+from roverd.commands import (
+    MAX_COMMAND_BYTES,
+    Parsed,
+    TokenBucket,
+    parse_command,
+    refused_by_length,
+    refused_unparsed,
+)
 from roverd.config import SecurityConfig, ZenohConfig
 from roverd.link.zenoh_access import alive_key, cmd_key, estop_key, station_from_key
 from roverd.link.zenoh_session import certificate_not_after, session_config
@@ -48,6 +61,26 @@ ESTOP_QUEUE = 16
 REPLY_QUEUE = 8  # per station: answers waiting for that station's reply thread
 PRESENCE_CAP = 256  # security "none": presence changes that may wait for the loop
 MAX_REPLY_THREADS = 64
+# per station, what the intake thread parses: beyond it a query is refused unparsed. The
+# loop's own limit (failsafe.command_rate_limit_hz) is lower; this one only bounds the
+# parsing a flood costs (a parse holds the GIL the loop needs). ESTOP is exempt.
+INTAKE_RATE_HZ = 200.0
+INTAKE_BURST = 50
+# commands over MAX_COMMAND_BYTES (paths) a station may have parsed: one 160 kB parse held
+# the GIL 1.5 ms, a tick's budget; a path is uploaded once a drive, not many times a second
+LARGE_RATE_HZ = 1.0
+LARGE_BURST = 2
+
+
+@dataclass(frozen=True, slots=True)
+class _Taken:
+    """A query the intake thread has judged: its station, what of it the loop may read."""
+
+    query: Any
+    station: str
+    payload: bytes  # empty when refused by its length alone
+    length: int
+    parsed: Parsed
 
 
 class _ReplyWorker:
@@ -88,6 +121,102 @@ class _ReplyWorker:
     def stop(self) -> None:
         with contextlib.suppress(queue.Full):
             self.queue.put(None, timeout=0.5)
+
+
+class _Intake:
+    """One queryable's commands, taken from its ring by a thread of their own and judged
+    there: a payload over the largest command's size is refused by its length alone,
+    before a byte of it is copied; a large one that cannot be a path, or more large ones
+    or more commands than the station's share, is refused unparsed; the rest are decoded,
+    checked and parsed here. The loop takes the judged ones (:meth:`take`), at most
+    ``COMMAND_QUEUE`` of them waiting (a flood drops its own oldest).
+
+    Zenoh's thread only fills the ring (in Rust, no Python callback per query); this
+    thread blocks on it with the GIL released, and ends when the queryable is undeclared.
+    """
+
+    def __init__(
+        self,
+        name: str,
+        queryable: Any,
+        capacity: int,
+        discard: Callable[[str, Any], None],
+        placement: Callable[[], None] | None = None,
+    ) -> None:
+        self.name = name  # the station, or "*" (security "none": the key tells)
+        # the handler, not the queryable: a thread blocked in the queryable's own recv()
+        # holds it, and its undeclare() then failed (the thread outlived the link's close)
+        self._ring = queryable.handler
+        self._discard = discard  # finish a query unanswered (on that station's reply thread)
+        self._placement = placement
+        self._ready: deque[_Taken] = deque()
+        self._capacity = capacity
+        self._lock = threading.Lock()
+        self._rates: dict[str, tuple[TokenBucket, TokenBucket]] = {}
+        self.refused_unread = 0  # refused by their length alone
+        self.dropped = 0  # judged, then pushed out by newer ones before the loop took them
+        self.thread = threading.Thread(target=self._run, name=f"intake {name}", daemon=True)
+        self.thread.start()
+
+    def take(self, room: Callable[[str], bool]) -> _Taken | None:
+        """The oldest judged query whose station's reply thread has ``room``, if any."""
+        with self._lock:
+            if self._ready and room(self._ready[0].station):
+                return self._ready.popleft()
+        return None
+
+    def _run(self) -> None:
+        if self._placement is not None:
+            self._placement()
+        while True:
+            try:
+                query = self._ring.recv()
+            except zenoh.ZError:
+                return  # undeclared: the link is closing
+            self._keep(self._judge(query))
+
+    def _keep(self, taken: _Taken | None) -> None:
+        if taken is None:
+            return
+        with self._lock:
+            self._ready.append(taken)
+            pushed = self._ready.popleft() if len(self._ready) > self._capacity else None
+        if pushed is not None:
+            self.dropped += 1
+            self._discard(pushed.station, pushed.query)
+
+    def _judge(self, query: Any) -> _Taken | None:
+        station = self.name if self.name != "*" else station_from_key(str(query.key_expr))
+        if not station:
+            self._discard("", query)
+            return None
+        payload_bytes = query.payload
+        length = len(payload_bytes) if payload_bytes is not None else 0
+        if reason := refused_by_length(length):
+            self.refused_unread += 1
+            return _Taken(query, station, b"", length, Parsed(None, reason))
+        payload = payload_bytes.to_bytes() if payload_bytes is not None else b""
+        return _Taken(query, station, payload, length, self._parse(station, payload))
+
+    def _parse(self, station: str, payload: bytes) -> Parsed:
+        if reason := refused_unparsed(payload):
+            return Parsed(None, reason)
+        now = time.monotonic()
+        rate, large = self._rates.get(station) or self._new_rates(station)
+        if b'"estop"' not in payload and not rate.take(now):
+            return Parsed(None, "rate limited (before parsing)")
+        if len(payload) > MAX_COMMAND_BYTES and not large.take(now):
+            return Parsed(
+                None, f"too many large commands: at most {LARGE_RATE_HZ:g} a second parsed"
+            )
+        return parse_command(payload)
+
+    def _new_rates(self, station: str) -> tuple[TokenBucket, TokenBucket]:
+        if len(self._rates) >= MAX_REPLY_THREADS:
+            self._rates.pop(next(iter(self._rates)))  # security "none": forget the oldest
+        rates = TokenBucket(INTAKE_RATE_HZ, INTAKE_BURST), TokenBucket(LARGE_RATE_HZ, LARGE_BURST)
+        self._rates[station] = rates
+        return rates
 
 
 class _Outbox:
@@ -158,6 +287,8 @@ class ZenohLink:
         self._closed = False
         self.session = zenoh.open(conf)
         self._workers: dict[str, _ReplyWorker] = {}
+        self._workers_lock = threading.Lock()  # the intake threads may make workers too
+        self._intakes: dict[str, _Intake] = {}  # started by the first poll (the placement)
         # run by each reply thread on itself: the loop thread starts them, and they would
         # inherit its priority and CPU (the daemon sets it: realtime.HelperPlacement)
         self.helper_placement: Callable[[], None] | None = None
@@ -202,9 +333,22 @@ class ZenohLink:
 
     @property
     def thread_ids(self) -> list[int]:
-        """Native ids of the link's Python threads so far (the publisher's, the repliers')."""
-        threads = [self._outbox.thread, *(w.thread for w in self._workers.values())]
+        """Native ids of the link's Python threads so far (the publisher's, the intakes',
+        the repliers')."""
+        with self._workers_lock:
+            workers = [w.thread for w in self._workers.values()]
+        intakes = [i.thread for i in self._intakes.values()]
+        threads = [self._outbox.thread, *intakes, *workers]
         return [t.native_id for t in threads if t.native_id is not None]
+
+    @property
+    def intake_counts(self) -> dict[str, int]:
+        """Queries refused by their length alone, and judged ones a flood pushed out."""
+        intakes = self._intakes.values()
+        return {
+            "refused_unread": sum(i.refused_unread for i in intakes),
+            "dropped": sum(i.dropped for i in intakes),
+        }
 
     def poll_presence(self, limit: int) -> list[tuple[str, bool]]:
         """The latest liveliness change of each station, from rings Zenoh fills in Rust.
@@ -261,20 +405,40 @@ class ZenohLink:
     # -- commands --------------------------------------------------------------------
 
     def _worker(self, station: str) -> _ReplyWorker | None:
-        worker = self._workers.get(station)
-        if worker is None and len(self._workers) < MAX_REPLY_THREADS:
-            worker = self._workers[station] = _ReplyWorker(
-                cmd_key(self.rover, station), self.helper_placement
+        with self._workers_lock:
+            worker = self._workers.get(station)
+            if worker is None and len(self._workers) < MAX_REPLY_THREADS and not self._closed:
+                worker = self._workers[station] = _ReplyWorker(
+                    cmd_key(self.rover, station), self.helper_placement
+                )
+            return worker
+
+    def _discard(self, station: str, query: Any) -> None:
+        """Finish ``query`` unanswered, on its station's reply thread if that has room, else
+        on the reaper's (never on the caller's: finishing can block on a stuck link)."""
+        worker = self._worker(station) if station else None
+        if worker is None or worker.room() <= 0:
+            worker = self._worker("_reaper")
+        if worker is not None and worker.room() > 0:
+            worker.hand(query, b"")
+        # else: dropped here; Zenoh finishes a query whose last reference goes
+
+    def _start_intakes(self) -> None:
+        capacity = COMMAND_QUEUE if self._operators is not None else WILDCARD_COMMAND_QUEUE
+        for name, queryable in self._queryables.items():
+            self._intakes[name] = _Intake(
+                name, queryable, capacity, self._discard, self.helper_placement
             )
-        return worker
 
     def poll_commands(self, limit: int, max_bytes: int) -> list[Incoming]:
-        """Round robin over the stations' rings: at most one command each per round."""
+        """Round robin over the stations' intakes: at most one command each per round."""
         if self.offline_reason:
             return []
+        if not self._intakes:
+            self._start_intakes()
         out: list[Incoming] = []
         used = 0
-        names = list(self._queryables)
+        names = list(self._intakes)
         self._turn = (self._turn + 1) % len(names)
         order = names[self._turn :] + names[: self._turn]
         busy: set[str] = set()
@@ -284,7 +448,7 @@ class ZenohLink:
             for name in order:
                 if len(out) >= limit or used >= max_bytes or name in busy:
                     continue
-                incoming = self._take(name)
+                incoming = self._take(self._intakes[name])
                 if incoming is None:
                     busy.add(name)
                     continue
@@ -294,26 +458,29 @@ class ZenohLink:
                     out.append(incoming)
         return out
 
-    def _take(self, name: str) -> Incoming | None:
-        """The next command of ``name``'s ring, if its reply thread has room for the answer."""
-        if name != "*":
-            worker = self._worker(name)
-            if worker is None or worker.room() <= 0:
-                return None
-        query = self._queryables[name].try_recv()
-        if query is None:
+    def _room(self, station: str) -> bool:
+        """Whether ``station``'s reply thread can take one more answer (no thread to be
+        had: the query is taken and finished on the reaper's)."""
+        worker = self._worker(station)
+        return worker is None or worker.room() > 0
+
+    def _take(self, intake: _Intake) -> Incoming | None:
+        """The next judged command of ``intake``, if its reply thread has room for the answer."""
+        taken = intake.take(self._room)
+        if taken is None:
             return None
-        station = name if name != "*" else station_from_key(str(query.key_expr))
-        worker = self._worker(station) if station else None
-        if worker is None or worker.room() <= 0:
-            # security "none" only: a bad key, or that station's answers are stuck; the
-            # query is finished on the reaper's thread, never here
-            reaper = self._worker("_reaper")
-            if reaper is not None and reaper.room() > 0:
-                reaper.hand(query, b"")
+        worker = self._worker(taken.station)
+        if worker is None:
+            self._discard(taken.station, taken.query)  # security "none": too many stations
             return Incoming(b"", "", lambda _data: None)
-        payload = query.payload.to_bytes() if query.payload is not None else b""
-        return Incoming(payload, station, lambda data: worker.hand(query, data))
+        query = taken.query
+        return Incoming(
+            taken.payload,
+            taken.station,
+            lambda data: worker.hand(query, data),
+            taken.parsed,
+            taken.length,
+        )
 
     # -- outputs ---------------------------------------------------------------------
 
@@ -335,12 +502,14 @@ class ZenohLink:
 
     def _close(self) -> None:
         self._outbox.stop()
-        for worker in self._workers.values():
+        with self._workers_lock:
+            workers = list(self._workers.values())
+        for worker in workers:
             worker.stop()
         entities: list[Any] = [self._estops, self._telemetry, self._status, self._token]
         for entity in [*entities, *self._presence_subs.values(), *self._queryables.values()]:
             with contextlib.suppress(Exception):
                 entity.undeclare()
-        for worker in self._workers.values():
-            worker.thread.join(timeout=1.0)
+        for thread in [*(i.thread for i in self._intakes.values()), *(w.thread for w in workers)]:
+            thread.join(timeout=1.0)  # an intake ends when its queryable is undeclared
         self.session.close()

@@ -23,7 +23,7 @@ import math
 from dataclasses import dataclass, field
 from enum import Enum
 
-from roverd.commands import RateLimiter, parse_command
+from roverd.commands import Parsed, RateLimiter, parse_command
 from roverd.config import FailsafeConfig, SecurityConfig
 from roverd.messages import (
     CommandRequest,
@@ -152,11 +152,15 @@ class Authority:
 
     # -- admission -------------------------------------------------------------------
 
-    def admit(self, station: str, payload: bytes, now_s: float) -> Admission:
-        """Whether the command that came on ``station``'s key is carried out, and why not."""
+    def admit(
+        self, station: str, payload: bytes, now_s: float, parsed: Parsed | None = None
+    ) -> Admission:
+        """Whether the command that came on ``station``'s key is carried out, and why not;
+        ``parsed``: ``payload`` as the link already parsed it (else it is parsed here)."""
         if self.operators is not None and station not in self.operators:
             return Admission(None, station, Refusal.NOT_IN_CONTROL, f"{station} is not an operator")
-        parsed = parse_command(payload)
+        if parsed is None:
+            parsed = parse_command(payload)
         if parsed.request is None:
             return Admission(None, station, Refusal.INVALID, parsed.error)
         request = parsed.request

@@ -22,6 +22,7 @@ from typing import Any, Protocol
 import numpy as np
 import structlog
 
+from roverd.commands import Parsed
 from roverd.control.adaptive import AdaptiveController
 from roverd.control.guidance import Path
 from roverd.control.types import Command
@@ -86,11 +87,14 @@ class CommandDispatch:
         if rover.mode is not Mode.ESTOP:
             rover.transition(Event.ESTOP, now_s, why=f"by {station} (estop key)")
 
-    def handle_command(self, payload: bytes, now_s: float, station: str) -> CommandReply:
-        """A command that came on ``station``'s key (the name its session authenticated)."""
+    def handle_command(
+        self, payload: bytes, now_s: float, station: str, parsed: Parsed | None = None
+    ) -> CommandReply:
+        """A command that came on ``station``'s key (the name its session authenticated);
+        ``parsed``: as the link parsed it off the loop's thread (None: parsed here)."""
         rover = self.rover
         counters = rover.counters
-        admission = rover.authority.admit(station, payload, now_s)
+        admission = rover.authority.admit(station, payload, now_s, parsed)
         request = admission.request
         if request is None:
             if admission.refusal is Refusal.RATE_LIMITED:

@@ -15,6 +15,7 @@ from typing import Protocol
 
 import structlog
 
+from roverd.commands import Parsed
 from roverd.log.flightlog import FlightRecorder
 from roverd.loop.authority import Authority
 from roverd.loop.logfeed import ns
@@ -34,7 +35,9 @@ class IntakeTarget(Protocol):
     @property
     def ticks(self) -> int: ...
     def emergency_stop(self, station: str, now_s: float) -> None: ...
-    def handle_command(self, payload: bytes, now_s: float, station: str) -> CommandReply: ...
+    def handle_command(
+        self, payload: bytes, now_s: float, station: str, parsed: Parsed | None = None
+    ) -> CommandReply: ...
 
 
 log = structlog.get_logger("roverd")
@@ -97,10 +100,12 @@ class GroundIntake:
         budget.commands -= len(incoming_commands)
         budget.bytes -= sum(len(i.payload) for i in incoming_commands)
         for incoming in incoming_commands:
-            reply = rover.handle_command(incoming.payload, now_s, incoming.station)
+            reply = rover.handle_command(incoming.payload, now_s, incoming.station, incoming.parsed)
             encoded = reply.model_dump_json(by_alias=True).encode()
             incoming.reply(encoded)
-            self._log_command(now_s, incoming.station, incoming.payload, encoded, reply=reply)
+            self._log_command(
+                now_s, incoming.station, incoming.payload, encoded, reply, size=incoming.size
+            )
         dropped = rover.authority.expire_lease(now_s)
         if dropped:
             log.warning(dropped)
@@ -113,6 +118,7 @@ class GroundIntake:
         encoded: bytes,
         reply: CommandReply | None = None,
         via: str = "query",
+        size: int | None = None,
     ) -> None:
         """To the flight log; a refused payload is cut to LOGGED_REFUSAL_BYTES (length kept)."""
         rover = self.rover
@@ -130,7 +136,7 @@ class GroundIntake:
                 "station": station,
                 "via": via,
                 "payload": kept.decode("utf-8", "replace"),
-                "payload_bytes": len(payload),
+                "payload_bytes": len(payload) if size is None else size,
                 "reply": encoded.decode(),
             },
         )

@@ -6,6 +6,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Protocol
 
+from roverd.commands import Parsed
 from roverd.drivers.maestro_link import MaestroHealth
 from roverd.drivers.nav420 import NavSample
 from roverd.drivers.nav420_link import Nav420Health
@@ -44,11 +45,22 @@ class Incoming:
     ``station`` is the name the sender's session authenticated with, as the key
     the command arrived on tells (``rover/<name>/cmd/<station>``), never a field
     of the payload. ``reply`` never blocks: it hands the answer to another thread.
+
+    ``parsed``: the command as the link already decoded and validated it on a thread of
+    its own (None: the loop parses ``payload``). ``length``: the payload's length as it
+    came, when the link refused it by its length alone and kept none of it.
     """
 
     payload: bytes
     station: str
     reply: Callable[[bytes], None]
+    parsed: Parsed | None = None
+    length: int | None = None
+
+    @property
+    def size(self) -> int:
+        """The payload's length as it came [bytes]."""
+        return len(self.payload) if self.length is None else self.length
 
 
 class GroundLink(Protocol):

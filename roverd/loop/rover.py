@@ -15,6 +15,7 @@ from typing import Any, Literal
 
 import structlog
 
+from roverd.commands import Parsed
 from roverd.config import RoverConfig
 from roverd.control.adaptive import AdaptiveController
 from roverd.control.allocation import Allocator
@@ -200,9 +201,12 @@ class Rover:
         """ESTOP from any operator's key: always, whatever the mode, whoever is in control."""
         self.dispatch.emergency_stop(station, now_s)
 
-    def handle_command(self, payload: bytes, now_s: float, station: str) -> CommandReply:
-        """A command that came on ``station``'s key (the name its session authenticated)."""
-        return self.dispatch.handle_command(payload, now_s, station)
+    def handle_command(
+        self, payload: bytes, now_s: float, station: str, parsed: Parsed | None = None
+    ) -> CommandReply:
+        """A command that came on ``station``'s key (the name its session authenticated);
+        ``parsed``: as the link already parsed it (None: parsed here)."""
+        return self.dispatch.handle_command(payload, now_s, station, parsed)
 
     def arming_failure(self) -> str:
         if self.nav_fault:

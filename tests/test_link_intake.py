@@ -1,0 +1,182 @@
+"""Size before parse, off the loop's thread: the link's intake threads judge each query.
+
+With a real :class:`roverd.link.bridge.ZenohLink` on loopback under mutual TLS, an
+operator's queries of every size: one of 1 MB (Zenoh 1.10.2 delivers it over TLS
+whatever ``max_message_size`` says) is refused by its length alone and never copied
+nor parsed; 150 kB of junk is refused by a byte search, unparsed; a good command
+reaches the loop already parsed. With fakes, the intake thread on its
+own: the rate it parses at, the large commands it parses, ESTOP exempt.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+import zenoh
+
+from roverd.commands import MAX_PATH_BYTES, Parsed, parse_command
+from roverd.config import SecurityConfig, ZenohConfig
+from roverd.link import bridge
+from roverd.link.bridge import INTAKE_BURST, LARGE_BURST, ZenohLink, _Intake
+from roverd.loop.ports import Incoming
+from roverd.tools.demo import free_port
+from roverd.tools.ground import client_config
+from tools.dev.security_rig import make_certificates, mtls_security, tls_credentials
+
+
+@pytest.fixture
+def link(tmp_path: Path) -> Iterator[tuple[ZenohLink, Any]]:
+    certs = make_certificates(tmp_path / "certs")
+    port = free_port()
+    cfg = ZenohConfig(listen=[f"tls/127.0.0.1:{port}"], connect=[])
+    security = SecurityConfig.model_validate(mtls_security(certs, ["laptop-2"]))
+    rover = ZenohLink("max1", cfg, security)
+    credentials = tls_credentials(certs, "laptop-2")
+    station: Any = zenoh.open(client_config([f"tls/127.0.0.1:{port}"], credentials=credentials))
+    try:
+        _ready(rover, station)
+        yield rover, station
+    finally:
+        station.close()
+        rover.close()
+
+
+def _ready(rover: ZenohLink, station: Any) -> None:
+    """Until a small query gets through: the sessions are up and know each other."""
+    end = time.monotonic() + 10.0
+    while time.monotonic() < end:
+        _ask(station, b"{}").join(timeout=3)
+        for incoming in rover.poll_commands(16, 200_000):
+            incoming.reply(b"{}")
+            return
+    raise AssertionError("the station never reached the rover")
+
+
+def _ask(station: Any, payload: bytes) -> threading.Thread:
+    """A query in the background (its answer is not what is tested)."""
+
+    def run() -> None:
+        with contextlib.suppress(zenoh.ZError):
+            list(station.get("rover/max1/cmd/laptop-2", payload=payload, timeout=0.5))
+
+    thread = threading.Thread(target=run, daemon=True)
+    thread.start()
+    return thread
+
+
+def _poll(rover: ZenohLink, timeout_s: float = 5.0) -> Incoming:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        got = rover.poll_commands(16, 200_000)
+        if got:
+            return got[0]
+        time.sleep(0.01)
+    raise AssertionError("no command reached the loop")
+
+
+def test_a_1_mb_payload_is_refused_by_its_length_unread(
+    link: tuple[ZenohLink, Any], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    rover, station = link
+    parsed: list[int] = []
+
+    def spy(payload: bytes) -> str:
+        parsed.append(len(payload))
+        return ""
+
+    monkeypatch.setattr(bridge, "refused_unparsed", spy)  # the first look at any byte
+    # Zenoh 1.10.2 drops a session's first message over max_message_size (256 KiB) and
+    # delivers the ones after it: the rover's own length check is what holds
+    incoming = None
+    for _ in range(3):
+        _ask(station, b"x" * 1_000_000).join(timeout=3)
+        with contextlib.suppress(AssertionError):
+            incoming = _poll(rover, timeout_s=1.0)
+            break
+    assert incoming is not None, "no 1 MB query reached the loop"
+    assert incoming.station == "laptop-2"
+    assert incoming.parsed is not None and incoming.parsed.request is None
+    assert incoming.parsed.error == f"command too large: 1000000 bytes (at most {MAX_PATH_BYTES})"
+    assert incoming.payload == b"" and incoming.size == 1_000_000  # never copied
+    assert parsed == []  # nor looked into
+    assert rover.intake_counts["refused_unread"] == 1
+    incoming.reply(b"{}")
+
+
+def test_large_junk_is_refused_unparsed_and_a_command_arrives_parsed(
+    link: tuple[ZenohLink, Any], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    rover, station = link
+    calls: list[int] = []
+    real = parse_command
+
+    def counted(payload: bytes) -> Parsed:
+        calls.append(len(payload))
+        return real(payload)
+
+    monkeypatch.setattr(bridge, "parse_command", counted)
+    _ask(station, b"\x00junk" * 30_000)  # 150 kB, no "path" in it
+    junk = _poll(rover)
+    assert junk.parsed is not None and "other than a path" in junk.parsed.error
+    assert calls == []
+    junk.reply(b"{}")
+    _ask(station, json.dumps({"command": {"type": "heartbeat"}}).encode())
+    good = _poll(rover)
+    assert good.parsed is not None and good.parsed.request is not None
+    assert good.parsed.request.command.type == "heartbeat"
+    assert calls == [len(good.payload)]  # parsed once, by the intake thread
+    good.reply(b"{}")
+
+
+class _Query:
+    def __init__(self, payload: bytes) -> None:
+        self.payload = zenoh.ZBytes(payload)
+        self.key_expr = "rover/max1/cmd/laptop-2"
+
+
+class _Ring:
+    """A queryable's ring: the queries, then closed (as an undeclared one)."""
+
+    def __init__(self, payloads: list[bytes]) -> None:
+        self._queries = [_Query(p) for p in payloads]
+        self.handler = self
+
+    def recv(self) -> _Query:
+        if not self._queries:
+            raise zenoh.ZError("closed")
+        return self._queries.pop(0)
+
+
+def _judged(payloads: list[bytes]) -> list[str]:
+    discarded: list[Any] = []
+    intake = _Intake("laptop-2", _Ring(payloads), 1000, lambda _s, q: discarded.append(q))
+    intake.thread.join(timeout=10)
+    out = []
+    while (taken := intake.take(lambda _s: True)) is not None:
+        out.append(taken.parsed.error or "ok")
+    assert not discarded
+    return out
+
+
+def test_the_intake_parses_a_station_s_share_and_always_its_estop() -> None:
+    heartbeat = json.dumps({"command": {"type": "heartbeat"}}).encode()
+    estop = json.dumps({"command": {"type": "estop"}}).encode()
+    results = _judged([heartbeat] * (INTAKE_BURST + 10) + [estop] * 5)
+    assert results[:INTAKE_BURST] == ["ok"] * INTAKE_BURST
+    assert set(results[INTAKE_BURST:-5]) == {"rate limited (before parsing)"}
+    assert results[-5:] == ["ok"] * 5  # ESTOP: never refused for the rate
+
+
+def test_the_intake_parses_few_large_commands() -> None:
+    points = [[float(i), 0.0, 1.0] for i in range(100)]
+    path = json.dumps({"command": {"type": "path", "points": points, "pad": "x" * 2000}})
+    results = _judged([path.encode()] * (LARGE_BURST + 3))
+    assert all("too many large" not in r for r in results[:LARGE_BURST])
+    assert all("too many large commands" in r for r in results[LARGE_BURST:])
