@@ -88,8 +88,10 @@ class GroundIntake:
                 log.info("ground station present", station=station)
             else:
                 log.warning("ground station gone", station=station)
-        # the ESTOP key: a put, drained whole every tick, needs no reply and no parsing
-        for station in link.poll_estops():
+        # the ESTOP key: a put, drained whole every tick, needs no reply and no parsing; a
+        # station's puts in one tick latch and are logged once (a flood of 2,000 puts/s
+        # was 20 latches and flight-log records a tick)
+        for station in dict.fromkeys(link.poll_estops()):
             rover.emergency_stop(station, now_s)
             self._log_command(now_s, station, b"", ESTOP_PUT_REPLY, via="put")
         incoming_commands = (

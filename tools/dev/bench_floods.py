@@ -14,7 +14,13 @@ then, one after the other, with a quiet phase before each:
   key, and 20,000 by the observer on keys it may not use;
 - **100 MB payloads**: B queries its command key with 100 MB, the observer
   puts 100 MB on the telemetry key; then B sends 150 kB commands for the rest
-  of the phase (under ``max_message_size``, over the per-command limit).
+  of the phase (under ``max_message_size``, over the per-command limit);
+- **156 kB junk at 100/s**: B (not in control) queries its command key with
+  a 156 kB heartbeat (valid JSON, padded), 100 a second;
+- **1 MB junk at 20/s**: the same with 1 MB (over ``max_message_size``, which
+  Zenoh 1.10.2 enforces on a session's first message only);
+- **combined**: B's 1,000 heartbeats/s and 100 x 156 kB/s, and 2,000 puts/s of
+  200 kB on B's ESTOP key (each latches ESTOP: the last phase).
 
 Figures per phase come from the rover's own flight log (every tick's
 execution time and start lateness): p50/p99/max, the longest gap between
@@ -207,10 +213,74 @@ def big_payloads(rig: SecureRig, seconds: float) -> dict[str, Any]:
     }
 
 
+def _refusals(gs: GroundStation) -> int:
+    """Commands the rover refused so far, by its status (invalid, rate-limited or not
+    allowed): how many of a flood reached it."""
+    counters = (gs.latest("status", 2.0) or {}).get("counters", {})
+    keys = ("commands_invalid", "commands_rate_limited", "commands_refused")
+    return sum(int(counters.get(k, 0)) for k in keys)
+
+
+def _flood(
+    rig: SecureRig, seconds: float, streams: list[tuple[str, bytes, float]]
+) -> dict[str, int]:
+    """B's queries (``cmd``) or puts (``estop``) of each payload at each rate, one thread a
+    stream, for ``seconds``: how many were sent, and refused by the rover. Queries are not
+    waited for."""
+    b = rig.station("laptop-2", timeout_s=0.3)
+    rig.wait_healthy(b)  # B's session is up: the flood reaches the rover from its start
+    refused0 = _refusals(b)
+    end = time.monotonic() + seconds
+    sent = [0]
+
+    def stream(kind: str, payload: bytes, rate_hz: float) -> None:
+        key = f"rover/max1/{kind}/laptop-2"
+        due = time.monotonic()
+        while (now := time.monotonic()) < end:
+            with contextlib.suppress(zenoh.ZError):
+                if kind == "estop":
+                    b.session.put(key, payload)
+                else:
+                    b.session.get(key, payload=payload, timeout=0.3)
+            sent[0] += 1
+            due += 1.0 / rate_hz
+            time.sleep(max(0.0, due - now))
+
+    threads = [threading.Thread(target=stream, args=s, daemon=True) for s in streams]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join(timeout=seconds + 5)
+    time.sleep(1.2)  # the next status
+    return {"sent": sent[0], "refused": _refusals(b) - refused0}
+
+
+# 156 kB of valid JSON: parsed whole before its size was checked (random bytes fail at once)
+JUNK = json.dumps({"command": {"type": "heartbeat", "pad": "x" * 156_000}}).encode()
+HEARTBEAT = json.dumps({"command": {"type": "heartbeat"}}).encode()
+
+
+def junk_156k(rig: SecureRig, seconds: float) -> dict[str, Any]:
+    return _flood(rig, seconds, [("cmd", JUNK, 100.0)])
+
+
+def junk_1mb(rig: SecureRig, seconds: float) -> dict[str, Any]:
+    return _flood(rig, seconds, [("cmd", b"\x01" * 1_000_000, 20.0)])
+
+
+def combined(rig: SecureRig, seconds: float) -> dict[str, Any]:
+    streams = [("cmd", HEARTBEAT, 1000.0), ("cmd", JUNK, 100.0)]
+    streams += [("estop", b"\x02" * 200_000, 1000.0)] * 2
+    return _flood(rig, seconds, streams)
+
+
 PHASES: dict[str, Phase] = {
     "downlink never drains": frozen_downlink,
     "20,000 liveliness tokens": tokens,
     "100 MB payloads": big_payloads,
+    "156 kB junk at 100/s": junk_156k,
+    "1 MB junk at 20/s": junk_1mb,
+    "combined": combined,
 }
 
 
@@ -260,6 +330,7 @@ def main() -> int:
     parser.add_argument(
         "--realtime", type=int, default=0, help="loop.realtime_priority (0: off, as in the tests)"
     )
+    parser.add_argument("--phase", action="append", choices=list(PHASES), help="(repeatable)")
     parser.add_argument("--tokens-attacker", nargs=5, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.tokens_attacker:
@@ -269,7 +340,7 @@ def main() -> int:
         return 0
     with tempfile.TemporaryDirectory(prefix="roverd-floods-") as tmp:
         loop = {"loop": {"realtime_priority": args.realtime, "lock_memory": False}}
-        result = run(args.seconds, Path(tmp), overrides=loop)
+        result = run(args.seconds, Path(tmp), phases=args.phase, overrides=loop)
     if args.json:
         print(json.dumps(result, indent=2))
         return 0
