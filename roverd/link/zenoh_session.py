@@ -48,6 +48,11 @@ def transport_limits(cfg: ZenohConfig) -> dict[str, object]:
     """Zenoh's settings for what a session may cost, from ``[zenoh]`` (each documented in
     docs/security-guide.md)."""
     return {
+        # a peer on the same host gets a 16 MiB shared-memory segment mapped into the rover
+        # for its large messages, and it stayed mapped after the session closed: 16 MB more
+        # resident (and locked) per session of a local attacker. Off: the rover's peers
+        # are remote, and a local one only loses a copy it does not need
+        "transport/shared_memory/enabled": False,
         "transport/link/rx/max_message_size": cfg.max_message_bytes,
         "transport/link/rx/buffer_size": cfg.batch_bytes,
         "transport/link/tx/batch_size": cfg.batch_bytes,

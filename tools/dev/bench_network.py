@@ -58,14 +58,17 @@ def rss_mb(pid: int) -> float:
     return float("nan")
 
 
-def stranger_config(rig: SecureRig) -> zenoh.Config:
-    if not (rig.certs / f"{STRANGER}.pem").exists():
-        make_leaf(rig.certs, STRANGER, load_ca(rig.certs), [], 30, role="station")
-    return rig.station_config(STRANGER)
+def station_config(rig: SecureRig, name: str) -> zenoh.Config:
+    """``name``'s session config; a name the rig has no certificate for gets one from the
+    rover's CA (a station on no list)."""
+    if not (rig.certs / f"{name}.pem").exists():
+        make_leaf(rig.certs, name, load_ca(rig.certs), [], 30, role="station")
+    return rig.station_config(name)
 
 
-def junk_session(rig: SecureRig, conf: zenoh.Config, messages: int, size: int) -> None:
-    """One session that puts ``messages`` of ``size`` bytes on a key it may not use."""
+def junk_session(rig: SecureRig, conf: zenoh.Config, name: str, messages: int, size: int) -> None:
+    """One session that sends ``messages`` of ``size`` bytes: on keys it may not use, and on
+    its own command key (which only an operator may use)."""
     session: Any = zenoh.open(conf)  # zenoh's stubs leave close() untyped
     try:
         junk = os.urandom(size)
@@ -74,21 +77,25 @@ def junk_session(rig: SecureRig, conf: zenoh.Config, messages: int, size: int) -
                 session.put("rover/max1/estop/laptop-1", junk)
                 session.put("rover/max1/telemetry", junk)
                 session.get("rover/max1/cmd/laptop-1", payload=junk, timeout=0.2)
+                session.get(f"rover/max1/cmd/{name}", payload=junk, timeout=0.2)
         time.sleep(0.3)
     finally:
         session.close()
 
 
-def churn(rig: SecureRig, sessions: int, messages: int, size: int) -> dict[str, Any]:
-    """RSS of the daemon over a churn of ``sessions`` junk sessions, and 3 s after."""
+def churn(
+    rig: SecureRig, sessions: int, messages: int, size: int, name: str = STRANGER
+) -> dict[str, Any]:
+    """RSS of the daemon over a churn of ``sessions`` junk sessions of ``name``, and 3 s
+    after."""
     assert rig.daemon is not None
     pid = rig.daemon.pid
-    conf = stranger_config(rig)
+    conf = station_config(rig, name)
     before = rss_mb(pid)
     samples = []
     t0 = time.monotonic()
     for i in range(sessions):
-        junk_session(rig, conf, messages, size)
+        junk_session(rig, conf, name, messages, size)
         if i % 10 == 9:
             samples.append(round(rss_mb(pid), 1))
     spent = time.monotonic() - t0
@@ -231,6 +238,7 @@ def main() -> None:
     parser.add_argument("--rate", type=float, default=20.0)
     parser.add_argument("--trials", type=int, default=5)
     parser.add_argument("--json5", action="append", default=[])
+    parser.add_argument("--station", default=STRANGER, help="churn: whose sessions")
     parser.add_argument("--lock-memory", action="store_true", help="loop.lock_memory (mlockall)")
     parser.add_argument("--netns", action="store_true", help="in a network namespace (root)")
     parser.add_argument("--firewall", type=Path, help="an nftables file (with --netns)")
@@ -258,7 +266,7 @@ def attack(rig: SecureRig, args: argparse.Namespace) -> dict[str, Any]:
     rig.wait_healthy(gs)
     gs.close()
     if args.attack == "churn":
-        return churn(rig, args.sessions, args.messages, args.size)
+        return churn(rig, args.sessions, args.messages, args.size, args.station)
     if args.attack == "idle":
         with idle_sockets(rig.port, args.sockets) as held:
             time.sleep(3.0)  # past the rover's TLS handshake timeout: Zenoh gave up on them
