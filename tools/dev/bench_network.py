@@ -7,7 +7,7 @@ connects``: TCP connects that send no TLS byte, at a rate; ``--attack halfopen``
 TLS handshakes started and never finished. During each, a listed operator opens
 a new session and sends ESTOP; the script prints how long each took.
 
-Run: ``.venv/bin/python -m tools.dev.bench_network --attack churn --sessions 100``.
+Run: ``.venv/bin/python -m tools.dev.bench_network --attack churn`` (100 sessions by default).
 Extra ``[zenoh]`` settings for the daemon: ``--json5 PATH=VALUE`` (repeatable).
 
 ``--netns``: all of it (rig, daemon, attacker) in a network namespace of its own
