@@ -1,10 +1,11 @@
 """Size before parse, off the loop's thread: the link's intake threads judge each query.
 
 With a real :class:`roverd.link.bridge.ZenohLink` on loopback under mutual TLS, an
-operator's queries of every size: one of 1 MB (Zenoh 1.10.2 delivers it over TLS
-whatever ``max_message_size`` says) is refused by its length alone and never copied
-nor parsed; 150 kB of junk is refused by a byte search, unparsed; a good command
-reaches the loop already parsed. With fakes, the intake thread on its
+operator's queries of every size: one of 1 MB is dropped by Zenoh unread
+(``max_message_bytes``); with that limit raised (as a deployment may), it reaches
+the link and is refused by its length alone, never copied nor parsed; 150 kB of
+junk is refused by a byte search, unparsed; a good command reaches the loop
+already parsed. With fakes, the intake thread on its
 own: the rate it parses at, the large commands it parses, ESTOP exempt.
 """
 
@@ -31,11 +32,13 @@ from roverd.tools.ground import client_config
 from tools.dev.security_rig import make_certificates, mtls_security, tls_credentials
 
 
-@pytest.fixture
-def link(tmp_path: Path) -> Iterator[tuple[ZenohLink, Any]]:
+@pytest.fixture(params=[262_144])
+def link(tmp_path: Path, request: pytest.FixtureRequest) -> Iterator[tuple[ZenohLink, Any]]:
+    """The rover's link (its ``max_message_bytes`` the parameter) and an operator's session."""
     certs = make_certificates(tmp_path / "certs")
     port = free_port()
-    cfg = ZenohConfig(listen=[f"tls/127.0.0.1:{port}"], connect=[])
+    limit = int(request.param)
+    cfg = ZenohConfig(listen=[f"tls/127.0.0.1:{port}"], connect=[], max_message_bytes=limit)
     security = SecurityConfig.model_validate(mtls_security(certs, ["laptop-2"]))
     rover = ZenohLink("max1", cfg, security)
     credentials = tls_credentials(certs, "laptop-2")
@@ -81,9 +84,23 @@ def _poll(rover: ZenohLink, timeout_s: float = 5.0) -> Incoming:
     raise AssertionError("no command reached the loop")
 
 
+def test_zenoh_drops_a_1_mb_query_unread_and_the_link_goes_on(
+    link: tuple[ZenohLink, Any],
+) -> None:
+    rover, station = link
+    for _ in range(3):  # with shared memory on, the second and third got through
+        _ask(station, b"x" * 1_000_000).join(timeout=3)
+        with pytest.raises(AssertionError, match="no command"):
+            _poll(rover, timeout_s=0.5)
+    _ask(station, b"{}")
+    assert _poll(rover).size == 2
+
+
+@pytest.mark.parametrize("link", [4_194_304], indirect=True)
 def test_a_1_mb_payload_is_refused_by_its_length_unread(
     link: tuple[ZenohLink, Any], monkeypatch: pytest.MonkeyPatch
 ) -> None:
+    """Zenoh's limit raised to 4 MiB: the 1 MB query reaches the link, which refuses it."""
     rover, station = link
     parsed: list[int] = []
 
@@ -92,15 +109,8 @@ def test_a_1_mb_payload_is_refused_by_its_length_unread(
         return ""
 
     monkeypatch.setattr(bridge, "refused_unparsed", spy)  # the first look at any byte
-    # Zenoh 1.10.2 drops a session's first message over max_message_size (256 KiB) and
-    # delivers the ones after it: the rover's own length check is what holds
-    incoming = None
-    for _ in range(3):
-        _ask(station, b"x" * 1_000_000).join(timeout=3)
-        with contextlib.suppress(AssertionError):
-            incoming = _poll(rover, timeout_s=1.0)
-            break
-    assert incoming is not None, "no 1 MB query reached the loop"
+    _ask(station, b"x" * 1_000_000)
+    incoming = _poll(rover)
     assert incoming.station == "laptop-2"
     assert incoming.parsed is not None and incoming.parsed.request is None
     assert incoming.parsed.error == f"command too large: 1000000 bytes (at most {MAX_PATH_BYTES})"

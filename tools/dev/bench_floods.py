@@ -17,8 +17,8 @@ then, one after the other, with a quiet phase before each:
   of the phase (under ``max_message_size``, over the per-command limit);
 - **156 kB junk at 100/s**: B (not in control) queries its command key with
   a 156 kB heartbeat (valid JSON, padded), 100 a second;
-- **1 MB junk at 20/s**: the same with 1 MB (over ``max_message_size``, which
-  Zenoh 1.10.2 enforces on a session's first message only);
+- **1 MB junk at 20/s**: the same with 1 MB (over ``max_message_size``: Zenoh
+  drops it unread);
 - **combined**: B's 1,000 heartbeats/s and 100 x 156 kB/s, and 2,000 puts/s of
   200 kB on B's ESTOP key (each latches ESTOP: the last phase).
 
