@@ -21,6 +21,7 @@ from roverd.messages import SCHEMA_VERSION, CommandRequest
 class Parsed:
     request: CommandRequest | None
     error: str = ""
+    rate_limited: bool = False  # refused unparsed for its station's rate (counted so)
 
 
 # A path of 2,000 waypoints in full double precision is about 130 kB; every

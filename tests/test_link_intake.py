@@ -180,7 +180,7 @@ def test_the_intake_parses_a_station_s_share_and_always_its_estop() -> None:
     estop = json.dumps({"command": {"type": "estop"}}).encode()
     results = _judged([heartbeat] * (INTAKE_BURST + 10) + [estop] * 5)
     assert results[:INTAKE_BURST] == ["ok"] * INTAKE_BURST
-    assert set(results[INTAKE_BURST:-5]) == {"rate limited (before parsing)"}
+    assert set(results[INTAKE_BURST:-5]) == {"rate limited"}
     assert results[-5:] == ["ok"] * 5  # ESTOP: never refused for the rate
 
 

@@ -204,7 +204,7 @@ class _Intake:
         now = time.monotonic()
         rate, large = self._rates.get(station) or self._new_rates(station)
         if b'"estop"' not in payload and not rate.take(now):
-            return Parsed(None, "rate limited (before parsing)")
+            return Parsed(None, "rate limited", rate_limited=True)
         if len(payload) > MAX_COMMAND_BYTES and not large.take(now):
             return Parsed(
                 None, f"too many large commands: at most {LARGE_RATE_HZ:g} a second parsed"

@@ -162,7 +162,8 @@ class Authority:
         if parsed is None:
             parsed = parse_command(payload)
         if parsed.request is None:
-            return Admission(None, station, Refusal.INVALID, parsed.error)
+            refusal = Refusal.RATE_LIMITED if parsed.rate_limited else Refusal.INVALID
+            return Admission(None, station, refusal, parsed.error)
         request = parsed.request
         if request.station is not None and request.station != station:
             return Admission(
