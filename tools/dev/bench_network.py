@@ -196,7 +196,9 @@ def operator_reconnects(rig: SecureRig, trials: int) -> dict[str, Any]:
         finally:
             if gs is not None:
                 gs.close()
-        time.sleep(0.3)
+        # each trial is a new connection from the operator's address: at 3 a second they
+        # outran the firewall's own per-source rate (2 a second after a burst of 4)
+        time.sleep(0.6)
     ms = [round(x * 1000) for x in took]
     return {
         "trials": trials,
