@@ -1,7 +1,8 @@
-"""Nothing on the network stalls the loop: three floods on the mTLS rig.
+"""Nothing on the network stalls the loop: six floods on the mTLS rig.
 
 A real roverd, operator A driving in MANUAL; operator B's downlink that never
-drains, 20,000 liveliness tokens, 100 MB payloads (``tools.dev.bench_floods``,
+drains, 20,000 liveliness tokens, 100 MB payloads, 156 kB of JSON at 100/s,
+1 MB at 20/s, and all of it combined with ESTOP puts (``tools.dev.bench_floods``,
 which prints the same figures with longer phases). Undefended: 5.0 s with the
 throttle pulse frozen, one tick of 3.4 s, +285 MB of RSS. The bar is tick p99
 within 1.5x of quiet; on a loaded 2-core machine the test

@@ -178,10 +178,14 @@ def _judged(payloads: list[bytes]) -> list[str]:
 def test_the_intake_parses_a_station_s_share_and_always_its_estop() -> None:
     heartbeat = json.dumps({"command": {"type": "heartbeat"}}).encode()
     estop = json.dumps({"command": {"type": "estop"}}).encode()
-    results = _judged([heartbeat] * (INTAKE_BURST + 10) + [estop] * 5)
+    # junk that names ESTOP but is too big to be one gets no exemption
+    named = json.dumps({"command": {"type": "heartbeat"}, "x": "estop" * 100}).encode()
+    results = _judged([heartbeat] * (INTAKE_BURST + 10) + [estop] * 5 + [named] * 5)
     assert results[:INTAKE_BURST] == ["ok"] * INTAKE_BURST
-    assert set(results[INTAKE_BURST:-5]) == {"rate limited"}
-    assert results[-5:] == ["ok"] * 5  # ESTOP: never refused for the rate
+    assert set(results[INTAKE_BURST:-10]) == {"rate limited"}
+    assert results[-10:-5] == ["ok"] * 5  # ESTOP: never refused for the rate
+    # (the bucket refills at 200/s: the milliseconds this takes may give one back)
+    assert results[-5:].count("rate limited") >= 4
 
 
 def test_the_intake_parses_few_large_commands() -> None:

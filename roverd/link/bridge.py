@@ -70,6 +70,7 @@ INTAKE_BURST = 50
 # the GIL 1.5 ms, a tick's budget; a path is uploaded once a drive, not many times a second
 LARGE_RATE_HZ = 1.0
 LARGE_BURST = 2
+ESTOP_MAX_BYTES = 256  # an ESTOP request is about 60 bytes ({"schema":1,"seq":N,...})
 
 
 @dataclass(frozen=True, slots=True)
@@ -203,7 +204,10 @@ class _Intake:
             return Parsed(None, reason)
         now = time.monotonic()
         rate, large = self._rates.get(station) or self._new_rates(station)
-        if b'"estop"' not in payload and not rate.take(now):
+        # ESTOP is never refused for the rate; only a small payload can be one (so junk that
+        # merely names it is not parsed beyond the station's share)
+        estop = len(payload) <= ESTOP_MAX_BYTES and b'"estop"' in payload
+        if not estop and not rate.take(now):
             return Parsed(None, "rate limited", rate_limited=True)
         if len(payload) > MAX_COMMAND_BYTES and not large.take(now):
             return Parsed(
@@ -421,7 +425,8 @@ class ZenohLink:
             worker = self._worker("_reaper")
         if worker is not None and worker.room() > 0:
             worker.hand(query, b"")
-        # else: dropped here; Zenoh finishes a query whose last reference goes
+        # else: every reply thread is full or none can be had: the reference is dropped
+        # here, and Zenoh finishes a query whose last reference goes
 
     def _start_intakes(self) -> None:
         capacity = COMMAND_QUEUE if self._operators is not None else WILDCARD_COMMAND_QUEUE

@@ -1,8 +1,10 @@
 """The rover's Zenoh session settings, and the start-up checks of its security section.
 
-Endpoints, scouting, lease and message-size limit from ``[zenoh]``; mutual TLS
+Endpoints, scouting, lease and the transport's limits (message size, batches,
+sessions, handshake timeouts; shared memory off) from ``[zenoh]``; mutual TLS
 or user/password and the access list (:mod:`roverd.link.zenoh_access`) from
-``[security]``. Every refusal names the config key at fault.
+``[security]``, whose files and their folders are checked first. Every refusal
+names the config key at fault.
 """
 
 from __future__ import annotations
