@@ -10,6 +10,10 @@ a new session and sends ESTOP; the script prints how long each took.
 Run: ``.venv/bin/python -m tools.dev.bench_network --attack churn`` (100 sessions by default).
 Extra ``[zenoh]`` settings for the daemon: ``--json5 PATH=VALUE`` (repeatable).
 
+``--attack estop``: while operator B floods its command key (156 kB of JSON at
+100/s and 1,000 heartbeats/s), operator A, in control, sends ESTOP and then
+``reset``, ``--trials`` times: each ESTOP's round trip.
+
 ``--netns``: all of it (rig, daemon, attacker) in a network namespace of its own
 (``unshare -n``, as root), the attacker on source address 127.0.0.2 and the operator
 on 127.0.0.1; ``--firewall FILE`` loads an nftables file there first (its
@@ -208,6 +212,47 @@ def operator_reconnects(rig: SecureRig, trials: int) -> dict[str, Any]:
     }
 
 
+def junk_flood(rig: SecureRig, stop: threading.Event) -> None:
+    """Operator B's queries: 156 kB of JSON 100 times a second and 1,000 heartbeats."""
+    b: Any = zenoh.open(rig.station_config("laptop-2"))
+    big = json.dumps({"command": {"type": "heartbeat", "pad": "x" * 156_000}}).encode()
+    small = json.dumps({"command": {"type": "heartbeat"}}).encode()
+    try:
+        while not stop.is_set():
+            with contextlib.suppress(zenoh.ZError):
+                b.get("rover/max1/cmd/laptop-2", payload=big, timeout=0.3)
+                for _ in range(10):
+                    b.get("rover/max1/cmd/laptop-2", payload=small, timeout=0.3)
+            stop.wait(0.01)
+    finally:
+        b.close()
+
+
+def estop_under_flood(rig: SecureRig, trials: int) -> dict[str, Any]:
+    """Operator A's ESTOP round trips while B floods (each followed by a reset)."""
+    a = GroundStation("max1", [], "laptop-1", 2.0, rig.station_config("laptop-1"))
+    took, refused = [], 0
+    try:
+        assert a.take().accepted
+        with background(junk_flood, rig):
+            time.sleep(1.0)
+            for _ in range(trials):
+                t0 = time.monotonic()
+                answer = a.send({"type": "estop"})
+                took.append((time.monotonic() - t0) * 1000)
+                refused += not answer.accepted
+                a.send({"type": "reset"})
+                time.sleep(0.2)
+    finally:
+        a.close()
+    return {
+        "trials": trials,
+        "refused": refused,
+        "estop_ms_median": round(statistics.median(took), 1),
+        "estop_ms_max": round(max(took), 1),
+    }
+
+
 def parse_json5(items: list[str]) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for item in items:
@@ -232,7 +277,7 @@ def enter_netns() -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--attack", choices=["churn", "idle", "connects", "halfopen"])
+    parser.add_argument("--attack", choices=["churn", "idle", "connects", "halfopen", "estop"])
     parser.add_argument("--sessions", type=int, default=100)
     parser.add_argument("--messages", type=int, default=3)
     parser.add_argument("--size", type=int, default=60_000)
@@ -269,6 +314,8 @@ def attack(rig: SecureRig, args: argparse.Namespace) -> dict[str, Any]:
     gs.close()
     if args.attack == "churn":
         return churn(rig, args.sessions, args.messages, args.size, args.station)
+    if args.attack == "estop":
+        return estop_under_flood(rig, args.trials)
     if args.attack == "idle":
         with idle_sockets(rig.port, args.sockets) as held:
             time.sleep(3.0)  # past the rover's TLS handshake timeout: Zenoh gave up on them
