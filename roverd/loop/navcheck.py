@@ -239,7 +239,7 @@ class NavPlausibility:
 
     def window_shares(self) -> tuple[float, float]:
         """The last windowed check's heading and position drift, each as a share of its
-        threshold (above 1: refused); for benchmarks and the flight log's readers."""
+        threshold (above 1: refused); what ``tools/dev/nav_consistency`` reports."""
         return self._heading_share, self._position_share
 
     def fault(self, now_s: float) -> str:
