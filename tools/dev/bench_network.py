@@ -15,9 +15,10 @@ Extra ``[zenoh]`` settings for the daemon: ``--json5 PATH=VALUE`` (repeatable).
 ``reset``, ``--trials`` times: each ESTOP's round trip.
 
 ``--netns``: all of it (rig, daemon, attacker) in a network namespace of its own
-(``unshare -n``, as root), the attacker on source address 127.0.0.2 and the operator
-on 127.0.0.1; ``--firewall FILE`` loads an nftables file there first (its
-``define roverd_port`` set to the rig's port), as ``systemd/roverd.nft`` on a rover.
+(``unshare -n``, as root), the attacker on source address 127.0.0.2 (``--sources
+N``: 127.0.0.2 and up, in turn) and the operator on 127.0.0.1; ``--firewall FILE``
+loads an nftables file there first (its ``define roverd_port`` set to the rig's
+port), as ``systemd/roverd.nft`` on a rover.
 """
 
 from __future__ import annotations
@@ -46,12 +47,15 @@ from roverd.tools.ground import GroundError, GroundStation
 from tools.dev.security_rig import SecureRig
 
 STRANGER = "stranger"  # a valid certificate from the rover's CA, on no list
-ATTACKER = ["127.0.0.1"]  # the attacker's source address (--netns: 127.0.0.2)
+ATTACKER = ["127.0.0.1"]  # the attacker's source addresses (--netns: 127.0.0.2, ...)
+_turn = [0]
 
 
 def attacker_socket(port: int, timeout_s: float) -> socket.socket:
-    """A TCP connection to the rover's port from the attacker's address."""
-    return socket.create_connection(("127.0.0.1", port), timeout_s, (ATTACKER[0], 0))
+    """A TCP connection to the rover's port from the attacker's addresses, in turn."""
+    _turn[0] += 1
+    source = ATTACKER[_turn[0] % len(ATTACKER)]
+    return socket.create_connection(("127.0.0.1", port), timeout_s, (source, 0))
 
 
 def rss_mb(pid: int) -> float:
@@ -288,6 +292,7 @@ def main() -> None:
     parser.add_argument("--station", default=STRANGER, help="churn: whose sessions")
     parser.add_argument("--lock-memory", action="store_true", help="loop.lock_memory (mlockall)")
     parser.add_argument("--netns", action="store_true", help="in a network namespace (root)")
+    parser.add_argument("--sources", type=int, default=1, help="--netns: attacker addresses")
     parser.add_argument("--firewall", type=Path, help="an nftables file (with --netns)")
     parser.add_argument("--in-netns", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -295,7 +300,7 @@ def main() -> None:
         enter_netns()
     if args.in_netns:
         subprocess.run(["ip", "link", "set", "lo", "up"], check=True)
-        ATTACKER[0] = "127.0.0.2"
+        ATTACKER[:] = [f"127.0.0.{2 + i}" for i in range(args.sources)]
     overrides: dict[str, Any] = {
         "zenoh": {"json5": parse_json5(args.json5)},
         "loop": {"lock_memory": args.lock_memory},
