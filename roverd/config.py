@@ -74,13 +74,21 @@ class PlausibilityConfig(_Frozen):
     max_accel_m_s2: Positive = 15.0
     max_yaw_rate_rad_s: Positive = 6.0
     max_yaw_accel_rad_s2: Positive = 80.0
-    velocity_tolerance_m_s: NonNegative = 0.2
+    velocity_tolerance_m_s: NonNegative = 0.3
     yaw_rate_tolerance_rad_s: NonNegative = 0.2
     heading_tolerance_rad: Annotated[float, Field(gt=0.0, le=math.pi)] = 0.05
     position_tolerance_m: Positive = 10.0
     window_s: Annotated[float, Field(gt=0.0, le=60.0)] = 1.0
     max_refused: Annotated[int, Field(ge=1, le=10_000)] = 5
     reanchor_after_s: Annotated[float, Field(gt=0.0, le=60.0)] = 1.0
+    # the windowed consistency check: over up to consistency_window_s, the heading must
+    # follow the integrated yaw rate and the position the integrated velocity, within
+    # a fixed part (noise, a GPS update's step) plus a drift that grows with the span
+    consistency_window_s: Annotated[float, Field(gt=0.0, le=60.0)] = 2.0
+    heading_consistency_rad: Annotated[float, Field(gt=0.0, le=math.pi)] = 0.1
+    heading_drift_rad_s: NonNegative = 0.05
+    position_consistency_m: Positive = 5.0
+    velocity_drift_m_s: NonNegative = 0.5
 
 
 class Nav420Config(_Frozen):
@@ -159,6 +167,17 @@ class ZenohConfig(_Frozen):
     lease_s: Annotated[float, Field(ge=0.5, le=60.0)] = 2.5
     telemetry_hz: Annotated[float, Field(gt=0.0, le=200.0)] = 50.0
     status_hz: Annotated[float, Field(gt=0.0, le=10.0)] = 1.0
+    # the transport's limits (docs/security-guide.md, "Sessions and memory"): what one
+    # session may make the rover hold, and how long a connection may take to become one.
+    # A message (a query, a put) over this is dropped by Zenoh unread; a path upload is
+    # at most 160 kB of JSON (roverd.commands.MAX_PATH_BYTES)
+    max_message_bytes: Annotated[int, Field(ge=4096, le=1 << 30)] = 262_144
+    batch_bytes: Annotated[int, Field(ge=1024, le=65_535)] = 65_535  # one link batch
+    queue_batches: Annotated[int, Field(ge=1, le=16)] = 2  # batches queued per priority
+    max_sessions: Annotated[int, Field(ge=1, le=10_000)] = 32  # open at once
+    accept_pending: Annotated[int, Field(ge=1, le=10_000)] = 100  # handshakes in progress
+    accept_timeout_s: Annotated[float, Field(gt=0.0, le=60.0)] = 2.0  # Zenoh's handshake
+    tls_handshake_timeout_s: Annotated[float, Field(gt=0.0, le=60.0)] = 2.0  # TLS's, before
     json5: dict[str, Any] = Field(default_factory=dict)  # expert: extra session settings
 
 
