@@ -249,6 +249,18 @@ def test_the_daemons_flight_log_replays_bit_exact(running: Running) -> None:
     result = replay_rover(log)
     assert result.ticks == len(log.ticks)
     assert result.identical, f"max difference {result.max_abs_difference}"
+    # roverd-replay --json: stdout is the result alone, the replayed rover's log lines
+    # (control taken, modes: this log has them) go to stderr
+    replayed = subprocess.run(
+        [sys.executable, "-m", "roverd.tools.replay_cli", str(path), "--json"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert replayed.returncode == 0, replayed.stderr
+    assert json.loads(replayed.stdout)["identical"]
+    assert "control taken" in replayed.stderr
 
 
 def test_roverctl_record_writes_an_mcap_of_what_it_receives(

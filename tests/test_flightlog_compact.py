@@ -3,6 +3,7 @@ library, CRCs checked) reads every log the project writes and counts what was wr
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -140,7 +141,7 @@ def test_a_compacted_file_or_another_file_is_refused(tmp_path: Path) -> None:
     rec = _fake_clock_recorder(tmp_path / "c.mcap")  # compacted on close
     _log_run(rec, 20)
     rec.close()
-    with pytest.raises(ValueError, match="not a live segment"):
+    with pytest.raises(ValueError, match="already compacted"):
         compact_segment(tmp_path / "c.mcap")
     (tmp_path / "junk.mcap").write_bytes(b"not mcap at all")
     assert main([str(tmp_path / "junk.mcap")]) == 1
@@ -288,6 +289,17 @@ def test_the_daemons_log_reads_with_the_mcap_library(tmp_path: Path) -> None:
         ticks += [orjson.loads(m[2])["tick"] for m in messages if m[0] == "/tick"]
     assert len(ticks) > 200 and ticks == list(range(ticks[0], ticks[0] + len(ticks)))
     assert "segment compacted" in run.log()
+    # the run's segments, shuffled, replay as one
+    replayed = subprocess.run(
+        [sys.executable, "-m", "roverd.tools.replay_cli", *map(str, paths[::-1]), "--json"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert replayed.returncode == 0, replayed.stderr
+    result = json.loads(replayed.stdout)
+    assert result["identical"] and result["ticks"] == len(ticks)
 
 
 def test_a_daemon_killed_outright_loses_no_tick_before_the_kill(tmp_path: Path) -> None:

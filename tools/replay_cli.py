@@ -15,6 +15,7 @@ from pathlib import Path
 from roverd.config import load_rover_config
 from roverd.errors import ConfigError
 from roverd.log.flightlog_reader import load_log
+from roverd.logs import configure_logging
 from roverd.replay import replay, summary
 
 
@@ -25,6 +26,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", action="store_true")
     parser.add_argument("--plot", type=Path, metavar="DIR", help="logged vs replayed outputs")
     args = parser.parse_args(argv)
+    configure_logging()  # the replayed rover's log lines to stderr: stdout is the result
     try:
         other = load_rover_config(args.config) if args.config else None
     except ConfigError as err:

@@ -286,6 +286,8 @@ def compact_segment(path: Path) -> CompactResult:
             raise ValueError(f"{path}: empty")
         with mmap.mmap(fd, 0, prot=mmap.PROT_READ) as buf:
             segment = parse_live_segment(buf)
+            if segment.library == COMPACT_LIBRARY:
+                raise ValueError(f"{path}: already compacted")
             if segment.library != LIVE_LIBRARY:
                 raise ValueError(f"{path}: not a live segment (library {segment.library!r})")
             try:
@@ -357,7 +359,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{path}: still being written, left as it is", file=sys.stderr)
         except (OSError, ValueError) as err:
             failed += 1
-            print(f"{path}: not compacted: {err}", file=sys.stderr)
+            print(f"not compacted: {err}", file=sys.stderr)
         else:
             print(
                 f"{path}: {result.messages} messages, {result.raw_bytes} -> "
