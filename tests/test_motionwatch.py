@@ -170,3 +170,27 @@ def test_a_stuck_drive_on_the_fake_rover_is_stopped_end_to_end(tmp_path: Path) -
         moved = float(np.hypot(rig.plant.state[0], rig.plant.state[1]))
         assert moved < 1.0, moved
         assert rig.fake_maestro.pulse_us(rig.cals[2].channel) > 0.0  # steering held
+
+
+def test_hold_stopped_is_true_in_hold_at_rest_only() -> None:
+    """Telemetry's hold_stopped means what the protocol says: in HOLD, come to rest."""
+    rig = Rig()
+    assert _mode(rig) is Mode.DISARMED and not _stopped(rig)
+    assert rig.send({"type": "arm"})["accepted"]
+    rig.run(1.0)
+    assert _mode(rig) is Mode.HOLD and _stopped(rig)
+    assert rig.rover.reporter.telemetry(rig.t).hold_stopped
+    assert rig.send({"type": "mode", "mode": "AUTO"})["accepted"]
+    rig.nav.sample = nav_sample(speed=0.9)
+    for _ in range(20):
+        assert rig.send({"type": "drive", "speed_m_s": 0.9, "heading_rad": 0.0})["accepted"]
+        assert _mode(rig) is Mode.AUTO and not _stopped(rig)
+    assert not rig.rover.reporter.telemetry(rig.t).hold_stopped
+
+
+def _mode(rig: Rig) -> Mode:  # (read afresh each time: mypy would narrow the property)
+    return rig.rover.mode
+
+
+def _stopped(rig: Rig) -> bool:
+    return rig.rover.hold_stopped

@@ -385,8 +385,9 @@ class Rover:
 
     @property
     def hold_stopped(self) -> bool:
-        """In HOLD, the rover has come to rest (outputs neutral)."""
-        return self.hold.stopped
+        """In HOLD, the rover has come to rest (outputs neutral); False in any other mode
+        (the latch itself keeps its last word outside HOLD)."""
+        return self.mode is Mode.HOLD and self.hold.stopped
 
     def _hold(self, state: VehicleState, now_s: float, dt: float) -> ActuatorOutputs:
         was_stopped = self.hold.stopped
