@@ -144,9 +144,8 @@ class _Segment:
         self.writer.start(profile="", library=LIVE_LIBRARY)
         self.data_bytes = 0
         self.finished = False
-        # the caller's clock at which the segment is due to rotate: armed by its first record
-        self.rotate_at_ns = 0
-        self.armed = False
+        # the caller's clock at which the segment is due to rotate (FlightRecorder sets it)
+        self.rotate_at_ns = 2**63
         # the file and its mapped windows (FlightRecorder's docstring); opened by the first
         # write; the writer thread prepares the windows, woken by wake
         self.file = WindowedFile(path, MAP_WINDOW_BYTES, wake)
@@ -294,8 +293,12 @@ class FlightRecorder:
         self._thread.start()
 
     def _new_segment(self, path: Path, t_ns: int) -> _Segment:
-        """A segment starting at ``t_ns`` on the caller's clock."""
-        return _Segment(path, self._header, t_ns + self.epoch_offset_ns, self._wake_writer)
+        """A segment starting at ``t_ns`` on the caller's clock (its header's time; it is
+        due to rotate ``segment_s`` later)."""
+        segment = _Segment(path, self._header, t_ns + self.epoch_offset_ns, self._wake_writer)
+        if self._segment_ns is not None:
+            segment.rotate_at_ns = t_ns + self._segment_ns
+        return segment
 
     def log(self, topic: str, t_ns: int, record: dict[str, Any]) -> bool:
         """Encode a record into the file's mapped window, else into memory; False (and
@@ -352,7 +355,7 @@ class FlightRecorder:
         stats.written += 1
         stats.bytes_written += n
         if segment.data_bytes > self.max_bytes or t_ns >= segment.rotate_at_ns:
-            self._rotate_when_due(segment, t_ns)
+            self._rotate(t_ns)
         if copied:
             # ask's own checks first, written out: this runs every tick, cold
             if file.next_window is None and not file.asked:
@@ -360,19 +363,6 @@ class FlightRecorder:
         elif self._kicked:
             self.kick()  # the rest of the kicked mode: written now, on this thread
         return True
-
-    def _rotate_when_due(self, segment: _Segment, t_ns: int) -> None:
-        """Rotate past the size limit or the segment's duration; a segment's first record
-        sets when it is due (the caller's clock is the caller's: no clock read here)."""
-        if self._segment_ns is not None and not segment.armed:
-            segment.armed = True
-            segment.rotate_at_ns = t_ns + self._segment_ns
-            if segment.data_bytes <= self.max_bytes:
-                return
-        elif self._segment_ns is None and segment.data_bytes <= self.max_bytes:
-            segment.rotate_at_ns = 2**63  # by size only
-            return
-        self._rotate(t_ns)
 
     def _rotate(self, t_ns: int) -> None:
         self._segments[-1].finish()
