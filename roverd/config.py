@@ -23,6 +23,7 @@ from roverd.control.params import (  # re-exported: config.py's public names sta
     ChannelStatus,
     ControllerConfig,
     FeedbackConfig,
+    GuidanceConfig,
     ModelConfig,
     ReferenceConfig,
 )
@@ -37,6 +38,7 @@ __all__ = [
     "ControllerConfig",
     "FailsafeConfig",
     "FeedbackConfig",
+    "GuidanceConfig",
     "LogConfig",
     "LoopConfig",
     "MaestroConfig",
@@ -312,6 +314,7 @@ class RoverConfig(_Frozen):
     name: Annotated[str, Field(pattern=r"^[a-z0-9][a-z0-9_-]{0,31}$")] = "max1"
     rate_hz: Annotated[float, Field(ge=10.0, le=1000.0)] = 100.0
     controller: ControllerConfig = ControllerConfig()
+    guidance: GuidanceConfig = GuidanceConfig()
     nav420: Nav420Config = Nav420Config()
     maestro: MaestroConfig = MaestroConfig()
     zenoh: ZenohConfig = ZenohConfig()

@@ -202,7 +202,12 @@ class PathUpload(_Msg):
         ),
     ]
     lookahead_m: Annotated[
-        float, Field(gt=0.2, le=20.0, description="pure-pursuit look-ahead distance [m]")
+        float,
+        Field(
+            gt=0.2,
+            le=20.0,
+            description="pure-pursuit look-ahead distance [m] ([guidance] law pure-pursuit)",
+        ),
     ] = 2.0
 
 

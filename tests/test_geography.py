@@ -60,7 +60,9 @@ def test_telemetry_carries_the_path_target_only_in_path_mode() -> None:
     target = json.loads(rig.link.telemetry[-1])["target_m"]
     t = json.loads(rig.link.telemetry[-1])
     assert target[1] == pytest.approx(0.0, abs=1e-9)  # on the path (east 0)
-    assert target[0] == pytest.approx(t["north_m"] + 3.0, abs=0.2)  # a lookahead ahead
+    # a lookahead ahead: line of sight's, which grows with speed from lookahead_min_m
+    # (the path's lookahead_m is pure pursuit's)
+    assert target[0] == pytest.approx(t["north_m"] + 1.0, abs=0.2)
 
 
 def test_lat_lon_csv_converts_with_the_rovers_geodesy() -> None:

@@ -221,7 +221,10 @@ def test_path_mode_follows_and_reports() -> None:
     assert reply["accepted"]
     assert rig.send({"type": "mode", "mode": "PATH"})["accepted"]
     rig.run(0.5)
-    assert rig.rover.command.speed_m_s == pytest.approx(1.0)
+    # the guidance's speed profile: up from rest at its acceleration limit (0.5 m/s^2) ...
+    assert rig.rover.command.speed_m_s == pytest.approx(0.25, abs=0.02)
+    rig.run(2.0)
+    assert rig.rover.command.speed_m_s == pytest.approx(1.0)  # ... to the segment's speed
     telemetry = json.loads(rig.link.telemetry[-1])
     assert telemetry["mode"] == "PATH" and telemetry["schema"] == 1
     status = json.loads(rig.link.status[-1])

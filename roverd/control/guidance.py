@@ -1,12 +1,21 @@
-"""Closed-loop path guidance: position and heading in, speed and heading commands out.
+"""Closed-loop path guidance: position and speed in, speed and heading commands out.
 
-The path is a polyline in the local NED plane with a speed per segment. The
-follower keeps its progress along the path (so that a path that crosses
-itself is not short-cut), finds the closest point ahead of it, and aims at a
-point a lookahead distance further along: the heading command points at that
-point (pure pursuit on the heading channel, which is what the inner loop
-takes). The speed command is the segment's speed, ramped to zero over the
-last ``stop_distance_m`` of the path.
+The path is a polyline in the local NED plane with a speed per segment. Both
+laws keep their progress along the path (so that a path that crosses itself is
+not short-cut) and find the closest point ahead of it.
+
+- :class:`LineOfSightFollower` (the default): the desired heading is the
+  path's tangent less ``atan(cross_track / lookahead)``, with a lookahead that
+  grows with speed; the heading command is the inverse of the inner loop's
+  heading reference model, so that the reference's heading, turn rate and turn
+  acceleration are those of the desired heading (the path's curvature times
+  the speed is fed forward as the reference's turn rate). The speed command
+  follows a profile limited by the path's curvature and by the acceleration
+  and deceleration limits, through the inverse of the speed reference model.
+- :class:`PathFollower`: pure pursuit at a fixed lookahead, the speed stepping
+  between segment speeds; the baseline the first is compared with.
+
+docs/guidance.md derives both and the limits of their gains.
 """
 
 from __future__ import annotations
@@ -18,8 +27,10 @@ from typing import Final
 
 import numpy as np
 
-from roverd.control.mathutil import FloatArray
-from roverd.control.types import Command, command_of
+from roverd.control.mathutil import FloatArray, wrap_angle
+from roverd.control.params import GuidanceConfig, GuidanceLaw, ReferenceConfig
+from roverd.control.reference import HeadingReference, SpeedReference
+from roverd.control.types import Command, VehicleState, command_of
 
 
 @dataclass(frozen=True)
@@ -273,6 +284,10 @@ class PathFollower:
         cross = an * best_oe - ae * best_on
         return best_i, best_frac, math.copysign(math.hypot(best_on, best_oe), cross)
 
+    def follow(self, state: VehicleState, dt_s: float) -> Command:
+        """The command for this tick (pure pursuit needs only the position)."""
+        return self.update(state.north_m, state.east_m)
+
     def update(self, north_m: float, east_m: float) -> Command:
         seg, frac, offset = self._closest(north_m, east_m)
         self._seg = seg
@@ -289,3 +304,393 @@ class PathFollower:
         if self.finished:
             speed = 0.0
         return command_of(speed, heading)  # Command(speed_m_s, heading_rad), cheaper
+
+
+# A vertex that turns more than this gets a fillet; a gentler one is left as it is (a
+# sampled arc turns a few degrees a vertex, and its curvature is already what it says).
+FILLET_ABOVE_RAD: Final = math.radians(10.0)
+FILLET_SPACING_M: Final = 0.25  # the fillet arc's points
+# The curvature the speed profile and the refusal judge is the mean over this length of
+# path: a rover cannot follow a curvature that lasts less, and one vertex of a polyline
+# concentrates its turn on a point.
+CURVATURE_WINDOW_M: Final = 1.0
+
+
+def fillet_corners(path: Path, radius_m: float) -> Path:
+    """``path`` with each sharp interior vertex replaced by an arc tangent to both legs.
+
+    The arc's radius is ``radius_m``, or less where the legs are too short for it
+    (each fillet may use at most half of each leg, so that neighbours never overlap).
+    The arc's segments take the slower of the two legs' speeds. A vertex where the
+    path turns back on itself gets no arc (its radius would be zero): :func:`drivable`
+    refuses it.
+    """
+    pts = path.points
+    speeds = path.speeds_m_s
+    out: list[tuple[float, float]] = [(float(pts[0, 0]), float(pts[0, 1]))]
+    out_speeds: list[float] = []
+    n = len(pts)
+    for i in range(1, n - 1):
+        p0, p1, p2 = pts[i - 1], pts[i], pts[i + 1]
+        d1, d2 = p1 - p0, p2 - p1
+        l1, l2 = float(np.hypot(*d1)), float(np.hypot(*d2))
+        turn = _turn(d1, d2) if l1 > 0.0 and l2 > 0.0 else 0.0
+        if abs(turn) <= FILLET_ABOVE_RAD or abs(turn) >= math.pi - 1e-6:
+            out.append((float(p1[0]), float(p1[1])))
+            out_speeds.append(float(speeds[i - 1]))
+            continue
+        half_tan = math.tan(abs(turn) / 2.0)
+        radius = min(radius_m, min(l1, l2) / 2.0 / half_tan)
+        tangent = radius * half_tan
+        u1 = d1 / l1
+        t1 = p1 - tangent * u1
+        out.append((float(t1[0]), float(t1[1])))
+        out_speeds.append(float(speeds[i - 1]))
+        # NED, clockwise positive: the centre is to the right of travel on a right turn
+        side = 1.0 if turn > 0.0 else -1.0
+        normal = np.array([-u1[1], u1[0]]) * side
+        centre = t1 + radius * normal
+        start = math.atan2(t1[1] - centre[1], t1[0] - centre[0])
+        steps = max(2, math.ceil(radius * abs(turn) / FILLET_SPACING_M))
+        corner_speed = float(min(speeds[i - 1], speeds[i]))
+        for k in range(1, steps + 1):
+            a = start + turn * k / steps
+            out.append(
+                (float(centre[0] + radius * math.cos(a)), float(centre[1] + radius * math.sin(a)))
+            )
+            out_speeds.append(corner_speed)
+    out.append((float(pts[-1, 0]), float(pts[-1, 1])))
+    out_speeds.append(float(speeds[-1]))
+    return Path(points=np.array(out), speeds_m_s=np.array(out_speeds))
+
+
+def densify(path: Path, spacing_m: float = FILLET_SPACING_M) -> Path:
+    """``path`` with every segment longer than ``spacing_m`` split into equal pieces.
+
+    The line-of-sight law interpolates its tangent and its speed profile between
+    vertices; on a long segment that would spread a corner's tangent, or a stop, over
+    the whole segment.
+    """
+    pts, speeds = path.points, path.speeds_m_s
+    out: list[FloatArray] = []
+    out_speeds: list[FloatArray] = []
+    for i in range(len(pts) - 1):
+        length = float(np.hypot(*(pts[i + 1] - pts[i])))
+        pieces = max(1, math.ceil(length / spacing_m))
+        f = np.arange(pieces)[:, None] / pieces
+        out.append(pts[i] + f * (pts[i + 1] - pts[i]))
+        out_speeds.append(np.full(pieces, speeds[i]))
+    out.append(pts[-1:])
+    return Path(points=np.vstack(out), speeds_m_s=np.concatenate(out_speeds))
+
+
+def _turn(d1: FloatArray, d2: FloatArray) -> float:
+    """The signed turn from direction ``d1`` to ``d2`` (clockwise, NED, positive)."""
+    return wrap_angle(math.atan2(d2[1], d2[0]) - math.atan2(d1[1], d1[0]))
+
+
+@dataclass(frozen=True)
+class PathProfile:
+    """Per-vertex geometry and speed limits of a path, worked out once at upload.
+
+    ``tangent_rad`` is the direction of travel at each vertex (the bisector of its two
+    segments; unwrapped, so that it interpolates along a segment), ``curvature_1_m``
+    that tangent's rate of change along each segment (clockwise positive), and
+    ``speed_m_s`` the speed profile at each vertex: the segment speeds, capped by the
+    lateral acceleration and turn-rate limits on the path's curvature, reached from
+    and to its neighbours within the acceleration and deceleration limits, and zero
+    at the end.
+    """
+
+    cumulative_m: FloatArray
+    tangent_rad: FloatArray
+    curvature_1_m: FloatArray
+    smoothed_curvature_1_m: FloatArray  # per vertex, the mean |curvature| over the window
+    speed_m_s: FloatArray
+    # the tangent and curvature the law feeds forward: the curvature's mean over the window
+    # (a ramp in and out of each corner, as a clothoid's, where the path steps to its arc)
+    # and the tangent that turns at that curvature, per vertex and per segment
+    eased_tangent_rad: FloatArray
+    eased_curvature_1_m: FloatArray
+
+
+def path_profile(path: Path, cfg: GuidanceConfig, turn_rate_limit_rad_s: float) -> PathProfile:
+    pts = path.points
+    d = np.diff(pts, axis=0)
+    lengths = np.hypot(d[:, 0], d[:, 1])
+    cum = np.concatenate([[0.0], np.cumsum(lengths)])
+    headings = np.arctan2(d[:, 1], d[:, 0])
+    # a zero-length segment has the heading of the one before it
+    for i in range(len(headings)):
+        if lengths[i] == 0.0:
+            headings[i] = headings[i - 1] if i > 0 else 0.0
+    headings = np.unwrap(headings)
+    tangent = np.concatenate([[headings[0]], (headings[:-1] + headings[1:]) / 2.0, [headings[-1]]])
+    safe = np.where(lengths > 0.0, lengths, 1.0)
+    curvature = np.where(lengths > 0.0, np.diff(tangent) / safe, 0.0)
+    smoothed = _window_mean(cum, curvature, CURVATURE_WINDOW_M, absolute=True)
+    signed = _window_mean(cum, curvature, CURVATURE_WINDOW_M, absolute=False)
+    eased_curvature = (signed[:-1] + signed[1:]) / 2.0
+    eased_tangent = tangent[0] + np.concatenate([[0.0], np.cumsum(eased_curvature * lengths)])
+    limit = np.concatenate(
+        [[path.speeds_m_s[0]], np.minimum(path.speeds_m_s[:-1], path.speeds_m_s[1:]), [0.0]]
+    )
+    limit = np.minimum(limit, cfg.max_speed_m_s)
+    bend = np.maximum(smoothed, 1e-9)
+    limit = np.minimum(limit, np.sqrt(cfg.lateral_accel_limit_m_s2 / bend))
+    limit = np.minimum(limit, 0.9 * turn_rate_limit_rad_s / bend)
+    speed = limit.copy()
+    for i in range(len(speed) - 2, -1, -1):  # brake into what follows
+        speed[i] = min(
+            speed[i], math.sqrt(speed[i + 1] ** 2 + 2.0 * cfg.decel_limit_m_s2 * lengths[i])
+        )
+    for i in range(1, len(speed)):  # and accelerate out of what went before
+        speed[i] = min(
+            speed[i], math.sqrt(speed[i - 1] ** 2 + 2.0 * cfg.accel_limit_m_s2 * lengths[i - 1])
+        )
+    return PathProfile(cum, tangent, curvature, smoothed, speed, eased_tangent, eased_curvature)
+
+
+def _window_mean(
+    cum: FloatArray, per_segment: FloatArray, window_m: float, absolute: bool
+) -> FloatArray:
+    """Per vertex, the mean of ``per_segment`` (or of its size) over ``window_m`` of path
+    centred on it (clipped at the path's ends)."""
+    values = np.abs(per_segment) if absolute else per_segment
+    # the integral along the path, sampled at each vertex
+    integral = np.concatenate([[0.0], np.cumsum(values * np.diff(cum))])
+    lo = np.clip(cum - window_m / 2.0, 0.0, cum[-1])
+    hi = np.clip(cum + window_m / 2.0, 0.0, cum[-1])
+    span = np.maximum(hi - lo, 1e-9)
+    mean: FloatArray = (np.interp(hi, cum, integral) - np.interp(lo, cum, integral)) / span
+    return mean
+
+
+def drivable(path: Path, cfg: GuidanceConfig, profile: PathProfile | None = None) -> str:
+    """Why the rover cannot drive ``path`` (filleted already), or ``""`` if it can."""
+    if np.any(path.speeds_m_s < 0.0):
+        return "a segment's speed is negative: paths are driven forward"
+    fastest = float(np.max(path.speeds_m_s))
+    if fastest > cfg.max_speed_m_s:
+        return (
+            f"a segment's speed {fastest:.2f} m/s is above the rover's limit "
+            f"{cfg.max_speed_m_s:.2f} m/s ([guidance] max_speed_m_s)"
+        )
+    if not np.any(path.speeds_m_s > 0.0):
+        return "every segment's speed is zero"
+    profile = profile or path_profile(path, cfg, math.inf)
+    tightest = int(np.argmax(profile.smoothed_curvature_1_m))
+    bend = float(profile.smoothed_curvature_1_m[tightest])
+    if bend > 1.0 / cfg.min_turn_radius_m * (1.0 + 1e-6):
+        return (
+            f"the path turns on a radius of {1.0 / bend:.2f} m "
+            f"at {profile.cumulative_m[tightest]:.1f} m along it; "
+            f"the rover's minimum is {cfg.min_turn_radius_m:.2f} m "
+            "([guidance] min_turn_radius_m; a vertex that turns back on itself cannot be rounded)"
+        )
+    return ""
+
+
+# (u - heading) of the command is kept within this: the heading reference turns the short
+# way to its command, and a larger offset would wrap and turn it the long way round
+MAX_COMMAND_OFFSET_RAD: Final = 1.5
+MIN_STRETCH: Final = 0.2  # the bound on 1 - curvature x cross-track (inside a tight turn)
+FINISH_TOLERANCE_M: Final = 0.05  # the end of a path is reached within this
+
+
+class LineOfSightFollower(PathFollower):
+    """Line-of-sight guidance with the path's curvature and speed profile fed forward.
+
+    It keeps its own copy of the inner loop's heading reference model (un-hedged, as
+    the controllers' own are when the actuators keep up) and commands the heading that
+    makes that model follow the desired heading. Only the measured position and speed
+    close the loop here: the heading the rover actually has is the inner loop's to
+    track, so that a fault in it shows as that loop's error, not as a command that
+    chases the rover.
+    """
+
+    def __init__(
+        self,
+        path: Path,
+        cfg: GuidanceConfig,
+        reference: ReferenceConfig,
+        search_segments: int = 40,
+    ) -> None:
+        path = densify(path)
+        super().__init__(path, search_segments=search_segments)
+        self.cfg = cfg
+        self.profile = path_profile(path, cfg, reference.turn_rate_limit_rad_s)
+        self._tangent = [float(v) for v in self.profile.eased_tangent_rad]
+        self._curvature = [float(v) for v in self.profile.eased_curvature_1_m]
+        self._speed2 = [float(v) ** 2 for v in self.profile.speed_m_s]
+        self._ref = HeadingReference(reference)
+        self._speed_ref = SpeedReference(reference)
+        self._ref_wn2 = reference.heading_wn_rad_s**2
+        self._ref_two_zeta_wn = 2.0 * reference.heading_zeta * reference.heading_wn_rad_s
+        self._speed_tau_s = reference.speed_tau_s
+        self._turn_accel_limit = reference.turn_accel_limit_rad_s2
+        self._wn2 = cfg.heading_wn_rad_s**2
+        self._two_zeta_wn = 2.0 * cfg.heading_zeta * cfg.heading_wn_rad_s
+        self._started = False
+        self._speed_command = 0.0
+        # the observer of (cross-track, progress, speed): see _observe
+        self._cross = self._along = self._speed = 0.0
+        self._cross_rate = self._along_rate = 0.0
+        self._filter_dt = -1.0
+        self._filter_gain = 0.0
+        self.curvature_1_m = 0.0
+        self.desired_heading_rad = 0.0
+        self.lookahead_m = cfg.lookahead_min_m
+
+    def follow(self, state: VehicleState, dt_s: float) -> Command:
+        seg, frac, cross = self._closest(state.north_m, state.east_m)
+        self._seg = seg
+        self.cross_track_m = cross
+        cum = self._cum_list
+        self.progress_m = cum[seg] + frac * (cum[seg + 1] - cum[seg])
+        speed = max(state.speed_m_s, 0.0)
+        if not self._started:
+            self._ref.reset(state.heading_rad, state.yaw_rate_rad_s)
+            self._speed_ref.reset(speed)
+            self._speed_command = speed
+            self._cross, self._along, self._speed = cross, self.progress_m, speed
+            self._started = True
+        else:
+            self._observe(cross, self.progress_m, speed, dt_s)
+        seg_here = self._segment_at(self._along)
+        speed_command = self._profile_speed(self._along, dt_s)
+        heading = self._heading_command(seg_here, dt_s)
+        if self.finished:
+            speed_command = 0.0
+        return command_of(speed_command, heading)
+
+    @property
+    def finished(self) -> bool:
+        # the speed reference's approach to the end is exponential: within this of it
+        return self.progress_m >= self._cum_list[-1] - FINISH_TOLERANCE_M
+
+    def _observe(self, cross_m: float, along_m: float, speed_m_s: float, dt_s: float) -> None:
+        """Cross-track, progress and speed, each predicted from the last tick's rates
+        (the reference's heading and the speed) and corrected by its measurement at
+        ``cross_track_filter_rad_s`` (complementary filters). The law's gains would put
+        the position's and speed's noise into the reference's turn acceleration, which
+        the inner loop feeds forward to the steering; the prediction keeps the phase."""
+        if dt_s != self._filter_dt:
+            self._filter_dt = dt_s
+            self._filter_gain = 1.0 - math.exp(-self.cfg.cross_track_filter_rad_s * dt_s)
+        gain = self._filter_gain
+        predicted = self._cross + self._cross_rate * dt_s
+        self._cross = predicted + gain * (cross_m - predicted)
+        predicted = self._along + self._along_rate * dt_s
+        self._along = predicted + gain * (along_m - predicted)
+        self._speed += gain * (speed_m_s - self._speed)
+
+    def _segment_at(self, distance_m: float) -> int:
+        cum = self._cum_list
+        return min(max(bisect.bisect_right(cum, distance_m) - 1, 0), len(cum) - 2)
+
+    def _profile_speed(self, along_m: float, dt_s: float) -> float:
+        """The profile's speed a reference lag ahead: ``V_d(s + V_ref tau)``.
+
+        The first-order speed reference ``tau V' = V_c - V`` lags its command by
+        ``tau``; to first order ``V_d(s + V tau) = V_d(s) + tau V_d'(t)``, the command
+        that makes the reference follow the profile, and it is never below zero: on the
+        last ``V tau`` of a stop it is zero, and the reference's decay from ``V`` covers
+        that distance. ``V_ref`` is the guidance's copy of the speed reference, driven by
+        these commands (noise-free, and without a filter's lag). A rover at rest is sent
+        on at the profile's speed where it is. The command also rises from the rover's
+        speed at the start no faster than the acceleration limit.
+        """
+        reference = self._speed_ref
+        command = self._profile_at(along_m + reference.speed_m_s * self._speed_tau_s)
+        ceiling = self._speed_command + self.cfg.accel_limit_m_s2 * dt_s
+        self._speed_command = command if command < ceiling else ceiling
+        reference.advance(self._speed_command, dt_s)
+        return self._speed_command
+
+    def _profile_at(self, distance_m: float) -> float:
+        """The speed profile at ``distance_m`` along the path (zero past its end); its
+        square is linear in distance between vertices (a constant acceleration)."""
+        cum = self._cum_list
+        if distance_m >= cum[-1]:
+            return 0.0
+        seg = self._segment_at(distance_m)
+        length = cum[seg + 1] - cum[seg]
+        frac = min(max((distance_m - cum[seg]) / length, 0.0), 1.0) if length > 0.0 else 0.0
+        v0, v1 = self._speed2[seg], self._speed2[seg + 1]
+        return math.sqrt(max(v0 + frac * (v1 - v0), 0.0))
+
+    def _heading_command(self, seg: int, dt_s: float) -> float:
+        """The heading command that gives the reference the desired heading's dynamics.
+
+        With ``D`` the lookahead, ``e`` the cross-track (right positive) and ``theta``
+        the reference's heading less the tangent, the desired heading and its
+        derivatives are (the rover on its reference; ``s`` the progress)::
+
+            psi_d   = tangent - atan(e / D)
+            e'      = V sin(theta),  s' = V cos(theta) / (1 - kappa e)
+            psi_d'  = kappa s' - D e' / (D^2 + e^2)
+            psi_d'' = -D e'' / (D^2 + e^2) + 2 e D e'^2 / (D^2 + e^2)^2
+            e''     = V cos(theta) (r - kappa s')
+
+        The reference is asked for ``psi'' = wn^2 (psi_d - psi) + 2 zeta wn (psi_d' - r) +
+        psi_d''`` (clamped to its turn-acceleration limit), which its own law
+        ``psi'' = wn_r^2 (u - psi) - 2 zeta_r wn_r r`` gives for the command ``u``.
+        """
+        ref = self._ref
+        psi, rate = ref.heading_rad, ref.yaw_rate_rad_s
+        cum, tangents = self._cum_list, self._tangent
+        length = cum[seg + 1] - cum[seg]
+        frac = min(max((self._along - cum[seg]) / length, 0.0), 1.0) if length > 0.0 else 0.0
+        tangent = tangents[seg] + frac * (tangents[seg + 1] - tangents[seg])
+        kappa = self._curvature[seg]
+        v, cross = self._speed, self._cross
+        cfg = self.cfg
+        d = min(max(v * cfg.lookahead_time_s, cfg.lookahead_min_m), cfg.lookahead_max_m)
+        theta = wrap_angle(psi - tangent)
+        cos_t, sin_t = math.cos(theta), math.sin(theta)
+        stretch = 1.0 - kappa * cross
+        s_dot = v * cos_t / (stretch if stretch > MIN_STRETCH else MIN_STRETCH)
+        e_dot = v * sin_t
+        self._cross_rate, self._along_rate = e_dot, s_dot
+        denom = d * d + cross * cross
+        desired = tangent - math.atan(cross / d)
+        desired_rate = kappa * s_dot - d * e_dot / denom
+        e_ddot = v * cos_t * (rate - kappa * s_dot)
+        desired_accel = -d * e_ddot / denom + 2.0 * cross * d * e_dot * e_dot / (denom * denom)
+        accel = (
+            self._wn2 * wrap_angle(desired - psi)
+            + self._two_zeta_wn * (desired_rate - rate)
+            + desired_accel
+        )
+        limit = self._turn_accel_limit
+        accel = -limit if accel < -limit else limit if accel > limit else accel
+        offset = (accel + self._ref_two_zeta_wn * rate) / self._ref_wn2
+        offset = (
+            -MAX_COMMAND_OFFSET_RAD
+            if offset < -MAX_COMMAND_OFFSET_RAD
+            else MAX_COMMAND_OFFSET_RAD
+            if offset > MAX_COMMAND_OFFSET_RAD
+            else offset
+        )
+        command = wrap_angle(psi + offset)
+        ref.advance(command, dt_s)
+        self.curvature_1_m = kappa
+        self.desired_heading_rad = wrap_angle(desired)
+        self.lookahead_m = d
+        self.target = self._point_at(self.progress_m + d)
+        return command
+
+
+def make_follower(
+    path: Path,
+    cfg: GuidanceConfig,
+    reference: ReferenceConfig,
+    pure_pursuit_lookahead_m: float = 2.0,
+) -> PathFollower:
+    """The follower ``cfg.law`` names, for ``path`` as it is (fillet it first)."""
+    if cfg.law is GuidanceLaw.PURE_PURSUIT:
+        return PathFollower(
+            path, pure_pursuit_lookahead_m, stop_distance_m=cfg.pure_pursuit_stop_distance_m
+        )
+    return LineOfSightFollower(path, cfg, reference)

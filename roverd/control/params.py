@@ -165,3 +165,44 @@ class ControllerConfig(_Frozen):
     adaptation: AdaptationConfig = AdaptationConfig()
     actuators: ActuatorConfig = ActuatorConfig()
     baseline: BaselineConfig = BaselineConfig()
+
+
+class GuidanceLaw(StrEnum):
+    LINE_OF_SIGHT = "line-of-sight"
+    PURE_PURSUIT = "pure-pursuit"
+
+
+class GuidanceConfig(_Frozen):
+    """Path guidance (``[guidance]``): the law, its gains and the speed profile's limits.
+
+    The line-of-sight law aims at a point ``lookahead_time_s`` of travel ahead on
+    the path (at least ``lookahead_min_m``, at most ``lookahead_max_m``) and
+    shapes the heading reference's response toward it as a second-order system
+    of ``heading_wn_rad_s`` and ``heading_zeta`` (docs/guidance.md derives the
+    limits). Pure pursuit is the older law, kept as a baseline.
+    """
+
+    law: GuidanceLaw = GuidanceLaw.LINE_OF_SIGHT
+    lookahead_time_s: Positive = 0.8
+    lookahead_min_m: Positive = 1.0
+    lookahead_max_m: Positive = 6.0
+    heading_wn_rad_s: Annotated[float, Field(gt=0.0, le=5.0)] = 1.2
+    heading_zeta: Annotated[float, Field(ge=0.5, le=3.0)] = 1.0
+    # the cross-track observer's bandwidth: the measured position corrects a prediction
+    # from the reference's heading at this rate, which filters the position noise above it
+    cross_track_filter_rad_s: Annotated[float, Field(gt=0.0, le=100.0)] = 3.0
+    lateral_accel_limit_m_s2: Positive = 1.0
+    accel_limit_m_s2: Positive = 0.5
+    decel_limit_m_s2: Positive = 0.5
+    max_speed_m_s: Annotated[float, Field(gt=0.0, le=6.0)] = 3.0
+    corner_radius_m: Positive = 2.0  # the fillet put at each sharp vertex of a path
+    min_turn_radius_m: Positive = 1.5  # a path that turns tighter is refused
+    pure_pursuit_stop_distance_m: Positive = 2.0
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Self:
+        if self.lookahead_max_m < self.lookahead_min_m:
+            raise ValueError("lookahead_max_m must be at least lookahead_min_m")
+        if self.corner_radius_m < self.min_turn_radius_m:
+            raise ValueError("corner_radius_m must be at least min_turn_radius_m")
+        return self

@@ -23,8 +23,10 @@ import numpy as np
 import structlog
 
 from roverd.commands import Parsed
+from roverd.config import RoverConfig
 from roverd.control.adaptive import AdaptiveController
-from roverd.control.guidance import Path
+from roverd.control.guidance import Path, drivable, fillet_corners
+from roverd.control.params import GuidanceLaw
 from roverd.control.types import Command
 from roverd.loop.authority import Authority, Refusal
 from roverd.loop.modes import DRIVING, Event
@@ -53,6 +55,7 @@ class DispatchTarget(Protocol):
     """What a command may read and set on the rover (the rover satisfies this); the next
     tick reads what it leaves."""
 
+    cfg: RoverConfig
     authority: Authority
     controller: AdaptiveController
     counters: Counters
@@ -230,6 +233,17 @@ class CommandDispatch:
             return False, f"invalid path: {err}"
         if path.length_m < MIN_PATH_LENGTH_M:
             return False, "invalid path: shorter than 0.5 m"
+        guidance = rover.cfg.guidance
+        if guidance.law is GuidanceLaw.LINE_OF_SIGHT:
+            path = fillet_corners(path, guidance.corner_radius_m)
+            reason = drivable(path, guidance)
+            if reason:
+                return False, f"path cannot be driven: {reason}"
         rover.path, rover.lookahead_m = path, cmd.lookahead_m
-        log.info("path uploaded", points=len(cmd.points), length_m=round(path.length_m, 1))
+        log.info(
+            "path uploaded",
+            points=len(cmd.points),
+            length_m=round(path.length_m, 1),
+            guidance=str(guidance.law),
+        )
         return True, ""

@@ -19,7 +19,7 @@ from roverd.commands import Parsed
 from roverd.config import RoverConfig
 from roverd.control.adaptive import AdaptiveController
 from roverd.control.allocation import Allocator
-from roverd.control.guidance import Path, PathFollower
+from roverd.control.guidance import Path, PathFollower, make_follower
 from roverd.control.mathutil import all_finite
 from roverd.control.types import NEUTRAL, ActuatorOutputs, Command, Diagnostics, VehicleState
 from roverd.log.flightlog import FlightRecorder
@@ -257,7 +257,9 @@ class Rover:
             self.manual_setpoint = (0.0, 0.0)
             self.manual_allocator.reset(self.outputs)
         elif mode is Mode.PATH and self.path is not None:
-            self.follower = PathFollower(self.path, self.lookahead_m)
+            self.follower = make_follower(
+                self.path, self.cfg.guidance, self.cfg.controller.reference, self.lookahead_m
+            )
         if mode in CONTROLLED:
             self.controller.reset(state)
 
@@ -402,7 +404,7 @@ class Rover:
         if follower is None:
             self.transition(Event.HOLD, now_s, why="no path")
             return NEUTRAL
-        command = follower.update(state.north_m, state.east_m)
+        command = follower.follow(state, dt)
         if path_complete(follower.finished, state.speed_m_s):
             self.transition(Event.HOLD, now_s, why="path complete")
         return self._controlled(state, command, dt)

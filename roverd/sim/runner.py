@@ -24,10 +24,20 @@ from numpy.typing import NDArray
 from roverd.config import ControllerConfig, RoverConfig
 from roverd.control.allocation import Allocator
 from roverd.control.factory import Controller, ControllerKind, make_controller
-from roverd.control.guidance import Path, PathFollower, rounded_rectangle
+from roverd.control.guidance import (
+    Path,
+    PathFollower,
+    drivable,
+    fillet_corners,
+    make_follower,
+    path_profile,
+    rounded_rectangle,
+)
 from roverd.control.mathutil import FloatArray
+from roverd.control.params import GuidanceConfig, GuidanceLaw, ReferenceConfig
 from roverd.control.reference import HeadingReference, SpeedReference
 from roverd.control.types import NEUTRAL, Command, Diagnostics, StepResult, VehicleState
+from roverd.errors import ScenarioError
 from roverd.log.flightlog import FlightRecorder
 from roverd.log.logformat import diagnostics_fields, state_fields
 from roverd.loop.hold import HoldLatch, path_complete
@@ -103,6 +113,24 @@ def build_path(spec: PathSpec) -> Path:
     )
 
 
+def scenario_follower(scenario: Scenario, reference: ReferenceConfig) -> PathFollower:
+    """The scenario's path and guidance law, as the daemon makes them from an upload.
+
+    Pure pursuit drives the path as it is (the older law, unchanged); line of sight
+    drives it with its sharp corners filleted, and refuses one the rover cannot drive.
+    """
+    assert scenario.path is not None
+    path = build_path(scenario.path)
+    guidance = scenario.guidance
+    if guidance.law is GuidanceLaw.PURE_PURSUIT:
+        return PathFollower(path, scenario.path.lookahead_m)
+    path = fillet_corners(path, guidance.corner_radius_m)
+    reason = drivable(path, guidance)
+    if reason:
+        raise ScenarioError(f"{scenario.name}: [path] cannot be driven: {reason}")
+    return make_follower(path, guidance, reference)
+
+
 class CommandSchedule:
     """Piecewise-constant commands from the scenario's ``[[commands]]``."""
 
@@ -145,7 +173,7 @@ TRACE_ROW = (
     "t_s", "north_m", "east_m", "speed_m_s", "heading_rad", "yaw_rate_rad_s",
     "speed_cmd_m_s", "heading_cmd_rad", "speed_ref_m_s", "heading_ref_rad",
     "yaw_rate_ref_rad_s", "outputs", "_o1", "_o2", "_o3", "saturated",
-    "weight_norm_speed", "weight_norm_yaw", "cross_track_m", "holding",
+    "weight_norm_speed", "weight_norm_yaw", "cross_track_m", "progress_m", "holding",
 )  # fmt: skip
 
 
@@ -171,6 +199,7 @@ class Trace:
     weight_norm_speed: FloatArray
     weight_norm_yaw: FloatArray
     cross_track_m: FloatArray
+    progress_m: FloatArray  # along the path (0 without one)
     holding: NDArray[np.bool_]  # in HOLD after the path's end (standstill, not tracking)
     path_points: FloatArray | None = None
 
@@ -276,6 +305,64 @@ def standstill_metrics(tr: Trace) -> dict[str, float]:
     }
 
 
+ON_LINE_M = 0.1  # "onto the line": within this of it
+ON_LINE_HOLD_S = 3.0  # ... and staying there this long
+OFFSET_START_M = 0.5  # a start farther off the line than this is judged for its overshoot
+CORNER_CURVATURE_1_M = 0.05  # a corner: the path's mean curvature above this (20 m radius)
+CORNER_AFTER_M = 2.0  # a corner's overshoot is judged to this far past its end
+
+
+def path_metrics(tr: Trace, path: Path, guidance: GuidanceConfig) -> dict[str, float]:
+    """How the rover drove the path: convergence onto it, overshoot, corners.
+
+    - ``converge_s``: the first time from which the cross-track stays within 0.1 m
+      for 3 s (NaN if it never does);
+    - ``start_overshoot_m``: from a start more than 0.5 m off the line, the farthest
+      the rover goes past it on the other side (NaN from a start on the line);
+    - ``corner_overshoot_m``: the farthest outside a corner the rover goes, in the
+      corner and up to 2 m past its end (0 if the path has no corner).
+    """
+    tracking = tr.tracking
+    cross = tr.cross_track_m
+    dt = float(tr.t_s[1] - tr.t_s[0]) if len(tr.t_s) > 1 else 0.0
+    out: dict[str, float] = {"converge_s": _converge_s(tr.t_s, cross, tracking, dt)}
+    start = float(cross[0]) if len(cross) else 0.0
+    if abs(start) > OFFSET_START_M:
+        out["start_overshoot_m"] = float(max(0.0, np.max(-math.copysign(1.0, start) * cross)))
+    else:
+        out["start_overshoot_m"] = float("nan")
+    profile = path_profile(path, guidance, math.inf)
+    cum = profile.cumulative_m
+    # the signed mean curvature around each tick's point of the path
+    signed = np.interp(tr.progress_m, cum[:-1], profile.curvature_1_m)
+    bend = np.interp(tr.progress_m, cum, profile.smoothed_curvature_1_m)
+    in_corner = bend > CORNER_CURVATURE_1_M
+    # and the ticks up to CORNER_AFTER_M past each corner's end keep that corner's sign
+    sign = np.zeros_like(signed)
+    last_sign, last_end = 0.0, -math.inf
+    for k in range(len(sign)):
+        if in_corner[k]:
+            last_sign, last_end = math.copysign(1.0, signed[k]), float(tr.progress_m[k])
+            sign[k] = last_sign
+        elif tr.progress_m[k] - last_end <= CORNER_AFTER_M:
+            sign[k] = last_sign
+    outward = -sign * cross  # right-positive cross-track: outside a right turn is left
+    judged = tracking & (sign != 0.0)
+    out["corner_overshoot_m"] = float(max(0.0, np.max(outward[judged]))) if judged.any() else 0.0
+    return out
+
+
+def _converge_s(t: FloatArray, cross: FloatArray, tracking: NDArray[np.bool_], dt: float) -> float:
+    near = (np.abs(cross) <= ON_LINE_M) & tracking
+    need = max(1, round(ON_LINE_HOLD_S / dt)) if dt > 0.0 else 1
+    run = 0
+    for k in range(len(near)):
+        run = run + 1 if near[k] else 0
+        if run >= need:
+            return float(t[k - need + 1])
+    return float("nan")
+
+
 def compute_metrics(tr: Trace, has_path: bool, window_s: float) -> dict[str, Any]:
     tracking = tr.tracking
     metrics: dict[str, Any] = _error_metrics(tr, tracking, has_path)
@@ -375,11 +462,7 @@ def run_scenario(
     sensor = NavSensor(
         SensorParams(**scenario.sensor.model_dump()), np.random.default_rng(scenario.seed)
     )
-    follower = (
-        PathFollower(build_path(scenario.path), scenario.path.lookahead_m)
-        if scenario.path
-        else None
-    )
+    follower = scenario_follower(scenario, cfg.reference) if scenario.path else None
     schedule = CommandSchedule(scenario) if scenario.commands else None
     hold = HoldLatch(failsafe.hold_stop_speed_m_s, failsafe.hold_settle_s)
     holding = False
@@ -419,7 +502,7 @@ def run_scenario(
         x = plant_values()
         meas = measure(x)
         was_holding = holding
-        cross_track = 0.0
+        cross_track = progress = 0.0
         if (
             watch is not None
             and not report.estop_reason
@@ -434,8 +517,8 @@ def run_scenario(
             result = neutral if hold.update(meas.speed_m_s, t) else ctrl.step(meas, cmd, dt)
         else:
             if follower is not None:
-                cmd = follower.update(meas.north_m, meas.east_m)
-                cross_track = follower.cross_track_m
+                cmd = follower.follow(meas, dt)
+                cross_track, progress = follower.cross_track_m, follower.progress_m
                 if path_complete(follower.finished, meas.speed_m_s):
                     holding = True  # as the daemon: this tick still PATH, HOLD from the next
                     hold.enter(meas.heading_rad)
@@ -455,7 +538,7 @@ def run_scenario(
                 yard_heading.heading_rad, yard_heading.yaw_rate_rad_s,
                 outputs[0], outputs[1], outputs[2], outputs[3],
                 d.throttle_saturated or d.steer_saturated, d.weight_norm_speed,
-                d.weight_norm_yaw, cross_track, was_holding,
+                d.weight_norm_yaw, cross_track, progress, was_holding,
             )
         )  # fmt: skip
         if recorder is not None:
@@ -475,6 +558,8 @@ def run_scenario(
     if follower is not None:
         tr.path_points = follower.path.points
     metrics = compute_metrics(tr, follower is not None, window_s)
+    if follower is not None:
+        metrics.update(path_metrics(tr, follower.path, scenario.guidance))
     metrics.update(report.metrics(tr, n))
     metrics["realtime_factor"] = scenario.duration_s / wall if wall > 0 else math.inf
     return RunResult(scenario.name, label, tr, metrics)

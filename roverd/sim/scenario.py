@@ -21,6 +21,7 @@ from roverd.config import (
     format_validation_error,
     read_toml,
 )
+from roverd.control.params import GuidanceConfig
 from roverd.errors import ConfigError, ScenarioError
 from roverd.sim.plants import CHANNEL_NAMES
 from roverd.sim.sysid import MANOEUVRES
@@ -147,6 +148,8 @@ class Scenario(_Strict):
     faults: list[FaultSpec] = Field(default_factory=list)
     commands: list[CommandStep] = Field(default_factory=list)
     path: PathSpec | None = None
+    # the path's guidance law and its limits, as the daemon's [guidance] table
+    guidance: GuidanceConfig = GuidanceConfig()
     manual: list[ManualStep] = Field(default_factory=list)
     # the daemon's identification manoeuvres (roverd/sim/sysid.py MANOEUVRES), one after the other
     manoeuvres: list[str] = Field(default_factory=list)

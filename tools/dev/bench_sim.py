@@ -36,7 +36,6 @@ import numpy as np
 
 from roverd import native
 from roverd.config import RoverConfig
-from roverd.control.guidance import PathFollower
 from roverd.control.reference import HeadingReference, SpeedReference
 from roverd.control.types import (
     NEUTRAL,
@@ -51,9 +50,9 @@ from roverd.sim.runner import (
     Controller,
     ControllerKind,
     Trace,
-    build_path,
     make_controller,
     run_scenario,
+    scenario_follower,
 )
 from roverd.sim.scenario import Scenario, load_scenario
 from roverd.sim.sensors import NavSensor, SensorParams
@@ -102,8 +101,8 @@ def time_parts(scenario: Scenario) -> dict[str, float]:
         "sensor model": _per_call_us(lambda: sensor.measure(plant.state)),
     }
     if scenario.path is not None:
-        follower = PathFollower(build_path(scenario.path), scenario.path.lookahead_m)
-        out["path follower"] = _per_call_us(lambda: follower.update(meas.north_m, meas.east_m))
+        follower = scenario_follower(scenario, scenario.controller_config(None).reference)
+        out["path follower"] = _per_call_us(lambda: follower.follow(meas, 0.01))
     return out
 
 
@@ -121,7 +120,7 @@ def timed_loop(scenario: Scenario, controller: Controller) -> tuple[dict[str, fl
     faults = FaultSchedule(scenario.faults)
     params = SensorParams(**scenario.sensor.model_dump())
     sensor = NavSensor(params, np.random.default_rng(scenario.seed))
-    follower = PathFollower(build_path(scenario.path), scenario.path.lookahead_m)
+    follower = scenario_follower(scenario, cfg.reference)
     hold = HoldLatch(failsafe.hold_stop_speed_m_s, failsafe.hold_settle_s)
     neutral = StepResult(NEUTRAL, Diagnostics())
     yard_speed, yard_heading = SpeedReference(cfg.reference), HeadingReference(cfg.reference)
@@ -139,13 +138,13 @@ def timed_loop(scenario: Scenario, controller: Controller) -> tuple[dict[str, fl
         x = plant.values()
         meas = sensor.measure(x)
         t1 = clock()
-        was_holding, cross_track, stepping = holding, 0.0, True
+        was_holding, cross_track, progress, stepping = holding, 0.0, 0.0, True
         if holding:
             cmd = Command(0.0, hold.heading_rad)
             stepping = not hold.update(meas.speed_m_s, t)
         else:
-            cmd = follower.update(meas.north_m, meas.east_m)
-            cross_track = follower.cross_track_m
+            cmd = follower.follow(meas, dt)
+            cross_track, progress = follower.cross_track_m, follower.progress_m
             if path_complete(follower.finished, meas.speed_m_s):
                 holding = True
                 hold.enter(meas.heading_rad)
@@ -159,7 +158,7 @@ def timed_loop(scenario: Scenario, controller: Controller) -> tuple[dict[str, fl
                 t, x[0], x[1], x[2], x[3], x[4], cmd.speed_m_s, cmd.heading_rad,
                 yard_speed.speed_m_s, yard_heading.heading_rad, yard_heading.yaw_rate_rad_s,
                 out[0], out[1], out[2], out[3], d.throttle_saturated or d.steer_saturated,
-                d.weight_norm_speed, d.weight_norm_yaw, cross_track, was_holding,
+                d.weight_norm_speed, d.weight_norm_yaw, cross_track, progress, was_holding,
             )
         )  # fmt: skip
         t4 = clock()
