@@ -82,6 +82,10 @@ def test_the_shipped_suite_covers_every_class_on_both_plants() -> None:
         "throttle-stuck",
         "steer-delay",
         "grip-loss",
+        # the guidance's: the paper's path, a fault on it, a start off the line
+        "paper-path",
+        "rear-steer-stuck-path",
+        "offset-start",
     ]
     for cls in classes:
         for plant in ("nonlinear", "mujoco"):

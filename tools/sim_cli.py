@@ -17,10 +17,12 @@ from pathlib import Path
 from typing import Any
 
 from roverd.config import RoverConfig, load_rover_config
+from roverd.control.params import GuidanceLaw
 from roverd.errors import ConfigError
 from roverd.log.flightlog import FlightRecorder
 from roverd.sim.runner import ControllerKind, RunResult, run_scenario
 from roverd.sim.scenario import Scenario, load_scenario
+from roverd.sim.suite import with_guidance_law
 from roverd.tools.flightlog_fixtures import sim_recorder
 
 SUMMARY_KEYS = (
@@ -28,6 +30,10 @@ SUMMARY_KEYS = (
     ("rms_heading_error_rad", "heading err rad"),
     ("rms_yaw_rate_error_rad_s", "yaw-rate err rad/s"),
     ("rms_cross_track_m", "cross-track m"),
+    ("max_cross_track_m", "max cross-track m"),
+    ("converge_s", "onto the line s"),
+    ("start_overshoot_m", "start overshoot m"),
+    ("corner_overshoot_m", "corner overshoot m"),
     ("speed_sign_reversals", "reversals"),
     ("standstill_drift_m", "standstill drift m"),
     ("standstill_heading_change_rad", "standstill turn rad"),
@@ -55,6 +61,11 @@ def _parser() -> argparse.ArgumentParser:
     )
     run.add_argument(
         "--json", action="store_true", help="print metrics as JSON (one object per controller)"
+    )
+    run.add_argument(
+        "--guidance",
+        choices=[law.value for law in GuidanceLaw],
+        help="guidance law for the path (default: the scenario's [guidance], line-of-sight)",
     )
     run.add_argument(
         "--window", type=float, default=100.0, help="window length for per-window errors [s]"
@@ -86,6 +97,11 @@ def _parser() -> argparse.ArgumentParser:
     suite.add_argument(
         "--json", action="store_true", help="print the summary and every run as one JSON object"
     )
+    suite.add_argument(
+        "--guidance",
+        choices=[law.value for law in GuidanceLaw],
+        help="guidance law for the path (default: the scenario's [guidance], line-of-sight)",
+    )
     return parser
 
 
@@ -99,7 +115,7 @@ def _suite(args: argparse.Namespace) -> int:
     if not paths:
         print(f"roverd-sim: no closed-loop scenarios in {args.folder}", file=sys.stderr)
         return 2
-    all_cases = suite.cases(paths, args.seeds, args.duration, args.config)
+    all_cases = suite.cases(paths, args.seeds, args.duration, args.config, args.guidance)
     wall0 = time.perf_counter()
     done = [0]
 
@@ -176,6 +192,8 @@ def controllers_to_run(choice: str, scenario: Scenario) -> list[ControllerKind]:
 def _run(args: argparse.Namespace) -> int:
     rover: RoverConfig | None = load_rover_config(args.config) if args.config else None
     scenario = load_scenario(args.scenario)
+    if args.guidance:
+        scenario = with_guidance_law(scenario, args.guidance)
     kinds = controllers_to_run(args.controller, scenario)
     results = []
     for kind in kinds:

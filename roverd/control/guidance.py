@@ -314,6 +314,9 @@ FILLET_SPACING_M: Final = 0.25  # the fillet arc's points
 # path: a rover cannot follow a curvature that lasts less, and one vertex of a polyline
 # concentrates its turn on a point.
 CURVATURE_WINDOW_M: Final = 1.0
+# The share of the reference's turn-rate limit a corner's speed may ask (V x curvature):
+# the rest is left to the cross-track correction.
+TURN_RATE_SHARE: Final = 0.7
 
 
 def fillet_corners(path: Path, radius_m: float) -> Path:
@@ -438,7 +441,7 @@ def path_profile(path: Path, cfg: GuidanceConfig, turn_rate_limit_rad_s: float) 
     limit = np.minimum(limit, cfg.max_speed_m_s)
     bend = np.maximum(smoothed, 1e-9)
     limit = np.minimum(limit, np.sqrt(cfg.lateral_accel_limit_m_s2 / bend))
-    limit = np.minimum(limit, 0.9 * turn_rate_limit_rad_s / bend)
+    limit = np.minimum(limit, TURN_RATE_SHARE * turn_rate_limit_rad_s / bend)
     speed = limit.copy()
     for i in range(len(speed) - 2, -1, -1):  # brake into what follows
         speed[i] = min(

@@ -183,11 +183,11 @@ class GuidanceConfig(_Frozen):
     """
 
     law: GuidanceLaw = GuidanceLaw.LINE_OF_SIGHT
-    lookahead_time_s: Positive = 0.8
+    lookahead_time_s: Positive = 0.6
     lookahead_min_m: Positive = 1.0
     lookahead_max_m: Positive = 6.0
-    heading_wn_rad_s: Annotated[float, Field(gt=0.0, le=5.0)] = 1.2
-    heading_zeta: Annotated[float, Field(ge=0.5, le=3.0)] = 1.0
+    heading_wn_rad_s: Annotated[float, Field(gt=0.0, le=5.0)] = 1.4
+    heading_zeta: Annotated[float, Field(ge=0.5, le=3.0)] = 0.8
     # the cross-track observer's bandwidth: the measured position corrects a prediction
     # from the reference's heading at this rate, which filters the position noise above it
     cross_track_filter_rad_s: Annotated[float, Field(gt=0.0, le=100.0)] = 3.0

@@ -72,9 +72,13 @@ __all__ = [
     "build_path",
     "compute_metrics",
     "count_sign_reversals",
+    "judge_on_path",
     "make_controller",
+    "path_metrics",
     "run_scenario",
+    "scenario_follower",
     "sim_tick_record",
+    "true_cross_track_m",
 ]
 
 
@@ -198,7 +202,7 @@ class Trace:
     saturated: FloatArray
     weight_norm_speed: FloatArray
     weight_norm_yaw: FloatArray
-    cross_track_m: FloatArray
+    cross_track_m: FloatArray  # of the true position (judge_on_path); the follower's until then
     progress_m: FloatArray  # along the path (0 without one)
     holding: NDArray[np.bool_]  # in HOLD after the path's end (standstill, not tracking)
     path_points: FloatArray | None = None
@@ -326,11 +330,6 @@ def path_metrics(tr: Trace, path: Path, guidance: GuidanceConfig) -> dict[str, f
     cross = tr.cross_track_m
     dt = float(tr.t_s[1] - tr.t_s[0]) if len(tr.t_s) > 1 else 0.0
     out: dict[str, float] = {"converge_s": _converge_s(tr.t_s, cross, tracking, dt)}
-    start = float(cross[0]) if len(cross) else 0.0
-    if abs(start) > OFFSET_START_M:
-        out["start_overshoot_m"] = float(max(0.0, np.max(-math.copysign(1.0, start) * cross)))
-    else:
-        out["start_overshoot_m"] = float("nan")
     profile = path_profile(path, guidance, math.inf)
     cum = profile.cumulative_m
     # the signed mean curvature around each tick's point of the path
@@ -349,7 +348,52 @@ def path_metrics(tr: Trace, path: Path, guidance: GuidanceConfig) -> dict[str, f
     outward = -sign * cross  # right-positive cross-track: outside a right turn is left
     judged = tracking & (sign != 0.0)
     out["corner_overshoot_m"] = float(max(0.0, np.max(outward[judged]))) if judged.any() else 0.0
+    # a start off the line: how far past it the rover swings before the first corner
+    start = float(cross[0]) if len(cross) else 0.0
+    before_corner = tracking & (np.cumsum(sign != 0.0) == 0)
+    if abs(start) > OFFSET_START_M and before_corner.any():
+        past = -math.copysign(1.0, start) * cross[before_corner]
+        out["start_overshoot_m"] = float(max(0.0, np.max(past)))
+    else:
+        out["start_overshoot_m"] = float("nan")
     return out
+
+
+def judge_on_path(tr: Trace, path: Path) -> None:
+    """Give the trace its path, and the cross-track of the true position (the follower
+    saw the measured one's): the path metrics judge where the rover was."""
+    tr.path_points = path.points
+    tr.cross_track_m = true_cross_track_m(tr, path)
+
+
+def true_cross_track_m(tr: Trace, path: Path, reach: int = 8) -> FloatArray:
+    """The cross-track of the rover's true position (the trace's is the measured one's).
+
+    Each tick is judged against the segments within ``reach`` of the one its
+    follower was on (the measured progress), so that a path that crosses itself is
+    judged where the rover is on it, as the follower does.
+    """
+    pts = path.points
+    cum = np.concatenate([[0.0], np.cumsum(path.segment_lengths_m)])
+    n_seg = len(pts) - 1
+    here = np.clip(np.searchsorted(cum, tr.progress_m, side="right") - 1, 0, n_seg - 1)
+    best = np.full(len(here), np.inf)
+    signed = np.zeros(len(here))
+    p = np.stack([tr.north_m, tr.east_m], axis=1)
+    for offset in range(-reach, reach + 1):
+        seg = np.clip(here + offset, 0, n_seg - 1)
+        a, b = pts[seg], pts[seg + 1]
+        ab = b - a
+        length2 = np.einsum("ij,ij->i", ab, ab)
+        ap = p - a
+        frac = np.clip(np.einsum("ij,ij->i", ap, ab) / np.where(length2 > 0.0, length2, 1.0), 0, 1)
+        off = ap - frac[:, None] * ab
+        dist = np.hypot(off[:, 0], off[:, 1])
+        closer = dist < best
+        best = np.where(closer, dist, best)
+        cross = ab[:, 0] * off[:, 1] - ab[:, 1] * off[:, 0]  # right of travel positive (NED)
+        signed = np.where(closer, np.copysign(dist, cross), signed)
+    return signed
 
 
 def _converge_s(t: FloatArray, cross: FloatArray, tracking: NDArray[np.bool_], dt: float) -> float:
@@ -556,7 +600,7 @@ def run_scenario(
     wall = time.perf_counter() - wall0
     tr = Trace.from_rows(rows, n)
     if follower is not None:
-        tr.path_points = follower.path.points
+        judge_on_path(tr, follower.path)
     metrics = compute_metrics(tr, follower is not None, window_s)
     if follower is not None:
         metrics.update(path_metrics(tr, follower.path, scenario.guidance))

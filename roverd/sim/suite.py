@@ -21,6 +21,7 @@ from statistics import median
 from typing import Any
 
 from roverd.config import load_rover_config
+from roverd.control.params import GuidanceLaw
 from roverd.sim.runner import ControllerKind, recovery_time_s, run_scenario
 from roverd.sim.scenario import Scenario, load_scenario
 
@@ -30,6 +31,10 @@ KEPT_METRICS = (
     "rms_heading_error_rad",
     "rms_yaw_rate_error_rad_s",
     "rms_cross_track_m",
+    "max_cross_track_m",
+    "converge_s",
+    "start_overshoot_m",
+    "corner_overshoot_m",
     "speed_sign_reversals",
     "min_speed_m_s",
     "saturation_fraction",
@@ -57,6 +62,7 @@ class Case:
     seed: int
     duration_s: float | None = None  # shorten every scenario (for tests)
     config_path: str | None = None  # rover config whose [controller] the scenarios start from
+    guidance: str | None = None  # the guidance law for every scenario (else each one's own)
 
 
 def discover(folder: Path) -> list[Path]:
@@ -69,6 +75,7 @@ def cases(
     seeds: int,
     duration_s: float | None = None,
     config_path: Path | None = None,
+    guidance: str | None = None,
 ) -> list[Case]:
     """Every controller on every scenario with seeds ``seed, seed + 1, ...`` of each."""
     config = str(config_path) if config_path else None
@@ -77,7 +84,8 @@ def cases(
         base = load_scenario(path).seed
         for kind in ControllerKind:
             out.extend(
-                Case(str(path), kind.value, base + i, duration_s, config) for i in range(seeds)
+                Case(str(path), kind.value, base + i, duration_s, config, guidance)
+                for i in range(seeds)
             )
     return out
 
@@ -86,7 +94,15 @@ def _load(case: Case) -> Scenario:
     scenario = load_scenario(Path(case.scenario_path)).with_seed(case.seed)
     if case.duration_s is not None:
         scenario = scenario.model_copy(update={"duration_s": case.duration_s})
+    if case.guidance is not None:
+        scenario = with_guidance_law(scenario, case.guidance)
     return scenario
+
+
+def with_guidance_law(scenario: Scenario, law: str) -> Scenario:
+    """``scenario`` driven with guidance law ``law`` (its other [guidance] keys kept)."""
+    guidance = scenario.guidance.model_copy(update={"law": GuidanceLaw(law)})
+    return scenario.model_copy(update={"guidance": guidance})
 
 
 def run_case(case: Case) -> dict[str, Any]:

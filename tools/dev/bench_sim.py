@@ -50,6 +50,7 @@ from roverd.sim.runner import (
     Controller,
     ControllerKind,
     Trace,
+    judge_on_path,
     make_controller,
     run_scenario,
     scenario_follower,
@@ -170,7 +171,9 @@ def timed_loop(scenario: Scenario, controller: Controller) -> tuple[dict[str, fl
         for i, (a, b) in enumerate(((t0, t1), (t1, t2), (t2, t3), (t3, t4), (t4, t5), (t5, t6))):
             spent[i] += b - a
     pieces = {name: ns / n / 1000.0 for name, ns in zip(LOOP_PIECES, spent, strict=True)}
-    return pieces, Trace.from_rows(rows, n)
+    trace = Trace.from_rows(rows, n)
+    judge_on_path(trace, follower.path)
+    return pieces, trace
 
 
 class _Recording:
