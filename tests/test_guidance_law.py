@@ -218,6 +218,7 @@ def test_the_daemon_refuses_an_undrivable_upload_and_rounds_a_drivable_one() -> 
     reply = rig.send({"type": "path", "points": [[0, 0, 1.0], [1, 0, 1.0], [1, 1, 1.0]]})
     assert not reply["accepted"] and "min_turn_radius_m" in reply["reason"]
     assert rig.rover.path is None
-    reply = rig.send({"type": "path", "points": [[0, 0, 1.0], [20, 0, 1.0], [20, 10, 1.0]]})
-    assert reply["accepted"]
-    assert rig.rover.path is not None and len(rig.rover.path.points) > 3  # the fillet's arc
+    good = rig.send({"type": "path", "points": [[0, 0, 1.0], [20, 0, 1.0], [20, 10, 1.0]]})
+    assert good["accepted"]
+    uploaded = rig.rover.path
+    assert uploaded is not None and len(uploaded.points) > 3  # the fillet's arc
