@@ -212,13 +212,13 @@ def test_the_law_is_chosen_by_the_config() -> None:
     assert type(make_follower(path, GUIDANCE, REFERENCE)) is LineOfSightFollower
 
 
-def test_the_daemon_refuses_an_undrivable_upload_and_rounds_a_drivable_one() -> None:
+def test_the_daemon_rounds_a_drivable_upload_and_refuses_an_undrivable_one() -> None:
     rig = Rig()
     rig.send({"type": "arm"})
-    reply = rig.send({"type": "path", "points": [[0, 0, 1.0], [1, 0, 1.0], [1, 1, 1.0]]})
-    assert not reply["accepted"] and "min_turn_radius_m" in reply["reason"]
-    assert rig.rover.path is None
     good = rig.send({"type": "path", "points": [[0, 0, 1.0], [20, 0, 1.0], [20, 10, 1.0]]})
     assert good["accepted"]
     uploaded = rig.rover.path
     assert uploaded is not None and len(uploaded.points) > 3  # the fillet's arc
+    reply = rig.send({"type": "path", "points": [[0, 0, 1.0], [1, 0, 1.0], [1, 1, 1.0]]})
+    assert not reply["accepted"] and "min_turn_radius_m" in reply["reason"]
+    assert rig.rover.path is uploaded  # the refused one replaced nothing
