@@ -20,7 +20,7 @@ from roverd.sim.scenario import load_scenario
 from roverd.sim.sysid import fit_first_order, fit_output_error
 from roverd.tomlwrite import dumps
 from roverd.tools import flightlog_fixtures
-from roverd.tools.report import write_report
+from roverd.tools.report import Series, write_report
 from roverd.tools.sysid_cli import fit_logs
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "config/scenarios"
@@ -168,11 +168,20 @@ def test_replay_of_a_sim_log_is_bit_exact_and_other_gains_differ(tmp_path: Path)
 def test_report_writes_its_figures_from_a_short_log(tmp_path: Path) -> None:
     scenario = load_scenario(SCENARIOS / "nominal.toml").model_copy(update={"duration_s": 30.0})
     rec = flightlog_fixtures.sim_recorder(tmp_path / "n.mcap", scenario, "adaptive")
-    run_scenario(scenario, recorder=rec)
+    result = run_scenario(scenario, recorder=rec)
     rec.close()
     written = write_report([[tmp_path / "n.mcap"], [tmp_path / "n.mcap"]], tmp_path / "report")
     names = {p.name for p in written}
+    # the report's cross-track is of the logged (measured) position: the true one's
+    # within the position noise (0.02 m)
+    series = Series(load_log(tmp_path / "n.mcap"), "n")
+    assert series.cross_track_m is not None
+    judged = series.cross_track_m[np.isfinite(series.cross_track_m)]
+    assert len(judged) > 0.9 * len(series.t)
+    rms = float(np.sqrt(np.mean(judged**2)))
+    assert rms == pytest.approx(result.metrics["rms_cross_track_m"], abs=0.02)
     assert {
+        "cross-track.png",
         "fig4-path.png",
         "fig5-speed.png",
         "fig6-heading.png",

@@ -8,7 +8,7 @@ from typing import Any
 
 from roverd.config import RoverConfig
 from roverd.log.flightlog import FlightRecorder
-from roverd.sim.runner import build_path
+from roverd.sim.runner import scenario_follower
 from roverd.sim.scenario import Scenario
 from roverd.tomlwrite import dumps
 
@@ -17,7 +17,9 @@ def sim_recorder(
     path: Path, scenario: Scenario, controller: str = "adaptive", rover: RoverConfig | None = None
 ) -> FlightRecorder:
     base = rover or RoverConfig()
-    cfg = base.model_copy(update={"controller": scenario.controller_config(rover)})
+    cfg = base.model_copy(
+        update={"controller": scenario.controller_config(rover), "guidance": scenario.guidance}
+    )
     meta: dict[str, Any] = {
         "source": "roverd-sim",
         "rate_hz": scenario.rate_hz,
@@ -25,7 +27,8 @@ def sim_recorder(
         "scenario": scenario.name,
     }
     if scenario.path is not None:
-        meta["path"] = build_path(scenario.path).points.tolist()
+        # the path as driven: line of sight's is filleted and densified
+        meta["path"] = scenario_follower(scenario, cfg.controller.reference).path.points.tolist()
     # a lockstep run writes far faster than real time: let the queue (in kB, a tick
     # record is about 1 kB) hold all of it
     n = 2 * round(scenario.duration_s * scenario.rate_hz) + 64

@@ -5,7 +5,8 @@
 Path against reference (Fig. 4), speed tracking (Fig. 5), heading and yaw
 rate (Fig. 6), throttle and steering (Fig. 7), identification data (Figs.
 9-10, when the log has MANUAL driving), first against last 100 s of heading
-and yaw-rate tracking (Figs. 11-12). With ``--compare`` the second log is
+and yaw-rate tracking (Figs. 11-12), and the cross-track error along the path
+(the guidance's, when the log has a path). With ``--compare`` the second log is
 overlaid (with and without adaptation, say).
 """
 
@@ -14,6 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import tomllib
 from pathlib import Path
 
 import matplotlib
@@ -24,6 +26,11 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
+from roverd.config import RoverConfig, parse_rover_config
+from roverd.control.guidance import Path as GuidancePath
+from roverd.control.guidance import PathFollower, fillet_corners
+from roverd.control.params import GuidanceLaw
+from roverd.errors import ConfigError
 from roverd.log.flightlog_reader import LoadedLog, load_log
 from roverd.replay import ReplayResult
 
@@ -55,6 +62,41 @@ class Series:
             [t["mode"] == "MANUAL" or (open_loop and t["mode"] == "SIM") for t in ticks]
         )
         self.path = _path_points(log)
+        self.following = np.array([t["mode"] in ("PATH", "SIM") for t in ticks])
+        self.cross_track_m = _cross_track(self) if self.path is not None else None
+
+
+def _cross_track(run: Series) -> np.ndarray:
+    """The cross-track of each tick that followed the path (NaN for the others), from its
+    logged position, measured as the rover's follower does (progress kept, so that a
+    path that crosses itself is judged where the rover is on it); a follower a stretch."""
+    assert run.path is not None
+    path = GuidancePath(run.path, np.ones(len(run.path) - 1))
+    out = np.full(len(run.t), np.nan)
+    follower: PathFollower | None = None
+    for k in range(len(out)):
+        if not run.following[k] or not np.isfinite(run.north_m[k]):
+            follower = None
+            continue
+        follower = follower or PathFollower(path)
+        follower.update(float(run.north_m[k]), float(run.east_m[k]))
+        out[k] = follower.cross_track_m
+    return out
+
+
+def _driven_path(points: np.ndarray, log: LoadedLog) -> np.ndarray:
+    """The uploaded waypoints as the rover drove them: filleted as its [guidance] says."""
+    try:
+        cfg: RoverConfig = parse_rover_config(tomllib.loads(log.config_toml), "log /config")
+    except (ConfigError, ValueError):
+        return points
+    guidance = cfg.guidance
+    if guidance.law is not GuidanceLaw.LINE_OF_SIGHT or len(points) < 3:
+        return points
+    rounded = fillet_corners(
+        GuidancePath(points, np.ones(len(points) - 1)), guidance.corner_radius_m
+    )
+    return rounded.points
 
 
 def _path_points(log: LoadedLog) -> np.ndarray | None:
@@ -67,7 +109,7 @@ def _path_points(log: LoadedLog) -> np.ndarray | None:
             except (ValueError, KeyError, TypeError):
                 continue
             if command.get("type") == "path" and json.loads(rec["reply"]).get("accepted"):
-                return np.array(command["points"], dtype=float)[:, :2]
+                return _driven_path(np.array(command["points"], dtype=float)[:, :2], log)
     return None
 
 
@@ -138,6 +180,27 @@ def fig_inputs(runs: list[Series], out: Path) -> Path:
     return _save(fig, out / "fig7-inputs.png")
 
 
+def fig_cross_track(runs: list[Series], out: Path) -> Path:
+    fig, ax = plt.subplots(figsize=(10, 3.5))
+    for c, r in zip(COLOURS, runs, strict=False):
+        if r.cross_track_m is None:
+            continue
+        e = r.cross_track_m
+        judged = e[np.isfinite(e)]
+        rms = float(np.sqrt(np.mean(judged**2))) if len(judged) else float("nan")
+        worst = float(np.max(np.abs(judged))) if len(judged) else float("nan")
+        label = f"{r.label}: rms {rms:.3f} m, max {worst:.3f} m"
+        ax.plot(r.t, e, color=c, lw=1, label=label)
+    ax.axhline(0.0, color="k", lw=0.8)
+    ax.set(
+        xlabel="time [s]",
+        ylabel="cross-track [m] (right +)",
+        title="Cross-track error on the path (logged position)",
+    )
+    _legend(ax)
+    return _save(fig, out / "cross-track.png")
+
+
 def fig_sysid(run: Series, out: Path) -> list[Path]:
     m = run.manual
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(10, 5), sharex=True)
@@ -196,6 +259,8 @@ def write_report(logs: list[list[Path]], out: Path) -> list[Path]:
         fig_heading(runs, out),
         fig_inputs(runs, out),
     ]
+    if runs[0].cross_track_m is not None and runs[0].following.any():
+        written.append(fig_cross_track(runs, out))
     if runs[0].manual.any():
         written += fig_sysid(runs[0], out)
     if float(np.nanmax(runs[0].t)) >= 20.0:
