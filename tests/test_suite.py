@@ -101,3 +101,38 @@ def test_the_shipped_suite_covers_every_class_on_both_plants() -> None:
         if scenario.faults:
             # a fault strikes mid-run, so that recovery can be measured
             assert scenario.fault_onset_s is not None and scenario.fault_onset_s > 0.0
+
+
+TINY_PATH = """
+name = "tiny-path"
+duration_s = 20.0
+seed = 3
+fault_channel = "heading"
+[plant]
+kind = "lowfi"
+[initial]
+east_m = 1.0
+speed_m_s = 1.0
+[path]
+kind = "points"
+points = [[0.0, 0.0, 1.0], [25.0, 0.0, 1.0]]
+"""
+
+
+def test_the_suite_reports_the_guidance_figures_for_either_law(tmp_path: Path) -> None:
+    (tmp_path / "tiny-path.toml").write_text(TINY_PATH)
+    paths = suite.discover(tmp_path)
+    line_of_sight = suite.run_suite(suite.cases(paths, seeds=1), jobs=1)
+    pure = suite.run_suite(suite.cases(paths, seeds=1, guidance="pure-pursuit"), jobs=1)
+    text = suite.table(suite.summarise(line_of_sight))
+    assert "cross-track rms m" in text and "onto the line s" in text
+    assert "start overshoot m" in text
+    by_law = {
+        law: {r["controller"]: r for r in runs}
+        for law, runs in (("los", line_of_sight), ("pp", pure))
+    }
+    # the law changes the path driven: pure pursuit takes longer onto the line
+    for controller in ("adaptive", "fixed", "baseline"):
+        los, pp = by_law["los"][controller], by_law["pp"][controller]
+        assert los["converge_s"] < pp["converge_s"]
+        assert los["start_overshoot_m"] <= 0.1

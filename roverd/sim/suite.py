@@ -55,6 +55,23 @@ KEPT_METRICS = (
 )
 
 
+# the guidance's figures on a path, per controller (start_overshoot_m only from a start
+# off the line: NaN, and left out, from one on it)
+PATH_KEYS = (
+    "rms_cross_track_m",
+    "max_cross_track_m",
+    "corner_overshoot_m",
+    "converge_s",
+    "start_overshoot_m",
+)
+PATH_ROWS = (
+    ("rms_cross_track_m", "cross-track rms m", 3),
+    ("max_cross_track_m", "cross-track max m", 3),
+    ("corner_overshoot_m", "corner overshoot m", 3),
+    ("start_overshoot_m", "start overshoot m", 3),
+)
+
+
 @dataclass(frozen=True)
 class Case:
     scenario_path: str
@@ -212,6 +229,10 @@ def summarise(results: Sequence[dict[str, Any]]) -> dict[str, dict[str, Any]]:
                 )
         for kind in ControllerKind:
             mine = [r for r in runs if r["controller"] == kind.value]
+            for key in PATH_KEYS:
+                values = [r[key] for r in mine if key in r and not math.isnan(r[key])]
+                if values:
+                    entry[f"{key}_{kind.value}"] = _spread(values)
             entry[f"drift_m_{kind.value}"] = _spread(r["standstill_drift_m"] for r in mine)
             entry[f"drift_deg_{kind.value}"] = _spread(
                 math.degrees(r["standstill_heading_change_rad"]) for r in mine
@@ -259,6 +280,21 @@ def table(summary: dict[str, dict[str, Any]]) -> str:
                         _cell(e[f"{channel}_adaptive_over_{other}"]),
                     )
                 )
+        for key, label_text, digits in PATH_ROWS:
+            cells = [
+                f"{kind.value} {_cell(e[f'{key}_{kind.value}'], digits)}"
+                for kind in ControllerKind
+                if f"{key}_{kind.value}" in e
+            ]
+            if cells:
+                quantity_rows.append((label_text, "; ".join(cells)))
+        onto = [
+            f"{kind.value} {_cell(e[f'converge_s_{kind.value}'], 1)}"
+            for kind in ControllerKind
+            if f"start_overshoot_m_{kind.value}" in e and f"converge_s_{kind.value}" in e
+        ]
+        if onto:  # a start off the line: how soon the rover is on it
+            quantity_rows.append(("onto the line s", "; ".join(onto)))
         for kind in ControllerKind:
             if f"recovery_s_{kind.value}" in e:
                 quantity_rows.append(
