@@ -17,12 +17,14 @@ import numpy as np
 import pytest
 
 from roverd.config import ControllerConfig
+from roverd.control.tuning import PlantEstimate, design_controller
 from roverd.log.flightlog_reader import load_log
 from roverd.sim.runner import run_scenario
 from roverd.sim.scenario import Scenario, load_scenario, parse_scenario
 from roverd.sim.sysid import (
     MANOEUVRES,
     AveragedLaggedFit,
+    _delayed,
     fit_lagged,
     manoeuvre_duration,
     simulate_lagged,
@@ -75,6 +77,39 @@ def test_fit_lagged_recovers_the_plant_through_noise(kd: float, k: float, lag: f
     assert fit.gain == pytest.approx(k, rel=0.05)
     assert fit.lag_s == pytest.approx(lag, rel=0.05)
     assert fit.r_squared > 0.99
+
+
+@pytest.mark.parametrize(
+    ("kd", "k", "lag", "delay"),
+    [(7.6, 33.9, 0.05, 0.08), (25.2, 113.0, 0.05, 0.15), (0.35, 1.6, 0.3, 0.2)],
+)
+def test_fit_lagged_finds_a_transport_delay(kd: float, k: float, lag: float, delay: float) -> None:
+    rng = np.random.default_rng(5)
+    w = np.repeat(rng.uniform(0.1, 0.7, 60), 100)
+    late = _delayed(w, round(delay / DT))
+    x = simulate_lagged(kd, k, lag, 0.0, late, DT) + rng.normal(0.0, 0.01, len(w))
+    fit = fit_lagged(x, w, DT)
+    assert fit.delay_s == pytest.approx(delay, abs=DT)
+    assert fit.lag_s == pytest.approx(lag, rel=0.25)
+    assert fit.r_squared > 0.99
+    # and none where there is none
+    clean = simulate_lagged(kd, k, lag, 0.0, w, DT) + rng.normal(0.0, 0.01, len(w))
+    assert fit_lagged(clean, w, DT).delay_s == 0.0
+
+
+def test_a_delay_lowers_the_designed_crossover_and_keeps_the_margins() -> None:
+    crisp = PlantEstimate(
+        kdv=0.97, kv=2.73, kdr=25.2, kw=113.0, throttle_lag_s=0.1, steer_lag_s=0.04
+    )
+    late = PlantEstimate(**{**crisp.__dict__, "steer_delay_s": 0.1})
+    fast, slow = design_controller(crisp, 2.5), design_controller(late, 2.5)
+    kp = [t.controller["feedback"]["Kp_yaw_rate"] for t in (fast, slow)]
+    # the feedback beyond the damping the inversion cancels (Kdr 25.2): 26.3 -> about 8
+    assert kp[1] - crisp.kdr < 0.5 * (kp[0] - crisp.kdr)
+    yaw = [m for m in slow.margins if m.channel == "yaw"]
+    # the margins are computed with the delay in the loop: still the design's
+    assert min(m.phase_margin_deg for m in yaw) >= 45.0 - 1e-6
+    assert min(m.gain_margin_db for m in yaw) >= 6.0 - 1e-6
 
 
 def _identify(

@@ -128,6 +128,8 @@ def _fit_json(fit: AveragedLaggedFit, names: tuple[str, str, str]) -> dict[str, 
         f"{d}_spread": fit.damping_spread,
         f"{k}_spread": fit.gain_spread,
         f"{lag}_spread": fit.lag_spread,
+        f"{lag.replace('_lag_', '_delay_')}": fit.delay_s,
+        f"{lag.replace('_lag_', '_delay_')}_spread": fit.delay_spread,
         "r_squared_min": fit.r_squared_min,
         "windows": len(fit.windows),
     }
@@ -152,6 +154,8 @@ def identify_and_tune(
         kw=yaw.gain,
         throttle_lag_s=speed.lag_s,
         steer_lag_s=yaw.lag_s,
+        throttle_delay_s=speed.delay_s,
+        steer_delay_s=yaw.delay_s,
     )
     tuning = design_controller(plant, max_speed_m_s, rate)
     result["plant"] = asdict(plant)
@@ -164,8 +168,8 @@ def render_toml(result: dict[str, Any], tuning: Tuning, sources: Sequence[Path])
     """The [controller] table, headed by comments that say where it came from."""
     lines = [f"# roverd-sysid {' '.join(str(p) for p in sources)}"]
     for channel, keys in (
-        ("speed", ("Kdv", "Kv", "throttle_lag_s")),
-        ("yaw", ("Kdr", "Kw", "steer_lag_s")),
+        ("speed", ("Kdv", "Kv", "throttle_lag_s", "throttle_delay_s")),
+        ("yaw", ("Kdr", "Kw", "steer_lag_s", "steer_delay_s")),
     ):
         fit = result[channel]
         cells = ", ".join(f"{k} {fit[k]:.4g} +- {fit[k + '_spread']:.2g}" for k in keys)

@@ -15,9 +15,11 @@ and the loop broken at the actuator input is
 the same with ``kdv`` and the speed error for the speed channel. ``A`` is what
 the inversion cannot cancel: the identified actuator lag and the loop's own
 delay ``T_d = 1.5 / rate_hz`` (half a sample of zero-order hold plus one
-sample from sensing to actuating). The ``1/V`` of the yaw inverse is the gain
-schedule on speed: the plant's yaw gain is proportional to ``V`` and the
-inverse divides it out, so ``L`` is the same at every speed above
+sample from sensing to actuating) plus the transport delay identified in the
+channel (``throttle_delay_s``, ``steer_delay_s``: a servo that answers late).
+The ``1/V`` of the yaw inverse is the gain schedule on speed: the plant's yaw
+gain is proportional to ``V`` and the inverse divides it out, so ``L`` is the
+same at every speed above
 ``min_steer_speed_m_s``; the margins are still computed, and reported, at
 each speed from 0.5 m/s to the maximum, with ``V_eff`` as the controller
 forms it.
@@ -57,6 +59,7 @@ from roverd.control.rbf import RbfBasis
 PHASE_MARGIN_MIN_DEG = 45.0
 GAIN_MARGIN_MIN_DB = 6.0
 ZERO_RATIO = 3.0  # PI zero this many times below the crossover
+INTEGRAL_LED_RATIOS = (1.0 / 3.0, 1.0 / 10.0)  # ... or above it, where that fails (a delay)
 ACTUATOR_BANDWIDTH_FRACTION = 1.0 / 3.0
 PADE_ORDER = 3
 DESIGN_SPEED_ERROR_M_S = 0.5
@@ -67,6 +70,7 @@ MAX_YAW_CROSSOVER_RAD_S = 8.0
 DEFAULT_HEADING_WN_RAD_S = 0.8
 DEFAULT_SPEED_TAU_S = 1.0
 BASELINE_RATE_I_ZERO_RATIO = 10.0
+ESTIMATOR_PHASE_BUDGET_RAD = 0.35  # 20 deg: the disturbance estimate's phase lost to a delay
 ADAPTATION_BANDWIDTH_RATIO = 1.0  # the network's learning loop this many times below w_c
 
 
@@ -80,6 +84,8 @@ class PlantEstimate:
     kw: float
     throttle_lag_s: float  # first-order actuator lag (or equivalent delay) not inverted
     steer_lag_s: float
+    throttle_delay_s: float = 0.0  # identified transport delay before the lag
+    steer_delay_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -138,27 +144,39 @@ def _meets(loop: ct.TransferFunction) -> bool:
     )
 
 
-def _pd_loop(wc: float, plant: ct.TransferFunction) -> tuple[float, float, ct.TransferFunction]:
-    zero = wc / ZERO_RATIO
+def _pd_loop(
+    wc: float, plant: ct.TransferFunction, zero_ratio: float = ZERO_RATIO
+) -> tuple[float, float, ct.TransferFunction]:
+    zero = wc / zero_ratio
     shape = ct.tf([1.0, zero], [1.0]) * plant
     k = 1.0 / float(abs(shape(1j * wc)))
     return k, k * zero, k * shape
 
 
 def _design_channel(damping: float, lag_s: float, delay_s: float, wc_max: float) -> _Loop:
-    """Largest crossover on a log grid below ``wc_max`` whose loop meets the margins."""
+    """Largest crossover on a log grid below ``wc_max`` whose loop meets the margins.
+
+    The PI zero sits at ``w_c / ZERO_RATIO``. Where no crossover meets the margins
+    that way (a fast plant behind a transport delay: below the plant's pole the
+    loop's gain is flat at ``(Kp - k_d) / k_d``, near 1, and the delay's phase takes
+    the margin), the integral-led shapes are tried, the zero at ``INTEGRAL_LED_RATIOS``
+    of the crossover's: the crossover then falls where the integral alone gives the
+    gain, and the proportional part stays small.
+    """
     plant = _plant_loop(damping, _actuator(lag_s, delay_s))
     if lag_s > 0.0:
         wc_max = min(wc_max, ACTUATOR_BANDWIDTH_FRACTION / lag_s)
-    best: _Loop | None = None
-    for wc in np.geomspace(0.05, max(wc_max, 0.05), 60):
-        kd, ki, loop = _pd_loop(float(wc), plant)
-        if _meets(loop):
-            best = _Loop(float(wc), kd, ki)
-    if best is None:  # nothing met the margins: the slowest loop, reported as it is
-        kd, ki, _ = _pd_loop(0.05, plant)
-        best = _Loop(0.05, kd, ki)
-    return best
+    grid = np.geomspace(0.05, max(wc_max, 0.05), 60)
+    for ratio in (ZERO_RATIO, *INTEGRAL_LED_RATIOS):
+        best: _Loop | None = None
+        for wc in grid:
+            kd, ki, loop = _pd_loop(float(wc), plant, ratio)
+            if _meets(loop):
+                best = _Loop(float(wc), kd, ki)
+        if best is not None:
+            return best
+    kd, ki, _ = _pd_loop(0.05, plant)  # nothing met the margins: the slowest loop, as it is
+    return _Loop(0.05, kd, ki)
 
 
 def _round(value: float, digits: int = 3) -> float:
@@ -224,7 +242,9 @@ def design_controller(plant: PlantEstimate, max_speed_m_s: float, rate_hz: float
     """Model, feedback gains, reference bandwidths and baseline gains for ``plant``."""
     if not (plant.kv > 0.0 and plant.kw > 0.0 and max_speed_m_s > 0.0 and rate_hz > 0.0):
         raise ValueError("kv, kw, max_speed_m_s and rate_hz must be positive")
-    delay_s = 1.5 / rate_hz
+    loop_delay_s = 1.5 / rate_hz
+    speed_delay_s = loop_delay_s + plant.throttle_delay_s
+    yaw_delay_s = loop_delay_s + plant.steer_delay_s
     defaults = ControllerConfig()
     act = defaults.actuators
     # authority: the feedback alone does not saturate the actuator for a design-sized error
@@ -235,8 +255,8 @@ def design_controller(plant: PlantEstimate, max_speed_m_s: float, rate_hz: float
         MAX_YAW_CROSSOVER_RAD_S,
         plant.kw * DESIGN_MIN_SPEED_M_S * act.steer_limit_rad / DESIGN_YAW_RATE_ERROR_RAD_S,
     )
-    speed = _design_channel(max(plant.kdv, 0.0), plant.throttle_lag_s, delay_s, speed_cap)
-    yaw = _design_channel(max(plant.kdr, 0.0), plant.steer_lag_s, delay_s, yaw_cap)
+    speed = _design_channel(max(plant.kdv, 0.0), plant.throttle_lag_s, speed_delay_s, speed_cap)
+    yaw = _design_channel(max(plant.kdr, 0.0), plant.steer_lag_s, yaw_delay_s, yaw_cap)
 
     kp_speed = speed.kd + plant.kdv
     kp_yaw = yaw.kd + plant.kdr
@@ -298,10 +318,10 @@ def design_controller(plant: PlantEstimate, max_speed_m_s: float, rate_hz: float
     speeds = [float(v) for v in np.linspace(0.5, max(max_speed_m_s, 0.5), steps)]
     min_steer = defaults.model.min_steer_speed_m_s
     kw = plant.kw
-    margins = _speed_margins("speed", speed.kd, speed.ki, plant, delay_s, speeds)
-    margins += _yaw_margins("yaw", [yaw.kd, yaw.ki], [1.0], plant, delay_s, speeds, min_steer)
+    margins = _speed_margins("speed", speed.kd, speed.ki, plant, speed_delay_s, speeds)
+    margins += _yaw_margins("yaw", [yaw.kd, yaw.ki], [1.0], plant, yaw_delay_s, speeds, min_steer)
     margins += _speed_margins(
-        "baseline-speed", b_speed_p * plant.kv, b_speed_i * plant.kv, plant, delay_s, speeds
+        "baseline-speed", b_speed_p * plant.kv, b_speed_i * plant.kv, plant, speed_delay_s, speeds
     )
     # baseline yaw: kw * [tp s^2 + ((ff + tp) hp + ti) s + ti hp] / s on the heading
     b_num = [
@@ -309,5 +329,17 @@ def design_controller(plant: PlantEstimate, max_speed_m_s: float, rate_hz: float
         kw * ((b_rate_ff + b_rate_p) * b_heading_p + b_rate_i),
         kw * b_rate_i * b_heading_p,
     ]
-    margins += _yaw_margins("baseline-yaw", b_num, [1.0, 0.0], plant, delay_s, speeds, min_steer)
+    margins += _yaw_margins(
+        "baseline-yaw", b_num, [1.0, 0.0], plant, yaw_delay_s, speeds, min_steer
+    )
+    transport = max(plant.throttle_delay_s, plant.steer_delay_s)
+    if transport > 0.0:
+        # the estimator's disturbance loop loses w T of phase to the delay: at most
+        # ESTIMATOR_PHASE_BUDGET_RAD (an identified delay only: the loop's own sample and
+        # a half are within the default's budget)
+        bandwidth = min(
+            defaults.adaptation.estimator_disturbance_bandwidth_rad_s,
+            ESTIMATOR_PHASE_BUDGET_RAD / (loop_delay_s + transport),
+        )
+        controller["adaptation"]["estimator_disturbance_bandwidth_rad_s"] = _round(bandwidth)
     return Tuning(controller=controller, margins=margins)

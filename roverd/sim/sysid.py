@@ -18,6 +18,14 @@ cascade can be swapped without changing the response (input-output data do
 not say which pole is the actuator's): by convention the slower one is the
 rover's damping ``Kd`` (what the controller inverts) and the faster one the
 actuator lag.
+
+A transport delay (a servo that answers late, a bus hop) is fitted too: the
+input is delayed by a whole number of samples, searched up to
+``MAX_DELAY_S``, and a delay is kept only where it lowers the residual by more
+than ``DELAY_GAIN`` of it and is at least ``MIN_DELAY_SAMPLES`` long (a
+first-order lag and a short delay are near alike on smooth data; the MuJoCo
+rover's steering, which has no transport delay, fits best with two samples
+of one: the discrete loop's own, which the tuning counts already).
 """
 
 from __future__ import annotations
@@ -36,6 +44,11 @@ from roverd.loop.manoeuvres import MANOEUVRES, manoeuvre_duration, manoeuvre_set
 __all__ = ["MANOEUVRES", "manoeuvre_duration", "manoeuvre_setpoint"]
 
 MIN_LAG_S = 1e-3  # a lag below a tenth of a sample at 100 Hz is no lag
+MAX_DELAY_S = 0.3  # the longest transport delay searched
+DELAY_GAIN = 0.1  # a delay must cut the residual sum of squares by this share to be kept
+# ... and be at least this many samples: one or two are the discrete loop's own (a sample
+# of zero-order hold, the physics' substeps), which the tuning already counts
+MIN_DELAY_SAMPLES = 3
 
 
 @dataclass(frozen=True)
@@ -164,6 +177,7 @@ class LaggedFit:
     lag_s: float  # the actuator's first-order lag: the faster pole
     r_squared: float
     samples: int
+    delay_s: float = 0.0  # the transport delay before the lag
 
 
 def _cascade(
@@ -209,36 +223,75 @@ def simulate_lagged(
     return result
 
 
-def fit_lagged(x: FloatArray, w: FloatArray, dt_s: float) -> LaggedFit:
-    """Output-error fit of ``Kd``, ``K`` and the actuator lag to ``x`` driven by ``w``."""
-    start = fit_output_error(x, w, dt_s)
-    x0_guess = float(x[0])
-    ss_tot = float(np.sum((x - np.mean(x)) ** 2))
+def _delayed(w: FloatArray, samples: int) -> FloatArray:
+    """``w`` arriving ``samples`` late (held at its first value before it starts)."""
+    if samples <= 0:
+        return w
+    out: FloatArray = np.concatenate([np.full(samples, w[0]), w[:-samples]])
+    return out
+
+
+def _fit_lagged_theta(
+    x: FloatArray, w: FloatArray, dt_s: float, starts: Sequence[FloatArray]
+) -> tuple[float, FloatArray]:
+    """Least residual sum of squares and its parameters, over the starting points."""
+
+    def residual(theta: FloatArray) -> FloatArray:
+        kd, lag = math.exp(theta[0]), math.exp(theta[2])
+        sim = simulate_lagged(kd, theta[1] * kd, lag, float(theta[3]), w, dt_s)
+        res: FloatArray = x - sim
+        return res
+
+    lower = [math.log(1e-3), -np.inf, math.log(MIN_LAG_S), -np.inf]
+    upper = [math.log(1e3), np.inf, math.log(10.0), np.inf]
     best: tuple[float, FloatArray] | None = None
-    # the static gain K / Kd as a parameter: it is well determined whatever the poles do
-    static = start.gain / start.damping
-    for lag0 in (0.02, 0.1, 0.4):
-        theta0 = np.array([math.log(start.damping), static, math.log(lag0), x0_guess])
-
-        def residual(theta: FloatArray) -> FloatArray:
-            kd, lag = math.exp(theta[0]), math.exp(theta[2])
-            sim = simulate_lagged(kd, theta[1] * kd, lag, float(theta[3]), w, dt_s)
-            res: FloatArray = x - sim
-            return res
-
-        lower = [math.log(1e-3), -np.inf, math.log(MIN_LAG_S), -np.inf]
-        upper = [math.log(1e3), np.inf, math.log(10.0), np.inf]
+    for theta0 in starts:
         sol = least_squares(residual, theta0, bounds=(lower, upper), x_scale="jac")
         cost = float(np.sum(sol.fun**2))
         if best is None or cost < best[0]:
             best = (cost, sol.x)
     assert best is not None
-    cost, theta = best
+    return best
+
+
+def fit_lagged(
+    x: FloatArray, w: FloatArray, dt_s: float, max_delay_s: float = MAX_DELAY_S
+) -> LaggedFit:
+    """Output-error fit of ``Kd``, ``K``, the actuator lag and a transport delay."""
+    start = fit_output_error(x, w, dt_s)
+    x0_guess = float(x[0])
+    ss_tot = float(np.sum((x - np.mean(x)) ** 2))
+    # the static gain K / Kd as a parameter: it is well determined whatever the poles do
+    static = start.gain / start.damping
+    starts = [
+        np.array([math.log(start.damping), static, math.log(lag0), x0_guess])
+        for lag0 in (0.02, 0.1, 0.4)
+    ]
+    cost, theta = _fit_lagged_theta(x, w, dt_s, starts)
+    delay = 0
+    # the delay: a coarse search from the delay-free fit, then its neighbours
+    longest = min(round(max_delay_s / dt_s), len(x) // 4)
+    tried: dict[int, tuple[float, FloatArray]] = {0: (cost, theta)}
+
+    def attempt(samples: int) -> None:
+        if 0 < samples <= longest and samples not in tried:
+            shifted = _delayed(w, samples)
+            tried[samples] = _fit_lagged_theta(x, shifted, dt_s, [theta, *starts[1:2]])
+
+    for samples in sorted({round(longest * f) for f in (0.05, 0.1, 0.2, 0.35, 0.5, 0.75, 1.0)}):
+        attempt(samples)
+    coarse = min(tried, key=lambda k: tried[k][0])
+    for samples in range(coarse - 3, coarse + 4):
+        attempt(samples)
+    best_delay = min(tried, key=lambda k: tried[k][0])
+    if best_delay >= MIN_DELAY_SAMPLES and tried[best_delay][0] < (1.0 - DELAY_GAIN) * cost:
+        delay = best_delay
+        cost, theta = tried[delay]
     kd, static_gain, lag = math.exp(theta[0]), float(theta[1]), math.exp(theta[2])
     if 1.0 / lag < kd:  # the convention: the slower pole is the rover's, the faster the lag
         kd, lag = 1.0 / lag, 1.0 / kd
     r2 = 1.0 - cost / ss_tot if ss_tot > 0 else float("nan")
-    return LaggedFit(kd, static_gain * kd, lag, r2, len(x))
+    return LaggedFit(kd, static_gain * kd, lag, r2, len(x), delay * dt_s)
 
 
 @dataclass(frozen=True)
@@ -251,12 +304,14 @@ class AveragedLaggedFit:
     lag_spread: float
     r_squared_min: float
     windows: tuple[LaggedFit, ...]
+    delay_s: float = 0.0
+    delay_spread: float = 0.0
 
 
 def average_lagged(fits: Sequence[LaggedFit]) -> AveragedLaggedFit:
     if not fits:
         raise ValueError("no windows to average")
-    cols = np.array([[f.damping, f.gain, f.lag_s] for f in fits])
+    cols = np.array([[f.damping, f.gain, f.lag_s, f.delay_s] for f in fits])
     mean, std = cols.mean(axis=0), cols.std(axis=0)
     return AveragedLaggedFit(
         float(mean[0]),
@@ -267,4 +322,6 @@ def average_lagged(fits: Sequence[LaggedFit]) -> AveragedLaggedFit:
         float(std[2]),
         float(min(f.r_squared for f in fits)),
         tuple(fits),
+        float(mean[3]),
+        float(std[3]),
     )
