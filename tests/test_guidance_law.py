@@ -97,15 +97,45 @@ def test_a_rover_right_of_the_line_is_turned_left() -> None:
     assert cmd.heading_rad < 0.0
 
 
-def test_from_two_metres_off_the_line_it_is_on_it_within_five_seconds_without_overshoot() -> None:
+@pytest.mark.parametrize(("integral_s", "past_m"), [(0.0, 0.005), (4.0, 0.06)])
+def test_from_two_metres_off_the_line_it_is_on_it_within_five_seconds(
+    integral_s: float, past_m: float
+) -> None:
+    """Without the integral the approach does not overshoot; with it (the default), the
+    integral wound up in the last half metre carries it a few centimetres past."""
     rover = KinematicRover(east_m=2.0, speed_m_s=1.5)
-    trace = rover.run(los(straight()), 20.0)
+    trace = rover.run(los(straight(), cross_track_integral_s=integral_s), 20.0)
     cross = np.array([row["cross"] for row in trace])
     t = np.array([row["t"] for row in trace])
     on_line = np.flatnonzero(np.abs(cross) > 0.1)[-1] * DT  # last moment off it
     assert on_line < 5.0
-    assert -cross.min() < 0.02  # never more than 2 cm past it, on the left
-    assert abs(cross[t > 10.0]).max() < 0.005
+    assert -cross.min() < past_m  # how far past it, on the left
+    assert abs(cross[t > 15.0]).max() < 0.01
+
+
+class DriftingRover(KinematicRover):
+    """A rover that also slides sideways at a steady speed (a steering channel held off
+    centre, a side slope): at the reference's heading, it still leaves the line."""
+
+    def run(self, follower: PathFollower, seconds: float) -> list[dict[str, float]]:
+        out = []
+        for _ in range(round(seconds / DT)):
+            out += super().run(follower, DT)
+            psi = self.heading.heading_rad
+            self.north -= 0.05 * math.sin(psi) * DT  # 5 cm/s to the right of the heading
+            self.east += 0.05 * math.cos(psi) * DT
+        return out
+
+
+def test_the_integral_brings_a_drifting_rover_back_onto_the_line() -> None:
+    offsets = {}
+    for integral_s in (0.0, 4.0):
+        trace = DriftingRover(speed_m_s=1.5).run(
+            los(straight(100.0), cross_track_integral_s=integral_s), 40.0
+        )
+        offsets[integral_s] = abs(np.mean([row["cross"] for row in trace[-500:]]))
+    assert offsets[0.0] > 0.02  # the plain law leaves the drift's offset (D x 5 / 150)
+    assert offsets[4.0] < 0.003
 
 
 @pytest.mark.parametrize(("radius_m", "speed_m_s"), [(8.0, 1.2), (4.0, 0.8), (20.0, 2.5)])

@@ -499,6 +499,9 @@ def drivable(path: Path, cfg: GuidanceConfig, profile: PathProfile | None = None
 MAX_COMMAND_OFFSET_RAD: Final = 1.5
 MIN_STRETCH: Final = 0.2  # the bound on 1 - curvature x cross-track (inside a tight turn)
 FINISH_TOLERANCE_M: Final = 0.05  # the end of a path is reached within this
+INTEGRAL_BAND_M: Final = 0.5  # the cross-track is integrated only this near the line
+INTEGRAL_ANGLE_RAD: Final = 0.2  # the most the integral may turn the line of sight
+MAX_DRIFT_M_S: Final = 0.5  # the observer's sideways drift is bounded by this
 
 
 class LineOfSightFollower(PathFollower):
@@ -539,8 +542,13 @@ class LineOfSightFollower(PathFollower):
         # the observer of (cross-track, progress, speed): see _observe
         self._cross = self._along = self._speed = 0.0
         self._cross_rate = self._along_rate = 0.0
+        self._drift = 0.0  # the cross-track's rate beyond the reference's heading [m/s]
         self._filter_dt = -1.0
         self._filter_gain = 0.0
+        self._integral_m = 0.0  # the cross-track's time integral [m s]
+        self._integral_rate = (
+            1.0 / cfg.cross_track_integral_s if cfg.cross_track_integral_s else 0.0
+        )
         self.curvature_1_m = 0.0
         self.desired_heading_rad = 0.0
         self.lookahead_m = cfg.lookahead_min_m
@@ -575,18 +583,45 @@ class LineOfSightFollower(PathFollower):
     def _observe(self, cross_m: float, along_m: float, speed_m_s: float, dt_s: float) -> None:
         """Cross-track, progress and speed, each predicted from the last tick's rates
         (the reference's heading and the speed) and corrected by its measurement at
-        ``cross_track_filter_rad_s`` (complementary filters). The law's gains would put
+        ``cross_track_filter_rad_s`` (complementary filters; the cross-track's also
+        learns a steady sideways drift). The law's gains would put
         the position's and speed's noise into the reference's turn acceleration, which
         the inner loop feeds forward to the steering; the prediction keeps the phase."""
         if dt_s != self._filter_dt:
             self._filter_dt = dt_s
             self._filter_gain = 1.0 - math.exp(-self.cfg.cross_track_filter_rad_s * dt_s)
         gain = self._filter_gain
-        predicted = self._cross + self._cross_rate * dt_s
-        self._cross = predicted + gain * (cross_m - predicted)
+        predicted = self._cross + (self._cross_rate + self._drift) * dt_s
+        innovation = cross_m - predicted
+        self._cross = predicted + gain * innovation
+        # the sideways drift the prediction does not know of (the observer's second state,
+        # both poles at half the bandwidth): without it a steady drift leaves the
+        # estimate behind the measurement by drift / bandwidth
+        rate = self.cfg.cross_track_filter_rad_s
+        drift = self._drift + 0.25 * rate * gain * innovation
+        self._drift = min(max(drift, -MAX_DRIFT_M_S), MAX_DRIFT_M_S)
         predicted = self._along + self._along_rate * dt_s
         self._along = predicted + gain * (along_m - predicted)
         self._speed += gain * (speed_m_s - self._speed)
+
+    @staticmethod
+    def _integrating(cross_m: float) -> bool:
+        """Whether the cross-track is integrated: only near the line (far from it the
+        law's own term is at work, and an integral wound up on the approach would carry
+        the rover past the line)."""
+        return abs(cross_m) < INTEGRAL_BAND_M
+
+    def _integrate_cross_track(
+        self, cross_m: float, integrating: bool, lookahead_m: float, dt_s: float
+    ) -> None:
+        """The integral, bounded so that it aims at most ``INTEGRAL_ANGLE_RAD`` off the
+        tangent."""
+        if integrating:
+            self._integral_m += cross_m * dt_s
+        ki = self._integral_rate
+        if ki > 0.0:
+            bound = lookahead_m * math.tan(INTEGRAL_ANGLE_RAD) / ki
+            self._integral_m = min(max(self._integral_m, -bound), bound)
 
     def _segment_at(self, distance_m: float) -> int:
         cum = self._cum_list
@@ -656,11 +691,21 @@ class LineOfSightFollower(PathFollower):
         s_dot = v * cos_t / (stretch if stretch > MIN_STRETCH else MIN_STRETCH)
         e_dot = v * sin_t
         self._cross_rate, self._along_rate = e_dot, s_dot
-        denom = d * d + cross * cross
-        desired = tangent - math.atan(cross / d)
-        desired_rate = kappa * s_dot - d * e_dot / denom
-        e_ddot = v * cos_t * (rate - kappa * s_dot)
-        desired_accel = -d * e_ddot / denom + 2.0 * cross * d * e_dot * e_dot / (denom * denom)
+        # the line of sight aims off the line by the integral of the cross-track too
+        # (integral line of sight): a rover that drifts sideways at a steady heading (a
+        # steering channel held off centre, a side slope) is brought back onto the line
+        ki = self._integral_rate
+        integrating = self._integrating(cross)
+        aimed = cross + ki * self._integral_m
+        aimed_rate = e_dot + (ki * cross if integrating else 0.0)
+        denom = d * d + aimed * aimed
+        desired = tangent - math.atan(aimed / d)
+        desired_rate = kappa * s_dot - d * aimed_rate / denom
+        e_ddot = v * cos_t * (rate - kappa * s_dot) + (ki * e_dot if integrating else 0.0)
+        desired_accel = -d * e_ddot / denom + 2.0 * aimed * d * aimed_rate * aimed_rate / (
+            denom * denom
+        )
+        self._integrate_cross_track(cross, integrating, d, dt_s)
         accel = (
             self._wn2 * wrap_angle(desired - psi)
             + self._two_zeta_wn * (desired_rate - rate)

@@ -191,6 +191,9 @@ class GuidanceConfig(_Frozen):
     # the cross-track observer's bandwidth: the measured position corrects a prediction
     # from the reference's heading at this rate, which filters the position noise above it
     cross_track_filter_rad_s: Annotated[float, Field(gt=0.0, le=100.0)] = 3.0
+    # integral line of sight: the cross-track's integral over this time is added to it
+    # (0: none); it removes a steady offset from a rover that drifts sideways
+    cross_track_integral_s: NonNegative = 4.0
     lateral_accel_limit_m_s2: Positive = 1.0
     accel_limit_m_s2: Positive = 0.5
     decel_limit_m_s2: Positive = 0.5
