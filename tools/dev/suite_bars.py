@@ -4,7 +4,8 @@
 
 Which bar a scenario is held to comes from its name, as in docs/tuning.md (the scenario suite):
 ``crisp-tuned-*`` at most 1.0 x the baseline on both channels; the other
-``crisp-*`` (the paper's model on the crisp rover, no tuning) "no harm": at
+``crisp-*`` (the paper's model on the crisp rover, no tuning) and the
+guidance's fault-free ``paper-path-*`` and ``offset-start-*`` "no harm": at
 most 1.0 x fixed plus the floor; ``noise-*`` at most 1.1 x fixed plus the
 floor; every other scenario is a fault: at most 0.5 x fixed and 0.7 x the
 baseline on the fault's channel. Every scenario: the other channel at most
@@ -21,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 FLOOR = {"speed": 0.01, "heading": 0.002}
+NO_FAULT = ("paper-path", "offset-start")  # the guidance's scenarios: no fault, "no harm"
 RECOVERY_BAR_S = 30.0
 
 
@@ -51,7 +53,7 @@ def judge(name: str, e: dict[str, Any]) -> tuple[list[str], list[str]]:
             misses.append(f"{channel} {a / b:.2f} x baseline")
         if a_o > b_o:
             misses.append(f"{other} {a_o / b_o:.2f} x baseline")
-    elif name.startswith("crisp-"):
+    elif name.startswith(("crisp-", *NO_FAULT)):
         bar_f, bar_b = "<= 1.0 + floor (no harm)", "-"
         if a > f + FLOOR[channel]:
             misses.append("worse than fixed")
