@@ -14,7 +14,8 @@ from typing import Any
 
 from pydantic import ValidationError
 
-from roverd.messages import SCHEMA_VERSION, CommandRequest
+from roverd.codes import Refused
+from roverd.messages import SCHEMA_VERSION, CommandRequest, RefusalCode
 
 
 @dataclass(frozen=True, slots=True)
@@ -61,7 +62,9 @@ def refused_by_length(size: int) -> str:
     """Why a payload of ``size`` bytes is refused unread ("" if it is not): no command is
     bigger than a path. The link asks this of a query's length before it copies a byte."""
     if size > MAX_PATH_BYTES:
-        return f"command too large: {size} bytes (at most {MAX_PATH_BYTES})"
+        return Refused(
+            RefusalCode.TOO_LARGE, f"command too large: {size} bytes (at most {MAX_PATH_BYTES})"
+        )
     return ""
 
 
@@ -75,9 +78,10 @@ def refused_unparsed(payload: bytes) -> str:
     if reason := refused_by_length(size):
         return reason
     if size > MAX_COMMAND_BYTES and b'"path"' not in payload:
-        return (
+        return Refused(
+            RefusalCode.TOO_LARGE,
             f"command too large: {size} bytes for a command other than a path "
-            f"(at most {MAX_COMMAND_BYTES})"
+            f"(at most {MAX_COMMAND_BYTES})",
         )
     return ""
 
@@ -91,25 +95,31 @@ def parse_command(payload: bytes) -> Parsed:
             payload, object_pairs_hook=_refuse_duplicates, parse_constant=_constant
         )
     except DuplicateKeyError as err:
-        return Parsed(None, _short(f"invalid command: duplicate key {str(err)!r}"))
+        return Parsed(None, _invalid(f"invalid command: duplicate key {str(err)!r}"))
     except (ValueError, RecursionError) as err:
-        return Parsed(None, _short(f"invalid command: not JSON: {err}"))
+        return Parsed(None, _invalid(f"invalid command: not JSON: {err}"))
     version = document.get("schema", SCHEMA_VERSION) if isinstance(document, dict) else 1
     # type() and not ==: True == 1 == 1.0 in Python, and none of those is the integer 1
     if type(version) is not int or version != SCHEMA_VERSION:
         return Parsed(
             None,
-            _short(
-                f"schema {document['schema']!r} not spoken here (rover speaks {SCHEMA_VERSION})"
+            Refused(
+                RefusalCode.SCHEMA_UNSUPPORTED,
+                _short(
+                    f"schema {document['schema']!r} not spoken here (rover speaks {SCHEMA_VERSION})"
+                ),
             ),
         )
     kind = _command_type(document)
     if kind != "path" and len(payload) > MAX_COMMAND_BYTES:
         return Parsed(
             None,
-            _short(
-                f"command too large: {len(payload)} bytes for {kind or 'a command'} "
-                f"(at most {MAX_COMMAND_BYTES})"
+            Refused(
+                RefusalCode.TOO_LARGE,
+                _short(
+                    f"command too large: {len(payload)} bytes for {kind or 'a command'} "
+                    f"(at most {MAX_COMMAND_BYTES})"
+                ),
             ),
         )
     try:
@@ -117,7 +127,7 @@ def parse_command(payload: bytes) -> Parsed:
     except ValidationError as err:
         first = err.errors()[0]
         where = ".".join(str(p) for p in first["loc"]) or "<payload>"
-        return Parsed(None, _short(f"invalid command: {where}: {first['msg']}"))
+        return Parsed(None, _invalid(f"invalid command: {where}: {first['msg']}"))
     return Parsed(request)
 
 
@@ -163,3 +173,7 @@ class RateLimiter:
                 self._buckets.pop(next(iter(self._buckets)))
             bucket = self._buckets[station] = TokenBucket(self._rate_hz, self._burst)
         return bucket.take(now_s)
+
+
+def _invalid(text: str) -> Refused:
+    return Refused(RefusalCode.INVALID, _short(text))

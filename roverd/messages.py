@@ -38,6 +38,47 @@ class Mode(StrEnum):
     ESTOP = "ESTOP"
 
 
+class FailsafeCode(StrEnum):
+    """Why the rover is (or would be) held: one stable code per kind of failsafe, beside its
+    human-readable reason (whose figures and wording may change). Table: docs/protocol.md."""
+
+    NAV_NO_SAMPLE = "nav_no_sample"
+    NAV_STALE = "nav_stale"
+    NAV_NONFINITE = "nav_nonfinite"
+    NAV_INVALID_SOLUTION = "nav_invalid_solution"
+    NAV_ACCURACY = "nav_accuracy"
+    NAV_IMPLAUSIBLE = "nav_implausible"
+    MAESTRO_LINK_DOWN = "maestro_link_down"
+    COMMAND_STREAM_STALE = "command_stream_stale"
+    GROUND_STATION_LOST = "ground_station_lost"
+    NOBODY_IN_CONTROL = "nobody_in_control"
+    ADAPTATION_OFF = "adaptation_off"
+    UNCOMMANDED_MOTION = "uncommanded_motion"
+
+
+class RefusalCode(StrEnum):
+    """Why a command was refused: one stable code per kind of refusal, beside the reply's
+    human-readable reason. Table: docs/protocol.md."""
+
+    INVALID = "invalid"
+    TOO_LARGE = "too_large"
+    SCHEMA_UNSUPPORTED = "schema_unsupported"
+    NOT_OPERATOR = "not_operator"
+    STATION_MISMATCH = "station_mismatch"
+    RATE_LIMITED = "rate_limited"
+    NOT_IN_CONTROL = "not_in_control"
+    CONTROLLED_BY_OTHER = "controlled_by_other"
+    WRONG_MODE = "wrong_mode"
+    NOT_ARMED = "not_armed"
+    ESTOP_LATCHED = "estop_latched"
+    ARMING_CHECKS = "arming_checks"
+    NEEDS_NAVIGATION = "needs_navigation"
+    NO_PATH = "no_path"
+    MAESTRO_NOT_CONNECTED = "maestro_not_connected"
+    PATH_IN_USE = "path_in_use"
+    INVALID_PATH = "invalid_path"
+
+
 class _Msg(BaseModel):
     # commands are validated with strict=True (roverd.commands.parse_command): no coercion
     model_config = ConfigDict(frozen=True, extra="forbid")
@@ -269,6 +310,10 @@ class CommandReply(_Msg):
     schema_: SchemaField = SCHEMA_VERSION
     accepted: Annotated[bool, _field("whether the command was carried out")]
     reason: Annotated[str, _field("why not, when refused (at most 200 characters)")] = ""
+    code: Annotated[
+        RefusalCode | None,
+        _field("why not, as a stable code (docs/protocol.md); null when accepted"),
+    ] = None
     mode: Annotated[Mode, _field("the rover's mode after the command")]
     seq: Annotated[int, _field("the request's seq")] = 0
     controller: Annotated[
@@ -340,8 +385,38 @@ Pulses = Annotated[
     _field("pulse widths written [us]: [front throttle, rear throttle, front steer, rear steer]"),
 ]
 Failsafes = Annotated[
-    list[str], _field("why the rover is (or would be) held: one reason per active failsafe")
+    list[str],
+    _field(
+        "why the rover is (or would be) held: one reason per failsafe; a reason that begins"
+        " 'in HOLD after: ' sent the rover to the HOLD it is in and its cause has gone"
+    ),
 ]
+FailsafeCodes = Annotated[
+    list[FailsafeCode],
+    _field("the code of each entry of failsafes, in the same order (docs/protocol.md)"),
+]
+HeldAfter = Annotated[
+    list[FailsafeCode],
+    _field(
+        "codes of the failsafes that sent the rover to the HOLD it is in and whose cause has"
+        " gone (kept until the next mode change)"
+    ),
+]
+
+
+class PathProgress(_Msg):
+    """PATH: how far along the path the guidance is."""
+
+    path_id: Annotated[int, _field("the path's id, as in the status's path")]
+    segment: Annotated[int, _field("the segment the rover is on, 0 = first waypoint to second")]
+    progress_m: Annotated[float, _field("distance along the path from its start [m]")]
+    to_go_m: Annotated[float, _field("distance along the path still to go [m]")]
+    eta_s: Annotated[
+        float | None,
+        _field("time to the end at the waypoints' speeds [s] (null: a speed of 0 ahead)"),
+    ]
+    cross_track_m: Annotated[float, _field("distance from the path [m]")]
+    finished: Annotated[bool, _field("the end of the path is reached")]
 
 
 class Telemetry(_Msg):
@@ -370,6 +445,8 @@ class Telemetry(_Msg):
     steer_rad: Annotated[FrontRear, _field("road-wheel angle [rad], + right: [front, rear]")]
     pulses_us: Pulses
     failsafes: Failsafes
+    failsafe_codes: FailsafeCodes = []
+    held_after: HeldAfter = []
     adapting: Annotated[bool, _field("the adaptive element is learning")]
     controller_active: Annotated[
         Literal["adaptive", "fixed", "baseline"],
@@ -386,6 +463,9 @@ class Telemetry(_Msg):
         ]
         | None,
         _field("PATH: the point the guidance aims at (null in other modes)"),
+    ] = None
+    path: Annotated[
+        PathProgress | None, _field("PATH: progress along the path (null in other modes)")
     ] = None
 
     model_config = ConfigDict(frozen=True, extra="forbid", populate_by_name=True)
@@ -436,6 +516,29 @@ class ProcessStatus(_Msg):
     ]
 
 
+class PathInfo(_Msg):
+    """The path the rover holds, as it was accepted: what PATH follows."""
+
+    path_id: Annotated[int, _field("1 for the first path accepted since start, then 2, ...")]
+    points: Annotated[
+        list[Waypoint], _field("the waypoints as uploaded, each [north_m, east_m, speed_m_s]")
+    ]
+    lookahead_m: Annotated[float, _field("pure-pursuit look-ahead distance [m]")]
+    length_m: Annotated[float, _field("length along the waypoints [m]")]
+    state: Annotated[
+        Literal["uploaded", "running", "done"],
+        _field("uploaded (not followed since), running (in PATH), done (its last run ended)"),
+    ]
+
+
+class StationInfo(_Msg):
+    """One ground station as the rover sees it."""
+
+    name: Annotated[str, _field("the station's authenticated name")]
+    alive: Annotated[bool, _field("its liveliness token is present")]
+    heard_s_ago: Annotated[float | None, _field("time since its last command [s] (null: none yet)")]
+
+
 class Status(_Msg):
     """Published on ``rover/<name>/status`` at 1 Hz."""
 
@@ -445,14 +548,25 @@ class Status(_Msg):
     mode: Annotated[Mode, _field("current mode")]
     estop_latched: Annotated[bool, _field("ESTOP is latched (reset needed)")]
     failsafes: Failsafes
+    failsafe_codes: FailsafeCodes = []
+    held_after: HeldAfter = []
     last_transition: Annotated[str, _field("the last mode change and why")]
     adaptation: Annotated[dict[str, Any], _field("adaptation state: enabled, fault, weight norms")]
-    nav420: Annotated[dict[str, Any], _field("NAV420 link health (null: no value yet)")]
+    nav420: Annotated[
+        dict[str, Any], _field("NAV420 link health (a value of null in it: none yet)")
+    ]
     maestro: Annotated[dict[str, Any], _field("Maestro link health")]
     loop: Annotated[LoopStats, _field("loop timing")]
     stations: Annotated[
-        list[str], _field("authenticated stations present or heard from recently, sorted")
+        list[str],
+        _field(
+            "authenticated stations present (liveliness) or heard from within"
+            " failsafe.station_timeout_s, sorted"
+        ),
     ]
+    station_links: Annotated[
+        list[StationInfo], _field("the same stations, each with its presence and silence")
+    ] = []
     controller: Annotated[str | None, _field("the station in control (null: nobody)")] = None
     counters: Annotated[dict[str, int], _field("event counters since start")]
     origin: Annotated[
@@ -462,6 +576,9 @@ class Status(_Msg):
     process: Annotated[
         ProcessStatus | None,
         _field("process settings in effect (null: this runner applies none, e.g. a simulation)"),
+    ] = None
+    path: Annotated[
+        PathInfo | None, _field("the path the rover holds (null: none uploaded since start)")
     ] = None
 
     model_config = ConfigDict(frozen=True, extra="forbid", populate_by_name=True)

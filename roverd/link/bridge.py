@@ -40,6 +40,7 @@ from typing import Any
 import structlog
 import zenoh
 
+from roverd.codes import Refused
 from roverd.commands import (
     MAX_COMMAND_BYTES,
     Parsed,
@@ -52,6 +53,7 @@ from roverd.config import SecurityConfig, ZenohConfig
 from roverd.link.zenoh_access import alive_key, cmd_key, estop_key, station_from_key
 from roverd.link.zenoh_session import certificate_not_after, session_config
 from roverd.loop.ports import Incoming
+from roverd.messages import RefusalCode
 
 log = structlog.get_logger("roverd")
 
@@ -208,10 +210,16 @@ class _Intake:
         # merely names it is not parsed beyond the station's share)
         estop = len(payload) <= ESTOP_MAX_BYTES and b'"estop"' in payload
         if not estop and not rate.take(now):
-            return Parsed(None, "rate limited", rate_limited=True)
+            return Parsed(
+                None, Refused(RefusalCode.RATE_LIMITED, "rate limited"), rate_limited=True
+            )
         if len(payload) > MAX_COMMAND_BYTES and not large.take(now):
             return Parsed(
-                None, f"too many large commands: at most {LARGE_RATE_HZ:g} a second parsed"
+                None,
+                Refused(
+                    RefusalCode.RATE_LIMITED,
+                    f"too many large commands: at most {LARGE_RATE_HZ:g} a second parsed",
+                ),
             )
         return parse_command(payload)
 

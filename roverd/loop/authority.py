@@ -23,12 +23,13 @@ import math
 from dataclasses import dataclass, field
 from enum import Enum
 
+from roverd.codes import Refused
 from roverd.commands import Parsed, RateLimiter, parse_command
 from roverd.config import FailsafeConfig, SecurityConfig
 from roverd.messages import (
     CommandRequest,
     EStop,
-    Release,
+    RefusalCode,
     Reset,
     Take,
 )
@@ -58,8 +59,19 @@ class Stations:
         heard = self.last_heard_s.get(station, -math.inf)
         return station in self.alive or now_s - heard <= timeout_s
 
-    def names(self) -> list[str]:
-        return sorted(self.alive | set(self.last_heard_s))
+    def names(self, now_s: float, timeout_s: float) -> list[str]:
+        """Present (liveliness) or heard within ``timeout_s``: one gone longer ages out."""
+        recent = {s for s, t in self.last_heard_s.items() if now_s - t <= timeout_s}
+        return sorted(self.alive | recent)
+
+    def links(self, now_s: float, timeout_s: float) -> list[dict[str, object]]:
+        """``names``, each with its presence and the time since it was last heard."""
+        out: list[dict[str, object]] = []
+        for name in self.names(now_s, timeout_s):
+            heard = self.last_heard_s.get(name)
+            ago = None if heard is None else round(max(0.0, now_s - heard), 3)
+            out.append({"name": name, "alive": name in self.alive, "heard_s_ago": ago})
+        return out
 
 
 class Refusal(Enum):
@@ -123,7 +135,9 @@ class Authority:
 
     def take(self, station: str, now_s: float) -> tuple[bool, str]:
         if self.controller not in (None, station) and self.lease_alive(now_s):
-            return False, f"controlled by {self.controller}"
+            return False, Refused(
+                RefusalCode.CONTROLLED_BY_OTHER, f"controlled by {self.controller}"
+            )
         self.controller, self._controller_heard_s = station, now_s
         return True, ""
 
@@ -135,8 +149,8 @@ class Authority:
 
     def _not_in_control(self, station: str) -> str:
         if self.controller is None:
-            return "nobody is in control: send take first"
-        return f"controlled by {self.controller}"
+            return Refused(RefusalCode.NOT_IN_CONTROL, "nobody is in control: send take first")
+        return Refused(RefusalCode.CONTROLLED_BY_OTHER, f"controlled by {self.controller}")
 
     def _authorise(self, request: CommandRequest, station: str) -> str:
         cmd = request.command
@@ -145,8 +159,6 @@ class Authority:
         if isinstance(cmd, Reset) and station in self.supervisors:
             return ""
         if self.controller != station:
-            if isinstance(cmd, Release):
-                return self._not_in_control(station)
             return self._not_in_control(station)
         return ""
 
@@ -158,7 +170,12 @@ class Authority:
         """Whether the command that came on ``station``'s key is carried out, and why not;
         ``parsed``: ``payload`` as the link already parsed it (else it is parsed here)."""
         if self.operators is not None and station not in self.operators:
-            return Admission(None, station, Refusal.NOT_IN_CONTROL, f"{station} is not an operator")
+            return Admission(
+                None,
+                station,
+                Refusal.NOT_IN_CONTROL,
+                Refused(RefusalCode.NOT_OPERATOR, f"{station} is not an operator"),
+            )
         if parsed is None:
             parsed = parse_command(payload)
         if parsed.request is None:
@@ -170,12 +187,21 @@ class Authority:
                 None,
                 station,
                 Refusal.INVALID,
-                f"station field says {request.station}; this session is {station}",
+                Refused(
+                    RefusalCode.STATION_MISMATCH,
+                    f"station field says {request.station}; this session is {station}",
+                ),
                 request.seq,
             )
         # ESTOP first: never rate-limited, never refused for want of control
         if not isinstance(request.command, EStop) and not self.limiter.allow(station, now_s):
-            return Admission(None, station, Refusal.RATE_LIMITED, "rate limited", request.seq)
+            return Admission(
+                None,
+                station,
+                Refusal.RATE_LIMITED,
+                Refused(RefusalCode.RATE_LIMITED, "rate limited"),
+                request.seq,
+            )
         self.stations.heard(station, now_s)
         self.expire_lease(now_s)
         refused = self._authorise(request, station)

@@ -22,6 +22,7 @@ from typing import Any, Protocol
 import numpy as np
 import structlog
 
+from roverd.codes import Refused
 from roverd.commands import Parsed
 from roverd.control.adaptive import AdaptiveController
 from roverd.control.guidance import Path
@@ -41,6 +42,7 @@ from roverd.messages import (
     Manual,
     Mode,
     PathUpload,
+    RefusalCode,
     Release,
     Reset,
     SetMode,
@@ -62,6 +64,8 @@ class DispatchTarget(Protocol):
     manoeuvre: str | None
     manoeuvre_start_s: float
     path: Path | None
+    path_id: int
+    path_points: list[tuple[float, float, float]]
     lookahead_m: float
 
     @property
@@ -123,6 +127,8 @@ class CommandDispatch:
         return CommandReply(
             accepted=accepted,
             reason=reason,
+            # made with its reason (roverd.codes); every refusal the rover makes has one
+            code=None if accepted else getattr(reason, "code", None),
             mode=self.rover.mode,
             seq=seq,
             controller=self.rover.authority.controller,
@@ -192,7 +198,10 @@ class CommandDispatch:
         if rover.mode is not mode:
             return (
                 False,
-                f"{'drive' if drive else 'manual'} needs mode {mode}; mode is {rover.mode}",
+                Refused(
+                    RefusalCode.WRONG_MODE,
+                    f"{'drive' if drive else 'manual'} needs mode {mode}; mode is {rover.mode}",
+                ),
             )
         rover.last_operator_s = now_s
         if drive is not None:
@@ -204,7 +213,9 @@ class CommandDispatch:
     def _start_manoeuvre(self, name: str, now_s: float) -> tuple[bool, str]:
         rover = self.rover
         if rover.mode is not Mode.MANUAL:
-            return False, f"sysid needs mode MANUAL; mode is {rover.mode}"
+            return False, Refused(
+                RefusalCode.WRONG_MODE, f"sysid needs mode MANUAL; mode is {rover.mode}"
+            )
         rover.manoeuvre, rover.manoeuvre_start_s = name, now_s
         rover.last_operator_s = now_s
         log.info("sysid manoeuvre started", manoeuvre=name)
@@ -222,14 +233,18 @@ class CommandDispatch:
     def _upload_path(self, cmd: PathUpload) -> tuple[bool, str]:
         rover = self.rover
         if rover.mode is Mode.PATH:
-            return False, "cannot replace the path while following it: send mode HOLD first"
+            return False, Refused(
+                RefusalCode.PATH_IN_USE,
+                "cannot replace the path while following it: send mode HOLD first",
+            )
         arr = np.array(cmd.points, dtype=float)
         try:
             path = Path(points=arr[:, :2], speeds_m_s=arr[:-1, 2])
         except ValueError as err:
-            return False, f"invalid path: {err}"
+            return False, Refused(RefusalCode.INVALID_PATH, f"invalid path: {err}")
         if path.length_m < MIN_PATH_LENGTH_M:
-            return False, "invalid path: shorter than 0.5 m"
+            return False, Refused(RefusalCode.INVALID_PATH, "invalid path: shorter than 0.5 m")
         rover.path, rover.lookahead_m = path, cmd.lookahead_m
+        rover.path_points, rover.path_id = cmd.points, rover.path_id + 1
         log.info("path uploaded", points=len(cmd.points), length_m=round(path.length_m, 1))
         return True, ""

@@ -18,7 +18,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from enum import StrEnum
 
-from roverd.messages import Mode
+from roverd.codes import Refused
+from roverd.messages import Mode, RefusalCode
 
 
 class Event(StrEnum):
@@ -74,8 +75,8 @@ TRANSITIONS: dict[Mode, dict[Event, Mode]] = {
 }
 
 REFUSALS: dict[Mode, str] = {
-    Mode.DISARMED: "not armed: send arm first",
-    Mode.ESTOP: "e-stop latched: send reset, then arm",
+    Mode.DISARMED: Refused(RefusalCode.NOT_ARMED, "not armed: send arm first"),
+    Mode.ESTOP: Refused(RefusalCode.ESTOP_LATCHED, "e-stop latched: send reset, then arm"),
 }
 
 # Events that need the arming checks (or, for PATH, a loaded path) to pass.
@@ -102,7 +103,9 @@ class ModeMachine:
         """Apply ``event``; ``guard_failure`` (non-empty) refuses a guarded event."""
         target = TRANSITIONS[self.mode].get(event)
         if target is None:
-            reason = REFUSALS.get(self.mode, f"{event} not allowed in {self.mode}")
+            reason = REFUSALS.get(self.mode) or Refused(
+                RefusalCode.WRONG_MODE, f"{event} not allowed in {self.mode}"
+            )
             return Outcome(False, self.mode, reason)
         if guard_failure and event in GUARDED and target is not self.mode:
             return Outcome(False, self.mode, guard_failure)

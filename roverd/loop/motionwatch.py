@@ -16,7 +16,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-# the failsafe's stable code, the start of its reason
+from roverd.codes import Failsafe
+from roverd.messages import FailsafeCode
+
+# the start of the failsafe's reason (its code: FailsafeCode.UNCOMMANDED_MOTION)
 UNCOMMANDED_MOTION = "uncommanded motion"
 
 
@@ -50,9 +53,10 @@ class MotionWatch:
         if self._beyond_since_s is None:
             self._beyond_since_s = now_s
         if now_s - self._beyond_since_s >= self.time_s:
-            self.fault = (
+            self.fault = Failsafe(
+                FailsafeCode.UNCOMMANDED_MOTION,
                 f"{UNCOMMANDED_MOTION}: {abs(speed_m_s):.2f} m/s, {abs(yaw_rate_rad_s):.2f} rad/s "
-                f"while standing still (limits {speed_limit:.2f} m/s, {yaw_limit:.2f} rad/s)"
+                f"while standing still (limits {speed_limit:.2f} m/s, {yaw_limit:.2f} rad/s)",
             )
         return self.fault
 

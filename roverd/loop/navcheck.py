@@ -66,9 +66,11 @@ import math
 from collections import Counter, deque
 from dataclasses import dataclass
 
+from roverd.codes import Failsafe
 from roverd.config import Nav420Config
 from roverd.drivers.nav420 import NavSample
 from roverd.geodesy import to_local
+from roverd.messages import FailsafeCode
 
 
 @dataclass(frozen=True, slots=True)
@@ -251,7 +253,9 @@ class NavPlausibility:
         if n < lim.max_refused:
             return ""
         within = f"{n} samples refused in {lim.window_s:g} s"
-        return f"nav420: implausible data, {within} ({self.last_reason})"
+        return Failsafe(
+            FailsafeCode.NAV_IMPLAUSIBLE, f"nav420: implausible data, {within} ({self.last_reason})"
+        )
 
     # -- the checks -------------------------------------------------------------------
 

@@ -18,15 +18,17 @@ from typing import Literal
 
 import structlog
 
+from roverd.codes import Failsafe
 from roverd.config import Nav420Config
 from roverd.control.types import VehicleState
 from roverd.drivers.nav420 import NavSample
 from roverd.geodesy import to_local
 from roverd.loop.navcheck import NavPlausibility, limits_from
 from roverd.loop.ports import NavSource
+from roverd.messages import FailsafeCode
 
 log = structlog.get_logger("roverd")
-NO_SAMPLE_YET = "nav420: no sample yet"
+NO_SAMPLE_YET = Failsafe(FailsafeCode.NAV_NO_SAMPLE, "nav420: no sample yet")
 
 
 def finite_sample(s: NavSample) -> bool:
@@ -71,7 +73,7 @@ class NavIntake:
         self.samples_in_tick = 0  # samples the source returned this tick, refused ones included
         self.refused_newest = False  # the newest sample read was refused: hold, learn nothing
         self.state: VehicleState | None = None
-        self.fault = NO_SAMPLE_YET
+        self.fault: str = NO_SAMPLE_YET
 
     def read(self, now_s: float, *, disarmed: bool) -> None:
         """Take this tick's samples; ``disarmed``: a refused track may be re-anchored."""
@@ -119,16 +121,22 @@ class NavIntake:
             return NO_SAMPLE_YET
         age = now_s - self.sample_s
         if age > cfg.stale_after_s:
-            return f"nav420: stale, last sample {age:.2f} s ago"
+            return Failsafe(FailsafeCode.NAV_STALE, f"nav420: stale, last sample {age:.2f} s ago")
         if not finite_sample(s):
-            return "nav420: non-finite sample"
+            return Failsafe(FailsafeCode.NAV_NONFINITE, "nav420: non-finite sample")
         status = s.status
         mask = self._invalid_mask
         if status.raw & mask:
             bits = ", ".join(status.set_bits(mask))
-            return f"nav420: invalid solution (status {status.raw:#06x}: {bits})"
+            return Failsafe(
+                FailsafeCode.NAV_INVALID_SOLUTION,
+                f"nav420: invalid solution (status {status.raw:#06x}: {bits})",
+            )
         if status.accuracy > cfg.max_accuracy:
-            return f"nav420: accuracy code {status.accuracy} above {cfg.max_accuracy}"
+            return Failsafe(
+                FailsafeCode.NAV_ACCURACY,
+                f"nav420: accuracy code {status.accuracy} above {cfg.max_accuracy}",
+            )
         return ""
 
     def _state_from(self, s: NavSample) -> VehicleState:

@@ -15,15 +15,17 @@ once by default (tests, tools), on the daemon's post-tick thread once
 
 from __future__ import annotations
 
+import bisect
 import math
 import re
 from typing import Any, Literal, Protocol
 
 import orjson
 
+from roverd.codes import Failsafe, failsafe_code
 from roverd.config import RoverConfig
 from roverd.control.adaptive import AdaptiveController
-from roverd.control.guidance import PathFollower
+from roverd.control.guidance import Path, PathFollower
 from roverd.control.types import ActuatorOutputs, Command, Diagnostics, VehicleState
 from roverd.drivers.maestro import ChannelCalibration
 from roverd.log.flightlog import FlightRecorder
@@ -64,6 +66,10 @@ class ReportSource(Protocol):
     authority: Authority
     modes: ModeMachine
     servo: ServoSink
+    path: Path | None
+    path_id: int
+    path_points: list[tuple[float, float, float]]
+    lookahead_m: float
 
     @property
     def ticks(self) -> int: ...
@@ -101,6 +107,7 @@ class Reporter:
         self._run: Runner = run_now
         self.log = LogFeed(rover)  # the flight log's records
         self._channels = tuple(c.channel for c in rover.cals)
+        self._profile: PathProfile | None = None  # the path progress is read against
         # the daemon sets it once, before the loop starts (roverd.loop.realtime.prepare_process)
         self.process: ProcessStatus | None = None
 
@@ -169,7 +176,13 @@ class Reporter:
             sched.last_by_sample if sched else False,
             self.last_sample_age_us,
             rover.nav.last_raw,
-        )
+            (
+                (rover.path_id, follower.path, follower.progress_m, follower.cross_track_m,
+                 follower.finished)
+                if follower is not None and mode is Mode.PATH
+                else None
+            ),
+        )  # fmt: skip
 
     # -- the jobs (on the post-tick thread in the daemon) --------------------------------
 
@@ -245,11 +258,35 @@ class Reporter:
             "steer_rad": (out.steer_front_rad, out.steer_rear_rad),
             "pulses_us": self._pulses_us(snap.targets),
             "failsafes": snap.failsafes,
+            "failsafe_codes": [failsafe_code(r) for r in snap.failsafes],
+            "held_after": held_after(snap.failsafes),
             "adapting": snap.adapting,
             "controller_active": snap.controller_active,
             "fallback_reason": snap.fallback_reason,
             "controller": snap.controller,
             "target_m": snap.target_m,
+            "path": self._progress(snap.path_progress),
+        }
+
+    def _progress(
+        self, progress: tuple[int, Path, float, float, bool] | None
+    ) -> dict[str, Any] | None:
+        """Mission progress from the follower's figures (on the post-tick thread)."""
+        if progress is None:
+            return None
+        path_id, path, progress_m, cross_track_m, finished = progress
+        profile = self._profile
+        if profile is None or profile.path is not path:
+            profile = self._profile = PathProfile(path)
+        segment, to_go_m, eta_s = profile.at(progress_m)
+        return {
+            "path_id": path_id,
+            "segment": segment,
+            "progress_m": progress_m,
+            "to_go_m": to_go_m,
+            "eta_s": eta_s,
+            "cross_track_m": abs(cross_track_m),
+            "finished": finished,
         }
 
     def pulses_us(self) -> tuple[float, float, float, float]:
@@ -332,12 +369,15 @@ class Reporter:
         """In the tick: what the status says, as values and copies; the model is built after."""
         rover = self.rover
         controller = rover.controller
+        timeout_s = rover.cfg.failsafe.station_timeout_s
         return {
             "rover": rover.cfg.name,
             "t_s": now_s,
             "mode": rover.mode,
             "estop_latched": rover.mode is Mode.ESTOP,
             "failsafes": rover.failsafes,
+            "failsafe_codes": [failsafe_code(r) for r in rover.failsafes],
+            "held_after": held_after(rover.failsafes),
             "last_transition": rover.modes.last_transition,
             "adaptation": {
                 "enabled": controller.adaptation_enabled,
@@ -351,12 +391,36 @@ class Reporter:
             "nav420": rover.nav.health(now_s),
             "maestro": rover.servo.health(),
             "loop": self._loop_parts(),
-            "stations": rover.authority.stations.names(),
+            "stations": rover.authority.stations.names(now_s, timeout_s),
+            "station_links": rover.authority.stations.links(now_s, timeout_s),
             "controller": rover.authority.controller,
             "counters": rover.counters.as_dict(),
             "origin": rover.origin,
             "origin_source": rover.origin_source,
             "process": self.process,
+            "path": self._path_info(),
+        }
+
+    def _path_info(self) -> dict[str, Any] | None:
+        """The path the rover holds (its points as uploaded: a list no one changes)."""
+        rover = self.rover
+        path = rover.path
+        if path is None:
+            return None
+        follower = rover.follower
+        ran = follower is not None and follower.path is path
+        if rover.mode is Mode.PATH and ran:
+            state = "running"
+        elif ran and follower is not None and follower.finished:
+            state = "done"
+        else:
+            state = "uploaded"
+        return {
+            "path_id": rover.path_id,
+            "points": rover.path_points,
+            "lookahead_m": rover.lookahead_m,
+            "length_m": path.length_m,
+            "state": state,
         }
 
     def _status_from(self, parts: dict[str, Any]) -> Status:
@@ -375,6 +439,41 @@ class Reporter:
     def tick_record(self, now_s: float, dt: float) -> dict[str, Any]:
         """Everything the tick did, flat, for the flight log (``logformat.TICK_FIELDS``)."""
         return self.log.tick_record(self.snapshot(now_s, dt))
+
+
+def held_after(failsafes: list[str]) -> list[str]:
+    """The codes of the reasons kept because they sent the rover to the HOLD it is in."""
+    return [r.code for r in failsafes if isinstance(r, Failsafe) and r.held]
+
+
+class PathProfile:
+    """A path's cumulative lengths and times, to read progress against (built once a path)."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        lengths = [float(x) for x in path.segment_lengths_m]
+        speeds = [float(v) for v in path.speeds_m_s]
+        self.cum = [0.0]
+        for length in lengths:
+            self.cum.append(self.cum[-1] + length)
+        self.speeds = speeds
+        # time from the start of each segment to the end (inf: a speed of 0 on the way)
+        self.rest_s = [0.0] * (len(lengths) + 1)
+        for i in range(len(lengths) - 1, -1, -1):
+            step = lengths[i] / speeds[i] if speeds[i] > 0 else math.inf
+            self.rest_s[i] = self.rest_s[i + 1] + step
+
+    def at(self, progress_m: float) -> tuple[int, float, float | None]:
+        """(segment, distance to go [m], time to go [s] or None) at ``progress_m``."""
+        cum = self.cum
+        last = len(cum) - 2
+        segment = min(max(bisect.bisect_right(cum, progress_m) - 1, 0), last)
+        to_go = max(0.0, cum[-1] - progress_m)
+        ahead = max(0.0, cum[segment + 1] - progress_m)
+        speed = self.speeds[segment]
+        here = ahead / speed if speed > 0 else (0.0 if ahead == 0 else math.inf)
+        eta = here + self.rest_s[segment + 1]
+        return segment, to_go, (eta if math.isfinite(eta) else None)
 
 
 def failsafe_kind(reason: str) -> str:

@@ -15,6 +15,7 @@ from typing import Any, Literal
 
 import structlog
 
+from roverd.codes import Failsafe, Refused, failsafe_code
 from roverd.commands import Parsed
 from roverd.config import RoverConfig
 from roverd.control.adaptive import AdaptiveController
@@ -39,7 +40,9 @@ from roverd.loop.snapshot import Counters
 from roverd.loop.timing import Scheduler
 from roverd.messages import (
     CommandReply,
+    FailsafeCode,
     Mode,
+    RefusalCode,
     Status,
     Telemetry,
 )
@@ -94,6 +97,8 @@ class Rover:
         )  # fmt: skip
         self.path: Path | None = None
         self.lookahead_m = 2.0
+        self.path_id = 0  # 1 for the first path accepted, then 2, ...
+        self.path_points: list[tuple[float, float, float]] = []  # as uploaded
         self.follower: PathFollower | None = None
         self.outputs = NEUTRAL
         self.targets: dict[int, int] = {}
@@ -216,20 +221,22 @@ class Rover:
 
     def arming_failure(self) -> str:
         if self.nav_fault:
-            return f"cannot arm: {self.nav_fault}"
+            return Refused(RefusalCode.ARMING_CHECKS, f"cannot arm: {self.nav_fault}")
         if not self._servo_connected:
-            return "cannot arm: maestro not connected"
+            return Refused(RefusalCode.ARMING_CHECKS, "cannot arm: maestro not connected")
         return ""
 
     def _guard(self, event: Event) -> str:
         if event is Event.ARM:
             return self.arming_failure()
         if event in (Event.AUTO, Event.PATH) and self.nav_fault:
-            return f"{event} needs navigation: {self.nav_fault}"
+            return Refused(
+                RefusalCode.NEEDS_NAVIGATION, f"{event} needs navigation: {self.nav_fault}"
+            )
         if event is Event.PATH and self.path is None:
-            return "no path uploaded"
+            return Refused(RefusalCode.NO_PATH, "no path uploaded")
         if event is Event.MANUAL and not self._servo_connected:
-            return "maestro not connected"
+            return Refused(RefusalCode.MAESTRO_NOT_CONNECTED, "maestro not connected")
         return ""
 
     def transition(self, event: Event, now_s: float, why: str = "") -> tuple[bool, str]:
@@ -277,25 +284,33 @@ class Rover:
     # -- failsafes -----------------------------------------------------------------------
 
     def _current_failsafes(self, now_s: float) -> list[str]:
-        reasons = []
+        reasons: list[str] = []
         if self.nav_fault:
             reasons.append(self.nav_fault)
         if not self._servo_connected:
-            reasons.append("maestro: link down")
+            reasons.append(Failsafe(FailsafeCode.MAESTRO_LINK_DOWN, "maestro: link down"))
         if self.mode in (Mode.MANUAL, Mode.AUTO):
             silence = now_s - self.last_operator_s
             if silence > self.cfg.failsafe.command_timeout_s:
                 reasons.append(
-                    f"command stream stale: nothing from an operator for {silence:.2f} s"
+                    Failsafe(
+                        FailsafeCode.COMMAND_STREAM_STALE,
+                        f"command stream stale: nothing from an operator for {silence:.2f} s",
+                    )
                 )
         if self.link is not None and not self.authority.stations.any_present(
             now_s, self.cfg.failsafe.station_timeout_s
         ):
-            reasons.append("ground station lost")
+            reasons.append(Failsafe(FailsafeCode.GROUND_STATION_LOST, "ground station lost"))
         if self.mode in DRIVING and self.link is not None and self.authority.controller is None:
-            reasons.append("nobody in control")
+            reasons.append(Failsafe(FailsafeCode.NOBODY_IN_CONTROL, "nobody in control"))
         if self.controller.adaptation_fault:
-            reasons.append(f"adaptation off: {self.controller.adaptation_fault}")
+            reasons.append(
+                Failsafe(
+                    FailsafeCode.ADAPTATION_OFF,
+                    f"adaptation off: {self.controller.adaptation_fault}",
+                )
+            )
         if self.motion.fault:
             reasons.append(self.motion.fault)
         return reasons
@@ -334,7 +349,13 @@ class Rover:
             # even once the cause has gone (a command-timeout HOLD has no cause left in HOLD)
             self._held_by = stopping
         # (marked, so that a reader can tell the cause that is gone from one still there)
-        self.failsafes = reasons + [f"{HELD_PREFIX}{r}" for r in self._held_by if r not in reasons]
+        # (by code: a cause still there with new figures is the same cause, not a second one)
+        active = {failsafe_code(r) for r in reasons}
+        self.failsafes = reasons + [
+            Failsafe(failsafe_code(r), f"{HELD_PREFIX}{r}", held=True)
+            for r in self._held_by
+            if failsafe_code(r) not in active
+        ]
 
     # -- control -------------------------------------------------------------------------
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from roverd.control.guidance import Path
 from roverd.control.types import ActuatorOutputs, Command, Diagnostics, VehicleState
 from roverd.messages import Mode
 
@@ -56,3 +57,5 @@ class TickSnapshot:
     by_sample: bool
     sample_age_us: float | None  # None: the tick acted on no sample
     nav_raw: bytes
+    # PATH: (path id, the path, progress [m], cross-track [m], finished); None otherwise
+    path_progress: tuple[int, Path, float, float, bool] | None = None
