@@ -531,6 +531,22 @@ class PathInfo(_Msg):
     ]
 
 
+class GpsFix(_Msg):
+    """The NAV420's solution as the rover judges it, from its newest accepted sample."""
+
+    fix: Annotated[
+        Literal["ok", "none", "stale", "invalid", "poor"],
+        _field(
+            "ok; none (no sample yet); stale (none lately); invalid (the status word says so);"
+            " poor (accuracy code above nav420.max_accuracy)"
+        ),
+    ]
+    accuracy: Annotated[
+        int | None, _field("the sample's accuracy code (lower is better; null: no sample)")
+    ]
+    status_word: Annotated[int | None, _field("the sample's status word (null: no sample)")]
+
+
 class StationInfo(_Msg):
     """One ground station as the rover sees it."""
 
@@ -580,5 +596,6 @@ class Status(_Msg):
     path: Annotated[
         PathInfo | None, _field("the path the rover holds (null: none uploaded since start)")
     ] = None
+    gps: Annotated[GpsFix | None, _field("the NAV420's fix (null: a runner without one)")] = None
 
     model_config = ConfigDict(frozen=True, extra="forbid", populate_by_name=True)

@@ -12,6 +12,7 @@ from roverd.control.guidance import Path
 from roverd.loop.reporting import PathProfile
 from roverd.messages import Mode
 
+from .fakes import nav_sample
 from .test_rover import Rig
 
 SQUARE = [[0.0, 0.0, 1.0], [10.0, 0.0, 0.5], [10.0, 10.0, 0.0]]  # speed: to the next point
@@ -80,3 +81,17 @@ def test_stations_age_out_of_the_status() -> None:
     rig.link.presence.append(("laptop", False))
     rig.run(rig.cfg.failsafe.station_timeout_s + 0.5)
     assert rig.rover.status(rig.t).stations == []
+
+
+def test_the_status_gives_the_gps_fix() -> None:
+    rig = Rig()
+    gps = rig.rover.status(rig.t).gps
+    assert gps is not None and gps.fix == "ok" and gps.accuracy is not None
+    rig.nav.silent = True
+    rig.run(0.5)
+    assert rig.rover.status(rig.t).gps.fix == "stale"  # type: ignore[union-attr]
+    rig.nav.silent = False
+    rig.nav.sample = nav_sample(status=0x0100)  # the default mask's invalid-solution bit
+    rig.run(0.05)
+    gps = rig.rover.status(rig.t).gps
+    assert gps is not None and gps.fix == "invalid" and gps.status_word == 0x0100

@@ -32,12 +32,14 @@ from roverd.log.flightlog import FlightRecorder
 from roverd.loop.authority import Authority
 from roverd.loop.logfeed import LogFeed, origin_of
 from roverd.loop.modes import ModeMachine
+from roverd.loop.navintake import NavIntake
 from roverd.loop.ports import GroundLink, NavSource, ServoSink
 from roverd.loop.posttick import Runner, run_now
 from roverd.loop.snapshot import Counters, TickSnapshot
 from roverd.loop.timing import SAMPLE_AGE_EDGES_MS, Histogram, RollingStats, Scheduler
 from roverd.messages import (
     SCHEMA_VERSION,
+    FailsafeCode,
     LoopStats,
     Mode,
     Origin,
@@ -66,6 +68,7 @@ class ReportSource(Protocol):
     authority: Authority
     modes: ModeMachine
     servo: ServoSink
+    nav_intake: NavIntake
     path: Path | None
     path_id: int
     path_points: list[tuple[float, float, float]]
@@ -399,7 +402,25 @@ class Reporter:
             "origin_source": rover.origin_source,
             "process": self.process,
             "path": self._path_info(),
+            "gps": self._gps(),
         }
+
+    def _gps(self) -> dict[str, Any]:
+        rover = self.rover
+        sample = rover.nav_intake.sample
+        fault = rover.nav_intake.fault
+        code = failsafe_code(fault) if fault else None
+        fix = {
+            None: "ok",
+            FailsafeCode.NAV_NO_SAMPLE: "none",
+            FailsafeCode.NAV_STALE: "stale",
+            FailsafeCode.NAV_INVALID_SOLUTION: "invalid",
+            FailsafeCode.NAV_ACCURACY: "poor",
+        }.get(code, "invalid")
+        if sample is None:
+            return {"fix": "none", "accuracy": None, "status_word": None}
+        status = sample.status
+        return {"fix": fix, "accuracy": int(status.accuracy), "status_word": int(status.raw)}
 
     def _path_info(self) -> dict[str, Any] | None:
         """The path the rover holds (its points as uploaded: a list no one changes)."""
