@@ -21,6 +21,7 @@ from tools.dev.console_browser import (
     browser_missing,
     browser_page,
     click_button,
+    click_confirmed,
     click_map,
     console_process,
     last_reply,
@@ -102,13 +103,12 @@ def test_drive_from_the_page_refusals_path_and_estop(page: Any, tmp_path: Path) 
         wait_for(page, "window.consoleApp.telemetry.speed_m_s > 0.5", 10.0)
     finally:
         page.keyboard.up("ArrowUp")
-    released_at = time.monotonic()
     sent = page.evaluate("window.consoleApp.stats.setpointsSent")
-    # releasing the key stops the stream; the rover's command timeout brings HOLD
-    _wait_mode(page, "HOLD", 5.0)
-    assert time.monotonic() - released_at < 3.0
-    assert page.evaluate("window.consoleApp.stats.setpointsSent") == sent
+    # releasing the key ends the drive stream: the page keeps AUTO alive at speed 0
     wait_for(page, "window.consoleApp.telemetry.speed_m_s < 0.2", 15.0)
+    assert _mode(page) == "AUTO"
+    assert page.evaluate("window.consoleApp.stats.setpointsSent") == sent
+    assert page.evaluate("window.consoleApp.keepalives") > 0
 
     # waypoints placed by clicks on the map upload, and PATH follows them
     t = telemetry(page)
@@ -148,7 +148,7 @@ def test_drive_from_the_page_refusals_path_and_estop(page: Any, tmp_path: Path) 
     page.click("#estop")
     _wait_mode(page, "ESTOP", 3.0)
     assert page.evaluate("window.consoleApp.stats.estopLatencyMs.length") == 1
-    click_button(page, "reset")
+    click_confirmed(page, "reset")
     _wait_mode(page, "DISARMED")
     page.keyboard.press("Space")
     _wait_mode(page, "ESTOP", 3.0)
@@ -232,4 +232,6 @@ def test_gamepad_drives_while_its_dead_man_is_held(page: Any) -> None:
     wait_for(page, "window.consoleApp.telemetry.speed_m_s > 0.3", 10.0)
     assert "dead-man held" in page.text_content("#gamepad")
     page.evaluate("window.fakePad.buttons[5] = {pressed: false, value: 0}")  # let go
-    _wait_mode(page, "HOLD", 5.0)
+    # the stick stays forward, but without the dead-man the page sends only neutral
+    wait_for(page, "window.consoleApp.telemetry.throttle[0] === 0", 5.0)
+    assert _mode(page) == "MANUAL" and page.evaluate("window.consoleApp.keepalives") > 0

@@ -57,6 +57,7 @@ class Answer:
     reason: str
     mode: str
     controller: str | None = None  # the station in control after the command
+    code: str | None = None  # the refusal's stable code (docs/protocol.md); None: accepted
 
 
 def default_station_name() -> str:
@@ -251,6 +252,7 @@ class GroundStation:
             b"estop",
             priority=zenoh.Priority.REAL_TIME,
             express=True,
+            congestion_control=zenoh.CongestionControl.BLOCK,  # never dropped on this side
         )
         return self.send({"type": "estop"})
 
@@ -259,18 +261,26 @@ class GroundStation:
         asked = time.monotonic()
         replies = list(
             self.session.get(
-                f"rover/{self.rover}/cmd/{self.station}", payload=payload, timeout=self.timeout_s
+                f"rover/{self.rover}/cmd/{self.station}",
+                payload=payload,
+                timeout=self.timeout_s,
+                # the reply takes the query's: a congested station never holds the rover's
+                # reply up; a dropped query times out here and is the station's to resend
+                congestion_control=zenoh.CongestionControl.DROP,
+                priority=zenoh.Priority.INTERACTIVE_HIGH,
             )
         )
         for reply in replies:
             if reply.ok is not None:
                 body = json.loads(reply.ok.payload.to_bytes())
                 controller = body.get("controller")
+                code = body.get("code")
                 return Answer(
                     bool(body["accepted"]),
                     str(body.get("reason", "")),
                     str(body.get("mode", "")),
                     None if controller is None else str(controller),
+                    None if code is None else str(code),
                 )
         # a rover that is up and silent has most often dropped the command: with security
         # on, its access list drops, without a reply, what it does not allow

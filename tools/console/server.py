@@ -6,9 +6,10 @@ internet) and a WebSocket at ``/ws``. Everything Zenoh goes through
 
 Server -> page (JSON text frames): ``hello``, ``telemetry`` (selected rover,
 every sample), ``status`` (every rover), ``rovers`` (the fleet, each second),
-``reply`` (a command's answer, refusals with the rover's reason), ``path``
-(the path last accepted by the selected rover from this console),
-``waypoints`` (a loaded file, converted to the local frame), ``selected``.
+``reply`` (a command's answer, refusals with the rover's reason and code, and
+the round trip through this server), ``waypoints`` (a loaded file, converted to
+the local frame), ``selected``. The path the page draws is the one in the
+rover's status, never a copy kept here (a restarted rover holds none).
 
 Page -> server: ``command`` (``id`` and a command body as in docs/protocol.md),
 ``select`` (another rover), ``load`` (a CSV/GeoJSON file's text).
@@ -46,6 +47,7 @@ from urllib.parse import urlsplit
 
 from aiohttp import WSMsgType, web
 
+from roverd.messages import RefusalCode
 from roverd.tools.ground import Answer, GroundError, GroundStation, summarise
 from roverd.tools.waypoints import WaypointError
 from roverd.tools.waypoints import parse as parse_waypoints
@@ -56,7 +58,6 @@ STALE_SETPOINT_S = 0.3  # a setpoint older than this when its turn comes is drop
 CLIENT_QUEUE = 256  # messages waiting for one slow page before the oldest go
 FLEET_PERIOD_S = 1.0
 MAX_FILE_CHARS = 2_000_000
-NOBODY_IN_CONTROL = "nobody is in control"  # the rover's refusal (roverd/loop/authority.py)
 
 
 @dataclass(eq=False)  # identity: a set of connected pages
@@ -84,7 +85,6 @@ class Console:
         self.stations: dict[str, GroundStation] = {gs.rover: gs}
         self.status: dict[str, dict[str, Any]] = {}
         self.alive: set[str] = set()
-        self.paths: dict[str, dict[str, Any]] = {}
         self.clients: set[_Client] = set()
         self.loop: asyncio.AbstractEventLoop | None = None
         self.commands = ThreadPoolExecutor(4, thread_name_prefix="console-cmd")
@@ -219,17 +219,16 @@ class Console:
         started = time.monotonic()
         try:
             answer: Answer = await self.loop.run_in_executor(pool, self._call, gs, body)
-            reply = {"accepted": answer.accepted, "reason": answer.reason, "mode": answer.mode}
-        except GroundError as err:
-            reply = {"accepted": False, "reason": str(err), "mode": ""}
-        except Exception as err:  # a bad body from the page: say so, keep serving
-            reply = {"accepted": False, "reason": f"console: {err}", "mode": ""}
-        if reply["accepted"] and body.get("type") == "path":
-            self.paths[rover] = {
-                "points": body.get("points"),
-                "lookahead_m": body.get("lookahead_m"),
+            reply = {
+                "accepted": answer.accepted,
+                "reason": answer.reason,
+                "code": answer.code,
+                "mode": answer.mode,
             }
-            self.broadcast({"type": "path", "rover": rover, **self.paths[rover]})
+        except GroundError as err:
+            reply = {"accepted": False, "reason": str(err), "code": None, "mode": ""}
+        except Exception as err:  # a bad body from the page: say so, keep serving
+            reply = {"accepted": False, "reason": f"console: {err}", "code": None, "mode": ""}
         self.send(
             client,
             json.dumps(
@@ -255,7 +254,7 @@ class Console:
         if kind == "release":
             return gs.release()
         answer = gs.send(body)
-        if not answer.accepted and answer.reason.startswith(NOBODY_IN_CONTROL):
+        if not answer.accepted and answer.code == RefusalCode.NOT_IN_CONTROL:
             # the operator's first command takes control, but never from another station
             taken = gs.take()
             if not taken.accepted:
@@ -284,8 +283,6 @@ class Console:
         if rover and rover != self.selected:
             self.selected = rover
             self.broadcast({"type": "selected", "rover": rover})
-            if rover in self.paths:
-                self.broadcast({"type": "path", "rover": rover, **self.paths[rover]})
             if rover in self.status:
                 self.broadcast({"type": "status", "rover": rover, "data": self.status[rover]})
             self.broadcast(self.fleet_message())
@@ -348,9 +345,6 @@ def make_app(console: Console) -> web.Application:
             console.send(
                 client, json.dumps({"type": "status", "rover": console.selected, "data": data})
             )
-        if console.selected in console.paths:
-            path = console.paths[console.selected]
-            console.send(client, json.dumps({"type": "path", "rover": console.selected, **path}))
         try:
             async for msg in ws:
                 if msg.type != WSMsgType.TEXT:

@@ -54,6 +54,7 @@ from tools.dev.console_browser import (
     browser_missing,
     browser_page,
     click_button,
+    click_confirmed,
     console_process,
     last_reply,
     wait_for,
@@ -159,7 +160,7 @@ def measure_while_driving(
 def estop_clicks(page: Any, clicks: int) -> list[float]:
     latencies: list[float] = []
     for _ in range(clicks):
-        click_button(page, "reset")
+        click_confirmed(page, "reset")
         wait_for(page, "window.consoleApp.telemetry.mode === 'DISARMED'", 5.0)
         n = len(page.evaluate("window.consoleApp.stats.estopLatencyMs"))
         page.click("#estop")

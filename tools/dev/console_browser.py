@@ -116,6 +116,12 @@ def click_button(page: Any, label: str) -> None:
     page.locator(f"button:text-is('{label}')").first.click()
 
 
+def click_confirmed(page: Any, label: str) -> None:
+    """A button that asks for a second click (disarm, reset, release): click, then confirm."""
+    click_button(page, label)
+    page.locator(f"button:text-is('confirm {label}?')").first.click()
+
+
 def last_reply(page: Any, command: str, timeout_s: float = 5.0) -> str:
     """The newest line in the replies list for ``command`` (waits for one)."""
     expr = (
