@@ -10,9 +10,10 @@ const TRACK_MAX = 6000;
 const SAMPLES_MAX = 3000;
 const SETPOINT_PERIOD_MS = 100; // 10 Hz, well inside the rover's command timeout
 const KEEPALIVE_PERIOD_MS = 200; // 5 Hz: speed 0 (AUTO) or neutral (MANUAL) while no key is held
-// telemetry comes at 50 Hz: no message for this long (15 periods) is a rover lost; gaps on
-// a loaded laptop stay far below it, and the alarm still comes well within a second
-const STALE_MS = 300;
+// telemetry comes at 50 Hz: no message for this long (12.5 periods) is a rover lost; gaps
+// on a loaded laptop stay far below it, and the alarm still comes well within a second
+const STALE_MS = 250;
+const LINK_CHECK_MS = 50;
 const BEEP_EVERY_MS = 1000;
 const CONFIRM_MS = 3000; // a second click within this confirms disarm, reset, release
 const EARTH_RADIUS_M = 6378137.0; // roverd/geodesy.py: the same flat-earth arithmetic
@@ -75,7 +76,7 @@ function checkLink() {
   const el = $("link"), alarm = $("stale-alarm");
   const stale = L.lastRx > 0 && age > STALE_MS;
   if (stale && !L.stale) {
-    L.stale = true; L.staleSince = now; L.staleAlarms++;
+    L.stale = true; L.staleSince = now; L.lastRxBefore = L.lastRx; L.staleAlarms++;
     releaseAll("rover lost");
     app.dirty = true;
   } else if (!stale && L.stale) {
@@ -91,15 +92,15 @@ function checkLink() {
       "rover's last known state, not its state now";
     alarm.hidden = false;
     if (now - L.lastBeep >= BEEP_EVERY_MS) { L.lastBeep = now; beep(); }
-    if (app.dirty === false && Math.floor(age / 250) !== Math.floor((age - 100) / 250)) app.dirty = true;
+    if (Math.floor(age / 250) !== Math.floor((age - LINK_CHECK_MS) / 250)) app.dirty = true; // the age on the map
   } else {
     el.textContent = `rover linked: telemetry ${age.toFixed(0)} ms old`; el.className = "pill";
     alarm.hidden = true;
   }
-  renderLinkHealth(now);
-  renderRoversModes();
+  if (now - lastHealthDraw > 250) { lastHealthDraw = now; renderLinkHealth(now); renderRoversModes(); }
   keepAlive();
 }
+let lastHealthDraw = 0;
 
 let audio = null;
 function beep() { // audible alarm: a short 880 Hz tone (a page may only sound after a user gesture)
@@ -125,7 +126,10 @@ function renderLinkHealth(now) {
   const age = telemetryAgeMs(now);
   while (L.rx.length && L.rx[0] < now - 2000) L.rx.shift();
   add("telemetry age", L.lastRx ? `${fmt(age, 0)} ms${L.stale ? " (STALE)" : ""}` : "none yet", L.stale || !L.lastRx);
-  add("telemetry rate", `${(L.rx.length / 2).toFixed(1)} Hz (last 2 s)`, L.lastRx > 0 && L.rx.length < 2);
+  const span = L.rx.length > 1 ? (now - L.rx[0]) / 1000 : 0;
+  const rate = span > 0 ? (L.rx.length - 1) / span : 0;
+  app.link.rateHz = rate;
+  add("telemetry rate", `${rate.toFixed(1)} Hz (last 2 s)`, L.lastRx > 0 && rate < 5);
   const expected = L.got + L.lost;
   add("telemetry lost", `${L.lost} of ${expected} (${expected ? fmt((100 * L.lost) / expected, 1) : "0.0"}%, from seq gaps)`, L.lost > 0 && L.lost / Math.max(1, expected) > 0.05);
   add("command round trip", L.rttMs.length ? `p50 ${fmt(percentile(L.rttMs, 0.5), 1)} ms, p99 ${fmt(percentile(L.rttMs, 0.99), 1)} ms, last ${fmt(L.rttMs[L.rttMs.length - 1], 1)} ms (${L.rttMs.length} replies)` : "no reply yet");
@@ -248,7 +252,7 @@ function onStatusPath(s) {
 function missionState() {
   const M = app.mission, t = app.telemetry, p = app.path;
   if (M.state === "refused") return ["refused", `refused: ${M.reason}`];
-  if (M.state === "uploading") return ["uploaded", "uploading..."];
+  if (M.state === "uploading") return ["uploading", "uploading: waiting for the rover's status to hold it"];
   if (t && t.mode === "PATH" && t.path) {
     const g = t.path, n = p ? p.points.length - 1 : "?";
     const eta = g.eta_s == null ? "no ETA (a waypoint speed of 0 ahead)" : `ETA ${fmt(g.eta_s, 0)} s`;
@@ -846,7 +850,7 @@ function frame(now) {
   requestAnimationFrame(frame);
 }
 
-setInterval(checkLink, 100);
+setInterval(checkLink, LINK_CHECK_MS);
 renderStatus();
 renderDraft();
 connect();
