@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -95,3 +96,13 @@ def test_the_status_gives_the_gps_fix() -> None:
     rig.run(0.05)
     gps = rig.rover.status(rig.t).gps
     assert gps is not None and gps.fix == "invalid" and gps.status_word == 0x0100
+
+
+def test_roverctl_shows_headings_as_the_console_does() -> None:
+    from roverd.tools.roverctl import format_telemetry, heading_deg  # noqa: PLC0415
+
+    assert heading_deg(-math.pi / 2) == pytest.approx(270.0)
+    assert heading_deg(2 * math.pi + 0.1) == pytest.approx(math.degrees(0.1))
+    telemetry = json.loads(Rig().link.telemetry[-1]) | {"heading_rad": -2.76}  # -158 deg
+    line = format_telemetry(telemetry)
+    assert "hdg 201.9 deg" in line, line

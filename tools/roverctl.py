@@ -113,7 +113,12 @@ def _parser() -> argparse.ArgumentParser:
     mode.add_argument("mode", choices=["HOLD", "MANUAL", "AUTO", "PATH"], type=str.upper)
     drive = sub.add_parser("drive")
     drive.add_argument("--speed", type=float, required=True, help="m/s")
-    drive.add_argument("--heading", type=float, required=True, help="degrees, 0 = north, cw")
+    drive.add_argument(
+        "--heading",
+        type=float,
+        required=True,
+        help="degrees, 0 = north, clockwise (0-360; -90 is 270)",
+    )
     drive.add_argument("--seconds", type=float, help="then HOLD (default: until Ctrl-C)")
     manual = sub.add_parser("manual")
     manual.add_argument("--throttle", type=float, required=True)
@@ -273,11 +278,16 @@ def _triple(values: Any) -> str:
     return "/".join(f"{v:.0f}" for v in values)
 
 
+def heading_deg(heading_rad: float) -> float:
+    """A heading as the console and roverctl show it: degrees 0-360, north 0, clockwise."""
+    return math.degrees(heading_rad) % 360.0
+
+
 def format_telemetry(t: dict[str, Any]) -> str:
     return (
         f"{t['mode']:8} V {t['speed_m_s']:+5.2f} m/s (ref {t['speed_ref_m_s']:+5.2f})  "
-        f"hdg {math.degrees(t['heading_rad']):6.1f} deg "
-        f"(ref {math.degrees(t['heading_ref_rad']):6.1f})  "
+        f"hdg {heading_deg(t['heading_rad']):5.1f} deg "
+        f"(ref {heading_deg(t['heading_ref_rad']):5.1f})  "
         f"r {math.degrees(t['yaw_rate_rad_s']):+5.1f} deg/s  "
         f"N {t['north_m']:7.1f} E {t['east_m']:7.1f}  thr {t['throttle'][0]:+.2f} "
         f"steer {math.degrees(t['steer_rad'][0]):+5.1f} deg  |W| {t['weight_norm_speed']:.2f}/"
