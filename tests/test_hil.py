@@ -11,6 +11,7 @@ import sys
 import time
 import tomllib
 from pathlib import Path
+from typing import Any
 
 from roverd.config import parse_rover_config
 from roverd.control.types import ActuatorOutputs
@@ -75,3 +76,35 @@ def test_cli_prints_paths_writes_config_and_leaves_nothing_on_sigterm(tmp_path: 
             proc.kill()
             proc.wait()
     assert list(tmp_path.iterdir()) == []
+
+
+def _hil_lines(tmp_path: Path, *args: str) -> tuple[dict[str, Any], dict[str, Any], str]:
+    """roverd-hil's JSON line, the config it wrote (read while it runs) and its stderr."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "roverd.tools.hil", "--dir", str(tmp_path), *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert proc.stdout is not None
+        info = json.loads(proc.stdout.readline())
+        config = tomllib.loads(Path(info["config"]).read_text())
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=10)
+    return info, config, err
+
+
+def test_the_rig_picks_a_free_port_and_prints_the_lines_to_paste(tmp_path: Path) -> None:
+    info, config, err = _hil_lines(tmp_path / "a")
+    port = info["port"]
+    assert isinstance(port, int) and port > 0
+    assert config["zenoh"]["listen"] == [f"tcp/127.0.0.1:{port}"]
+    assert info["roverd"] == f"{Path(sys.executable).parent}/roverd --config {info['config']}"
+    assert info["roverctl"].endswith(f"roverctl --connect tcp/127.0.0.1:{port} status")
+    assert info["roverd"] in err and info["roverctl"] in err  # for a person, on stderr
+    # and a port of one's own
+    info, config, _ = _hil_lines(tmp_path / "b", "--port", "47123")
+    assert info["port"] == 47123
+    assert config["zenoh"]["listen"] == ["tcp/127.0.0.1:47123"]

@@ -6,7 +6,12 @@ and the fake Maestro (with a scenario's plant parameters and faults), prints
 the two device paths, writes a ready roverd config that points at them, and
 exits cleanly on SIGINT or SIGTERM, leaving nothing behind.
 
-    roverd-hil [--scenario config/scenarios/nominal.toml] [--dir DIR] [--seconds N]
+    roverd-hil [--scenario config/scenarios/nominal.toml] [--dir DIR] [--seconds N] [--port P]
+
+The rover it configures listens on ``tcp/127.0.0.1:P``: a free port the system gives
+(``--port``: that one). On stderr it prints the ``roverd`` and ``roverctl`` lines to paste;
+on stdout one JSON line for programs: the two device paths, the config, the port, and
+the same two command lines.
 """
 
 from __future__ import annotations
@@ -16,8 +21,10 @@ import contextlib
 import gc
 import json
 import math
+import shlex
 import shutil
 import signal
+import socket
 import sys
 import tempfile
 import time
@@ -65,8 +72,10 @@ class HilRig:
         scenario: Scenario | None = None,
         rover: RoverConfig | None = None,
         maestro_timeout_s: float | None = 0.5,
+        port: int = 7447,
     ) -> None:
         self.directory = directory
+        self.port = port
         self.scenario = scenario or default_scenario()
         base = rover or RoverConfig()
         self.nav_device = PtyDevice(directory / "nav420")
@@ -84,7 +93,7 @@ class HilRig:
                 "log": base.log.model_copy(update={"directory": str(directory / "logs")}),
                 # the fake rover is for loopback use: no certificates needed
                 "security": base.security.model_copy(update={"mode": "none"}),
-                "zenoh": base.zenoh.model_copy(update={"listen": ["tcp/127.0.0.1:7447"]}),
+                "zenoh": base.zenoh.model_copy(update={"listen": [f"tcp/127.0.0.1:{port}"]}),
             }
         )
         self.cals = calibrations(self.rover.maestro)
@@ -176,6 +185,22 @@ class HilRig:
             self.config_path.unlink()
 
 
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that nothing listens on now (the system's choice)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def paste_lines(config: Path, port: int) -> dict[str, str]:
+    """The command lines that run roverd on the rig's config and talk to it."""
+    python = shlex.quote(str(Path(sys.executable).parent))
+    return {
+        "roverd": f"{python}/roverd --config {shlex.quote(str(config))}",
+        "roverctl": f"{python}/roverctl --connect tcp/127.0.0.1:{port} status",
+    }
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="roverd-hil", description=__doc__.split("\n")[0])
     parser.add_argument("--scenario", type=Path, help="take plant, parameters and faults from it")
@@ -196,6 +221,12 @@ def _parser() -> argparse.ArgumentParser:
         "no other process delays",
     )
     parser.add_argument("--cpu", type=int, help="run the rig on this CPU only")
+    parser.add_argument(
+        "--port",
+        type=int,
+        default=0,
+        help="the Zenoh port the configured rover listens on, on 127.0.0.1 (0: a free one)",
+    )
     return parser
 
 
@@ -239,8 +270,10 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
     _place(args.realtime, args.cpu)
-    rig = HilRig(directory, scenario, rover, args.maestro_timeout or None)
+    port = args.port or free_port()
+    rig = HilRig(directory, scenario, rover, args.maestro_timeout or None, port)
     steady_as_a_device(args.realtime > 0)
+    lines = paste_lines(rig.config_path, port)
     try:
         print(
             json.dumps(
@@ -248,8 +281,19 @@ def main(argv: list[str] | None = None) -> int:
                     "nav420": str(rig.nav_device.link),
                     "maestro": str(rig.maestro_device.link),
                     "config": str(rig.config_path),
+                    "port": port,
+                    **lines,
                 }
             ),
+            flush=True,
+        )
+        print(
+            f"roverd-hil: the fake rover is up; in another terminal run the daemon on it:\n"
+            f"  {lines['roverd']}\n"
+            f"and talk to it (security none, loopback only):\n"
+            f"  {lines['roverctl']}\n"
+            "Ctrl-C ends the rig.",
+            file=sys.stderr,
             flush=True,
         )
         rig.run(args.seconds, stop)
