@@ -16,8 +16,7 @@ from typing import Any
 
 import pytest
 
-from roverd.tools.demo import FakeRover, fake_rover, free_port, wait_for_rover
-from tools.dev.console_browser import (
+from roverd.tools.console.browser import (
     browser_missing,
     browser_page,
     click_button,
@@ -29,6 +28,7 @@ from tools.dev.console_browser import (
     telemetry,
     wait_for,
 )
+from roverd.tools.demo import FakeRover, fake_rover, free_port, wait_for_rover
 
 pytestmark = pytest.mark.skipif(bool(browser_missing()), reason=browser_missing() or "-")
 

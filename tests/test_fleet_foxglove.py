@@ -21,7 +21,7 @@ from mcap.reader import NonSeekingReader
 from roverd.log.foxglove_schemas import POSE_SCHEMAS
 from roverd.log.logformat import SCHEMAS
 from roverd.tools.demo import FakeRover, fake_rover, free_port, wait_for_rover
-from tools.dev.foxglove_client import collect_sync
+from roverd.tools.foxglove_client import collect_sync
 
 LOADED_MACHINE = {"nav420": {"stale_after_s": 2.0}}
 
@@ -79,7 +79,7 @@ def test_list_and_estop_all_reach_every_rover(two_rovers: tuple[FakeRover, FakeR
 def test_the_console_lists_both_rovers_and_switches(
     two_rovers: tuple[FakeRover, FakeRover],
 ) -> None:
-    from tools.dev.console_browser import (  # noqa: PLC0415
+    from roverd.tools.console.browser import (  # noqa: PLC0415
         browser_missing,
         browser_page,
         click_button,

@@ -1,10 +1,12 @@
 """The console's figures and its picture (docs/console.png), from the code the browser tests run.
 
-    python -m tools.dev.console_bench [--png docs/console.png] [--clicks 60] [--seconds 30]
+    python -m roverd.tools.console.bench [--png docs/console.png] [--clicks 60] [--seconds 30]
+
+(Playwright and Chromium needed: the ``dev`` extras, ``apt-get install chromium``.)
 
 Method. One HIL rover (roverd and roverd-hil as child processes, Zenoh on
 loopback), ``roverctl console`` and ``roverctl foxglove`` as their own
-processes, headless Chromium on the console (``browser.py``), all on this
+processes, headless Chromium on the console (``roverd/tools/console/browser.py``), all on this
 machine:
 
 1. *Driving the paper's path*: the Fig. 3 rounded rectangle (30 x 15 m,
@@ -48,9 +50,7 @@ import numpy as np
 
 from roverd.control.guidance import rounded_rectangle
 from roverd.geodesy import from_local
-from roverd.tools.demo import fake_rover, free_port, start_roverctl, stop, wait_for_rover
-from roverd.tools.hil import DEFAULT_ORIGIN_DEG
-from tools.dev.console_browser import (
+from roverd.tools.console.browser import (
     browser_missing,
     browser_page,
     click_button,
@@ -59,7 +59,9 @@ from tools.dev.console_browser import (
     last_reply,
     wait_for,
 )
-from tools.dev.foxglove_client import collect_sync
+from roverd.tools.demo import fake_rover, free_port, start_roverctl, stop, wait_for_rover
+from roverd.tools.foxglove_client import collect_sync
+from roverd.tools.hil import DEFAULT_ORIGIN_DEG
 
 LOADED_MACHINE = {"nav420": {"stale_after_s": 2.0}}
 CLK_TCK = os.sysconf("SC_CLK_TCK")

@@ -1,9 +1,9 @@
 """Driving the console in a real browser (Playwright + Debian's Chromium), for tests and figures.
 
-Shared by ``tests/test_console.py``, ``python -m roverd.tools.console.screenshot``
-(the README's picture) and ``python -m tools.dev.console_bench`` (the
-handbook's figures), so the picture and the figures come from the code the tests
-run. Playwright's own browser download cannot work on these machines: it is
+Shared by the browser tests (``tests/test_console*.py``) and ``python -m
+roverd.tools.console.bench`` (the handbook's figures and the README's picture),
+so the picture and the figures come from the code the tests run. Playwright is
+in the ``dev`` extras. Playwright's own browser download cannot work on these machines: it is
 pointed at the system's Chromium (``apt-get install chromium``).
 """
 
