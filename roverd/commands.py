@@ -23,6 +23,7 @@ class Parsed:
     request: CommandRequest | None
     error: str = ""
     rate_limited: bool = False  # refused unparsed for its station's rate (counted so)
+    seq: int = 0  # a refused request's seq, when it is JSON with an integer seq (else 0)
 
 
 # A path of 2,000 waypoints in full double precision is about 130 kB; every
@@ -127,7 +128,9 @@ def parse_command(payload: bytes) -> Parsed:
     except ValidationError as err:
         first = err.errors()[0]
         where = ".".join(str(p) for p in first["loc"]) or "<payload>"
-        return Parsed(None, _invalid(f"invalid command: {where}: {first['msg']}"))
+        seq = document.get("seq") if isinstance(document, dict) else None
+        echoed = seq if type(seq) is int and seq >= 0 else 0
+        return Parsed(None, _invalid(f"invalid command: {where}: {first['msg']}"), seq=echoed)
     return Parsed(request)
 
 

@@ -193,3 +193,10 @@ def test_the_other_nav_faults_and_motion_carry_codes() -> None:
 def test_parse_refusals_carry_codes() -> None:
     assert isinstance(parse_command(b"{").error, Refused)
     assert parse_command(b"x" * 200_000).error.code is RefusalCode.TOO_LARGE  # type: ignore[attr-defined]
+
+
+def test_an_invalid_request_still_has_its_seq_echoed() -> None:
+    rig = Rig()
+    reply = rig.send_raw(b'{"seq": 41, "command": {"type": "fly"}}')
+    assert reply["code"] == "invalid" and reply["seq"] == 41
+    assert rig.send_raw(b'{"seq": "x", "command": {"type": "fly"}}')["seq"] == 0

@@ -50,7 +50,8 @@ def free_port() -> int:
 def start_hil(
     directory: Path, scenario: Path | None, extra_args: Sequence[str] = ()
 ) -> tuple[subprocess.Popen[str], dict[str, str]]:
-    cmd = [sys.executable, "-m", "roverd.tools.hil", "--dir", str(directory), *extra_args]
+    cmd = [sys.executable, "-m", "roverd.tools.hil", "--dir", str(directory), "--quiet"]
+    cmd += extra_args
     if scenario:
         cmd += ["--scenario", str(scenario)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)

@@ -222,6 +222,9 @@ def _parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--cpu", type=int, help="run the rig on this CPU only")
     parser.add_argument(
+        "--quiet", action="store_true", help="no lines to paste on stderr (a program runs roverd)"
+    )
+    parser.add_argument(
         "--port",
         type=int,
         default=0,
@@ -287,15 +290,16 @@ def main(argv: list[str] | None = None) -> int:
             ),
             flush=True,
         )
-        print(
-            f"roverd-hil: the fake rover is up; in another terminal run the daemon on it:\n"
-            f"  {lines['roverd']}\n"
-            f"and talk to it (security none, loopback only):\n"
-            f"  {lines['roverctl']}\n"
-            "Ctrl-C ends the rig.",
-            file=sys.stderr,
-            flush=True,
-        )
+        if not args.quiet:
+            print(
+                f"roverd-hil: the fake rover is up; in another terminal run the daemon on it:\n"
+                f"  {lines['roverd']}\n"
+                f"and talk to it (security none, loopback only):\n"
+                f"  {lines['roverctl']}\n"
+                "Ctrl-C ends the rig.",
+                file=sys.stderr,
+                flush=True,
+            )
         rig.run(args.seconds, stop)
     finally:
         rig.close()

@@ -180,7 +180,7 @@ class Authority:
             parsed = parse_command(payload)
         if parsed.request is None:
             refusal = Refusal.RATE_LIMITED if parsed.rate_limited else Refusal.INVALID
-            return Admission(None, station, refusal, parsed.error)
+            return Admission(None, station, refusal, parsed.error, parsed.seq)
         request = parsed.request
         if request.station is not None and request.station != station:
             return Admission(
