@@ -106,3 +106,20 @@ def test_roverctl_shows_headings_as_the_console_does() -> None:
     telemetry = json.loads(Rig().link.telemetry[-1]) | {"heading_rad": -2.76}  # -158 deg
     line = format_telemetry(telemetry)
     assert "hdg 201.9 deg" in line, line
+
+
+def test_a_mode_change_is_published_at_once_not_at_the_next_period() -> None:
+    rig = Rig()
+    every = round(rig.cfg.rate_hz / rig.cfg.zenoh.telemetry_hz)
+    assert every > 1  # else there is no period to wait for
+    while (rig.rover.ticks + 1) % every == 0:  # the next tick is off the telemetry cadence
+        rig.run(0.01)
+    sent = len(rig.link.telemetry)
+    rig.link.estops.append("laptop")
+    rig.run(0.01)  # one tick, off cadence
+    assert len(rig.link.telemetry) == sent + 1
+    assert json.loads(rig.link.telemetry[-1])["mode"] == "ESTOP"
+    rig.run(0.01)
+    quiet = len(rig.link.telemetry)
+    rig.run(0.01 * every * 10)
+    assert len(rig.link.telemetry) == quiet + 10  # then the cadence again

@@ -111,6 +111,7 @@ class Reporter:
         self.log = LogFeed(rover)  # the flight log's records
         self._channels = tuple(c.channel for c in rover.cals)
         self._profile: PathProfile | None = None  # the path progress is read against
+        self._last_mode: Mode | None = None  # the mode of the tick before
         # the daemon sets it once, before the loop starts (roverd.loop.realtime.prepare_process)
         self.process: ProcessStatus | None = None
 
@@ -133,7 +134,10 @@ class Reporter:
         rover = self.rover
         link, recorder, ticks = rover.link, rover.recorder, rover.ticks
         run = self._run
-        telemetry_due = link is not None and ticks % self._telemetry_every == 0
+        # on its cadence, and at once on a mode change (an ESTOP is seen a period sooner)
+        mode = rover.mode
+        changed, self._last_mode = mode is not self._last_mode, mode
+        telemetry_due = link is not None and (ticks % self._telemetry_every == 0 or changed)
         if telemetry_due or recorder is not None:
             snap = self.snapshot(now_s, dt)
             if telemetry_due:
