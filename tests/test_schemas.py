@@ -19,8 +19,12 @@ import jsonschema
 import pytest
 
 from roverd.commands import MAX_COMMAND_BYTES, parse_command
+from roverd.config import RoverConfig
+from roverd.drivers.nav420_link import Nav420Health
+from roverd.loop.rover import Rover
 from tools.dev.fuzz import _mutate_command
 
+from .fakes import FakeLink, FakeNav, FakeServo
 from .test_rover import Rig
 
 SCHEMAS = Path(__file__).resolve().parent.parent / "docs/schemas"
@@ -36,6 +40,7 @@ def validator(name: str) -> jsonschema.protocols.Validator:
 
 def _every_mode_run() -> Rig:
     rig = Rig()
+    rig.link.presence.append(("watcher", True))  # present, never heard: heard_s_ago null
     rig.send({"type": "mode", "mode": "AUTO"})  # refused: not armed
     rig.send_raw(b'{"command": {"type": "warp"}}')  # invalid
     rig.send({"type": "take"}, station="other")  # refused: controlled by laptop
@@ -44,7 +49,8 @@ def _every_mode_run() -> Rig:
     for _ in range(10):
         rig.send({"type": "drive", "speed_m_s": 1.0, "heading_rad": 0.3})
     rig.run(1.0)  # command timeout: HOLD with its reason
-    rig.send({"type": "path", "points": [[0, 0, 1.0], [20, 0, 1.0], [20, 10, 0.0]]})
+    # a speed of 0 on the second segment: no time to go can be given (eta_s null)
+    rig.send({"type": "path", "points": [[0, 0, 1.0], [20, 0, 0.0], [20, 10, 0.0]]})
     rig.send({"type": "mode", "mode": "PATH"})
     rig.run(2.0)
     rig.send({"type": "mode", "mode": "MANUAL"})
@@ -77,6 +83,35 @@ def test_every_message_the_rover_sends_matches_its_schema() -> None:
     assert {"DISARMED", "HOLD", "AUTO", "PATH", "MANUAL", "ESTOP"} <= modes
     replies = [json.loads(r) for r in rig.link.replies]
     assert any(not r["accepted"] for r in replies) and any(r["accepted"] for r in replies)
+    # the nulls the schemas allow were among what was validated
+    telemetry = [json.loads(t) for t in rig.link.telemetry]
+    status = [json.loads(s) for s in rig.link.status]
+    assert any(t["path"] is None for t in telemetry)
+    assert any(t["path"] is not None and t["path"]["eta_s"] is None for t in telemetry)
+    assert any(s["path"] is None for s in status) and any(s["path"] for s in status)
+    links = [link for s in status for link in s["station_links"]]
+    assert any(link["heard_s_ago"] is None for link in links)
+    assert any(link["heard_s_ago"] is not None for link in links)
+    assert any(r["code"] is None for r in replies) and any(r["code"] for r in replies)
+
+
+class _NeverHeardNav(FakeNav):
+    """A NAV420 that has sent nothing: its health has no sample age yet (null on the wire)."""
+
+    def health(self, now_s: float) -> Nav420Health:
+        return Nav420Health(False, math.inf, 0.0, 100.0, False, 0, 0, 0, 0, "no data")
+
+
+def test_a_status_with_its_nulls_matches_its_schema() -> None:
+    cfg = RoverConfig.model_validate({"security": {"mode": "none"}})
+    rover = Rover(cfg, _NeverHeardNav(sample=None), FakeServo(), FakeLink())
+    rover.tick(1.0)
+    status = json.loads(rover.status(1.0).model_dump_json(by_alias=True))
+    validator("status").validate(status)
+    assert status["nav420"]["age_of_last_sample_s"] is None
+    assert status["gps"] == {"fix": "none", "accuracy": None, "status_word": None}
+    assert status["path"] is None and status["controller"] is None
+    assert status["failsafe_codes"][0] == "nav_no_sample"
 
 
 def _integral_float_as_integer(document: Any) -> bool:

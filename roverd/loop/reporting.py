@@ -382,9 +382,7 @@ class Reporter:
             "t_s": now_s,
             "mode": rover.mode,
             "estop_latched": rover.mode is Mode.ESTOP,
-            "failsafes": rover.failsafes,
-            "failsafe_codes": [failsafe_code(r) for r in rover.failsafes],
-            "held_after": held_after(rover.failsafes),
+            "failsafes": rover.failsafes,  # a new list each tick; its codes are read after
             "last_transition": rover.modes.last_transition,
             "adaptation": {
                 "enabled": controller.adaptation_enabled,
@@ -413,7 +411,7 @@ class Reporter:
         rover = self.rover
         sample = rover.nav_intake.sample
         fault = rover.nav_intake.fault
-        code = failsafe_code(fault) if fault else None
+        code = getattr(fault, "code", None)  # (in the tick: never raises)
         fix = {
             None: "ok",
             FailsafeCode.NAV_NO_SAMPLE: "none",
@@ -451,9 +449,12 @@ class Reporter:
     def _status_from(self, parts: dict[str, Any]) -> Status:
         origin = parts.pop("origin")
         source = parts.pop("origin_source")
+        failsafes = parts["failsafes"]
         return Status(
             **parts
             | {
+                "failsafe_codes": [failsafe_code(r) for r in failsafes],
+                "held_after": held_after(failsafes),
                 "nav420": finite_dict(slots(parts["nav420"])),
                 "maestro": finite_dict(slots(parts["maestro"])),
                 "loop": self._loop_stats(parts["loop"]),

@@ -15,7 +15,7 @@ from typing import Any, Literal
 
 import structlog
 
-from roverd.codes import Failsafe, Refused, failsafe_code
+from roverd.codes import Failsafe, Refused
 from roverd.commands import Parsed
 from roverd.config import RoverConfig
 from roverd.control.adaptive import AdaptiveController
@@ -350,11 +350,12 @@ class Rover:
             self._held_by = stopping
         # (marked, so that a reader can tell the cause that is gone from one still there)
         # (by code: a cause still there with new figures is the same cause, not a second one)
-        active = {failsafe_code(r) for r in reasons}
+        # (never raising in the tick: a reason without a code, a bug, fails the report instead)
+        active = {getattr(r, "code", r) for r in reasons}
         self.failsafes = reasons + [
-            Failsafe(failsafe_code(r), f"{HELD_PREFIX}{r}", held=True)
+            Failsafe(r.code, f"{HELD_PREFIX}{r}", held=True) if isinstance(r, Failsafe) else r
             for r in self._held_by
-            if failsafe_code(r) not in active
+            if getattr(r, "code", r) not in active
         ]
 
     # -- control -------------------------------------------------------------------------
