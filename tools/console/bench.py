@@ -1,6 +1,7 @@
 """The console's figures and its picture (docs/console.png), from the code the browser tests run.
 
     python -m roverd.tools.console.bench [--png docs/console.png] [--clicks 60] [--seconds 30]
+        [--realtime N]
 
 (Playwright and Chromium needed: the ``dev`` extras, ``apt-get install chromium``.)
 
@@ -30,6 +31,9 @@ machine:
 
 The NAV420 staleness limit is relaxed to 2 s as in the tests: on this shared
 machine a late sample otherwise stops the drive (this measures the console).
+``--realtime N`` gives the daemon's loop SCHED_FIFO priority N, as the rover's
+unit does (``loop.realtime_priority``); by default it runs without, as the
+browser tests do.
 """
 
 from __future__ import annotations
@@ -81,6 +85,10 @@ def paper_path_geojson() -> dict[str, Any]:
         "properties": {"name": "paper Fig. 3", "speed_m_s": speeds},
         "geometry": {"type": "LineString", "coordinates": coords},
     }
+
+
+def load_average() -> str:
+    return " ".join(Path("/proc/loadavg").read_text().split()[:3])
 
 
 def cpu_seconds(pid: int) -> float:
@@ -177,13 +185,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--png", type=Path, help="write the screenshot here (docs/console.png)")
     parser.add_argument("--clicks", type=int, default=60)
     parser.add_argument("--seconds", type=float, default=30.0, help="measuring while driving")
+    parser.add_argument(
+        "--realtime", type=int, default=0, help="the daemon's loop SCHED_FIFO priority (0: off)"
+    )
     args = parser.parse_args(argv)
     if why := browser_missing():
         print(f"bench: {why}", file=sys.stderr)
         return 2
     with (
         tempfile.TemporaryDirectory(prefix="roverd-console-bench-") as tmp,
-        fake_rover(LOADED_MACHINE, station="bench", take_control=False) as rover,
+        fake_rover(
+            LOADED_MACHINE | {"loop": {"realtime_priority": args.realtime}},
+            station="bench",
+            take_control=False,
+        ) as rover,
     ):
         wait_for_rover(rover.gs, 30.0)
         port, fox_port = free_port(), free_port()
@@ -206,6 +221,7 @@ def main(argv: list[str] | None = None) -> int:
                 latencies = estop_clicks(page, args.clicks)
         finally:
             stop(bridge)
+    print(f"daemon loop realtime priority {args.realtime or 'off'}; load average {load_average()}")
     print(f"while driving the paper's path for {driving['seconds']:.1f} s:")
     print(
         f"  page: {driving['frames_per_s']:.1f} frames drawn/s with new telemetry, "
