@@ -270,8 +270,7 @@ function renderMission() {
   const [state, text] = missionState();
   const el = $("mission");
   if (el.textContent !== text) el.textContent = text;
-  el.className = `mission ${state}`;
-  el.dataset.state = state;
+  if (el.dataset.state !== state) { el.className = `mission ${state}`; el.dataset.state = state; }
   if (!app.draft.length) renderRoverPath();
 }
 
