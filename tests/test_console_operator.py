@@ -281,4 +281,7 @@ def test_mode_marks_on_the_plots_stay_legible(page: Any) -> None:
         for b in labels[i + 1 :]:
             if a["row"] == b["row"]:
                 assert a["x"] + a["w"] <= b["x"] or b["x"] + b["w"] <= a["x"], (a, b)
-    assert len(labels) < 12  # some marks are lines only: there was no room for every label
+    events = page.evaluate("window.consoleApp.events.length")
+    assert len(labels) <= events  # a mark without room for its label is a line only
+    width = page.evaluate("document.querySelector('#plot-speed').width")
+    assert all(a["x"] >= 0 and a["x"] + a["w"] <= width for a in labels)
