@@ -88,8 +88,9 @@ function checkLink() {
   } else if (L.stale) {
     const s = (age / 1000).toFixed(1);
     el.textContent = `ROVER LOST: no telemetry for ${s} s`; el.className = "pill stale";
-    alarm.textContent = `NO TELEMETRY from ${app.rover} for ${s} s: what this page shows is the ` +
-      "rover's last known state, not its state now";
+    const why = app.open ? "" : " (the link to the console server is down)";
+    alarm.textContent = `NO TELEMETRY from ${app.rover} for ${s} s${why}: what this page shows ` +
+      "is the rover's last known state, not its state now";
     alarm.hidden = false;
     if (now - L.lastBeep >= BEEP_EVERY_MS) { L.lastBeep = now; beep(); }
     if (Math.floor(age / 250) !== Math.floor((age - LINK_CHECK_MS) / 250)) app.dirty = true; // the age on the map
