@@ -1,10 +1,13 @@
 """The console's figures and its picture (docs/console.png), from the code the browser tests run.
 
-    python -m tools.dev.console_bench [--png docs/console.png] [--clicks 60] [--seconds 30]
+    python -m roverd.tools.console.bench [--png docs/console.png] [--clicks 60] [--seconds 30]
+        [--realtime N]
+
+(Playwright and Chromium needed: the ``dev`` extras, ``apt-get install chromium``.)
 
 Method. One HIL rover (roverd and roverd-hil as child processes, Zenoh on
 loopback), ``roverctl console`` and ``roverctl foxglove`` as their own
-processes, headless Chromium on the console (``browser.py``), all on this
+processes, headless Chromium on the console (``roverd/tools/console/browser.py``), all on this
 machine:
 
 1. *Driving the paper's path*: the Fig. 3 rounded rectangle (30 x 15 m,
@@ -28,6 +31,9 @@ machine:
 
 The NAV420 staleness limit is relaxed to 2 s as in the tests: on this shared
 machine a late sample otherwise stops the drive (this measures the console).
+``--realtime N`` gives the daemon's loop SCHED_FIFO priority N, as the rover's
+unit does (``loop.realtime_priority``); by default it runs without, as the
+browser tests do.
 """
 
 from __future__ import annotations
@@ -48,17 +54,18 @@ import numpy as np
 
 from roverd.control.guidance import rounded_rectangle
 from roverd.geodesy import from_local
-from roverd.tools.demo import fake_rover, free_port, start_roverctl, stop, wait_for_rover
-from roverd.tools.hil import DEFAULT_ORIGIN_DEG
-from tools.dev.console_browser import (
+from roverd.tools.console.browser import (
     browser_missing,
     browser_page,
     click_button,
+    click_confirmed,
     console_process,
     last_reply,
     wait_for,
 )
-from tools.dev.foxglove_client import collect_sync
+from roverd.tools.demo import fake_rover, free_port, start_roverctl, stop, wait_for_rover
+from roverd.tools.foxglove_client import collect_sync
+from roverd.tools.hil import DEFAULT_ORIGIN_DEG
 
 LOADED_MACHINE = {"nav420": {"stale_after_s": 2.0}}
 CLK_TCK = os.sysconf("SC_CLK_TCK")
@@ -78,6 +85,10 @@ def paper_path_geojson() -> dict[str, Any]:
         "properties": {"name": "paper Fig. 3", "speed_m_s": speeds},
         "geometry": {"type": "LineString", "coordinates": coords},
     }
+
+
+def load_average() -> str:
+    return " ".join(Path("/proc/loadavg").read_text().split()[:3])
 
 
 def cpu_seconds(pid: int) -> float:
@@ -159,7 +170,7 @@ def measure_while_driving(
 def estop_clicks(page: Any, clicks: int) -> list[float]:
     latencies: list[float] = []
     for _ in range(clicks):
-        click_button(page, "reset")
+        click_confirmed(page, "reset")
         wait_for(page, "window.consoleApp.telemetry.mode === 'DISARMED'", 5.0)
         n = len(page.evaluate("window.consoleApp.stats.estopLatencyMs"))
         page.click("#estop")
@@ -174,13 +185,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--png", type=Path, help="write the screenshot here (docs/console.png)")
     parser.add_argument("--clicks", type=int, default=60)
     parser.add_argument("--seconds", type=float, default=30.0, help="measuring while driving")
+    parser.add_argument(
+        "--realtime", type=int, default=0, help="the daemon's loop SCHED_FIFO priority (0: off)"
+    )
     args = parser.parse_args(argv)
     if why := browser_missing():
         print(f"bench: {why}", file=sys.stderr)
         return 2
     with (
         tempfile.TemporaryDirectory(prefix="roverd-console-bench-") as tmp,
-        fake_rover(LOADED_MACHINE, station="bench", take_control=False) as rover,
+        fake_rover(
+            LOADED_MACHINE | {"loop": {"realtime_priority": args.realtime}},
+            station="bench",
+            take_control=False,
+        ) as rover,
     ):
         wait_for_rover(rover.gs, 30.0)
         port, fox_port = free_port(), free_port()
@@ -203,6 +221,7 @@ def main(argv: list[str] | None = None) -> int:
                 latencies = estop_clicks(page, args.clicks)
         finally:
             stop(bridge)
+    print(f"daemon loop realtime priority {args.realtime or 'off'}; load average {load_average()}")
     print(f"while driving the paper's path for {driving['seconds']:.1f} s:")
     print(
         f"  page: {driving['frames_per_s']:.1f} frames drawn/s with new telemetry, "

@@ -1,9 +1,9 @@
 """Driving the console in a real browser (Playwright + Debian's Chromium), for tests and figures.
 
-Shared by ``tests/test_console.py``, ``python -m roverd.tools.console.screenshot``
-(the README's picture) and ``python -m tools.dev.console_bench`` (the
-handbook's figures), so the picture and the figures come from the code the tests
-run. Playwright's own browser download cannot work on these machines: it is
+Shared by the browser tests (``tests/test_console*.py``) and ``python -m
+roverd.tools.console.bench`` (the handbook's figures and the README's picture),
+so the picture and the figures come from the code the tests run. Playwright is
+in the ``dev`` extras. Playwright's own browser download cannot work on these machines: it is
 pointed at the system's Chromium (``apt-get install chromium``).
 """
 
@@ -114,6 +114,12 @@ def telemetry(page: Any) -> dict[str, Any] | None:
 
 def click_button(page: Any, label: str) -> None:
     page.locator(f"button:text-is('{label}')").first.click()
+
+
+def click_confirmed(page: Any, label: str) -> None:
+    """A button that asks for a second click (disarm, reset, release): click, then confirm."""
+    click_button(page, label)
+    page.locator(f"button:text-is('confirm {label}?')").first.click()
 
 
 def last_reply(page: Any, command: str, timeout_s: float = 5.0) -> str:
