@@ -530,7 +530,9 @@ class PathInfo(_Msg):
         list[Waypoint], _field("the waypoints as uploaded, each [north_m, east_m, speed_m_s]")
     ]
     lookahead_m: Annotated[float, _field("pure-pursuit look-ahead distance [m]")]
-    length_m: Annotated[float, _field("length along the waypoints [m]")]
+    length_m: Annotated[
+        float, _field("length of the path as driven (line of sight rounds its corners) [m]")
+    ]
     state: Annotated[
         Literal["uploaded", "running", "done"],
         _field("uploaded (not followed since), running (in PATH), done (its last run ended)"),

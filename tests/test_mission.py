@@ -45,15 +45,19 @@ def test_the_path_is_read_back_from_the_status_and_followed_in_telemetry() -> No
     info = rig.rover.status(rig.t).path
     assert info is not None
     assert info.path_id == 1 and info.state == "uploaded" and info.lookahead_m == 3.0
-    assert [list(p) for p in info.points] == SQUARE and info.length_m == pytest.approx(20.0)
+    # the points as uploaded; the length as driven: the corner's 2 m fillet (20 - 4 + pi)
+    assert [list(p) for p in info.points] == SQUARE
+    assert info.length_m == pytest.approx(16.0 + math.pi, abs=0.01)  # (chords of the arc)
     assert json.loads(rig.link.telemetry[-1])["path"] is None  # not in PATH
 
     assert rig.send({"type": "mode", "mode": "PATH"})["accepted"]
     rig.run(0.1)
     progress = json.loads(rig.link.telemetry[-1])["path"]
     assert progress["path_id"] == 1 and progress["segment"] == 0
-    assert progress["to_go_m"] == pytest.approx(20.0, abs=0.1)
-    assert progress["eta_s"] == pytest.approx(30.0, abs=0.2)
+    assert progress["to_go_m"] == pytest.approx(16.0 + math.pi, abs=0.1)
+    # the speed profile's time: 7.25 m at 1 m/s, 0.75 m braking to 0.5 (1 s), the arc
+    # (pi m) and 7.75 m at 0.5, the last 0.25 m braking to a stop (1 s)
+    assert progress["eta_s"] == pytest.approx(7.25 + 1.0 + 2 * math.pi + 15.5 + 1.0, abs=0.2)
     assert progress["cross_track_m"] == pytest.approx(0.0, abs=0.05)
     assert progress["finished"] is False
     assert rig.rover.status(rig.t).path.state == "running"  # type: ignore[union-attr]

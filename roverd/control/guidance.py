@@ -181,6 +181,7 @@ class PathFollower:
         search_segments: int = 40,
     ) -> None:
         self.path = path
+        self.source = path  # the path it was made for (line of sight drives a densified copy)
         self.lookahead_m = lookahead_m
         self.stop_distance_m = stop_distance_m
         self._search = search_segments
@@ -522,10 +523,10 @@ class LineOfSightFollower(PathFollower):
         reference: ReferenceConfig,
         search_segments: int = 40,
     ) -> None:
-        path = densify(path)
-        super().__init__(path, search_segments=search_segments)
+        super().__init__(densify(path), search_segments=search_segments)
+        self.source = path
         self.cfg = cfg
-        self.profile = path_profile(path, cfg, reference.turn_rate_limit_rad_s)
+        self.profile = path_profile(self.path, cfg, reference.turn_rate_limit_rad_s)
         self._tangent = [float(v) for v in self.profile.eased_tangent_rad]
         self._curvature = [float(v) for v in self.profile.eased_curvature_1_m]
         self._speed2 = [float(v) ** 2 for v in self.profile.speed_m_s]

@@ -16,8 +16,10 @@ once by default (tests, tools), on the daemon's post-tick thread once
 from __future__ import annotations
 
 import bisect
+import itertools
 import math
 import re
+from collections.abc import Sequence
 from typing import Any, Literal, Protocol
 
 import orjson
@@ -25,7 +27,7 @@ import orjson
 from roverd.codes import Failsafe, failsafe_code
 from roverd.config import RoverConfig
 from roverd.control.adaptive import AdaptiveController
-from roverd.control.guidance import Path, PathFollower
+from roverd.control.guidance import LineOfSightFollower, Path, PathFollower
 from roverd.control.types import ActuatorOutputs, Command, Diagnostics, VehicleState
 from roverd.drivers.maestro import ChannelCalibration
 from roverd.log.flightlog import FlightRecorder
@@ -184,7 +186,7 @@ class Reporter:
             self.last_sample_age_us,
             rover.nav.last_raw,
             (
-                (rover.path_id, follower.path, follower.progress_m, follower.cross_track_m,
+                (rover.path_id, follower, follower.progress_m, follower.cross_track_m,
                  follower.finished)
                 if follower is not None and mode is Mode.PATH
                 else None
@@ -276,15 +278,21 @@ class Reporter:
         }
 
     def _progress(
-        self, progress: tuple[int, Path, float, float, bool] | None
+        self, progress: tuple[int, PathFollower, float, float, bool] | None
     ) -> dict[str, Any] | None:
         """Mission progress from the follower's figures (on the post-tick thread)."""
         if progress is None:
             return None
-        path_id, path, progress_m, cross_track_m, finished = progress
+        path_id, follower, progress_m, cross_track_m, finished = progress
+        path = follower.path
         profile = self._profile
         if profile is None or profile.path is not path:
-            profile = self._profile = PathProfile(path)
+            speeds = (
+                [float(v) for v in follower.profile.speed_m_s]
+                if isinstance(follower, LineOfSightFollower)
+                else None
+            )
+            profile = self._profile = PathProfile(path, self.rover.path_points, speeds)
         segment, to_go_m, eta_s = profile.at(progress_m)
         return {
             "path_id": path_id,
@@ -431,7 +439,7 @@ class Reporter:
         if path is None:
             return None
         follower = rover.follower
-        ran = follower is not None and follower.path is path
+        ran = follower is not None and follower.source is path
         if rover.mode is Mode.PATH and ran:
             state = "running"
         elif ran and follower is not None and follower.finished:
@@ -473,33 +481,68 @@ def held_after(failsafes: list[str]) -> list[str]:
 
 
 class PathProfile:
-    """A path's cumulative lengths and times, to read progress against (built once a path)."""
+    """A path's cumulative lengths and times, to read progress against (built once a path).
 
-    def __init__(self, path: Path) -> None:
+    ``path`` is the path driven (line of sight's is filleted and densified); the
+    segment reported is the uploaded ``waypoints``' leg at the same share of the way,
+    and the time to go is the speed profile's (``vertex_speeds``) where there is one,
+    else the segments' speeds.
+    """
+
+    def __init__(
+        self,
+        path: Path,
+        waypoints: Sequence[Sequence[float]] = (),
+        vertex_speeds: list[float] | None = None,
+    ) -> None:
         self.path = path
         lengths = [float(x) for x in path.segment_lengths_m]
-        speeds = [float(v) for v in path.speeds_m_s]
-        self.cum = [0.0]
-        for length in lengths:
-            self.cum.append(self.cum[-1] + length)
-        self.speeds = speeds
-        # time from the start of each segment to the end (inf: a speed of 0 on the way)
+        self.cum = _cumulative(lengths)
+        self.speeds = [float(v) for v in path.speeds_m_s]
+        self.vertex_speeds = vertex_speeds
+        legs = [math.hypot(b[0] - a[0], b[1] - a[1]) for a, b in itertools.pairwise(waypoints)]
+        self.legs_cum = _cumulative(legs) if legs and sum(legs) > 0 else self.cum
+        # time from each vertex to the end (inf: a speed of 0 on the way)
         self.rest_s = [0.0] * (len(lengths) + 1)
         for i in range(len(lengths) - 1, -1, -1):
-            step = lengths[i] / speeds[i] if speeds[i] > 0 else math.inf
-            self.rest_s[i] = self.rest_s[i + 1] + step
+            self.rest_s[i] = self.rest_s[i + 1] + self._segment_time(i, lengths[i])
+
+    def _segment_time(self, i: int, length: float) -> float:
+        if self.vertex_speeds is not None:  # constant acceleration between the vertices
+            mean = 0.5 * (self.vertex_speeds[i] + self.vertex_speeds[i + 1])
+            return length / mean if mean > 0 else (0.0 if length == 0 else math.inf)
+        speed = self.speeds[i]
+        return length / speed if speed > 0 else (0.0 if length == 0 else math.inf)
 
     def at(self, progress_m: float) -> tuple[int, float, float | None]:
-        """(segment, distance to go [m], time to go [s] or None) at ``progress_m``."""
+        """(waypoint leg, distance to go [m], time to go [s] or None) at ``progress_m``."""
         cum = self.cum
         last = len(cum) - 2
         segment = min(max(bisect.bisect_right(cum, progress_m) - 1, 0), last)
         to_go = max(0.0, cum[-1] - progress_m)
         ahead = max(0.0, cum[segment + 1] - progress_m)
-        speed = self.speeds[segment]
-        here = ahead / speed if speed > 0 else (0.0 if ahead == 0 else math.inf)
+        if self.vertex_speeds is not None:
+            v0, v1 = self.vertex_speeds[segment], self.vertex_speeds[segment + 1]
+            length = cum[segment + 1] - cum[segment]
+            frac = 1.0 - ahead / length if length > 0 else 1.0
+            here_v = math.sqrt(max(v0 * v0 + frac * (v1 * v1 - v0 * v0), 0.0))
+            mean = 0.5 * (here_v + v1)
+            here = ahead / mean if mean > 0 else (0.0 if ahead == 0 else math.inf)
+        else:
+            speed = self.speeds[segment]
+            here = ahead / speed if speed > 0 else (0.0 if ahead == 0 else math.inf)
         eta = here + self.rest_s[segment + 1]
-        return segment, to_go, (eta if math.isfinite(eta) else None)
+        legs = self.legs_cum
+        share = progress_m / cum[-1] if cum[-1] > 0 else 0.0
+        leg = min(max(bisect.bisect_right(legs, share * legs[-1]) - 1, 0), len(legs) - 2)
+        return leg, to_go, (eta if math.isfinite(eta) else None)
+
+
+def _cumulative(lengths: Sequence[float]) -> list[float]:
+    out = [0.0]
+    for length in lengths:
+        out.append(out[-1] + length)
+    return out
 
 
 def failsafe_kind(reason: str) -> str:

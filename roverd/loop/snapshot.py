@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from roverd.control.guidance import Path
+from roverd.control.guidance import PathFollower
 from roverd.control.types import ActuatorOutputs, Command, Diagnostics, VehicleState
 from roverd.messages import Mode
 
@@ -58,4 +58,4 @@ class TickSnapshot:
     sample_age_us: float | None  # None: the tick acted on no sample
     nav_raw: bytes
     # PATH: (path id, the path, progress [m], cross-track [m], finished); None otherwise
-    path_progress: tuple[int, Path, float, float, bool] | None = None
+    path_progress: tuple[int, PathFollower, float, float, bool] | None = None
