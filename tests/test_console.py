@@ -131,6 +131,13 @@ def test_drive_from_the_page_refusals_path_and_estop(page: Any, tmp_path: Path) 
         "window.consoleApp.telemetry.mode === 'HOLD' && window.consoleApp.telemetry.hold_stopped",
         60.0,
     )
+    # the status (1 Hz) catches up with the telemetry within a couple of periods
+    wait_for(
+        page,
+        "window.consoleApp.status && "
+        "String(window.consoleApp.status.last_transition).includes('PATH -> HOLD')",
+        5.0,
+    )
     track = page.evaluate("window.consoleApp.track")
     transition = page.evaluate(
         "window.consoleApp.status && window.consoleApp.status.last_transition"
