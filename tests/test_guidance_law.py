@@ -218,6 +218,7 @@ def wrap_angle_array(a: np.ndarray) -> np.ndarray:
     [
         ([[0, 0], [1, 0], [1, 1]], [1.0, 1.0], "min_turn_radius_m"),  # legs too short to round
         ([[0, 0], [10, 0], [0, 0.01]], [1.0, 1.0], "min_turn_radius_m"),  # turns back
+        ([[0, 0], [10, 0], [5, 0]], [1.0, 1.0], "min_turn_radius_m"),  # exactly back
         ([[0, 0], [10, 0]], [4.0], "max_speed_m_s"),
         ([[0, 0], [10, 0]], [-1.0], "forward"),
     ],
@@ -252,3 +253,45 @@ def test_the_daemon_rounds_a_drivable_upload_and_refuses_an_undrivable_one() -> 
     reply = rig.send({"type": "path", "points": [[0, 0, 1.0], [1, 0, 1.0], [1, 1, 1.0]]})
     assert not reply["accepted"] and "min_turn_radius_m" in reply["reason"]
     assert rig.rover.path is uploaded  # the refused one replaced nothing
+
+
+def test_the_simulator_takes_the_rover_configs_guidance_unless_the_scenario_has_its_own() -> None:
+    from roverd.config import RoverConfig  # noqa: PLC0415
+    from roverd.sim.runner import scenario_follower  # noqa: PLC0415
+    from roverd.sim.scenario import parse_scenario  # noqa: PLC0415
+
+    data: dict[str, Any] = {
+        "name": "g",
+        "duration_s": 5.0,
+        "path": {"kind": "points", "points": [[0, 0, 1.0], [2, 0, 1.0], [2, 2, 1.0]]},
+    }
+    loose = RoverConfig().model_copy(
+        update={"guidance": GUIDANCE.model_copy(update={"min_turn_radius_m": 0.9})}
+    )
+    tight = parse_scenario(data)  # 2 m legs: a fillet of at most 1 m, below 1.5 m
+    from roverd.errors import ScenarioError  # noqa: PLC0415
+
+    with pytest.raises(ScenarioError, match="min_turn_radius_m"):
+        scenario_follower(tight, REFERENCE)
+    assert scenario_follower(tight, REFERENCE, loose).path.length_m > 3.0  # driven
+    own = parse_scenario({**data, "guidance": {"min_turn_radius_m": 1.5}})
+    with pytest.raises(ScenarioError, match="min_turn_radius_m"):
+        scenario_follower(own, REFERENCE, loose)  # the scenario's own table wins
+    pure = parse_scenario(
+        {**data, "guidance": {"law": "pure-pursuit", "pure_pursuit_stop_distance_m": 8.0}}
+    )
+    assert scenario_follower(pure, REFERENCE).stop_distance_m == 8.0
+
+
+def test_a_points_path_refuses_the_rounded_rectangles_corner_radius() -> None:
+    from roverd.errors import ScenarioError  # noqa: PLC0415
+    from roverd.sim.scenario import parse_scenario  # noqa: PLC0415
+
+    with pytest.raises(ScenarioError, match=r"\[guidance\] corner_radius_m"):
+        parse_scenario(
+            {
+                "name": "r",
+                "duration_s": 5.0,
+                "path": {"kind": "points", "points": [[0, 0, 1], [9, 0, 1]], "corner_radius_m": 1},
+            }
+        )

@@ -18,7 +18,10 @@ def sim_recorder(
 ) -> FlightRecorder:
     base = rover or RoverConfig()
     cfg = base.model_copy(
-        update={"controller": scenario.controller_config(rover), "guidance": scenario.guidance}
+        update={
+            "controller": scenario.controller_config(rover),
+            "guidance": scenario.guidance_for(rover),
+        }
     )
     meta: dict[str, Any] = {
         "source": "roverd-sim",
@@ -28,7 +31,8 @@ def sim_recorder(
     }
     if scenario.path is not None:
         # the path as driven: line of sight's is filleted and densified
-        meta["path"] = scenario_follower(scenario, cfg.controller.reference).path.points.tolist()
+        follower = scenario_follower(scenario, cfg.controller.reference, rover)
+        meta["path"] = follower.path.points.tolist()
     # a lockstep run writes far faster than real time: let the queue (in kB, a tick
     # record is about 1 kB) hold all of it
     n = 2 * round(scenario.duration_s * scenario.rate_hz) + 64

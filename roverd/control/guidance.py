@@ -482,7 +482,9 @@ def drivable(path: Path, cfg: GuidanceConfig, profile: PathProfile | None = None
         )
     if not np.any(path.speeds_m_s > 0.0):
         return "every segment's speed is zero"
-    profile = profile or path_profile(path, cfg, math.inf)
+    # judged on the path as it is driven, split into 0.25 m pieces: a vertex that turns
+    # back on itself between long legs would otherwise spread its turn over them
+    profile = profile or path_profile(densify(path), cfg, math.inf)
     tightest = int(np.argmax(profile.smoothed_curvature_1_m))
     bend = float(profile.smoothed_curvature_1_m[tightest])
     if bend > 1.0 / cfg.min_turn_radius_m * (1.0 + 1e-6):
@@ -490,7 +492,8 @@ def drivable(path: Path, cfg: GuidanceConfig, profile: PathProfile | None = None
             f"the path turns on a radius of {1.0 / bend:.2f} m "
             f"at {profile.cumulative_m[tightest]:.1f} m along it; "
             f"the rover's minimum is {cfg.min_turn_radius_m:.2f} m "
-            "([guidance] min_turn_radius_m; a vertex that turns back on itself cannot be rounded)"
+            "([guidance] min_turn_radius_m): a corner whose legs are too short for a "
+            "fillet that wide, or one that turns back on itself, cannot be rounded"
         )
     return ""
 

@@ -117,17 +117,22 @@ def build_path(spec: PathSpec) -> Path:
     )
 
 
-def scenario_follower(scenario: Scenario, reference: ReferenceConfig) -> PathFollower:
+def scenario_follower(
+    scenario: Scenario, reference: ReferenceConfig, rover: RoverConfig | None = None
+) -> PathFollower:
     """The scenario's path and guidance law, as the daemon makes them from an upload.
 
     Pure pursuit drives the path as it is (the older law, unchanged); line of sight
     drives it with its sharp corners filleted, and refuses one the rover cannot drive.
+    The ``[guidance]`` is the scenario's, else ``rover``'s (:meth:`Scenario.guidance_for`).
     """
     assert scenario.path is not None
     path = build_path(scenario.path)
-    guidance = scenario.guidance
+    guidance = scenario.guidance_for(rover)
     if guidance.law is GuidanceLaw.PURE_PURSUIT:
-        return PathFollower(path, scenario.path.lookahead_m)
+        return PathFollower(
+            path, scenario.path.lookahead_m, stop_distance_m=guidance.pure_pursuit_stop_distance_m
+        )
     path = fillet_corners(path, guidance.corner_radius_m)
     reason = drivable(path, guidance)
     if reason:
@@ -506,7 +511,7 @@ def run_scenario(
     sensor = NavSensor(
         SensorParams(**scenario.sensor.model_dump()), np.random.default_rng(scenario.seed)
     )
-    follower = scenario_follower(scenario, cfg.reference) if scenario.path else None
+    follower = scenario_follower(scenario, cfg.reference, rover) if scenario.path else None
     schedule = CommandSchedule(scenario) if scenario.commands else None
     hold = HoldLatch(failsafe.hold_stop_speed_m_s, failsafe.hold_settle_s)
     holding = False
@@ -603,7 +608,7 @@ def run_scenario(
         judge_on_path(tr, follower.path)
     metrics = compute_metrics(tr, follower is not None, window_s)
     if follower is not None:
-        metrics.update(path_metrics(tr, follower.path, scenario.guidance))
+        metrics.update(path_metrics(tr, follower.path, scenario.guidance_for(rover)))
     metrics.update(report.metrics(tr, n))
     metrics["realtime_factor"] = scenario.duration_s / wall if wall > 0 else math.inf
     return RunResult(scenario.name, label, tr, metrics)

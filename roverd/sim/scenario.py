@@ -120,6 +120,11 @@ class PathSpec(_Strict):
     def _points_when_needed(self) -> Self:
         if self.kind != "points":
             return self
+        if "corner_radius_m" in self.model_fields_set:
+            raise ValueError(
+                "corner_radius_m is the rounded rectangle's; a 'points' path's corners are "
+                "rounded by [guidance] corner_radius_m"
+            )
         if len(self.points) < 2:
             raise ValueError("a 'points' path needs at least two [north_m, east_m, speed] rows")
         if self.laps > 1 and not self.closed:
@@ -148,7 +153,8 @@ class Scenario(_Strict):
     faults: list[FaultSpec] = Field(default_factory=list)
     commands: list[CommandStep] = Field(default_factory=list)
     path: PathSpec | None = None
-    # the path's guidance law and its limits, as the daemon's [guidance] table
+    # the path's guidance law and its limits, as the daemon's [guidance] table (without
+    # one, the rover config's given to the run, else the defaults: guidance_for)
     guidance: GuidanceConfig = GuidanceConfig()
     manual: list[ManualStep] = Field(default_factory=list)
     # the daemon's identification manoeuvres (roverd/sim/sysid.py MANOEUVRES), one after the other
@@ -158,6 +164,12 @@ class Scenario(_Strict):
     # a TOML file (relative to the scenario) whose [controller] table is merged
     # under this scenario's own [controller] overrides, e.g. roverd-sysid --out
     controller_file: str | None = None
+
+    def guidance_for(self, rover: RoverConfig | None) -> GuidanceConfig:
+        """This scenario's ``[guidance]``, or the rover config's when it has none."""
+        if "guidance" in self.model_fields_set or rover is None:
+            return self.guidance
+        return rover.guidance
 
     @model_validator(mode="after")
     def _one_command_source(self) -> Self:

@@ -119,7 +119,10 @@ def _load(case: Case) -> Scenario:
 def with_guidance_law(scenario: Scenario, law: str) -> Scenario:
     """``scenario`` driven with guidance law ``law`` (its other [guidance] keys kept)."""
     guidance = scenario.guidance.model_copy(update={"law": GuidanceLaw(law)})
-    return scenario.model_copy(update={"guidance": guidance})
+    updated = scenario.model_copy(update={"guidance": guidance})
+    # a copy's fields-set is the original's: mark [guidance] as the scenario's own
+    updated.model_fields_set.add("guidance")
+    return updated
 
 
 def run_case(case: Case) -> dict[str, Any]:
