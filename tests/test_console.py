@@ -18,58 +18,31 @@ import pytest
 
 from roverd.tools.console.browser import (
     browser_missing,
-    browser_page,
     click_button,
     click_confirmed,
     click_map,
-    console_process,
     last_reply,
     place_waypoints,
     telemetry,
     wait_for,
 )
-from roverd.tools.demo import FakeRover, fake_rover, free_port, wait_for_rover
+from roverd.tools.demo import FakeRover
+
+from .console_rig import console_page, console_rover, mode_of, wait_mode
 
 pytestmark = pytest.mark.skipif(bool(browser_missing()), reason=browser_missing() or "-")
-
-# The browser shares two loaded cores with the daemon and the plant: a NAV420
-# sample can arrive late (0.5 s seen at a load average of 14), so the staleness
-# limit is relaxed from 0.1 s to 2 s (this
-# test is about the console, not about the NAV420 failsafe, tested elsewhere).
-LOADED_MACHINE = {"nav420": {"stale_after_s": 2.0}}
 
 
 @pytest.fixture
 def rover() -> Iterator[FakeRover]:
-    with fake_rover(LOADED_MACHINE, station="test", take_control=False) as r:
-        wait_for_rover(r.gs, 30.0)
+    with console_rover() as r:
         yield r
 
 
 @pytest.fixture
 def page(rover: FakeRover) -> Iterator[Any]:
-    port = free_port()
-    with (
-        console_process(f"tcp/127.0.0.1:{rover.port}", "max1", port),
-        browser_page(f"http://127.0.0.1:{port}/") as p,
-    ):
-        errors: list[str] = []
-        p.on("pageerror", lambda e: errors.append(str(e)))
+    with console_page(rover) as p:
         yield p
-        assert not errors, f"the page's script failed: {errors}"
-
-
-def _mode(page: Any) -> str:
-    t = telemetry(page)
-    return "" if t is None else str(t["mode"])
-
-
-def _wait_mode(page: Any, mode: str, timeout_s: float = 5.0) -> None:
-    wait_for(
-        page,
-        f"window.consoleApp.telemetry && window.consoleApp.telemetry.mode === '{mode}'",
-        timeout_s,
-    )
 
 
 def _near(track: list[list[float]], point: list[float]) -> float:
@@ -80,7 +53,7 @@ def test_drive_from_the_page_refusals_path_and_estop(page: Any, tmp_path: Path) 
     # live telemetry on the page, status with the origin and how it was chosen
     wait_for(page, "window.consoleApp.telemetry && window.consoleApp.stats.received > 20", 15.0)
     wait_for(page, "document.querySelector('#status').textContent.includes('(config)')", 5.0)
-    assert _mode(page) == "DISARMED"
+    assert mode_of(page) == "DISARMED"
     # the process settings as roverctl status words them (the test daemon requests none)
     status_text = page.locator("#status").text_content()
     assert "processSCHED_FIFO off, memory lock off, CPU pin off" in status_text, status_text
@@ -97,7 +70,7 @@ def test_drive_from_the_page_refusals_path_and_estop(page: Any, tmp_path: Path) 
     assert "accepted" in last_reply(page, "arm")
     wait_for(page, "document.querySelector('#control').textContent.includes('this console')", 5)
     click_button(page, "AUTO")
-    _wait_mode(page, "AUTO")
+    wait_mode(page, "AUTO")
     page.keyboard.down("ArrowUp")
     try:
         wait_for(page, "window.consoleApp.telemetry.speed_m_s > 0.5", 10.0)
@@ -106,7 +79,7 @@ def test_drive_from_the_page_refusals_path_and_estop(page: Any, tmp_path: Path) 
     sent = page.evaluate("window.consoleApp.stats.setpointsSent")
     # releasing the key ends the drive stream: the page keeps AUTO alive at speed 0
     wait_for(page, "window.consoleApp.telemetry.speed_m_s < 0.2", 15.0)
-    assert _mode(page) == "AUTO"
+    assert mode_of(page) == "AUTO"
     assert page.evaluate("window.consoleApp.stats.setpointsSent") == sent
     assert page.evaluate("window.consoleApp.keepalives") > 0
 
@@ -123,7 +96,7 @@ def test_drive_from_the_page_refusals_path_and_estop(page: Any, tmp_path: Path) 
     page.click("#wp-upload")
     assert "accepted" in last_reply(page, "path")
     click_button(page, "PATH")
-    _wait_mode(page, "PATH")
+    wait_mode(page, "PATH")
     wait_for(page, "window.consoleApp.telemetry.target_m !== null", 5.0)
     # done: PATH ends in HOLD, stopped, having passed every waypoint
     wait_for(
@@ -153,12 +126,12 @@ def test_drive_from_the_page_refusals_path_and_estop(page: Any, tmp_path: Path) 
 
     # the ESTOP button reaches ESTOP, and the space bar too (after a reset)
     page.click("#estop")
-    _wait_mode(page, "ESTOP", 3.0)
+    wait_mode(page, "ESTOP", 3.0)
     assert page.evaluate("window.consoleApp.stats.estopLatencyMs.length") == 1
     click_confirmed(page, "reset")
-    _wait_mode(page, "DISARMED")
+    wait_mode(page, "DISARMED")
     page.keyboard.press("Space")
-    _wait_mode(page, "ESTOP", 3.0)
+    wait_mode(page, "ESTOP", 3.0)
     wait_for(page, "document.querySelector('#status').textContent.includes('ESTOP latched')", 5)
 
     shot = tmp_path / "console.png"
@@ -172,7 +145,7 @@ def test_losing_the_page_while_driving_brings_hold(page: Any, rover: FakeRover) 
     click_button(page, "arm")
     assert "accepted" in last_reply(page, "arm")
     click_button(page, "MANUAL")
-    _wait_mode(page, "MANUAL")
+    wait_mode(page, "MANUAL")
     page.keyboard.down("ArrowUp")
     wait_for(page, "window.consoleApp.telemetry.speed_m_s > 0.3", 10.0)
     page.close()  # the key is still down: only the page going away stops the stream
@@ -235,10 +208,10 @@ def test_gamepad_drives_while_its_dead_man_is_held(page: Any) -> None:
     click_button(page, "arm")
     assert "accepted" in last_reply(page, "arm")
     click_button(page, "MANUAL")
-    _wait_mode(page, "MANUAL")
+    wait_mode(page, "MANUAL")
     wait_for(page, "window.consoleApp.telemetry.speed_m_s > 0.3", 10.0)
     assert "dead-man held" in page.text_content("#gamepad")
     page.evaluate("window.fakePad.buttons[5] = {pressed: false, value: 0}")  # let go
     # the stick stays forward, but without the dead-man the page sends only neutral
     wait_for(page, "window.consoleApp.telemetry.throttle[0] === 0", 5.0)
-    assert _mode(page) == "MANUAL" and page.evaluate("window.consoleApp.keepalives") > 0
+    assert mode_of(page) == "MANUAL" and page.evaluate("window.consoleApp.keepalives") > 0

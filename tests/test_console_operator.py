@@ -23,57 +23,39 @@ import pytest
 
 from roverd.tools.console.browser import (
     browser_missing,
-    browser_page,
     click_button,
     click_confirmed,
-    console_process,
     last_reply,
     place_waypoints,
     telemetry,
     wait_for,
 )
-from roverd.tools.demo import FakeRover, fake_rover, free_port, wait_for_rover
+from roverd.tools.demo import FakeRover
+
+from .console_rig import console_page, console_rover, mode_of, wait_mode
 
 pytestmark = pytest.mark.skipif(bool(browser_missing()), reason=browser_missing() or "-")
 
-LOADED_MACHINE = {"nav420": {"stale_after_s": 2.0}}  # as in test_console.py
 ALARM_WITHIN_S = 1.0
 
 
 @pytest.fixture
 def rover() -> Iterator[FakeRover]:
-    with fake_rover(LOADED_MACHINE, station="test", take_control=False) as r:
-        wait_for_rover(r.gs, 30.0)
+    with console_rover() as r:
         yield r
 
 
 @pytest.fixture
 def page(rover: FakeRover) -> Iterator[Any]:
-    port = free_port()
-    with (
-        console_process(f"tcp/127.0.0.1:{rover.port}", "max1", port),
-        browser_page(f"http://127.0.0.1:{port}/") as p,
-    ):
-        errors: list[str] = []
-        p.on("pageerror", lambda e: errors.append(str(e)))
+    with console_page(rover) as p:
         wait_for(p, "window.consoleApp.telemetry && window.consoleApp.status", 20.0)
         yield p
-        assert not errors, f"the page's script failed: {errors}"
-
-
-def _mode(page: Any) -> str:
-    t = telemetry(page)
-    return "" if t is None else str(t["mode"])
-
-
-def _wait_mode(page: Any, mode: str, timeout_s: float = 5.0) -> None:
-    wait_for(page, f"window.consoleApp.telemetry.mode === '{mode}'", timeout_s)
 
 
 def _arm(page: Any) -> None:
     click_button(page, "arm")
     assert "accepted" in last_reply(page, "arm")
-    _wait_mode(page, "HOLD")
+    wait_mode(page, "HOLD")
 
 
 def test_a_rover_that_stops_talking_shows_as_lost_within_a_second(
@@ -144,7 +126,7 @@ def test_mission_progress_advances_through_a_path_run(page: Any) -> None:
     assert "on the rover" in page.locator("#wp-count").text_content()
 
     click_button(page, "PATH")
-    _wait_mode(page, "PATH")
+    wait_mode(page, "PATH")
     samples = []
     end = time.monotonic() + 60.0
     while time.monotonic() < end:
@@ -180,7 +162,7 @@ def test_a_refused_upload_shows_as_refused(page: Any) -> None:
 def test_one_heading_convention_on_the_page(page: Any) -> None:
     _arm(page)
     click_button(page, "AUTO")
-    _wait_mode(page, "AUTO")
+    wait_mode(page, "AUTO")
     # turn left from north: the rover's heading goes negative in radians
     page.keyboard.down("ArrowUp")
     page.keyboard.down("ArrowLeft")
@@ -226,21 +208,21 @@ def test_disarm_reset_and_release_ask_twice_estop_never(page: Any) -> None:
     click_button(page, "disarm")  # once: asks, sends nothing
     assert page.locator("button:text-is('confirm disarm?')").is_visible()
     time.sleep(0.5)
-    assert _mode(page) == "HOLD"
+    assert mode_of(page) == "HOLD"
     # the question lapses after 3 s
     wait_for(page, "!document.querySelector('button.confirm')", 5.0)
     click_button(page, "disarm")
     time.sleep(3.5)
     click_button(page, "disarm")  # a click after the lapse asks again
-    assert _mode(page) == "HOLD"
+    assert mode_of(page) == "HOLD"
     page.locator("button:text-is('confirm disarm?')").click()
-    _wait_mode(page, "DISARMED")
+    wait_mode(page, "DISARMED")
     # ESTOP: one click, never a question
     page.click("#estop")
-    _wait_mode(page, "ESTOP", 3.0)
+    wait_mode(page, "ESTOP", 3.0)
     assert page.locator("button.confirm").count() == 0
     click_confirmed(page, "reset")
-    _wait_mode(page, "DISARMED")
+    wait_mode(page, "DISARMED")
     assert "this console" in page.locator("#control").text_content()
     click_button(page, "release")
     time.sleep(0.3)
@@ -252,9 +234,9 @@ def test_disarm_reset_and_release_ask_twice_estop_never(page: Any) -> None:
 def test_drive_keys_work_after_auto_is_clicked(page: Any) -> None:
     _arm(page)
     click_button(page, "AUTO")
-    _wait_mode(page, "AUTO")
+    wait_mode(page, "AUTO")
     time.sleep(1.5)  # three times the rover's command timeout
-    assert _mode(page) == "AUTO"  # kept alive by the page
+    assert mode_of(page) == "AUTO"  # kept alive by the page
     assert "kept alive" in page.locator("#drive-state").text_content()
     page.keyboard.down("ArrowUp")
     try:
@@ -263,16 +245,16 @@ def test_drive_keys_work_after_auto_is_clicked(page: Any) -> None:
         page.keyboard.up("ArrowUp")
     # the page hidden from the operator: nothing more goes out, the rover holds
     page.evaluate("window.dispatchEvent(new Event('blur'))")
-    _wait_mode(page, "HOLD", 5.0)
+    wait_mode(page, "HOLD", 5.0)
 
 
 def test_mode_marks_on_the_plots_stay_legible(page: Any) -> None:
     _arm(page)
     for _ in range(6):  # repeated changes within a second or two
         click_button(page, "AUTO")
-        _wait_mode(page, "AUTO")
+        wait_mode(page, "AUTO")
         click_button(page, "HOLD")
-        _wait_mode(page, "HOLD")
+        wait_mode(page, "HOLD")
     wait_for(page, "window.consoleApp.events.length >= 12", 5.0)
     time.sleep(0.3)
     labels = page.evaluate("window.consoleApp.plotLabels['plot-speed']")

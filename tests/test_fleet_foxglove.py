@@ -20,10 +20,8 @@ from mcap.reader import NonSeekingReader
 
 from roverd.log.foxglove_schemas import POSE_SCHEMAS
 from roverd.log.logformat import SCHEMAS
-from roverd.tools.demo import FakeRover, fake_rover, free_port, wait_for_rover
+from roverd.tools.demo import LOADED_MACHINE, FakeRover, fake_rover, free_port, wait_for_rover
 from roverd.tools.foxglove_client import collect_sync
-
-LOADED_MACHINE = {"nav420": {"stale_after_s": 2.0}}
 
 
 @pytest.fixture

@@ -13,10 +13,9 @@ import subprocess
 import sys
 from pathlib import Path
 
-from roverd.tools.demo import fake_rover, wait_for_rover
+from roverd.tools.demo import LOADED_MACHINE, fake_rover, wait_for_rover
 
 CLIENT = Path(__file__).resolve().parent / "protocol_client.py"
-LOADED_MACHINE = {"nav420": {"stale_after_s": 2.0}}  # as the browser tests: a loaded machine
 
 
 def test_the_client_imports_nothing_of_roverd() -> None:

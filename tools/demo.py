@@ -176,6 +176,12 @@ def add_command_poll_argument(parser: argparse.ArgumentParser) -> None:
     )
 
 
+# A fake rover sharing two loaded cores with a browser, a bridge or a benchmark: a NAV420
+# sample can arrive late (0.5 s seen at a load average of 14), so the staleness limit is
+# relaxed from 0.1 s to 2 s for rigs that test something else than the NAV420 failsafe.
+LOADED_MACHINE: dict[str, Any] = {"nav420": {"stale_after_s": 2.0}}
+
+
 @contextmanager
 def fake_rover(
     overrides: dict[str, Any] | None = None,

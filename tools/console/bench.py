@@ -63,11 +63,17 @@ from roverd.tools.console.browser import (
     last_reply,
     wait_for,
 )
-from roverd.tools.demo import fake_rover, free_port, start_roverctl, stop, wait_for_rover
+from roverd.tools.demo import (
+    LOADED_MACHINE,
+    fake_rover,
+    free_port,
+    start_roverctl,
+    stop,
+    wait_for_rover,
+)
 from roverd.tools.foxglove_client import collect_sync
 from roverd.tools.hil import DEFAULT_ORIGIN_DEG
 
-LOADED_MACHINE = {"nav420": {"stale_after_s": 2.0}}
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 
 
