@@ -8,14 +8,33 @@ sizes are bounded per command type before any model is built.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
 from pydantic import ValidationError
 
 from roverd.codes import Refused
-from roverd.messages import SCHEMA_VERSION, CommandRequest, RefusalCode
+from roverd.control.guidance import Path, PathFollower, prepare_follower
+from roverd.control.mission import MissionClock, mission_clock
+from roverd.control.params import GuidanceConfig, ReferenceConfig
+from roverd.messages import SCHEMA_VERSION, CommandRequest, PathUpload, RefusalCode
+
+
+@dataclass(frozen=True, slots=True)
+class PreparedPath:
+    """A path upload made ready to drive: the path as driven (line of sight's filleted)
+        and its follower, or why it cannot be driven. Made where the command is parsed, off
+        the loop's thread: a long path's fillets, checks and speed profile took 0.35 s and
+        its follower 1.2 s and the clock of its progress 0.17 s (2,000 waypoints): ticks the
+    loop cannot give."""
+
+    path: Path | None
+    follower: PathFollower | None
+    clock: MissionClock | None  # the progress telemetry reads against
+    refusal: str = ""  # a Refused, "" when the path is ready
 
 
 @dataclass(frozen=True, slots=True)
@@ -24,6 +43,7 @@ class Parsed:
     error: str = ""
     rate_limited: bool = False  # refused unparsed for its station's rate (counted so)
     seq: int = 0  # a refused request's seq, when it is JSON with an integer seq (else 0)
+    path: PreparedPath | None = None  # a path upload's, when its parser prepared it
 
 
 # A path of 2,000 waypoints in full double precision is about 130 kB; every
@@ -132,6 +152,47 @@ def parse_command(payload: bytes) -> Parsed:
         echoed = seq if type(seq) is int and seq >= 0 else 0
         return Parsed(None, _invalid(f"invalid command: {where}: {first['msg']}"), seq=echoed)
     return Parsed(request)
+
+
+MIN_PATH_LENGTH_M = 0.5
+
+
+def prepare_path(
+    upload: PathUpload, guidance: GuidanceConfig, reference: ReferenceConfig
+) -> PreparedPath:
+    """``upload`` as the rover will drive it, or why it will not (never raises)."""
+    points = np.array(upload.points, dtype=float)
+    try:
+        path = Path(points=points[:, :2], speeds_m_s=points[:-1, 2])
+    except ValueError as err:
+        return _refused_path(RefusalCode.INVALID_PATH, f"invalid path: {err}")
+    if path.length_m < MIN_PATH_LENGTH_M:
+        return _refused_path(
+            RefusalCode.INVALID_PATH, f"invalid path: shorter than {MIN_PATH_LENGTH_M:g} m"
+        )
+    try:
+        follower, reason = prepare_follower(path, guidance, reference, upload.lookahead_m)
+        if follower is None:
+            return _refused_path(RefusalCode.PATH_NOT_DRIVABLE, f"path cannot be driven: {reason}")
+        clock = mission_clock(follower, upload.points)
+    except (ValueError, ArithmeticError, IndexError) as err:
+        # a geometry no check foresaw is refused, not raised into the link or the loop
+        return _refused_path(RefusalCode.INVALID_PATH, _short(f"invalid path: {err}"))
+    return PreparedPath(follower.source, follower, clock)  # the source as driven: filleted
+
+
+def _refused_path(code: RefusalCode, text: str) -> PreparedPath:
+    return PreparedPath(None, None, None, Refused(code, text))
+
+
+def with_prepared_path(
+    parsed: Parsed, guidance: GuidanceConfig, reference: ReferenceConfig
+) -> Parsed:
+    """``parsed``, with its path prepared when it is a path upload."""
+    request = parsed.request
+    if request is None or not isinstance(request.command, PathUpload):
+        return parsed
+    return dataclasses.replace(parsed, path=prepare_path(request.command, guidance, reference))
 
 
 MAX_REASON = 200

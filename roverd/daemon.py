@@ -15,6 +15,7 @@ cases where the process cannot do that (``kill -9``, a crash, a hung kernel).
 from __future__ import annotations
 
 import datetime
+import functools
 import signal
 import time
 import traceback
@@ -24,6 +25,7 @@ from types import FrameType
 import structlog
 
 from roverd import native
+from roverd.commands import with_prepared_path
 from roverd.config import RoverConfig
 from roverd.drivers.maestro import MaestroEncoder, Protocol
 from roverd.drivers.maestro_link import MaestroLink
@@ -106,7 +108,14 @@ class Daemon:
         self.cfg = cfg
         self.stop_requested = False
         self.nav, self.servo = make_devices(cfg)
-        self.link = ZenohLink(cfg.name, cfg.zenoh, cfg.security)
+        self.link = ZenohLink(
+            cfg.name,
+            cfg.zenoh,
+            cfg.security,
+            prepare=functools.partial(
+                with_prepared_path, guidance=cfg.guidance, reference=cfg.controller.reference
+            ),
+        )
         if cfg.security.mode == "none":
             log.warning(
                 "security off: anyone who reaches the listen endpoints can drive this rover",

@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 
+from roverd.commands import Parsed, parse_command
 from roverd.drivers.maestro_link import MaestroHealth
 from roverd.drivers.nav420 import Nav420Status, NavSample
 from roverd.drivers.nav420_link import Nav420Health
@@ -89,9 +90,21 @@ class FakeLink:
     telemetry: list[bytes] = field(default_factory=list)
     status: list[bytes] = field(default_factory=list)
 
+    # set: each command is parsed and prepared here, as ZenohLink's intake thread does
+    prepare: Callable[[Parsed], Parsed] | None = None
+
     def poll_commands(self, limit: int, max_bytes: int = 1 << 30) -> list[Incoming]:
         batch, self.inbox = self.inbox[:limit], self.inbox[limit:]
-        return [Incoming(p, station, self.replies.append) for station, p in batch]
+        prepare = self.prepare
+        return [
+            Incoming(
+                p,
+                station,
+                self.replies.append,
+                None if prepare is None else prepare(parse_command(p)),
+            )
+            for station, p in batch
+        ]
 
     def poll_presence(self, limit: int = 1 << 30) -> list[tuple[str, bool]]:
         events, self.presence = self.presence[:limit], self.presence[limit:]

@@ -7,12 +7,15 @@ own are): what the law gives when the inner loop does its job.
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any
 
 import numpy as np
 import pytest
 
+from roverd import commands
+from roverd.commands import with_prepared_path
 from roverd.control.guidance import (
     LineOfSightFollower,
     Path,
@@ -22,6 +25,7 @@ from roverd.control.guidance import (
     fillet_corners,
     make_follower,
     path_profile,
+    prepare_follower,
 )
 from roverd.control.mathutil import wrap_angle
 from roverd.control.params import GuidanceConfig, GuidanceLaw, ReferenceConfig
@@ -253,6 +257,55 @@ def test_the_daemon_rounds_a_drivable_upload_and_refuses_an_undrivable_one() -> 
     reply = rig.send({"type": "path", "points": [[0, 0, 1.0], [1, 0, 1.0], [1, 1, 1.0]]})
     assert not reply["accepted"] and "min_turn_radius_m" in reply["reason"]
     assert rig.rover.path is uploaded  # the refused one replaced nothing
+
+
+@pytest.mark.parametrize("law", list(GuidanceLaw))
+def test_a_reset_follower_drives_its_path_again_as_a_new_one(law: GuidanceLaw) -> None:
+    """The daemon builds a path's follower once, with the upload, and resets it on each
+    entry to PATH: everything it learnt on the last run (progress, the observers, the
+    cross-track integral, its reference models) must go."""
+    corner = Path(np.array([[0.0, 0.0], [20.0, 0.0], [20.0, 15.0]]), np.array([1.5, 1.5]))
+    path = fillet_corners(corner, GUIDANCE.corner_radius_m)
+    cfg = GUIDANCE.model_copy(update={"law": law})
+    used = make_follower(path, cfg, REFERENCE)
+    first = KinematicRover(east_m=0.4).run(used, 30.0)
+    assert first[-1]["progress"] > path.length_m - 1.0  # it drove the path to its end
+    used.reset()
+    again = KinematicRover(east_m=0.4).run(used, 30.0)
+    fresh = KinematicRover(east_m=0.4).run(make_follower(path, cfg, REFERENCE), 30.0)
+    assert again == fresh
+
+
+def test_path_entry_drives_the_follower_the_link_prepared_with_the_upload(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    rig = Rig()
+    cfg = rig.cfg
+    rig.link.prepare = functools.partial(
+        with_prepared_path, guidance=cfg.guidance, reference=cfg.controller.reference
+    )
+    built: list[object] = []
+    prepare = prepare_follower
+
+    def counted(*args: Any, **kwargs: Any) -> tuple[PathFollower | None, str]:
+        follower, reason = prepare(*args, **kwargs)
+        built.append(follower)
+        return follower, reason
+
+    monkeypatch.setattr(commands, "prepare_follower", counted)  # where the upload prepares
+    rig.send({"type": "arm"})
+    points = [[0, 0, 1.0], [20, 0, 1.0], [20, 10, 1.0]]
+    assert rig.send({"type": "path", "points": points})["accepted"]
+    prepared = rig.rover.prepared
+    assert len(built) == 1 and prepared is not None and prepared.follower is built[0]
+    for _ in range(2):  # entered twice: the one follower, reset, and none built
+        assert rig.send({"type": "mode", "mode": "PATH"})["accepted"]
+        rig.run(0.3)
+        assert rig.rover.follower is built[0]
+        assert rig.send({"type": "mode", "mode": "HOLD"})["accepted"]
+    assert len(built) == 1
+    refused = rig.send({"type": "path", "points": [[0, 0, 1.0], [1, 0, 1.0], [1, 1, 1.0]]})
+    assert refused["code"] == "path_not_drivable" and built[1:] == [None]
 
 
 def test_the_simulator_takes_the_rover_configs_guidance_unless_the_scenario_has_its_own() -> None:

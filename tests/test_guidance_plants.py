@@ -220,7 +220,14 @@ def _full_window_scan(
 ) -> tuple[int, float, float]:
     """The follower's loop before it learned to stop early: every segment of the window."""
     lo = follower._seg
-    segments = follower._segments
+    columns = (
+        follower._start_n,
+        follower._start_e,
+        follower._dir_n,
+        follower._dir_e,
+        follower._inv_length2,
+    )
+    segments = list(zip(*columns, strict=True))
     best_i, best_d2, best_frac, best_on, best_oe = lo, math.inf, 0.0, 0.0, 0.0
     for i, (sn, se, an, ae, inv) in enumerate(segments[lo : lo + follower._search], lo):
         ap_n, ap_e = north_m - sn, east_m - se

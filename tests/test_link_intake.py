@@ -6,7 +6,8 @@ operator's queries of every size: one of 1 MB is dropped by Zenoh unread
 the link and is refused by its length alone, never copied nor parsed; 150 kB of
 junk is refused by a byte search, unparsed; a good command reaches the loop
 already parsed. With fakes, the intake thread on its
-own: the rate it parses at, the large commands it parses, ESTOP exempt.
+own: the rate it parses at, the large commands it parses, ESTOP exempt, a path made
+ready to drive there.
 """
 
 from __future__ import annotations
@@ -22,8 +23,8 @@ from typing import Any
 import pytest
 import zenoh
 
-from roverd.commands import MAX_PATH_BYTES, Parsed, parse_command
-from roverd.config import SecurityConfig, ZenohConfig
+from roverd.commands import MAX_PATH_BYTES, Parsed, parse_command, with_prepared_path
+from roverd.config import RoverConfig, SecurityConfig, ZenohConfig
 from roverd.link import bridge
 from roverd.link.bridge import INTAKE_BURST, LARGE_BURST, ZenohLink, _Intake
 from roverd.loop.ports import Incoming
@@ -194,3 +195,34 @@ def test_the_intake_parses_few_large_commands() -> None:
     results = _judged([path.encode()] * (LARGE_BURST + 3))
     assert all("too many large" not in r for r in results[:LARGE_BURST])
     assert all("too many large commands" in r for r in results[LARGE_BURST:])
+
+
+def test_the_intake_prepares_a_path_on_its_own_thread_and_outlives_a_failed_preparation() -> None:
+    """The daemon's link makes a path upload ready to drive (fillets, checks, its
+    follower) on the intake thread: work the loop's thread could not give a tick."""
+    cfg = RoverConfig()
+    threads: list[str] = []
+
+    def prepare(parsed: Parsed) -> Parsed:
+        threads.append(threading.current_thread().name)
+        if len(threads) == 2:
+            raise RuntimeError("a preparation that fails")
+        return with_prepared_path(parsed, cfg.guidance, cfg.controller.reference)
+
+    points = [[0.0, 0.0, 1.0], [20.0, 0.0, 1.0], [20.0, 10.0, 1.0]]
+    upload = json.dumps({"command": {"type": "path", "points": points}}).encode()
+    heartbeat = json.dumps({"command": {"type": "heartbeat"}}).encode()
+    intake = _Intake("laptop-2", _Ring([upload, upload, heartbeat]), 10, _fail, prepare=prepare)
+    intake.thread.join(timeout=10)
+    taken = [intake.take(lambda _s: True) for _ in range(3)]
+    assert threads == ["intake laptop-2"] * 3  # each on the intake's thread, not the caller's
+    first, failed, last = (t.parsed if t is not None else None for t in taken)
+    assert first is not None and first.path is not None and first.path.follower is not None
+    assert first.path.path is not None and len(first.path.path.points) > 3  # filleted
+    # the failed one comes through as parsed (the loop prepares it); the thread went on
+    assert failed is not None and failed.request is not None and failed.path is None
+    assert last is not None and last.request is not None and last.path is None
+
+
+def _fail(_station: str, _query: Any) -> None:
+    raise AssertionError("nothing is discarded")

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from roverd.control.guidance import Path
-from roverd.loop.reporting import PathProfile
+from roverd.control.mission import MissionClock
 from roverd.messages import Mode
 
 from .fakes import nav_sample
@@ -25,14 +25,14 @@ def _path(points: list[list[float]]) -> Path:
 
 
 def test_progress_along_a_path_reads_segment_distance_and_time_to_go() -> None:
-    profile = PathProfile(_path(SQUARE))
+    profile = MissionClock(_path(SQUARE))
     segment, to_go, eta = profile.at(0.0)
     assert (segment, to_go) == (0, 20.0) and eta == pytest.approx(30.0)  # 10 m at 1, 10 at 0.5
     segment, to_go, eta = profile.at(12.5)
     assert segment == 1 and to_go == pytest.approx(7.5) and eta == pytest.approx(15.0)
     assert profile.at(20.0)[1:] == (0.0, 0.0)
     # a waypoint speed of 0 ahead: no time to go can be given
-    stop = PathProfile(_path([[0, 0, 0.0], [5, 0, 1.0], [9, 0, 1.0]]))
+    stop = MissionClock(_path([[0, 0, 0.0], [5, 0, 1.0], [9, 0, 1.0]]))
     assert stop.at(1.0)[2] is None
     assert stop.at(6.0)[2] == pytest.approx(3.0)
 

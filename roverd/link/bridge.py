@@ -145,8 +145,10 @@ class _Intake:
         capacity: int,
         discard: Callable[[str, Any], None],
         placement: Callable[[], None] | None = None,
+        prepare: Callable[[Parsed], Parsed] | None = None,
     ) -> None:
         self.name = name  # the station, or "*" (security "none": the key tells)
+        self._prepare = prepare
         # the handler, not the queryable: a thread blocked in the queryable's own recv()
         # holds it, and its undeclare() then failed (the thread outlived the link's close)
         self._ring = queryable.handler
@@ -199,7 +201,19 @@ class _Intake:
             self.refused_unread += 1
             return _Taken(query, station, b"", length, Parsed(None, reason))
         payload = payload_bytes.to_bytes() if payload_bytes is not None else b""
-        return _Taken(query, station, payload, length, self._parse(station, payload))
+        parsed = self._prepared(self._parse(station, payload))
+        return _Taken(query, station, payload, length, parsed)
+
+    def _prepared(self, parsed: Parsed) -> Parsed:
+        """``parsed`` made ready to carry out, where that is work the loop should not do
+        (a path's follower); as it was if the preparation fails (the loop prepares it)."""
+        if self._prepare is None or parsed.request is None:
+            return parsed
+        try:
+            return self._prepare(parsed)
+        except Exception:  # this thread is every command's way in: it must not end
+            log.exception("command preparation failed", station=self.name)
+            return parsed
 
     def _parse(self, station: str, payload: bytes) -> Parsed:
         if reason := refused_unparsed(payload):
@@ -281,10 +295,14 @@ class ZenohLink:
         security: SecurityConfig | None = None,
         expires_at_s: float | None = None,
         wall_clock: Callable[[], float] = time.time,
+        prepare: Callable[[Parsed], Parsed] | None = None,
     ) -> None:
         """``expires_at_s`` (epoch seconds): when the link leaves the network; by default the
-        ``notAfter`` of the rover's certificate with mutual TLS, else never."""
+        ``notAfter`` of the rover's certificate with mutual TLS, else never. ``prepare``:
+        what is done to each parsed command on its intake thread, beyond parsing (the
+        daemon's makes a path upload ready to drive: :func:`roverd.commands.prepare_path`)."""
         self.rover = rover_name
+        self._prepare = prepare
         self.prefix = f"rover/{rover_name}"
         secured = security is not None and security.mode != "none"
         self._operators = frozenset(security.active_operators) if secured and security else None
@@ -440,7 +458,7 @@ class ZenohLink:
         capacity = COMMAND_QUEUE if self._operators is not None else WILDCARD_COMMAND_QUEUE
         for name, queryable in self._queryables.items():
             self._intakes[name] = _Intake(
-                name, queryable, capacity, self._discard, self.helper_placement
+                name, queryable, capacity, self._discard, self.helper_placement, self._prepare
             )
 
     def poll_commands(self, limit: int, max_bytes: int) -> list[Incoming]:

@@ -19,15 +19,13 @@ from __future__ import annotations
 
 from typing import Any, Protocol
 
-import numpy as np
 import structlog
 
 from roverd.codes import Refused
-from roverd.commands import Parsed
+from roverd.commands import Parsed, PreparedPath, prepare_path
 from roverd.config import RoverConfig
 from roverd.control.adaptive import AdaptiveController
-from roverd.control.guidance import Path, drivable, fillet_corners
-from roverd.control.params import GuidanceLaw
+from roverd.control.guidance import Path
 from roverd.control.types import Command
 from roverd.loop.authority import Authority, Refusal
 from roverd.loop.modes import DRIVING, Event
@@ -67,6 +65,7 @@ class DispatchTarget(Protocol):
     manoeuvre: str | None
     manoeuvre_start_s: float
     path: Path | None
+    prepared: PreparedPath | None
     path_id: int
     path_points: list[tuple[float, float, float]]
     lookahead_m: float
@@ -78,8 +77,6 @@ class DispatchTarget(Protocol):
 
 
 log = structlog.get_logger("roverd")
-
-MIN_PATH_LENGTH_M = 0.5
 
 
 class CommandDispatch:
@@ -112,7 +109,8 @@ class CommandDispatch:
                 counters.commands_refused += 1
             rover.log_throttled("command refused", now_s, reason=admission.reason, station=station)
             return self._reply(False, admission.reason, admission.seq)
-        accepted, reason = self._dispatch(request, station, now_s)
+        prepared = parsed.path if parsed is not None and parsed.request is request else None
+        accepted, reason = self._dispatch(request, station, now_s, prepared)
         if accepted:
             counters.commands_accepted += 1
         else:
@@ -137,7 +135,9 @@ class CommandDispatch:
             controller=self.rover.authority.controller,
         )
 
-    def _dispatch(self, request: CommandRequest, station: str, now_s: float) -> tuple[bool, str]:
+    def _dispatch(
+        self, request: CommandRequest, station: str, now_s: float, prepared: PreparedPath | None
+    ) -> tuple[bool, str]:
         cmd = request.command
         if isinstance(cmd, Heartbeat):
             self.rover.last_operator_s = now_s
@@ -160,7 +160,7 @@ class CommandDispatch:
         if isinstance(cmd, Adapt):
             return self._adapt(cmd.action)
         if isinstance(cmd, PathUpload):
-            return self._upload_path(cmd)
+            return self._upload_path(cmd, prepared)
         event = self._event_for(cmd)
         return self.rover.transition(event, now_s, why=f"by {station}")
 
@@ -233,34 +233,27 @@ class CommandDispatch:
         log.info("adaptation", action=action)
         return True, ""
 
-    def _upload_path(self, cmd: PathUpload) -> tuple[bool, str]:
+    def _upload_path(self, cmd: PathUpload, prepared: PreparedPath | None) -> tuple[bool, str]:
+        """Take a path for PATH. ``prepared``: as the link prepared it with the command's
+        parse; a command the link did not parse (a test's, a replay's) is prepared here."""
         rover = self.rover
         if rover.mode is Mode.PATH:
             return False, Refused(
                 RefusalCode.PATH_IN_USE,
                 "cannot replace the path while following it: send mode HOLD first",
             )
-        arr = np.array(cmd.points, dtype=float)
-        try:
-            path = Path(points=arr[:, :2], speeds_m_s=arr[:-1, 2])
-        except ValueError as err:
-            return False, Refused(RefusalCode.INVALID_PATH, f"invalid path: {err}")
-        if path.length_m < MIN_PATH_LENGTH_M:
-            return False, Refused(RefusalCode.INVALID_PATH, "invalid path: shorter than 0.5 m")
         guidance = rover.cfg.guidance
-        if guidance.law is GuidanceLaw.LINE_OF_SIGHT:
-            path = fillet_corners(path, guidance.corner_radius_m)
-            reason = drivable(path, guidance)
-            if reason:
-                return False, Refused(
-                    RefusalCode.PATH_NOT_DRIVABLE, f"path cannot be driven: {reason}"
-                )
-        rover.path, rover.lookahead_m = path, cmd.lookahead_m
+        if prepared is None:
+            prepared = prepare_path(cmd, guidance, rover.cfg.controller.reference)
+        if prepared.path is None:
+            return False, prepared.refusal
+        rover.path, rover.prepared = prepared.path, prepared
+        rover.lookahead_m = cmd.lookahead_m
         rover.path_points, rover.path_id = cmd.points, rover.path_id + 1
         log.info(
             "path uploaded",
             points=len(cmd.points),
-            length_m=round(path.length_m, 1),
+            length_m=round(prepared.path.length_m, 1),
             guidance=str(guidance.law),
         )
         return True, ""

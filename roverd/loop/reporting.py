@@ -15,11 +15,8 @@ once by default (tests, tools), on the daemon's post-tick thread once
 
 from __future__ import annotations
 
-import bisect
-import itertools
 import math
 import re
-from collections.abc import Sequence
 from typing import Any, Literal, Protocol
 
 import orjson
@@ -27,7 +24,8 @@ import orjson
 from roverd.codes import Failsafe, failsafe_code
 from roverd.config import RoverConfig
 from roverd.control.adaptive import AdaptiveController
-from roverd.control.guidance import LineOfSightFollower, Path, PathFollower
+from roverd.control.guidance import Path, PathFollower
+from roverd.control.mission import MissionClock
 from roverd.control.types import ActuatorOutputs, Command, Diagnostics, VehicleState
 from roverd.drivers.maestro import ChannelCalibration
 from roverd.log.flightlog import FlightRecorder
@@ -62,6 +60,7 @@ class ReportSource(Protocol):
     scheduler: Scheduler | None
     controller: AdaptiveController
     follower: PathFollower | None
+    mission_clock: MissionClock | None
     failsafes: list[str]
     command: Command
     diagnostics: Diagnostics
@@ -112,7 +111,6 @@ class Reporter:
         self._run: Runner = run_now
         self.log = LogFeed(rover)  # the flight log's records
         self._channels = tuple(c.channel for c in rover.cals)
-        self._profile: PathProfile | None = None  # the path progress is read against
         self._last_mode: Mode | None = None  # the mode of the tick before
         # the daemon sets it once, before the loop starts (roverd.loop.realtime.prepare_process)
         self.process: ProcessStatus | None = None
@@ -160,7 +158,7 @@ class Reporter:
         rover = self.rover
         sched = rover.scheduler
         controller = rover.controller
-        follower = rover.follower
+        follower, clock = rover.follower, rover.mission_clock
         mode = rover.mode
         return TickSnapshot(
             now_s,
@@ -186,9 +184,9 @@ class Reporter:
             self.last_sample_age_us,
             rover.nav.last_raw,
             (
-                (rover.path_id, follower, follower.progress_m, follower.cross_track_m,
+                (rover.path_id, follower, clock, follower.progress_m, follower.cross_track_m,
                  follower.finished)
-                if follower is not None and mode is Mode.PATH
+                if follower is not None and clock is not None and mode is Mode.PATH
                 else None
             ),
         )  # fmt: skip
@@ -278,22 +276,13 @@ class Reporter:
         }
 
     def _progress(
-        self, progress: tuple[int, PathFollower, float, float, bool] | None
+        self, progress: tuple[int, PathFollower, MissionClock, float, float, bool] | None
     ) -> dict[str, Any] | None:
         """Mission progress from the follower's figures (on the post-tick thread)."""
         if progress is None:
             return None
-        path_id, follower, progress_m, cross_track_m, finished = progress
-        path = follower.path
-        profile = self._profile
-        if profile is None or profile.path is not path:
-            speeds = (
-                [float(v) for v in follower.profile.speed_m_s]
-                if isinstance(follower, LineOfSightFollower)
-                else None
-            )
-            profile = self._profile = PathProfile(path, self.rover.path_points, speeds)
-        segment, to_go_m, eta_s = profile.at(progress_m)
+        path_id, _, clock, progress_m, cross_track_m, finished = progress
+        segment, to_go_m, eta_s = clock.at(progress_m)
         return {
             "path_id": path_id,
             "segment": segment,
@@ -478,71 +467,6 @@ class Reporter:
 def held_after(failsafes: list[str]) -> list[str]:
     """The codes of the reasons kept because they sent the rover to the HOLD it is in."""
     return [r.code for r in failsafes if isinstance(r, Failsafe) and r.held]
-
-
-class PathProfile:
-    """A path's cumulative lengths and times, to read progress against (built once a path).
-
-    ``path`` is the path driven (line of sight's is filleted and densified); the
-    segment reported is the uploaded ``waypoints``' leg at the same share of the way,
-    and the time to go is the speed profile's (``vertex_speeds``) where there is one,
-    else the segments' speeds.
-    """
-
-    def __init__(
-        self,
-        path: Path,
-        waypoints: Sequence[Sequence[float]] = (),
-        vertex_speeds: list[float] | None = None,
-    ) -> None:
-        self.path = path
-        lengths = [float(x) for x in path.segment_lengths_m]
-        self.cum = _cumulative(lengths)
-        self.speeds = [float(v) for v in path.speeds_m_s]
-        self.vertex_speeds = vertex_speeds
-        legs = [math.hypot(b[0] - a[0], b[1] - a[1]) for a, b in itertools.pairwise(waypoints)]
-        self.legs_cum = _cumulative(legs) if legs and sum(legs) > 0 else self.cum
-        # time from each vertex to the end (inf: a speed of 0 on the way)
-        self.rest_s = [0.0] * (len(lengths) + 1)
-        for i in range(len(lengths) - 1, -1, -1):
-            self.rest_s[i] = self.rest_s[i + 1] + self._segment_time(i, lengths[i])
-
-    def _segment_time(self, i: int, length: float) -> float:
-        if self.vertex_speeds is not None:  # constant acceleration between the vertices
-            mean = 0.5 * (self.vertex_speeds[i] + self.vertex_speeds[i + 1])
-            return length / mean if mean > 0 else (0.0 if length == 0 else math.inf)
-        speed = self.speeds[i]
-        return length / speed if speed > 0 else (0.0 if length == 0 else math.inf)
-
-    def at(self, progress_m: float) -> tuple[int, float, float | None]:
-        """(waypoint leg, distance to go [m], time to go [s] or None) at ``progress_m``."""
-        cum = self.cum
-        last = len(cum) - 2
-        segment = min(max(bisect.bisect_right(cum, progress_m) - 1, 0), last)
-        to_go = max(0.0, cum[-1] - progress_m)
-        ahead = max(0.0, cum[segment + 1] - progress_m)
-        if self.vertex_speeds is not None:
-            v0, v1 = self.vertex_speeds[segment], self.vertex_speeds[segment + 1]
-            length = cum[segment + 1] - cum[segment]
-            frac = 1.0 - ahead / length if length > 0 else 1.0
-            here_v = math.sqrt(max(v0 * v0 + frac * (v1 * v1 - v0 * v0), 0.0))
-            mean = 0.5 * (here_v + v1)
-            here = ahead / mean if mean > 0 else (0.0 if ahead == 0 else math.inf)
-        else:
-            speed = self.speeds[segment]
-            here = ahead / speed if speed > 0 else (0.0 if ahead == 0 else math.inf)
-        eta = here + self.rest_s[segment + 1]
-        legs = self.legs_cum
-        share = progress_m / cum[-1] if cum[-1] > 0 else 0.0
-        leg = min(max(bisect.bisect_right(legs, share * legs[-1]) - 1, 0), len(legs) - 2)
-        return leg, to_go, (eta if math.isfinite(eta) else None)
-
-
-def _cumulative(lengths: Sequence[float]) -> list[float]:
-    out = [0.0]
-    for length in lengths:
-        out.append(out[-1] + length)
-    return out
 
 
 def failsafe_kind(reason: str) -> str:

@@ -16,12 +16,13 @@ from typing import Any, Literal
 import structlog
 
 from roverd.codes import Failsafe, Refused
-from roverd.commands import Parsed
+from roverd.commands import Parsed, PreparedPath
 from roverd.config import RoverConfig
 from roverd.control.adaptive import AdaptiveController
 from roverd.control.allocation import Allocator
-from roverd.control.guidance import Path, PathFollower, make_follower
+from roverd.control.guidance import Path, PathFollower
 from roverd.control.mathutil import all_finite
+from roverd.control.mission import MissionClock
 from roverd.control.types import NEUTRAL, ActuatorOutputs, Command, Diagnostics, VehicleState
 from roverd.log.flightlog import FlightRecorder
 from roverd.loop.authority import Authority
@@ -96,6 +97,8 @@ class Rover:
             fs.uncommanded_coast_s,
         )  # fmt: skip
         self.path: Path | None = None
+        self.prepared: PreparedPath | None = None  # the path, made ready to drive
+        self.mission_clock: MissionClock | None = None  # the followed path's
         self.lookahead_m = 2.0
         self.path_id = 0  # 1 for the first path accepted, then 2, ...
         self.path_points: list[tuple[float, float, float]] = []  # as uploaded
@@ -263,10 +266,11 @@ class Rover:
         elif mode is Mode.MANUAL:
             self.manual_setpoint = (0.0, 0.0)
             self.manual_allocator.reset(self.outputs)
-        elif mode is Mode.PATH and self.path is not None:
-            self.follower = make_follower(
-                self.path, self.cfg.guidance, self.cfg.controller.reference, self.lookahead_m
-            )
+        elif mode is Mode.PATH and self.prepared is not None:
+            # made with the upload, off this thread: a long path's took seconds
+            self.follower, self.mission_clock = self.prepared.follower, self.prepared.clock
+            if self.follower is not None:
+                self.follower.reset()
         if mode in CONTROLLED:
             self.controller.reset(state)
 

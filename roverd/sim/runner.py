@@ -27,14 +27,12 @@ from roverd.control.factory import Controller, ControllerKind, make_controller
 from roverd.control.guidance import (
     Path,
     PathFollower,
-    drivable,
-    fillet_corners,
-    make_follower,
     path_profile,
+    prepare_follower,
     rounded_rectangle,
 )
 from roverd.control.mathutil import FloatArray
-from roverd.control.params import GuidanceConfig, GuidanceLaw, ReferenceConfig
+from roverd.control.params import GuidanceConfig, ReferenceConfig
 from roverd.control.reference import HeadingReference, SpeedReference
 from roverd.control.types import NEUTRAL, Command, Diagnostics, StepResult, VehicleState
 from roverd.errors import ScenarioError
@@ -129,15 +127,10 @@ def scenario_follower(
     assert scenario.path is not None
     path = build_path(scenario.path)
     guidance = scenario.guidance_for(rover)
-    if guidance.law is GuidanceLaw.PURE_PURSUIT:
-        return PathFollower(
-            path, scenario.path.lookahead_m, stop_distance_m=guidance.pure_pursuit_stop_distance_m
-        )
-    path = fillet_corners(path, guidance.corner_radius_m)
-    reason = drivable(path, guidance)
-    if reason:
+    follower, reason = prepare_follower(path, guidance, reference, scenario.path.lookahead_m)
+    if follower is None:
         raise ScenarioError(f"{scenario.name}: [path] cannot be driven: {reason}")
-    return make_follower(path, guidance, reference)
+    return follower
 
 
 class CommandSchedule:
