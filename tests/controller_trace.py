@@ -9,7 +9,8 @@ standstill, a loop period that jitters as the daemon's measured ``dt`` does,
 a gap longer than ``MAX_DT_S``, a non-finite sample, adaptation switched
 off and on, a tripped fall-back (to the fixed law, and in the second run to
 the baseline) with its retry, and an ``adapt reset``; a third run holds one
-steering channel and one drive channel at fixed values (the partner makes up).
+steering channel and one drive channel at fixed values (the partner makes up), its
+yaw estimator learning the damping's scale too.
 
 What is stored: every step's inputs (state, command, ``dt``; the events
 before a step are in ``RUNS``); every step's four outputs, commanded throttle and
@@ -82,12 +83,15 @@ RUNS: tuple[tuple[str, dict[str, Any], int, dict[int, list[str]]], ...] = (
         {600: ["reset"]},
     ),
     (
-        "held-channels",  # the allocator's other paths: a channel held, its partner making up
+        # the allocator's other paths: a channel held, its partner making up; and the yaw
+        # estimator learning its damping's scale too (off by default)
+        "held-channels",
         {
             "actuators": {
                 "rear_steer": {"status": "fixed", "fixed_value": 0.1},
                 "front_throttle": {"status": "fixed", "fixed_value": 0.25},
-            }
+            },
+            "adaptation": {"estimate_yaw_damping": True},
         },
         600,
         {},

@@ -181,3 +181,53 @@ def test_gyro_bias_is_not_learned_as_a_yaw_disturbance() -> None:
     offset_a = abs(float(np.mean(adaptive.trace.heading_error_rad()[late])))
     offset_f = abs(float(np.mean(fixed.trace.heading_error_rad()[late])))
     assert offset_a < 0.3 * offset_f
+
+
+def _crisp_yaw(est: EffectivenessEstimator, seconds: float, fault_s: float) -> list[float]:
+    """A crisp rover's yaw, exactly discretised: ``r' = -Kdr r + b g_a`` with ``Kdr`` 39
+    (``Kdr dt`` 0.39, as roverd-sysid finds on a MuJoCo rover with a 0.02 s steering
+    servo) and ``g_a`` the command behind a 0.02 s lag; ``b`` halves at ``fault_s`` (an
+    axle's steering stuck). A rate loop at 8 rad/s inverts the estimate. Returns ``b``."""
+    kdr, rng = 39.0, random.Random(5)
+    pole, lag = math.exp(-kdr * DT), math.exp(-DT / 0.02)
+    r = applied = 0.0
+    history = []
+    for i in range(round(seconds / DT)):
+        t = i * DT
+        b = 1.0 if t < fault_s else 0.5
+        measured = r + 0.002 * rng.gauss(0.0, 1.0)
+        est.observe(measured, DT, learn=True)
+        r_ref = 0.3 * math.sin(0.7 * t) + 0.2 * math.copysign(1.0, math.sin(0.4 * t))
+        c = kdr * measured
+        g = est.control_term_for(8.0 * (r_ref - measured), c)
+        est.applied(g, c)
+        applied = lag * applied + (1.0 - lag) * g
+        r = pole * r + (1.0 - pole) / kdr * b * applied
+        history.append(est.b)
+    return history
+
+
+def test_a_crisp_yaw_s_effectiveness_is_learned_with_its_damping_held() -> None:
+    """On a yaw this fast, ``b`` and ``k`` learned together settle at the same wrong
+    scale (the Euler model and the regressor's tick of delay are most wrong in the
+    transients, the only data that fix it); with ``k`` held, ``b`` is right, before the
+    fault and after it."""
+
+    def estimator(learn_damping: bool) -> EffectivenessEstimator:
+        return EffectivenessEstimator(
+            filter_tau_s=0.2,
+            gain_bandwidth_rad_s=0.3,
+            disturbance_bandwidth_rad_s=8.0,
+            noise_density=1e-4,
+            b_bounds=(0.2, 5.0),
+            d_limit=3.0,
+            covariance_limit=1.0,
+            learn_damping=learn_damping,
+        )
+
+    held_est = estimator(False)
+    held = _crisp_yaw(held_est, 120.0, fault_s=60.0)
+    assert abs(held[5500] - 1.0) < 0.05 and abs(held[-1] - 0.5) < 0.05
+    assert held_est.k == 1.0
+    both = _crisp_yaw(estimator(True), 120.0, fault_s=60.0)
+    assert both[5500] < 0.7 and both[-1] < 0.35  # the bias the held damping removes

@@ -201,12 +201,23 @@ def test_sysid_says_what_is_missing(tmp_path: Path, capsys: pytest.CaptureFixtur
 
 
 @pytest.mark.slow
-def test_the_committed_crisp_controller_is_what_the_workflow_generates(tmp_path: Path) -> None:
-    """The two commands in config/scenarios/crisp-sysid-mujoco.toml, run again."""
-    log, out = tmp_path / "crisp-sysid.mcap", tmp_path / "crisp-mujoco.toml"
-    scenario = SCENARIOS / "crisp-sysid-mujoco.toml"
+@pytest.mark.parametrize(
+    ("sysid", "controller"),
+    [
+        ("crisp-sysid-mujoco", "crisp-mujoco"),
+        ("crisp-sysid-lag-0.02-mujoco", "crisp-lag-0.02-mujoco"),
+        ("crisp-sysid-lag-0.05-mujoco", "crisp-lag-0.05-mujoco"),
+        ("crisp-sysid-lag-0.2-mujoco", "crisp-lag-0.2-mujoco"),
+    ],
+)
+def test_the_committed_crisp_controller_is_what_the_workflow_generates(
+    tmp_path: Path, sysid: str, controller: str
+) -> None:
+    """The two commands in each config/scenarios/crisp-sysid-*mujoco.toml, run again."""
+    log, out = tmp_path / "crisp-sysid.mcap", tmp_path / f"{controller}.toml"
+    scenario = SCENARIOS / f"{sysid}.toml"
     assert sim_main(["run", str(scenario), "--log", str(log)]) == 0
     assert sysid_main([str(log), "--out", str(out)]) == 0
-    committed = SCENARIOS.parent / "controllers/crisp-mujoco.toml"
+    committed = SCENARIOS.parent / f"controllers/{controller}.toml"
     regenerated = tomllib.loads(out.read_text())["controller"]
     assert regenerated == tomllib.loads(committed.read_text())["controller"]

@@ -96,10 +96,13 @@ class AdaptiveController:
             adaptation_sign,
         )
         self.est_speed = _estimator(
-            ad, ad.estimator_noise_density_speed, ad.speed_disturbance_limit_m_s2
+            ad, ad.estimator_noise_density_speed, ad.speed_disturbance_limit_m_s2, True
         )
         self.est_yaw = _estimator(
-            ad, ad.estimator_noise_density_yaw, ad.yaw_disturbance_limit_rad_s2
+            ad,
+            ad.estimator_noise_density_yaw,
+            ad.yaw_disturbance_limit_rad_s2,
+            ad.estimate_yaw_damping,
         )
         self.gyro_bias = GyroBiasObserver(ad.gyro_bias_bandwidth_rad_s, ad.gyro_bias_limit_rad_s)
         self.adaptation_enabled = ad.enabled
@@ -386,9 +389,10 @@ def _channel(
 
 
 def _estimator(
-    ad: AdaptationConfig, noise_density: float, d_limit: float
+    ad: AdaptationConfig, noise_density: float, d_limit: float, learn_damping: bool
 ) -> EffectivenessEstimator:
-    """One channel's effectiveness estimator; the two differ in noise floor and ``d`` bound."""
+    """One channel's effectiveness estimator; the two differ in noise floor, ``d`` bound,
+    and whether the damping's scale is learned."""
     return EffectivenessEstimator(
         filter_tau_s=ad.estimator_filter_s,
         gain_bandwidth_rad_s=ad.estimator_gain_bandwidth_rad_s,
@@ -397,4 +401,5 @@ def _estimator(
         b_bounds=ad.effectiveness_bounds,
         d_limit=d_limit,
         covariance_limit=ad.estimator_covariance_limit,
+        learn_damping=learn_damping,
     )

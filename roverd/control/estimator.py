@@ -39,6 +39,16 @@ and ``d`` onto ``[-d_max, d_max]``; no update while the caller says the data say
 ``lambda^k`` (Ioannou and Sun, ch. 4); without it the estimate stays where
 the data put it and the bounded covariance caps how fast noise can move it.
 
+The yaw channel learns ``b`` and ``d`` only (``estimate_yaw_damping``, off by
+default): there ``b`` and ``k`` are nearly collinear in the data (a steady turn
+gives only their ratio, ``r = b Kw V delta / (k Kdr)``) and their common scale
+comes from the transients alone, where the Euler model and the regressor's tick
+of delay are most wrong. On a crisp rover that scale is biased low: a MuJoCo
+rover with a 0.02 s steering servo (``Kdr`` 39, ``Kdr dt`` 0.39) settled at ``b =
+k = 0.46`` unfaulted, and the inversion's doubled gain chattered. The faults the
+yaw estimator is for (a weak linkage, an axle's steering stuck) scale ``b``; a
+change of yaw damping is left to ``d`` and the network.
+
 Gyro bias (the yaw channel): a rate-sensor bias ``beta`` shifts ``c`` by
 ``Kdr beta`` and leaves ``dr`` unchanged, so ``d`` would learn ``k Kdr
 beta`` and the inversion would hold ``r_measured = r_ref`` -- a true turn rate
@@ -86,12 +96,16 @@ class EffectivenessEstimator:
         covariance_limit: float,
         initial_covariance: float = 0.01,
         sign: float = 1.0,
+        learn_damping: bool = True,
     ) -> None:
+        """``learn_damping`` False: ``k`` stays the model's 1 (its variance is zero and has
+        no random walk), and only ``b`` and ``d`` are learned."""
         self._sign = sign  # -1 only in tests: the wrong sign must be seen to fail
         self._tau = filter_tau_s
         # random-walk intensities from the bandwidths: omega = sqrt(q / r) for unit regressors
         qg = gain_bandwidth_rad_s**2 * noise_density
-        self._q = (qg, qg, disturbance_bandwidth_rad_s**2 * noise_density)
+        self._q = (qg, qg if learn_damping else 0.0, disturbance_bandwidth_rad_s**2 * noise_density)
+        self._learn_damping = learn_damping
         self._r_density = noise_density
         self._b_lo, self._b_hi = b_bounds
         self._k_hi = b_bounds[1]
@@ -107,7 +121,8 @@ class EffectivenessEstimator:
         """Back to the model (``b = k = 1, d = 0``), nothing filtered."""
         self.theta = [1.0, 1.0, 0.0]
         p0 = self._p0
-        self._p = [[p0, 0.0, 0.0], [0.0, p0, 0.0], [0.0, 0.0, p0]]
+        pk = p0 if self._learn_damping else 0.0
+        self._p = [[p0, 0.0, 0.0], [0.0, pk, 0.0], [0.0, 0.0, p0]]
         self._x_prev: float | None = None
         self._u_prev = (0.0, 0.0)  # (g, c) applied at the last tick
         self._u_prev2 = (0.0, 0.0)  # the tick before

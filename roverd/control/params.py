@@ -68,6 +68,9 @@ class AdaptationConfig(_Frozen):
     estimator_filter_s: Positive = 0.2
     estimator_gain_bandwidth_rad_s: Positive = 0.3  # how fast b and k may be learned
     estimator_disturbance_bandwidth_rad_s: Positive = 8.0  # how fast d may be learned
+    # the yaw channel's damping scale k learned too (estimator.py: off, it biases b on a
+    # crisp rover); the speed channel's always is
+    estimate_yaw_damping: bool = False
     # floors of the filtered accelerations' residual noise density, (m/s^2)^2 s and (rad/s^2)^2 s
     estimator_noise_density_speed: Positive = 1e-4
     estimator_noise_density_yaw: Positive = 1e-4

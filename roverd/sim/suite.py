@@ -241,6 +241,8 @@ def summarise(results: Sequence[dict[str, Any]]) -> dict[str, dict[str, Any]]:
                 math.degrees(r["standstill_heading_change_rad"]) for r in mine
             )
             entry[f"fallbacks_{kind.value}"] = _spread(r.get("fallbacks", 0) for r in mine)
+            for key in ("steering_activity", "saturation_fraction"):
+                entry[f"{key}_{kind.value}"] = _spread(r[key] for r in mine if key in r)
             fired = [r["failsafe_after_hold_s"] for r in mine if "failsafe_after_hold_s" in r]
             if fired:
                 entry[f"failsafe_after_hold_s_{kind.value}"] = _spread(fired)

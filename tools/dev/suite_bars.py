@@ -3,15 +3,17 @@
     .venv/bin/python tools/dev/suite_bars.py suite.json
 
 Which bar a scenario is held to comes from its name, as in docs/tuning.md (the scenario suite):
-``crisp-tuned-*`` at most 1.0 x the baseline on both channels; the other
-``crisp-*`` (the paper's model on the crisp rover, no tuning) and the
-guidance's fault-free ``paper-path-*`` and ``offset-start-*`` "no harm": at
-most 1.0 x fixed plus the floor; ``noise-*`` at most 1.1 x fixed plus the
-floor; every other scenario is a fault: at most 0.5 x fixed and 0.7 x the
-baseline on the fault's channel. Every scenario: the other channel at most
-1.1 x the better of fixed and baseline plus the floor, and, with a mid-run
-fault, recovery within 30 s. Ratios are medians of the seed-paired ratios
-(worst seed in brackets); "plus the floor" bars compare median errors.
+``crisp-tuned-*`` at most 1.0 x the baseline on both channels, its steering
+activity at most 1.5 x the baseline's (no chatter); the other ``crisp-*`` (the
+paper's model on the crisp rover, no tuning) and the guidance's fault-free
+``paper-path-*`` and ``offset-start-*`` "no harm": at most 1.0 x fixed plus the
+floor; ``noise-*`` at most 1.0 x fixed on both channels, no floor, and on an
+actuator limit at most 2 points more often than fixed; every other scenario
+is a fault: at most 0.5 x fixed and 0.7 x the baseline on the fault's channel.
+Every scenario: the other channel at most 1.1 x the better of fixed and
+baseline plus the floor, and, with a mid-run fault, recovery within 30 s.
+Ratios are medians of the seed-paired ratios (worst seed in brackets); "plus the
+floor" bars compare median errors.
 """
 
 from __future__ import annotations
@@ -24,6 +26,8 @@ from typing import Any
 FLOOR = {"speed": 0.01, "heading": 0.002}
 NO_FAULT = ("paper-path", "offset-start")  # the guidance's scenarios: no fault, "no harm"
 RECOVERY_BAR_S = 30.0
+CHATTER_BAR = 1.5  # a tuned crisp rover's steering activity, at most this x the baseline's
+SATURATION_POINTS = 0.02  # under noise, on an actuator limit at most this more than fixed
 
 
 def _med(spread: dict[str, Any]) -> float | None:
@@ -53,14 +57,24 @@ def judge(name: str, e: dict[str, Any]) -> tuple[list[str], list[str]]:
             misses.append(f"{channel} {a / b:.2f} x baseline")
         if a_o > b_o:
             misses.append(f"{other} {a_o / b_o:.2f} x baseline")
+        steer_a = _med(e.get("steering_activity_adaptive", {}))
+        steer_b = _med(e.get("steering_activity_baseline", {}))
+        if steer_a is not None and steer_b and steer_a > CHATTER_BAR * steer_b:
+            misses.append(f"steering activity {steer_a / steer_b:.2f} x baseline")
     elif name.startswith(("crisp-", *NO_FAULT)):
         bar_f, bar_b = "<= 1.0 + floor (no harm)", "-"
         if a > f + FLOOR[channel]:
             misses.append("worse than fixed")
     elif name.startswith("noise-"):
-        bar_f, bar_b = "<= 1.1 + floor", "-"
-        if a > 1.1 * f + FLOOR[channel]:
-            misses.append("beyond 1.1 x fixed + floor")
+        bar_f, bar_b = "<= 1.0 both channels, saturation + 2 points", "-"
+        for ch in (channel, other):
+            a_ch, f_ch = _med(e[f"{ch}_adaptive"]) or 0.0, _med(e[f"{ch}_fixed"]) or 0.0
+            if a_ch > f_ch:
+                misses.append(f"{ch} {a_ch / f_ch:.2f} x fixed")
+        sat_a = _med(e.get("saturation_fraction_adaptive", {}))
+        sat_f = _med(e.get("saturation_fraction_fixed", {}))
+        if sat_a is not None and sat_f is not None and sat_a > sat_f + SATURATION_POINTS:
+            misses.append(f"saturated {100 * sat_a:.1f}% against {100 * sat_f:.1f}%")
     else:
         bar_f, bar_b = "<= 0.5", "<= 0.7"
         if (_med(r_f) or 0.0) > 0.5:
