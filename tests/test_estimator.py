@@ -12,10 +12,12 @@ import math
 import random
 
 import numpy as np
+import pytest
 
-from roverd.control.adaptive import AdaptiveController
+from roverd.control.adaptive import AdaptiveController, disturbance_bandwidth
 from roverd.control.estimator import EffectivenessEstimator, GyroBiasObserver
 from roverd.control.mathutil import wrap_angle
+from roverd.control.params import AdaptationConfig
 from roverd.sim.runner import ControllerKind, RunResult, run_scenario
 
 from .helpers import heading_steps_scenario, speed_steps_scenario
@@ -231,3 +233,13 @@ def test_a_crisp_yaw_s_effectiveness_is_learned_with_its_damping_held() -> None:
     assert held_est.k == 1.0
     both = _crisp_yaw(estimator(True), 120.0, fault_s=60.0)
     assert both[5500] < 0.7 and both[-1] < 0.35  # the bias the held damping removes
+
+
+def test_the_disturbance_bandwidth_is_at_most_the_channel_s_net_feedback_gain() -> None:
+    """The observer of ``d`` feeds the sensor's noise to the actuator and loses phase to an
+    unmodelled delay as a gain of its bandwidth would: at most the feedback's own."""
+    ad = AdaptationConfig()  # 8 rad/s configured
+    assert disturbance_bandwidth(ad, 2.43, 0.8) == pytest.approx(1.63)  # the paper rover's speed
+    assert disturbance_bandwidth(ad, 2.67, 0.35) == pytest.approx(2.32)  # and its yaw
+    assert disturbance_bandwidth(ad, 77.5, 39.0) == 8.0  # a crisp rover's yaw: the configured
+    assert disturbance_bandwidth(ad, 0.3, 0.35) == 8.0  # no net gain to bound it by

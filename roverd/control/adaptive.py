@@ -95,14 +95,23 @@ class AdaptiveController:
             (fb.Kp_yaw_rate, fb.Ki_heading, cfg.model.Kdr, ad.gamma_yaw, ad.dead_zone_yaw),
             adaptation_sign,
         )
+        # the speed channel keeps the configured bandwidth: bounded as the yaw's is, its
+        # noise rows' speed error fell from 1.75 to 1.35 x fixed, but friction-rising went
+        # from 0.77 to 1.04-1.13 x the baseline and the throttle sat on a limit twice as
+        # often on the fault scenarios (docs/tuning.md)
         self.est_speed = _estimator(
-            ad, ad.estimator_noise_density_speed, ad.speed_disturbance_limit_m_s2, True
+            ad,
+            ad.estimator_noise_density_speed,
+            ad.speed_disturbance_limit_m_s2,
+            True,
+            ad.estimator_disturbance_bandwidth_rad_s,
         )
         self.est_yaw = _estimator(
             ad,
             ad.estimator_noise_density_yaw,
             ad.yaw_disturbance_limit_rad_s2,
             ad.estimate_yaw_damping,
+            disturbance_bandwidth(ad, fb.Kp_yaw_rate, cfg.model.Kdr),
         )
         self.gyro_bias = GyroBiasObserver(ad.gyro_bias_bandwidth_rad_s, ad.gyro_bias_limit_rad_s)
         self.adaptation_enabled = ad.enabled
@@ -388,15 +397,38 @@ def _channel(
     )
 
 
+def disturbance_bandwidth(ad: AdaptationConfig, kp: float, damping: float) -> float:
+    """How fast the yaw channel's ``d`` may be learned: the configured bandwidth, at most
+    the channel's net proportional gain ``Kp - K_damp`` (the damping the inversion cancels
+    taken off).
+
+    ``d`` is a disturbance observer: it follows the filtered derivative of the measured
+    speed or yaw rate, so above its bandwidth it feeds the sensor's noise to the
+    actuator with a gain of about that bandwidth, as the feedback does with ``Kp -
+    K_damp``; and it is a loop inside the feedback's, which an unmodelled delay reaches
+    first when it is the faster: at 8 rad/s, 0.15 s of steering delay took 69 deg of
+    its phase. And a fast ``d`` explains an effectiveness fault away as a disturbance
+    before ``b`` can learn it: bounded, the rear steering stuck was recovered in 17-25 s
+    instead of 38-113 s.
+    """
+    net = kp - damping
+    configured = ad.estimator_disturbance_bandwidth_rad_s
+    return min(configured, net) if net > 0.0 else configured
+
+
 def _estimator(
-    ad: AdaptationConfig, noise_density: float, d_limit: float, learn_damping: bool
+    ad: AdaptationConfig,
+    noise_density: float,
+    d_limit: float,
+    learn_damping: bool,
+    disturbance_bandwidth_rad_s: float,
 ) -> EffectivenessEstimator:
-    """One channel's effectiveness estimator; the two differ in noise floor, ``d`` bound,
-    and whether the damping's scale is learned."""
+    """One channel's effectiveness estimator; the two differ in noise floor, ``d`` bound
+    and bandwidth, and whether the damping's scale is learned."""
     return EffectivenessEstimator(
         filter_tau_s=ad.estimator_filter_s,
         gain_bandwidth_rad_s=ad.estimator_gain_bandwidth_rad_s,
-        disturbance_bandwidth_rad_s=ad.estimator_disturbance_bandwidth_rad_s,
+        disturbance_bandwidth_rad_s=disturbance_bandwidth_rad_s,
         noise_density=noise_density,
         b_bounds=ad.effectiveness_bounds,
         d_limit=d_limit,
