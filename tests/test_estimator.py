@@ -25,7 +25,7 @@ from .helpers import heading_steps_scenario, speed_steps_scenario
 DT = 0.01
 
 
-def _estimator(sign: float = 1.0) -> EffectivenessEstimator:
+def _estimator(sign: float = 1.0, learn_damping: bool = True) -> EffectivenessEstimator:
     return EffectivenessEstimator(
         filter_tau_s=0.2,
         gain_bandwidth_rad_s=0.3,
@@ -35,6 +35,7 @@ def _estimator(sign: float = 1.0) -> EffectivenessEstimator:
         d_limit=3.0,
         covariance_limit=1.0,
         sign=sign,
+        learn_damping=learn_damping,
     )
 
 
@@ -214,24 +215,11 @@ def test_a_crisp_yaw_s_effectiveness_is_learned_with_its_damping_held() -> None:
     scale (the Euler model and the regressor's tick of delay are most wrong in the
     transients, the only data that fix it); with ``k`` held, ``b`` is right, before the
     fault and after it."""
-
-    def estimator(learn_damping: bool) -> EffectivenessEstimator:
-        return EffectivenessEstimator(
-            filter_tau_s=0.2,
-            gain_bandwidth_rad_s=0.3,
-            disturbance_bandwidth_rad_s=8.0,
-            noise_density=1e-4,
-            b_bounds=(0.2, 5.0),
-            d_limit=3.0,
-            covariance_limit=1.0,
-            learn_damping=learn_damping,
-        )
-
-    held_est = estimator(False)
+    held_est = _estimator(learn_damping=False)
     held = _crisp_yaw(held_est, 120.0, fault_s=60.0)
     assert abs(held[5500] - 1.0) < 0.05 and abs(held[-1] - 0.5) < 0.05
     assert held_est.k == 1.0
-    both = _crisp_yaw(estimator(True), 120.0, fault_s=60.0)
+    both = _crisp_yaw(_estimator(), 120.0, fault_s=60.0)
     assert both[5500] < 0.7 and both[-1] < 0.35  # the bias the held damping removes
 
 

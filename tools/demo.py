@@ -93,6 +93,17 @@ def wait_for_rover(gs: GroundStation, timeout_s: float) -> None:
     raise RuntimeError("the rover did not come up healthy in time")
 
 
+def send_until_accepted(gs: GroundStation, command: dict[str, Any], tries: int = 20) -> None:
+    """``command`` until the rover accepts it: a loaded machine can stall the HIL past the
+    navigation's stale limit, and the rover refuses to drive until it is back."""
+    for _ in range(tries):
+        answer = gs.send(command)
+        if answer.accepted:
+            return
+        time.sleep(0.3)
+    raise AssertionError(f"{command['type']}: {answer.reason}")
+
+
 def demo_path_points() -> list[list[float]]:
     """A small rounded rectangle as ``path`` command rows ``[north_m, east_m, speed_m_s]``."""
     path = rounded_rectangle(

@@ -21,7 +21,7 @@ from typing import Any
 
 from roverd import native
 from roverd.control.guidance import rounded_rectangle
-from roverd.tools.demo import fake_rover, wait_for_rover
+from roverd.tools.demo import fake_rover, send_until_accepted, wait_for_rover
 from roverd.tools.ground import GroundStation
 
 WINDOW_S = 21.0  # the status's loop figures cover the last 2,000 ticks
@@ -40,15 +40,6 @@ def lawnmower(waypoints: int, leg_m: float = 50.0, spacing_m: float = 6.0) -> li
         north = (0.0, leg_m) if i % 2 == 0 else (leg_m, 0.0)
         points += [[north[0], i * spacing_m, 1.0], [north[1], i * spacing_m, 1.0]]
     return points
-
-
-def send(gs: GroundStation, command: dict[str, Any]) -> None:
-    for _ in range(20):  # a loaded machine can stall the HIL past the stale limit
-        answer = gs.send(command)
-        if answer.accepted:
-            return
-        time.sleep(0.3)
-    raise AssertionError(f"{command['type']}: {answer.reason}")
 
 
 def heartbeats_for(gs: GroundStation, seconds: float) -> None:
@@ -82,16 +73,16 @@ def main() -> int:
     with fake_rover({"log": {"enabled": False}}, "bench") as rover:
         gs = rover.gs
         wait_for_rover(gs, 20.0)
-        send(gs, {"type": "arm"})
+        send_until_accepted(gs, {"type": "arm"})
         heartbeats_for(gs, WINDOW_S)
         report("quiet (heartbeats only)", loop_window(gs))
         for name, points in paths.items():
             size = len(json.dumps(points))
-            send(gs, {"type": "path", "points": points})
+            send_until_accepted(gs, {"type": "path", "points": points})
             heartbeats_for(gs, 2.0)
-            send(gs, {"type": "mode", "mode": "PATH"})
+            send_until_accepted(gs, {"type": "mode", "mode": "PATH"})
             heartbeats_for(gs, 2.0)
-            send(gs, {"type": "mode", "mode": "HOLD"})
+            send_until_accepted(gs, {"type": "mode", "mode": "HOLD"})
             heartbeats_for(gs, WINDOW_S - 4.0)
             report(f"{name}, {len(points)} points, {size // 1000} kB", loop_window(gs))
     return 0

@@ -80,7 +80,12 @@ from roverd.log.flightlog_reader import load_log
 from roverd.replay import replay
 from roverd.sim.runner import ControllerKind, run_scenario
 from roverd.sim.scenario import load_scenario
-from roverd.tools.demo import add_cpu_dma_latency_argument, fake_rover, wait_for_rover
+from roverd.tools.demo import (
+    add_cpu_dma_latency_argument,
+    fake_rover,
+    send_until_accepted,
+    wait_for_rover,
+)
 from roverd.tools.flightlog_fixtures import sim_recorder
 from tools.dev.timed_calls import Timed, daemon_rows, sitecustomize_for_children, timed_calls
 
@@ -160,15 +165,6 @@ def _tick_count(gs: Any) -> tuple[float, int]:
     return float(status["t_s"]), int(status["loop"]["ticks"])
 
 
-def _command(gs: Any, cmd: dict[str, Any]) -> None:
-    for _ in range(20):  # a loaded machine can stall the HIL past the stale limit
-        answer = gs.send(cmd)
-        if answer.accepted:
-            return
-        time.sleep(0.3)
-    raise AssertionError(f"{cmd['type']}: {answer.reason}")
-
-
 def measure_run(
     seconds: float, log_enabled: bool, loop: dict[str, Any] | None = None, batch_ticks: int = 1
 ) -> Run:
@@ -180,9 +176,9 @@ def measure_run(
     with fake_rover(overrides, "bench") as rover:
         gs, pid = rover.gs, rover.daemon.pid
         wait_for_rover(gs, 20.0)
-        _command(gs, {"type": "arm"})
-        _command(gs, {"type": "path", "points": [[0.0, 0.0, 1.0], [200.0, 0.0, 1.0]]})
-        _command(gs, {"type": "mode", "mode": "PATH"})
+        send_until_accepted(gs, {"type": "arm"})
+        send_until_accepted(gs, {"type": "path", "points": [[0.0, 0.0, 1.0], [200.0, 0.0, 1.0]]})
+        send_until_accepted(gs, {"type": "mode", "mode": "PATH"})
         time.sleep(WARM_UP_S)
         t_first, n_first = _tick_count(gs)
         threads0, process0, wall0 = thread_cpu_ns(pid), process_cpu_s(pid), time.monotonic()
