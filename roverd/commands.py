@@ -25,16 +25,19 @@ from roverd.messages import SCHEMA_VERSION, CommandRequest, PathUpload, RefusalC
 
 @dataclass(frozen=True, slots=True)
 class PreparedPath:
-    """A path upload made ready to drive: the path as driven (line of sight's filleted)
-        and its follower, or why it cannot be driven. Made where the command is parsed, off
-        the loop's thread: a long path's fillets, checks and speed profile took 0.35 s and
-        its follower 1.2 s and the clock of its progress 0.17 s (2,000 waypoints): ticks the
-    loop cannot give."""
+    """A path upload made ready to drive, its follower and the clock its progress is read
+    against, or why it cannot be driven. Made where the command is parsed, off the loop's
+    thread: a long path's fillets, checks and speed profile took 0.35 s, its follower
+    1.2 s and its clock 0.17 s (2,000 waypoints), ticks the loop cannot give."""
 
-    path: Path | None
     follower: PathFollower | None
     clock: MissionClock | None  # the progress telemetry reads against
     refusal: str = ""  # a Refused, "" when the path is ready
+
+    @property
+    def path(self) -> Path | None:
+        """The path as driven (line of sight's filleted); None when refused."""
+        return self.follower.source if self.follower is not None else None
 
 
 @dataclass(frozen=True, slots=True)
@@ -178,11 +181,11 @@ def prepare_path(
     except (ValueError, ArithmeticError, IndexError) as err:
         # a geometry no check foresaw is refused, not raised into the link or the loop
         return _refused_path(RefusalCode.INVALID_PATH, _short(f"invalid path: {err}"))
-    return PreparedPath(follower.source, follower, clock)  # the source as driven: filleted
+    return PreparedPath(follower, clock)
 
 
 def _refused_path(code: RefusalCode, text: str) -> PreparedPath:
-    return PreparedPath(None, None, None, Refused(code, text))
+    return PreparedPath(None, None, Refused(code, text))
 
 
 def with_prepared_path(

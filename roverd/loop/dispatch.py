@@ -64,7 +64,6 @@ class DispatchTarget(Protocol):
     manual_setpoint: tuple[float, float]
     manoeuvre: str | None
     manoeuvre_start_s: float
-    path: Path | None
     prepared: PreparedPath | None
     path_id: int
     path_points: list[tuple[float, float, float]]
@@ -72,6 +71,8 @@ class DispatchTarget(Protocol):
 
     @property
     def mode(self) -> Mode: ...
+    @property
+    def path(self) -> Path | None: ...
     def transition(self, event: Event, now_s: float, why: str = "") -> tuple[bool, str]: ...
     def log_throttled(self, event: str, now_s: float, **fields: Any) -> None: ...
 
@@ -245,15 +246,15 @@ class CommandDispatch:
         guidance = rover.cfg.guidance
         if prepared is None:
             prepared = prepare_path(cmd, guidance, rover.cfg.controller.reference)
-        if prepared.path is None:
+        path = prepared.path
+        if path is None:
             return False, prepared.refusal
-        rover.path, rover.prepared = prepared.path, prepared
-        rover.lookahead_m = cmd.lookahead_m
+        rover.prepared, rover.lookahead_m = prepared, cmd.lookahead_m
         rover.path_points, rover.path_id = cmd.points, rover.path_id + 1
         log.info(
             "path uploaded",
             points=len(cmd.points),
-            length_m=round(prepared.path.length_m, 1),
+            length_m=round(path.length_m, 1),
             guidance=str(guidance.law),
         )
         return True, ""

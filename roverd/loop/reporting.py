@@ -70,11 +70,12 @@ class ReportSource(Protocol):
     modes: ModeMachine
     servo: ServoSink
     nav_intake: NavIntake
-    path: Path | None
     path_id: int
     path_points: list[tuple[float, float, float]]
     lookahead_m: float
 
+    @property
+    def path(self) -> Path | None: ...
     @property
     def ticks(self) -> int: ...
     @property
@@ -184,7 +185,7 @@ class Reporter:
             self.last_sample_age_us,
             rover.nav.last_raw,
             (
-                (rover.path_id, follower, clock, follower.progress_m, follower.cross_track_m,
+                (rover.path_id, clock, follower.progress_m, follower.cross_track_m,
                  follower.finished)
                 if follower is not None and clock is not None and mode is Mode.PATH
                 else None
@@ -276,12 +277,12 @@ class Reporter:
         }
 
     def _progress(
-        self, progress: tuple[int, PathFollower, MissionClock, float, float, bool] | None
+        self, progress: tuple[int, MissionClock, float, float, bool] | None
     ) -> dict[str, Any] | None:
         """Mission progress from the follower's figures (on the post-tick thread)."""
         if progress is None:
             return None
-        path_id, _, clock, progress_m, cross_track_m, finished = progress
+        path_id, clock, progress_m, cross_track_m, finished = progress
         segment, to_go_m, eta_s = clock.at(progress_m)
         return {
             "path_id": path_id,

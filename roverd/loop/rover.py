@@ -96,8 +96,7 @@ class Rover:
             fs.uncommanded_speed_m_s, fs.uncommanded_yaw_rate_rad_s, fs.uncommanded_time_s,
             fs.uncommanded_coast_s,
         )  # fmt: skip
-        self.path: Path | None = None
-        self.prepared: PreparedPath | None = None  # the path, made ready to drive
+        self.prepared: PreparedPath | None = None  # the path uploaded, made ready to drive
         self.mission_clock: MissionClock | None = None  # the followed path's
         self.lookahead_m = 2.0
         self.path_id = 0  # 1 for the first path accepted, then 2, ...
@@ -177,6 +176,11 @@ class Rover:
     @property
     def mode(self) -> Mode:
         return self.modes.mode
+
+    @property
+    def path(self) -> Path | None:
+        """The path uploaded, as driven (None before one is taken)."""
+        return self.prepared.path if self.prepared is not None else None
 
     @property
     def ticks(self) -> int:

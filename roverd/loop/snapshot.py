@@ -8,7 +8,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from roverd.control.guidance import PathFollower
 from roverd.control.mission import MissionClock
 from roverd.control.types import ActuatorOutputs, Command, Diagnostics, VehicleState
 from roverd.messages import Mode
@@ -58,5 +57,5 @@ class TickSnapshot:
     by_sample: bool
     sample_age_us: float | None  # None: the tick acted on no sample
     nav_raw: bytes
-    # PATH: (path id, the path, progress [m], cross-track [m], finished); None otherwise
-    path_progress: tuple[int, PathFollower, MissionClock, float, float, bool] | None = None
+    # PATH: (path id, its clock, progress [m], cross-track [m], finished); None otherwise
+    path_progress: tuple[int, MissionClock, float, float, bool] | None = None
