@@ -221,8 +221,8 @@ def _full_window_scan(
     """The follower's loop before it learned to stop early: every segment of the window."""
     lo = follower._seg
     columns = (
-        follower._start_n,
-        follower._start_e,
+        follower._north[:-1],
+        follower._east[:-1],
         follower._dir_n,
         follower._dir_e,
         follower._inv_length2,

@@ -78,7 +78,6 @@ class PathFollower:
         self.stop_distance_m = stop_distance_m
         self._search = search_segments
         table = segment_table(path, search_segments)  # typed: compiled, Any would box
-        self._start_n, self._start_e = table.start_n, table.start_e
         self._dir_n, self._dir_e, self._inv_length2 = table.dir_n, table.dir_e, table.inv_length2
         self._north, self._east = table.north, table.east
         self._clearances, self._checks = table.clearances, table.checks
@@ -134,18 +133,18 @@ class PathFollower:
         on its path stops the scan after two or three segments of the forty.
         """
         lo = self._seg
-        start_n, start_e = self._start_n, self._start_e
+        north, east = self._north, self._east  # a segment starts at its vertex
         dir_n, dir_e, inv_length2 = self._dir_n, self._dir_e, self._inv_length2
-        hi = min(lo + self._search, len(start_n))
+        hi = min(lo + self._search, len(dir_n))
         # grown by 1e-9 of itself: the clearances are rounded down by more than this
-        reach = math.hypot(north_m - start_n[lo], east_m - start_e[lo]) * _GROW
+        reach = math.hypot(north_m - north[lo], east_m - east[lo]) * _GROW
         clearances, checks = self._clearances, self._checks
         row = lo * checks - 1  # clearances[row + k]: the k-th of the window's
         best_i, best_d2, best_frac, best_on, best_oe = lo, math.inf, 0.0, 0.0, 0.0
         for i in range(lo, hi):
             an, ae = dir_n[i], dir_e[i]
-            ap_n = north_m - start_n[i]
-            ap_e = east_m - start_e[i]
+            ap_n = north_m - north[i]
+            ap_e = east_m - east[i]
             frac = (ap_n * an + ap_e * ae) * inv_length2[i]
             frac = 0.0 if frac < 0.0 else (1.0 if frac > 1.0 else frac)
             on = ap_n - frac * an

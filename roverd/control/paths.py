@@ -373,12 +373,10 @@ class SegmentTable:
     overhead on a 40-segment window is most of the cost of a tick (the simulator's and
     the daemon's), and a list of floats is one object to the garbage collector."""
 
-    start_n: list[float]  # per segment: its start, north and east [m]
-    start_e: list[float]
-    dir_n: list[float]  # its direction, start to end [m]
+    dir_n: list[float]  # per segment: its direction, start to end [m]
     dir_e: list[float]
     inv_length2: list[float]  # 1 / its length squared (0 for a zero-length one) [1/m^2]
-    north: list[float]  # per vertex [m]
+    north: list[float]  # per vertex, each segment's start and the path's end [m]
     east: list[float]
     clearances: list[float]  # per window start, ``checks`` of them: window_clearances
     checks: int
@@ -395,8 +393,6 @@ def segment_table(path: Path, search_segments: int, checks: int = STOP_CHECKS) -
     inv_length2 = np.where(length2 > 0.0, 1.0 / np.where(length2 > 0.0, length2, 1.0), 0.0)
     clearances = window_clearances(pts, search_segments, checks)
     return SegmentTable(
-        start_n=floats(pts[:-1, 0]),
-        start_e=floats(pts[:-1, 1]),
         dir_n=floats(ab[:, 0]),
         dir_e=floats(ab[:, 1]),
         inv_length2=floats(inv_length2),
