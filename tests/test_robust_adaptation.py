@@ -3,9 +3,14 @@ and identify-then-tune gives the margins it claims."""
 
 from __future__ import annotations
 
+import math
+from dataclasses import replace
+from typing import Any
+
 import pytest
 
 from roverd.control.adaptive import AdaptiveController
+from roverd.control.params import ActuatorConfig, AdaptationConfig
 from roverd.control.rbf import AdaptiveChannel, RbfBasis, training_ratio
 from roverd.control.tuning import (
     GAIN_MARGIN_MIN_DB,
@@ -164,3 +169,88 @@ def test_design_meets_its_margins_below_the_actuator_bandwidth(plant: PlantEstim
         assert m.crossover_rad_s <= 1.05 / (3.0 * lag), m
     # the yaw feedback never fights the damping it cancels (the crisp rover's old failure)
     assert cfg.feedback.Kp_yaw_rate > cfg.model.Kdr
+
+
+def _noisy(plant: PlantEstimate, times: float) -> PlantEstimate:
+    """``plant`` seen through ``times`` the NAV420 model's noise."""
+    return replace(
+        plant,
+        speed_noise_m_s=0.02 * times,
+        yaw_rate_noise_rad_s=0.005 * times,
+        heading_noise_rad=0.002 * times,
+    )
+
+
+def _command_noise(plant: PlantEstimate, controller: dict[str, Any]) -> tuple[float, float]:
+    """(throttle, steering) deviation the sensor's noise alone gives through the feedback,
+    written out from the control law (the inversion takes ``Kd x`` back off ``Kp e``)."""
+    fb = controller["feedback"]
+    throttle = (fb["Kp_speed"] - plant.kdv) * plant.speed_noise_m_s / plant.kv
+    steer = math.hypot(
+        (fb["Kp_yaw_rate"] - plant.kdr) * plant.yaw_rate_noise_rad_s,
+        fb["Ki_heading"] * plant.heading_noise_rad,
+    ) / (plant.kw * 1.0)  # at the design speed, 1 m/s
+    return throttle, steer
+
+
+@pytest.mark.parametrize("plant", PLANTS[:2])
+def test_the_nav420_model_s_noise_leaves_the_shipped_designs_as_they_were(
+    plant: PlantEstimate,
+) -> None:
+    quiet = design_controller(plant, 2.5).controller
+    assert design_controller(_noisy(plant, 1.0), 2.5).controller == quiet
+    # a weaker throttle has less room for the same noise: kv 1.5 slows d to 7.4 rad/s
+    weak = design_controller(_noisy(PLANTS[2], 1.0), 2.5).controller
+    assert weak["adaptation"]["estimator_disturbance_bandwidth_rad_s"] < 8.0
+
+
+@pytest.mark.parametrize("plant", PLANTS)
+def test_a_noisy_sensor_lowers_the_gains_to_the_noise_bound(plant: PlantEstimate) -> None:
+    limits = ActuatorConfig()
+    quiet = design_controller(plant, 2.5).controller
+    for times in (3.0, 10.0, 30.0):
+        noisy = _noisy(plant, times)
+        tuning = design_controller(noisy, 2.5)
+        throttle, steer = _command_noise(noisy, tuning.controller)
+        # the bound (a tenth of the limit), or the slowest loop the grid has
+        slowest = tuning.margins[0].crossover_rad_s <= 0.06
+        assert throttle <= 0.1 * limits.throttle_limit + 1e-3 or slowest
+        assert steer <= 0.1 * limits.steer_limit_rad + 1e-3 or slowest
+        for key in ("Kp_speed", "Kp_yaw_rate", "Ki_heading"):
+            assert tuning.controller["feedback"][key] <= quiet["feedback"][key]
+        for m in tuning.margins:
+            assert m.phase_margin_deg >= PHASE_MARGIN_MIN_DEG - 1.0, m
+    # the feedback gives way at ten times the noise on the paper rover (throttle 0.068
+    # of its limit from Kp_speed - Kdv = 1.63 at 0.2 m/s would be 0.136)
+    paper = design_controller(_noisy(PLANTS[0], 10.0), 2.5).controller
+    assert paper["feedback"]["Kp_speed"] < quiet["feedback"]["Kp_speed"] or plant is not PLANTS[0]
+
+
+def test_the_disturbance_estimate_slows_within_what_the_noise_leaves() -> None:
+    plant = PLANTS[0]
+    default = AdaptationConfig().estimator_disturbance_bandwidth_rad_s
+    bandwidths = []
+    for times in (1.0, 3.0, 10.0):
+        noisy = _noisy(plant, times)
+        controller = design_controller(noisy, 2.5).controller
+        wd = controller["adaptation"].get("estimator_disturbance_bandwidth_rad_s", default)
+        bandwidths.append(wd)
+        throttle, _ = _command_noise(noisy, controller)
+        # the estimate's gain of about w_d on the measured speed, with the feedback's
+        with_d = math.hypot(throttle, wd * noisy.speed_noise_m_s / plant.kv)
+        floor = wd <= AdaptationConfig().estimator_gain_bandwidth_rad_s
+        assert with_d <= 0.1 * 1.02 or floor
+    assert bandwidths[0] == default  # nominal noise: as configured
+    assert bandwidths[0] > bandwidths[1] > bandwidths[2]
+
+
+def test_a_slow_servo_rate_lowers_the_crossover() -> None:
+    plant = PLANTS[1]
+    fast = design_controller(plant, 2.5)
+    slow_rate = 0.2
+    slow = design_controller(plant, 2.5, actuators=ActuatorConfig(steer_rate_limit_rad_s=slow_rate))
+    wc = [next(m for m in t.margins if m.channel == "yaw").crossover_rad_s for t in (fast, slow)]
+    assert wc[1] < 0.75 * wc[0]
+    kd = slow.controller["feedback"]["Kp_yaw_rate"] - plant.kdr
+    # a 0.3 rad/s yaw-rate error at the crossover asks for at most the servo's rate
+    assert wc[1] * kd * 0.3 / plant.kw <= slow_rate * 1.05

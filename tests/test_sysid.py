@@ -27,15 +27,22 @@ from roverd.sim.sysid import (
     _delayed,
     fit_lagged,
     manoeuvre_duration,
+    sensor_noise,
     simulate_lagged,
 )
 from roverd.tools import flightlog_fixtures
 from roverd.tools.sim_cli import main as sim_main
-from roverd.tools.sysid_cli import fit_logs
+from roverd.tools.sysid_cli import SensorNoise, identify_logs
 from roverd.tools.sysid_cli import main as sysid_main
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "config/scenarios"
 DT = 0.01
+# three times the NAV420 model's noise: what a noisier INS would give
+NOISY_SENSOR = {
+    "velocity_noise_m_s": 0.06,
+    "yaw_rate_noise_rad_s": 0.015,
+    "heading_noise_rad": 0.006,
+}
 
 
 def _continuous(kd: float, k: float, lag: float, w: np.ndarray, sub: int = 200) -> np.ndarray:
@@ -97,6 +104,25 @@ def test_fit_lagged_finds_a_transport_delay(kd: float, k: float, lag: float, del
     assert fit_lagged(clean, w, DT).delay_s == 0.0
 
 
+def test_sensor_noise_sees_the_noise_and_not_the_motion() -> None:
+    rng = np.random.default_rng(7)
+    t = np.arange(0.0, 60.0, DT)
+    # throttle-step-like motion: a speed with corners, and a heading turning through +-pi
+    speed = np.clip(np.cumsum(np.where((t // 5) % 2 == 0, 0.7, -0.7)) * DT, 0.0, None)
+    heading = np.angle(np.exp(1j * 0.8 * t))
+    assert sensor_noise(speed) < 1e-3
+    assert sensor_noise(heading, angle=True) < 1e-6
+    for sigma in (0.005, 0.02, 0.06):
+        noisy = speed + rng.normal(0.0, sigma, len(t))
+        assert sensor_noise(noisy) == pytest.approx(sigma, rel=0.05)
+        turning = np.angle(np.exp(1j * (0.8 * t + rng.normal(0.0, sigma, len(t)))))
+        assert sensor_noise(turning, angle=True) == pytest.approx(sigma, rel=0.05)
+    gaps = speed + rng.normal(0.0, 0.02, len(t))
+    gaps[::50] = np.nan  # samples missing (not driving): skipped, not counted
+    assert sensor_noise(gaps) == pytest.approx(0.02, rel=0.05)
+    assert sensor_noise(np.array([1.0, 2.0, 3.0])) == 0.0
+
+
 def test_a_delay_lowers_the_designed_crossover_and_keeps_the_margins() -> None:
     crisp = PlantEstimate(
         kdv=0.97, kv=2.73, kdr=25.2, kw=113.0, throttle_lag_s=0.1, steer_lag_s=0.04
@@ -113,8 +139,8 @@ def test_a_delay_lowers_the_designed_crossover_and_keeps_the_margins() -> None:
 
 
 def _identify(
-    tmp_path: Path, plant: dict[str, object]
-) -> tuple[AveragedLaggedFit, AveragedLaggedFit]:
+    tmp_path: Path, plant: dict[str, object], sensor: dict[str, float] | None = None
+) -> tuple[AveragedLaggedFit, AveragedLaggedFit, SensorNoise]:
     scenario: Scenario = parse_scenario(
         {
             "name": "sysid-test",
@@ -122,21 +148,22 @@ def _identify(
             "duration_s": sum(manoeuvre_duration(m) for m in MANOEUVRES),
             "manoeuvres": list(MANOEUVRES),
             "plant": plant,
+            "sensor": sensor or {},
         }
     )
     rec = flightlog_fixtures.sim_recorder(tmp_path / "id.mcap", scenario)
     run_scenario(scenario, recorder=rec)
     rec.close()
-    speed, yaw, _ = fit_logs([tmp_path / "id.mcap"], 3)
+    speed, yaw, _, noise = identify_logs([tmp_path / "id.mcap"], 3)
     assert speed is not None and yaw is not None
-    return speed, yaw
+    return speed, yaw, noise
 
 
 @pytest.mark.slow
 def test_the_nonlinear_plant_is_identified_with_its_lags(tmp_path: Path) -> None:
     """No Coulomb friction and no servo rate limit: the plant is then the model's structure."""
     yaw_lag, servo_lag, wheelbase = 0.5, 0.1, 0.44
-    speed, yaw = _identify(
+    speed, yaw, _ = _identify(
         tmp_path,
         {
             "kind": "nonlinear",
@@ -158,13 +185,19 @@ def test_the_nonlinear_plant_is_identified_with_its_lags(tmp_path: Path) -> None
 
 @pytest.mark.slow
 def test_the_crisp_mujoco_rover_is_identified(tmp_path: Path) -> None:
-    speed, yaw = _identify(tmp_path, {"kind": "mujoco", "params": {"steer_servo_lag_s": 0.1}})
+    speed, yaw, noise = _identify(
+        tmp_path, {"kind": "mujoco", "params": {"steer_servo_lag_s": 0.1}}, NOISY_SENSOR
+    )
     kdr, kw, lag = yaw.damping, yaw.gain, yaw.lag_s
     assert kw / kdr == pytest.approx(2.0 / 0.44, rel=0.05)  # kinematic yaw rate per V d
     poles = sorted([1.0 / kdr, lag])
     assert poles[1] == pytest.approx(0.1, rel=0.15)  # the servo
     assert poles[0] + poles[1] == pytest.approx(1.0 / 7.6, rel=0.10)  # a 1st-order fit's lag
     assert speed.lag_s == pytest.approx(0.1, rel=0.15)  # the ESC
+    # the INS's noise, from the same log, through the rover's own motion
+    assert noise.speed_m_s == pytest.approx(NOISY_SENSOR["velocity_noise_m_s"], rel=0.15)
+    assert noise.yaw_rate_rad_s == pytest.approx(NOISY_SENSOR["yaw_rate_noise_rad_s"], rel=0.15)
+    assert noise.heading_rad == pytest.approx(NOISY_SENSOR["heading_noise_rad"], rel=0.15)
 
 
 def test_the_readme_sysid_commands_run_and_print_a_loadable_controller(

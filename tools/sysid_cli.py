@@ -14,7 +14,9 @@ goes to :func:`roverd.control.tuning.design_controller`, and the complete
 ``[controller]`` table it returns (model, feedback gains, reference
 bandwidths, baseline gains) is printed, with the stability margins at the
 speeds the rover drives, from 0.5 m/s to ``--max-speed`` (default: the top
-of the adaptation's speed range in the rover config).
+of the adaptation's speed range in the rover config). The INS's white noise
+(speed, yaw rate, heading) is measured over every driving sample
+(:func:`roverd.sim.sysid.sensor_noise`) and bounds the design's gains.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ import argparse
 import json
 import sys
 from collections.abc import Sequence
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -38,6 +40,7 @@ from roverd.sim.sysid import (
     LaggedFit,
     average_lagged,
     fit_lagged,
+    sensor_noise,
     windows,
 )
 from roverd.tomlwrite import dumps
@@ -70,6 +73,7 @@ def _series(ticks: list[dict[str, Any]]) -> dict[str, np.ndarray]:
         "t": col("t_s"),
         "v": col("speed_m_s"),
         "r": col("yaw_rate_rad_s"),
+        "psi": col("heading_rad"),
         "throttle": outputs[:, :2].mean(axis=1),
         "steer": outputs[:, 2:].mean(axis=1),
         "valid": valid,
@@ -86,18 +90,48 @@ def _fit_windows(
     return fits
 
 
+@dataclass(frozen=True)
+class SensorNoise:
+    """The INS's white noise as the logs show it, one deviation a sample (0.0: unknown)."""
+
+    speed_m_s: float = 0.0
+    yaw_rate_rad_s: float = 0.0
+    heading_rad: float = 0.0
+
+
+def _noise_of(series: list[dict[str, np.ndarray]]) -> SensorNoise:
+    """Each signal's noise over the driving samples of every log (one estimate a log, the
+    largest kept: a quiet log must not hide a noisy one)."""
+    found: dict[str, list[float]] = {"v": [], "r": [], "psi": []}
+    for s in series:
+        for key, values in found.items():
+            x = np.where(s["valid"], s[key], np.nan)
+            values.append(sensor_noise(x, angle=key == "psi"))
+    return SensorNoise(*(max(found[k], default=0.0) for k in ("v", "r", "psi")))
+
+
 def fit_logs(
     paths: Sequence[Path], n_windows: int
 ) -> tuple[AveragedLaggedFit | None, AveragedLaggedFit | None, float]:
     """(speed fit, yaw fit, control rate in Hz) from the identification stretches."""
+    speed, yaw, rate, _ = identify_logs(paths, n_windows)
+    return speed, yaw, rate
+
+
+def identify_logs(
+    paths: Sequence[Path], n_windows: int
+) -> tuple[AveragedLaggedFit | None, AveragedLaggedFit | None, float, SensorNoise]:
+    """(speed fit, yaw fit, control rate in Hz, sensor noise) from the logs."""
     speed_fits: list[LaggedFit] = []
     yaw_fits: list[LaggedFit] = []
     rates = []
+    series = []
     for path in paths:
         log = load_log(path)
         if not log.ticks:
             continue
         s = _series(log.ticks)
+        series.append(s)
         dt = float(np.median(np.diff(s["t"])))
         rates.append(1.0 / dt)
         min_len = round(MIN_WINDOW_S / dt)
@@ -116,6 +150,7 @@ def fit_logs(
         average_lagged(speed_fits) if speed_fits else None,
         average_lagged(yaw_fits) if yaw_fits else None,
         rate,
+        _noise_of(series),
     )
 
 
@@ -139,8 +174,12 @@ def identify_and_tune(
     paths: Sequence[Path], n_windows: int, max_speed_m_s: float
 ) -> tuple[dict[str, Any], Tuning | None]:
     """What was identified (a JSON-ready dict) and, when both channels were, the tuning."""
-    speed, yaw, rate = fit_logs(paths, n_windows)
-    result: dict[str, Any] = {"rate_hz": rate, "max_speed_m_s": max_speed_m_s}
+    speed, yaw, rate, noise = identify_logs(paths, n_windows)
+    result: dict[str, Any] = {
+        "rate_hz": rate,
+        "max_speed_m_s": max_speed_m_s,
+        "noise": asdict(noise),
+    }
     if speed:
         result["speed"] = _fit_json(speed, ("Kdv", "Kv", "throttle_lag_s"))
     if yaw:
@@ -156,6 +195,9 @@ def identify_and_tune(
         steer_lag_s=yaw.lag_s,
         throttle_delay_s=speed.delay_s,
         steer_delay_s=yaw.delay_s,
+        speed_noise_m_s=noise.speed_m_s,
+        yaw_rate_noise_rad_s=noise.yaw_rate_rad_s,
+        heading_noise_rad=noise.heading_rad,
     )
     tuning = design_controller(plant, max_speed_m_s, rate)
     result["plant"] = asdict(plant)
@@ -176,6 +218,11 @@ def render_toml(result: dict[str, Any], tuning: Tuning, sources: Sequence[Path])
         lines.append(
             f"# {channel}: {fit['windows']} windows, {cells}, R^2 >= {fit['r_squared_min']:.4f}"
         )
+    noise = result["noise"]
+    lines.append(
+        f"# sensor noise (one sample, 1 sigma): speed {noise['speed_m_s']:.3g} m/s, yaw rate "
+        f"{noise['yaw_rate_rad_s']:.3g} rad/s, heading {noise['heading_rad']:.3g} rad"
+    )
     lines.append(
         f"# stability margins at {result['rate_hz']:.0f} Hz (gain dB, phase deg, crossover rad/s):"
     )

@@ -53,7 +53,7 @@ from typing import Any
 import control as ct
 import numpy as np
 
-from roverd.control.params import AdaptationConfig, ControllerConfig
+from roverd.control.params import ActuatorConfig, AdaptationConfig, ControllerConfig
 from roverd.control.rbf import RbfBasis
 
 PHASE_MARGIN_MIN_DEG = 45.0
@@ -72,6 +72,47 @@ DEFAULT_SPEED_TAU_S = 1.0
 BASELINE_RATE_I_ZERO_RATIO = 10.0
 ESTIMATOR_PHASE_BUDGET_RAD = 0.35  # 20 deg: the disturbance estimate's phase lost to a delay
 ADAPTATION_BANDWIDTH_RATIO = 1.0  # the network's learning loop this many times below w_c
+# the sensor's noise alone may move an actuator by at most this share of its limit (1 sigma)
+NOISE_ACTUATOR_FRACTION = 0.1
+
+
+@dataclass(frozen=True)
+class _Bounds:
+    """What a channel's feedback may ask of its actuator, per unit of ``kd`` and ``ki``.
+
+    The command is ``(kd e_x + ki e_int) / gain`` (``gain``: ``kv``, or ``kw V`` at the
+    design speed), so a sensor noise ``sigma_x`` on the rate and ``sigma_int`` on the
+    integrated state moves it by ``sqrt((kd sigma_x)^2 + (ki sigma_int)^2) / gain``, and
+    a design-sized error ``e`` at the crossover ``w_c`` asks for the rate ``w_c kd e /
+    gain``.
+    """
+
+    gain: float
+    limit: float  # the actuator's position limit
+    rate_limit: float  # ... and its rate limit, a second
+    design_error: float
+    sigma_x: float = 0.0
+    sigma_int: float = 0.0
+
+    def noise(self, kd: float, ki: float) -> float:
+        """The command's deviation from the sensor's noise alone."""
+        return math.hypot(kd * self.sigma_x, ki * self.sigma_int) / self.gain
+
+    def admits(self, wc: float, kd: float, ki: float) -> bool:
+        rate = wc * kd * self.design_error / self.gain
+        return (
+            self.noise(kd, ki) <= NOISE_ACTUATOR_FRACTION * self.limit and rate <= self.rate_limit
+        )
+
+    def disturbance_bandwidth(self, kd: float, ki: float) -> float:
+        """The largest ``w_d`` whose estimate, a gain of about ``w_d`` on the measured rate
+        above its bandwidth, keeps the channel's noise within the bound with the feedback's
+        (``inf``: no noise known)."""
+        if self.sigma_x <= 0.0:
+            return math.inf
+        budget = NOISE_ACTUATOR_FRACTION * self.limit * self.gain
+        left = budget * budget - (kd * self.sigma_x) ** 2 - (ki * self.sigma_int) ** 2
+        return math.sqrt(left) / self.sigma_x if left > 0.0 else 0.0
 
 
 @dataclass(frozen=True)
@@ -86,6 +127,10 @@ class PlantEstimate:
     steer_lag_s: float
     throttle_delay_s: float = 0.0  # identified transport delay before the lag
     steer_delay_s: float = 0.0
+    # the INS's white noise, one sample's deviation (roverd-sysid); 0.0: not known, no bound
+    speed_noise_m_s: float = 0.0
+    yaw_rate_noise_rad_s: float = 0.0
+    heading_noise_rad: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -153,8 +198,11 @@ def _pd_loop(
     return k, k * zero, k * shape
 
 
-def _design_channel(damping: float, lag_s: float, delay_s: float, wc_max: float) -> _Loop:
-    """Largest crossover on a log grid below ``wc_max`` whose loop meets the margins.
+def _design_channel(
+    damping: float, lag_s: float, delay_s: float, wc_max: float, bounds: _Bounds
+) -> _Loop:
+    """Largest crossover on a log grid below ``wc_max`` whose loop meets the margins
+    and whose gains ``bounds`` admit (the sensor's noise, the actuator's rate).
 
     The PI zero sits at ``w_c / ZERO_RATIO``. Where no crossover meets the margins
     that way (a fast plant behind a transport delay: below the plant's pole the
@@ -171,7 +219,7 @@ def _design_channel(damping: float, lag_s: float, delay_s: float, wc_max: float)
         best: _Loop | None = None
         for wc in grid:
             kd, ki, loop = _pd_loop(float(wc), plant, ratio)
-            if _meets(loop):
+            if bounds.admits(float(wc), kd, ki) and _meets(loop):
                 best = _Loop(float(wc), kd, ki)
         if best is not None:
             return best
@@ -238,15 +286,21 @@ def adaptation_gain(loop_kd: float, crossover_rad_s: float, basis_energy: float)
     return loop_kd * crossover_rad_s / (ADAPTATION_BANDWIDTH_RATIO * basis_energy)
 
 
-def design_controller(plant: PlantEstimate, max_speed_m_s: float, rate_hz: float = 100.0) -> Tuning:
-    """Model, feedback gains, reference bandwidths and baseline gains for ``plant``."""
+def design_controller(
+    plant: PlantEstimate,
+    max_speed_m_s: float,
+    rate_hz: float = 100.0,
+    actuators: ActuatorConfig | None = None,
+) -> Tuning:
+    """Model, feedback gains, reference bandwidths and baseline gains for ``plant``, driving
+    ``actuators`` (their limits and rates; the defaults when not given)."""
     if not (plant.kv > 0.0 and plant.kw > 0.0 and max_speed_m_s > 0.0 and rate_hz > 0.0):
         raise ValueError("kv, kw, max_speed_m_s and rate_hz must be positive")
     loop_delay_s = 1.5 / rate_hz
     speed_delay_s = loop_delay_s + plant.throttle_delay_s
     yaw_delay_s = loop_delay_s + plant.steer_delay_s
     defaults = ControllerConfig()
-    act = defaults.actuators
+    act = defaults.actuators if actuators is None else actuators
     # authority: the feedback alone does not saturate the actuator for a design-sized error
     speed_cap = min(
         MAX_SPEED_CROSSOVER_RAD_S, plant.kv * act.throttle_limit / DESIGN_SPEED_ERROR_M_S
@@ -255,8 +309,25 @@ def design_controller(plant: PlantEstimate, max_speed_m_s: float, rate_hz: float
         MAX_YAW_CROSSOVER_RAD_S,
         plant.kw * DESIGN_MIN_SPEED_M_S * act.steer_limit_rad / DESIGN_YAW_RATE_ERROR_RAD_S,
     )
-    speed = _design_channel(max(plant.kdv, 0.0), plant.throttle_lag_s, speed_delay_s, speed_cap)
-    yaw = _design_channel(max(plant.kdr, 0.0), plant.steer_lag_s, yaw_delay_s, yaw_cap)
+    speed_bounds = _Bounds(
+        gain=plant.kv,
+        limit=act.throttle_limit,
+        rate_limit=act.throttle_rate_limit_per_s,
+        design_error=DESIGN_SPEED_ERROR_M_S,
+        sigma_x=plant.speed_noise_m_s,
+    )
+    yaw_bounds = _Bounds(
+        gain=plant.kw * DESIGN_MIN_SPEED_M_S,
+        limit=act.steer_limit_rad,
+        rate_limit=act.steer_rate_limit_rad_s,
+        design_error=DESIGN_YAW_RATE_ERROR_RAD_S,
+        sigma_x=plant.yaw_rate_noise_rad_s,
+        sigma_int=plant.heading_noise_rad,
+    )
+    speed = _design_channel(
+        max(plant.kdv, 0.0), plant.throttle_lag_s, speed_delay_s, speed_cap, speed_bounds
+    )
+    yaw = _design_channel(max(plant.kdr, 0.0), plant.steer_lag_s, yaw_delay_s, yaw_cap, yaw_bounds)
 
     kp_speed = speed.kd + plant.kdv
     kp_yaw = yaw.kd + plant.kdr
@@ -332,14 +403,32 @@ def design_controller(plant: PlantEstimate, max_speed_m_s: float, rate_hz: float
     margins += _yaw_margins(
         "baseline-yaw", b_num, [1.0, 0.0], plant, yaw_delay_s, speeds, min_steer
     )
-    transport = max(plant.throttle_delay_s, plant.steer_delay_s)
-    if transport > 0.0:
-        # the estimator's disturbance loop loses w T of phase to the delay: at most
-        # ESTIMATOR_PHASE_BUDGET_RAD (an identified delay only: the loop's own sample and
-        # a half are within the default's budget)
-        bandwidth = min(
-            defaults.adaptation.estimator_disturbance_bandwidth_rad_s,
-            ESTIMATOR_PHASE_BUDGET_RAD / (loop_delay_s + transport),
-        )
+    bandwidth = _disturbance_bandwidth(
+        defaults.adaptation,
+        max(plant.throttle_delay_s, plant.steer_delay_s),
+        loop_delay_s,
+        speed_bounds.disturbance_bandwidth(speed.kd, speed.ki),
+        yaw_bounds.disturbance_bandwidth(yaw.kd, yaw.ki),
+    )
+    if bandwidth < defaults.adaptation.estimator_disturbance_bandwidth_rad_s:
         controller["adaptation"]["estimator_disturbance_bandwidth_rad_s"] = _round(bandwidth)
     return Tuning(controller=controller, margins=margins)
+
+
+def _disturbance_bandwidth(
+    ad: AdaptationConfig, transport_s: float, loop_delay_s: float, *noise_bounds: float
+) -> float:
+    """How fast the estimators' ``d`` may be learned: the default, at most
+
+    - what loses ``ESTIMATOR_PHASE_BUDGET_RAD`` of phase to an identified transport
+      delay (the loop's own sample and a half are within the default's budget);
+    - what keeps each channel's noise, with its feedback's, within the noise bound;
+
+    and never below ``b``'s own bandwidth: slower, ``d`` could not be told from a change
+    of effectiveness.
+    """
+    bandwidth = ad.estimator_disturbance_bandwidth_rad_s
+    if transport_s > 0.0:
+        bandwidth = min(bandwidth, ESTIMATOR_PHASE_BUDGET_RAD / (loop_delay_s + transport_s))
+    bandwidth = min(bandwidth, *noise_bounds)
+    return max(bandwidth, ad.estimator_gain_bandwidth_rad_s)

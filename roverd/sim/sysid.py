@@ -26,6 +26,13 @@ than ``DELAY_GAIN`` of it and is at least ``MIN_DELAY_SAMPLES`` long (a
 first-order lag and a short delay are near alike on smooth data; the MuJoCo
 rover's steering, which has no transport delay, fits best with two samples
 of one: the discrete loop's own, which the tuning counts already).
+
+The sensor's noise is what the tuning's noise bound needs (:func:`sensor_noise`):
+the second difference ``x[k+1] - 2 x[k] + x[k-1]`` of a sampled signal is, for
+white noise of deviation ``sigma``, of deviation ``sqrt(6) sigma``, and of the
+rover's own motion only ``jerk dt^2`` (at 100 Hz, a 0.7 m/s^2 throttle step is
+0.007 m/s against the 0.05 m/s of 0.02 m/s of noise); a median, not a mean, so
+that the steps' single spikes do not count.
 """
 
 from __future__ import annotations
@@ -49,6 +56,25 @@ DELAY_GAIN = 0.1  # a delay must cut the residual sum of squares by this share t
 # ... and be at least this many samples: one or two are the discrete loop's own (a sample
 # of zero-order hold, the physics' substeps), which the tuning already counts
 MIN_DELAY_SAMPLES = 3
+
+
+# median |z| of a unit normal: the deviation from a median absolute value
+_MEDIAN_ABS_NORMAL = 0.6744897501960817
+
+
+def sensor_noise(x: FloatArray, *, angle: bool = False) -> float:
+    """The white noise's deviation in the samples ``x`` (NaNs skipped); 0.0 when too few.
+
+    ``angle``: ``x`` wraps at +-pi (a heading), and each difference is wrapped.
+    """
+    d = np.diff(np.asarray(x, dtype=float))
+    if angle:
+        d = np.angle(np.exp(1j * d))
+    second = np.diff(d)
+    second = second[np.isfinite(second)]
+    if len(second) < 10:
+        return 0.0
+    return float(np.median(np.abs(second)) / (_MEDIAN_ABS_NORMAL * math.sqrt(6.0)))
 
 
 @dataclass(frozen=True)

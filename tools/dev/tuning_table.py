@@ -7,15 +7,30 @@ added, at 100 Hz. Printed: the yaw-rate gain, the heading integral, the heading
 reference's bandwidth, the yaw loop's crossover and its worst phase and gain
 margins over 0.5-2.5 m/s.
 
+Then the noise bound: the paper's rover and the crisp one, seen through 1-30
+times the NAV420 model's noise (0.02 m/s, 0.005 rad/s, 0.002 rad a sample).
+Printed: the gains, the estimators' disturbance bandwidth, and the throttle's
+and steering's deviation from the noise alone through the feedback, as a share
+of their limits (the bound is 10%; with ``d``'s the speed channel's total).
+
     python -m tools.dev.tuning_table
 """
 
 from __future__ import annotations
 
+import math
+from dataclasses import replace
+
+from roverd.control.params import ControllerConfig
 from roverd.control.tuning import PlantEstimate, design_controller
 
 LAGS_S = (0.02, 0.05, 0.1, 0.2, 0.5, 1.0)
 DELAYS_S = (0.0, 0.05, 0.1, 0.2)
+NOISE_TIMES = (1.0, 3.0, 10.0, 30.0)
+PLANTS = {
+    "paper": PlantEstimate(0.8, 2.4, 0.35, 1.6, 0.1, 0.05),
+    "crisp": PlantEstimate(0.97, 2.73, 25.2, 113.0, 0.1, 0.04),
+}
 
 
 def main() -> int:
@@ -37,7 +52,47 @@ def main() -> int:
                 f" | {min(m.phase_margin_deg for m in yaw):6.1f}"
                 f" | {min(m.gain_margin_db for m in yaw):5.1f}"
             )
+    print()
+    noise_table()
     return 0
+
+
+def noise_table() -> None:
+    defaults = ControllerConfig()
+    act = defaults.actuators
+    print(
+        "rover | noise x | Kp_speed | Kp_yaw_rate | Ki_heading | d rad/s | throttle % | "
+        "with d % | steering %"
+    )
+    for name, quiet in PLANTS.items():
+        for times in NOISE_TIMES:
+            plant = replace(
+                quiet,
+                speed_noise_m_s=0.02 * times,
+                yaw_rate_noise_rad_s=0.005 * times,
+                heading_noise_rad=0.002 * times,
+            )
+            c = design_controller(plant, 2.5).controller
+            fb = c["feedback"]
+            wd = c["adaptation"].get(
+                "estimator_disturbance_bandwidth_rad_s",
+                defaults.adaptation.estimator_disturbance_bandwidth_rad_s,
+            )
+            throttle = (fb["Kp_speed"] - plant.kdv) * plant.speed_noise_m_s / plant.kv
+            with_d = math.hypot(throttle, wd * plant.speed_noise_m_s / plant.kv)
+            steer = (
+                math.hypot(
+                    (fb["Kp_yaw_rate"] - plant.kdr) * plant.yaw_rate_noise_rad_s,
+                    fb["Ki_heading"] * plant.heading_noise_rad,
+                )
+                / plant.kw
+            )
+            print(
+                f"{name} | {times:4.0f} | {fb['Kp_speed']:.3g} | {fb['Kp_yaw_rate']:.3g}"
+                f" | {fb['Ki_heading']:.3g} | {wd:.3g} | {100 * throttle / act.throttle_limit:.1f}"
+                f" | {100 * with_d / act.throttle_limit:.1f}"
+                f" | {100 * steer / act.steer_limit_rad:.1f}"
+            )
 
 
 if __name__ == "__main__":
