@@ -10,9 +10,10 @@ from functools import cache
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
-from roverd.sim.runner import ControllerKind, run_scenario
+from roverd.sim.runner import ControllerKind, rms_frequency_hz, run_scenario
 from roverd.sim.scenario import load_scenario
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "config/scenarios"
@@ -124,3 +125,16 @@ def test_baseline_activity_is_within_the_fairness_bound_on_nominal() -> None:
     baseline = metrics("nominal", "baseline")
     for key in ("throttle_activity", "steering_activity"):
         assert baseline[key] <= 1.5 * adaptive[key]
+
+
+def test_the_steering_rms_frequency_is_a_sine_s_and_ignores_its_amplitude() -> None:
+    t = np.arange(0.0, 20.0, 0.01)
+    for hz in (0.2, 1.0, 5.0):
+        steer = 0.1 * np.sin(2.0 * np.pi * hz * t) + 0.05  # an offset (a trim) does not count
+        assert rms_frequency_hz(steer, t) == pytest.approx(hz, rel=0.01)
+        # the same steering, twice the size (one axle doing both axles' work): the same figure
+        assert rms_frequency_hz(2.0 * steer, t) == pytest.approx(rms_frequency_hz(steer, t))
+    slow = 0.1 * np.sin(2.0 * np.pi * 0.2 * t)
+    chatter = slow + 0.01 * np.sign(np.sin(2.0 * np.pi * 8.0 * t))
+    assert rms_frequency_hz(chatter, t) > 5.0 * rms_frequency_hz(slow, t)
+    assert np.isnan(rms_frequency_hz(np.zeros(100), t[:100]))  # no steering: no frequency

@@ -38,6 +38,15 @@ def test_a_tuned_crisp_rover_that_chatters_misses_its_bar() -> None:
     assert judge("crisp-tuned-lag-0.02-nominal-mujoco", chatter)[1] == [
         "steering activity 6.25 x baseline"
     ]
+    # the miss says how fast the steering moved for its size, where the run measured it
+    doubled = {
+        **chatter,
+        "steering_rms_frequency_hz_adaptive": _spread(0.42),
+        "steering_rms_frequency_hz_baseline": _spread(0.40),
+    }
+    assert judge("crisp-tuned-lag-0.02-nominal-mujoco", doubled)[1] == [
+        "steering activity 6.25 x baseline (its RMS frequency 1.05 x)"
+    ]
 
 
 def test_under_noise_adaptation_may_add_nothing_on_either_channel() -> None:

@@ -254,6 +254,23 @@ def _rms(values: FloatArray) -> float:
     return float(np.sqrt(np.mean(values**2))) if len(values) else float("nan")
 
 
+def rms_frequency_hz(x: FloatArray, t_s: FloatArray) -> float:
+    """The RMS frequency of ``x`` (Rice's): ``rms(dx/dt) / (2 pi rms(x - mean x))``.
+
+    Steering activity (``rms`` of the change a tick) doubles when the steering's
+    amplitude doubles, as it does when one axle does both axles' work; this does
+    not: it says how fast the steering moves for its size, which is what chatter
+    changes.
+    """
+    if len(x) < 3 or len(t_s) < 2:
+        return float("nan")
+    dt = float(t_s[1] - t_s[0])
+    spread = _rms(x - np.mean(x))
+    if not spread > 0.0 or not dt > 0.0:
+        return float("nan")
+    return _rms(np.diff(x)) / dt / (2.0 * np.pi * spread)
+
+
 def wrap_angles(angles: FloatArray) -> FloatArray:
     """:func:`wrap_angle` over an array (to [-pi, pi): the same for every rms)."""
     wrapped: FloatArray = np.remainder(angles + math.pi, math.tau) - math.pi
@@ -414,6 +431,7 @@ def compute_metrics(tr: Trace, has_path: bool, window_s: float) -> dict[str, Any
     metrics["saturation_fraction"] = float(np.mean(tr.saturated[tracking]))
     metrics["throttle_activity"] = _rms(np.diff(tr.throttle[tracking]))
     metrics["steering_activity"] = _rms(np.diff(tr.steer_rad[tracking]))
+    metrics["steering_rms_frequency_hz"] = rms_frequency_hz(tr.steer_rad[tracking], tr.t_s)
     metrics["max_weight_norm"] = float(
         max(np.max(tr.weight_norm_speed), np.max(tr.weight_norm_yaw))
     )

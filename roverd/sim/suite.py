@@ -40,6 +40,7 @@ KEPT_METRICS = (
     "saturation_fraction",
     "throttle_activity",
     "steering_activity",
+    "steering_rms_frequency_hz",
     "max_weight_norm",
     "standstill_s",
     "standstill_drift_m",
@@ -241,7 +242,7 @@ def summarise(results: Sequence[dict[str, Any]]) -> dict[str, dict[str, Any]]:
                 math.degrees(r["standstill_heading_change_rad"]) for r in mine
             )
             entry[f"fallbacks_{kind.value}"] = _spread(r.get("fallbacks", 0) for r in mine)
-            for key in ("steering_activity", "saturation_fraction"):
+            for key in ("steering_activity", "steering_rms_frequency_hz", "saturation_fraction"):
                 entry[f"{key}_{kind.value}"] = _spread(r[key] for r in mine if key in r)
             fired = [r["failsafe_after_hold_s"] for r in mine if "failsafe_after_hold_s" in r]
             if fired:

@@ -60,7 +60,14 @@ def judge(name: str, e: dict[str, Any]) -> tuple[list[str], list[str]]:
         steer_a = _med(e.get("steering_activity_adaptive", {}))
         steer_b = _med(e.get("steering_activity_baseline", {}))
         if steer_a is not None and steer_b and steer_a > CHATTER_BAR * steer_b:
-            misses.append(f"steering activity {steer_a / steer_b:.2f} x baseline")
+            miss = f"steering activity {steer_a / steer_b:.2f} x baseline"
+            freq_a = _med(e.get("steering_rms_frequency_hz_adaptive", {}))
+            freq_b = _med(e.get("steering_rms_frequency_hz_baseline", {}))
+            if freq_a is not None and freq_b:
+                # beside it, how fast the steering moves for its size: an axle doing
+                # two axles' work raises the activity and not this; chatter raises both
+                miss += f" (its RMS frequency {freq_a / freq_b:.2f} x)"
+            misses.append(miss)
     elif name.startswith(("crisp-", *NO_FAULT)):
         bar_f, bar_b = "<= 1.0 + floor (no harm)", "-"
         if a > f + FLOOR[channel]:
