@@ -5,10 +5,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
+from pathlib import Path
 from typing import Any
 
 import pytest
 
+from roverd.config import deep_merge
 from roverd.control.adaptive import AdaptiveController
 from roverd.control.params import ActuatorConfig, AdaptationConfig
 from roverd.control.rbf import AdaptiveChannel, RbfBasis, training_ratio
@@ -20,6 +22,7 @@ from roverd.control.tuning import (
 )
 from roverd.control.types import Command, VehicleState
 from roverd.sim.runner import ControllerKind, run_scenario
+from roverd.sim.scenario import load_scenario
 
 from .helpers import NOISELESS, controller_config, heading_steps_scenario
 
@@ -254,3 +257,32 @@ def test_a_slow_servo_rate_lowers_the_crossover() -> None:
     kd = slow.controller["feedback"]["Kp_yaw_rate"] - plant.kdr
     # a 0.3 rad/s yaw-rate error at the crossover asks for at most the servo's rate
     assert wc[1] * kd * 0.3 / plant.kw <= slow_rate * 1.05
+
+
+QUIET_SENSOR = {
+    "velocity_noise_m_s": 0.0,
+    "heading_noise_rad": 0.0,
+    "yaw_rate_noise_rad_s": 0.0,
+    "position_noise_m": 0.0,
+}
+
+
+@pytest.mark.slow
+def test_the_network_reading_the_pseudo_control_oscillates_and_the_reference_does_not() -> None:
+    """The crisp rover with a 0.02 s servo (Kp_yaw_rate 77.5), rear steering stuck at 60 s,
+    no sensor noise: the pseudo-control's feedback closes a loop through the basis that
+    oscillated at 11.8 Hz once the weights grew (8 x the baseline's steering activity);
+    the reference's acceleration closes none (1.4 x)."""
+    path = Path(__file__).parent.parent / "config/scenarios/suite"
+    scenario = load_scenario(path / "crisp-tuned-lag-0.02-rear-steer-stuck-mujoco.toml")
+    scenario = scenario.model_copy(
+        update={"sensor": scenario.sensor.model_copy(update=QUIET_SENSOR)}
+    )
+    baseline = run_scenario(scenario, ControllerKind.BASELINE).metrics["steering_activity"]
+    activity = {}
+    for source in ("reference", "pseudo-control"):
+        controller = deep_merge(scenario.controller, {"adaptation": {"network_input": source}})
+        run = scenario.model_copy(update={"controller": controller})
+        activity[source] = run_scenario(run, ControllerKind.ADAPTIVE).metrics["steering_activity"]
+    assert activity["reference"] <= 1.5 * baseline
+    assert activity["pseudo-control"] > 3.0 * baseline

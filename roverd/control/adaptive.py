@@ -132,6 +132,7 @@ class AdaptiveController:
         self._learning_speeds = (ad.standstill_speed_m_s, ad.min_yaw_adapt_speed_m_s)
         self._output_limits = (ad.output_limit_speed_m_s2, ad.output_limit_yaw_rad_s2)
         self._integral_limit = fb.speed_integral_limit_m
+        self._reference_input = ad.network_input == "reference"
 
     # -- life cycle -----------------------------------------------------------------
 
@@ -269,8 +270,11 @@ class AdaptiveController:
         use_network = adapting and network_on
         nn_speed, nn_yaw = self.nn_speed, self.nn_yaw
         if use_network:
-            phi_v = nn_speed.basis((v, nu0_v))
-            phi_r = nn_yaw.basis((v, r, nu0_r))
+            # the acceleration asked for: the reference's, or the paper's pseudo-control
+            # (feedback in it: a loop through the basis, see ``network_input``)
+            ask_v, ask_r = (accel_ref, r_accel_ref) if self._reference_input else (nu0_v, nu0_r)
+            phi_v = nn_speed.basis((v, ask_v))
+            phi_r = nn_yaw.basis((v, r, ask_r))
             nn_v, nn_r = self._network_outputs(phi_v, phi_r)
             adapting = use_network = not self.fallback_reason
             use_estimator = use_estimator and adapting

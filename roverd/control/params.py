@@ -93,6 +93,9 @@ class AdaptationConfig(_Frozen):
     dead_zone_yaw: NonNegative = 0.002
     noise_dead_zone_sigmas: NonNegative = 3.0
     training_filter_s: Positive = 0.05
+    # the acceleration the networks' basis reads: the reference model's, or the paper's
+    # pseudo-control, whose feedback closes a loop through the basis (controller.md)
+    network_input: Literal["reference", "pseudo-control"] = "reference"
     min_yaw_adapt_speed_m_s: NonNegative = 0.3
     standstill_speed_m_s: NonNegative = 0.05
     output_limit_speed_m_s2: Positive = 4.0
