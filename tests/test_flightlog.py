@@ -21,7 +21,7 @@ from roverd.sim.sysid import fit_first_order, fit_output_error
 from roverd.tomlwrite import dumps
 from roverd.tools import flightlog_fixtures
 from roverd.tools.report import Series, write_report
-from roverd.tools.sysid_cli import fit_logs
+from roverd.tools.sysid_cli import identify_logs
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "config/scenarios"
 
@@ -117,7 +117,7 @@ def test_sysid_recovers_eq27_from_the_simulated_manoeuvres(tmp_path: Path) -> No
     rec = flightlog_fixtures.sim_recorder(tmp_path / "sysid.mcap", scenario)
     run_scenario(scenario, recorder=rec)
     rec.close()
-    speed, yaw, rate = fit_logs([tmp_path / "sysid.mcap"], 5)
+    speed, yaw, rate, _ = identify_logs([tmp_path / "sysid.mcap"], 5)
     assert speed is not None and yaw is not None
     assert rate == pytest.approx(100.0)
     assert speed.damping == pytest.approx(0.8, rel=0.05)

@@ -215,6 +215,11 @@ def test_a_noisy_sensor_lowers_the_gains_to_the_noise_bound(plant: PlantEstimate
         noisy = _noisy(plant, times)
         tuning = design_controller(noisy, 2.5)
         throttle, steer = _command_noise(noisy, tuning.controller)
+        # what the design reports is what the printed gains give (to their rounding)
+        assert tuning.noise_shares["throttle"] == pytest.approx(throttle, rel=0.02)
+        assert tuning.noise_shares["steering"] == pytest.approx(
+            steer / limits.steer_limit_rad, rel=0.02
+        )
         # the bound (a tenth of the limit), or the slowest loop the grid has
         slowest = tuning.margins[0].crossover_rad_s <= 0.06
         assert throttle <= 0.1 * limits.throttle_limit + 1e-3 or slowest

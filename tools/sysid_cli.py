@@ -110,18 +110,11 @@ def _noise_of(series: list[dict[str, np.ndarray]]) -> SensorNoise:
     return SensorNoise(*(max(found[k], default=0.0) for k in ("v", "r", "psi")))
 
 
-def fit_logs(
-    paths: Sequence[Path], n_windows: int
-) -> tuple[AveragedLaggedFit | None, AveragedLaggedFit | None, float]:
-    """(speed fit, yaw fit, control rate in Hz) from the identification stretches."""
-    speed, yaw, rate, _ = identify_logs(paths, n_windows)
-    return speed, yaw, rate
-
-
 def identify_logs(
     paths: Sequence[Path], n_windows: int
 ) -> tuple[AveragedLaggedFit | None, AveragedLaggedFit | None, float, SensorNoise]:
-    """(speed fit, yaw fit, control rate in Hz, sensor noise) from the logs."""
+    """(speed fit, yaw fit, control rate in Hz, sensor noise) from the logs: the fits
+    from the identification stretches, the noise from every driving sample."""
     speed_fits: list[LaggedFit] = []
     yaw_fits: list[LaggedFit] = []
     rates = []

@@ -47,7 +47,7 @@ computed on their own.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import control as ct
@@ -104,6 +104,13 @@ class _Bounds:
             self.noise(kd, ki) <= NOISE_ACTUATOR_FRACTION * self.limit and rate <= self.rate_limit
         )
 
+    def shares(self, kd: float, ki: float, disturbance_bandwidth: float) -> tuple[float, float]:
+        """The noise's command deviation as a share of the limit: the feedback's, and with
+        the disturbance estimate's (a gain of about its bandwidth on the measured rate)."""
+        feedback = self.noise(kd, ki)
+        with_d = math.hypot(feedback, disturbance_bandwidth * self.sigma_x / self.gain)
+        return feedback / self.limit, with_d / self.limit
+
     def disturbance_bandwidth(self, kd: float, ki: float) -> float:
         """The largest ``w_d`` whose estimate, a gain of about ``w_d`` on the measured rate
         above its bandwidth, keeps the channel's noise within the bound with the feedback's
@@ -111,7 +118,7 @@ class _Bounds:
         if self.sigma_x <= 0.0:
             return math.inf
         budget = NOISE_ACTUATOR_FRACTION * self.limit * self.gain
-        left = budget * budget - (kd * self.sigma_x) ** 2 - (ki * self.sigma_int) ** 2
+        left = budget * budget - (self.noise(kd, ki) * self.gain) ** 2
         return math.sqrt(left) / self.sigma_x if left > 0.0 else 0.0
 
 
@@ -146,6 +153,9 @@ class Margin:
 class Tuning:
     controller: dict[str, Any]  # the complete [controller] table, TOML-ready
     margins: list[Margin]
+    # what the sensor's noise alone moves each actuator by (1 sigma), a share of its limit:
+    # "throttle", "throttle_with_disturbance" (the speed estimate's d too), "steering"
+    noise_shares: dict[str, float] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -412,7 +422,10 @@ def design_controller(
     )
     if bandwidth < defaults.adaptation.estimator_disturbance_bandwidth_rad_s:
         controller["adaptation"]["estimator_disturbance_bandwidth_rad_s"] = _round(bandwidth)
-    return Tuning(controller=controller, margins=margins)
+    throttle, with_d = speed_bounds.shares(speed.kd, speed.ki, bandwidth)
+    steering, _ = yaw_bounds.shares(yaw.kd, yaw.ki, 0.0)
+    shares = {"throttle": throttle, "throttle_with_disturbance": with_d, "steering": steering}
+    return Tuning(controller=controller, margins=margins, noise_shares=shares)
 
 
 def _disturbance_bandwidth(

@@ -18,7 +18,6 @@ of their limits (the bound is 10%; with ``d``'s the speed channel's total).
 
 from __future__ import annotations
 
-import math
 from dataclasses import replace
 
 from roverd.control.params import ControllerConfig
@@ -59,7 +58,6 @@ def main() -> int:
 
 def noise_table() -> None:
     defaults = ControllerConfig()
-    act = defaults.actuators
     print(
         "rover | noise x | Kp_speed | Kp_yaw_rate | Ki_heading | d rad/s | throttle % | "
         "with d % | steering %"
@@ -72,26 +70,18 @@ def noise_table() -> None:
                 yaw_rate_noise_rad_s=0.005 * times,
                 heading_noise_rad=0.002 * times,
             )
-            c = design_controller(plant, 2.5).controller
+            tuning = design_controller(plant, 2.5)
+            c, shares = tuning.controller, tuning.noise_shares
             fb = c["feedback"]
             wd = c["adaptation"].get(
                 "estimator_disturbance_bandwidth_rad_s",
                 defaults.adaptation.estimator_disturbance_bandwidth_rad_s,
             )
-            throttle = (fb["Kp_speed"] - plant.kdv) * plant.speed_noise_m_s / plant.kv
-            with_d = math.hypot(throttle, wd * plant.speed_noise_m_s / plant.kv)
-            steer = (
-                math.hypot(
-                    (fb["Kp_yaw_rate"] - plant.kdr) * plant.yaw_rate_noise_rad_s,
-                    fb["Ki_heading"] * plant.heading_noise_rad,
-                )
-                / plant.kw
-            )
             print(
                 f"{name} | {times:4.0f} | {fb['Kp_speed']:.3g} | {fb['Kp_yaw_rate']:.3g}"
-                f" | {fb['Ki_heading']:.3g} | {wd:.3g} | {100 * throttle / act.throttle_limit:.1f}"
-                f" | {100 * with_d / act.throttle_limit:.1f}"
-                f" | {100 * steer / act.steer_limit_rad:.1f}"
+                f" | {fb['Ki_heading']:.3g} | {wd:.3g} | {100 * shares['throttle']:.1f}"
+                f" | {100 * shares['throttle_with_disturbance']:.1f}"
+                f" | {100 * shares['steering']:.1f}"
             )
 
 
