@@ -25,7 +25,9 @@ from .helpers import heading_steps_scenario, speed_steps_scenario
 DT = 0.01
 
 
-def _estimator(sign: float = 1.0, learn_damping: bool = True) -> EffectivenessEstimator:
+def _estimator(
+    sign: float = 1.0, learn_damping: bool = True, reference_noise: float = 0.0
+) -> EffectivenessEstimator:
     return EffectivenessEstimator(
         filter_tau_s=0.2,
         gain_bandwidth_rad_s=0.3,
@@ -36,6 +38,8 @@ def _estimator(sign: float = 1.0, learn_damping: bool = True) -> EffectivenessEs
         covariance_limit=1.0,
         sign=sign,
         learn_damping=learn_damping,
+        reference_noise=reference_noise,
+        max_filter_tau_s=2.0,
     )
 
 
@@ -141,6 +145,80 @@ def _late_speed_rms(result: RunResult, from_s: float) -> float:
     use = tr.tracking & (tr.t_s >= from_s)
     e = tr.speed_error_m_s()[use]
     return float(np.sqrt(np.mean(e**2)))
+
+
+@pytest.mark.parametrize("sigma", [0.02, 0.04, 0.06, 0.09])
+def test_the_sensor_noise_is_measured_while_the_plant_moves(sigma: float) -> None:
+    """The running median of the second difference gives the white noise's deviation
+    within 15%, on the speed of a plant driven through a changing demand, and the
+    filter lengthens as its square from the reference's 0.2 s (at most 2 s)."""
+    est = _estimator(reference_noise=0.02)
+    _drive(est, 60.0, [(0.0, 1.0, 1.0, 0.0)], noise=sigma)
+    assert est.sensor_noise == pytest.approx(sigma, rel=0.15)
+    expected_tau = min(2.0, 0.2 * (est.sensor_noise / 0.02) ** 2)
+    assert est.filter_tau_s == pytest.approx(expected_tau, rel=0.02)
+
+
+def test_a_quieter_sensor_than_the_reference_keeps_the_configured_filter() -> None:
+    est = _estimator(reference_noise=0.02)
+    _drive(est, 30.0, [(0.0, 1.0, 1.0, 0.0)], noise=0.005)
+    assert est.filter_tau_s == pytest.approx(0.2, rel=0.02)
+    assert est.sensor_noise == pytest.approx(0.02)  # the floor: not measured below it
+
+
+def test_a_noisier_sensor_does_not_make_a_noisier_speed_loop() -> None:
+    """Three times the NAV420's noise, speed steps on the low-fidelity plant: with the
+    filter following the measured noise the adaptive speed error is well below the one
+    with the filter held at 0.2 s (the broken variant), which is far above fixed's."""
+    noise = {"velocity_noise_m_s": 0.06, "heading_noise_rad": 0.006, "yaw_rate_noise_rad_s": 0.015}
+
+    def speed_error(kind: ControllerKind, reference_noise: float = 0.02) -> float:
+        adaptation = {"estimator_reference_noise_speed_m_s": reference_noise}
+        scenario = speed_steps_scenario(
+            duration_s=120.0,
+            controller={"adaptation": adaptation},
+            sensor=noise,
+            speeds=(1.0, 1.5, 1.2, 1.8),
+        )
+        return float(run_scenario(scenario, kind).metrics["rms_speed_error_m_s"])
+
+    following = speed_error(ControllerKind.ADAPTIVE)
+    held = speed_error(ControllerKind.ADAPTIVE, reference_noise=0.0)
+    fixed = speed_error(ControllerKind.FIXED)
+    assert following < 0.8 * held, (following, held)
+    assert held > 1.5 * fixed, (held, fixed)
+    assert following < 1.4 * fixed, (following, fixed)
+
+
+def test_the_filter_follows_the_noise_without_biasing_a_fault() -> None:
+    """The noise steps up at 20 s and the filter lengthens while ``b`` halves at 30 s:
+    both sides of the regression go through the same time-varying filter, so the halved
+    ``b`` is found, later than with the short filter (what the quieter estimate costs)."""
+
+    def b_at(times_s: tuple[float, ...], reference_noise: float) -> list[float]:
+        est = _estimator(reference_noise=reference_noise)
+        rng = random.Random(9)
+        x, found = 0.5, []
+        for i in range(round(max(times_s) / DT) + 1):
+            t = i * DT
+            b = 1.0 if t < 30.0 else 0.5
+            sigma = 0.02 if t < 20.0 else 0.06
+            est.observe(x + sigma * rng.gauss(0.0, 1.0), DT, learn=True)
+            demand = 0.6 * math.sin(0.7 * t) + 0.3 * math.sin(2.3 * t)
+            c = 0.8 * x
+            g = est.control_term_for(demand, c)
+            est.applied(g, c)
+            x += DT * (b * g - c)
+            if any(abs(t - t1) < DT / 2 for t1 in times_s):
+                found.append(est.b)
+        assert est.filter_tau_s > (1.0 if reference_noise else 0.0)
+        return found
+
+    following_90, following_300 = b_at((90.0, 300.0), reference_noise=0.02)
+    (held_90,) = b_at((90.0,), reference_noise=0.0)
+    assert following_300 == pytest.approx(0.5, abs=0.05)
+    assert held_90 == pytest.approx(0.5, abs=0.05)
+    assert following_90 > held_90 + 0.1  # slower: the longer filter keeps less excitation
 
 
 def test_lost_throttle_authority_is_recovered_and_broken_variants_are_not() -> None:

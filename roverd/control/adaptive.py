@@ -105,6 +105,7 @@ class AdaptiveController:
             ad.speed_disturbance_limit_m_s2,
             True,
             ad.estimator_disturbance_bandwidth_rad_s,
+            ad.estimator_reference_noise_speed_m_s,
         )
         self.est_yaw = _estimator(
             ad,
@@ -112,6 +113,7 @@ class AdaptiveController:
             ad.yaw_disturbance_limit_rad_s2,
             ad.estimate_yaw_damping,
             disturbance_bandwidth(ad, fb.Kp_yaw_rate, cfg.model.Kdr),
+            ad.estimator_reference_noise_yaw_rate_rad_s,
         )
         self.gyro_bias = GyroBiasObserver(ad.gyro_bias_bandwidth_rad_s, ad.gyro_bias_limit_rad_s)
         self.adaptation_enabled = ad.enabled
@@ -426,6 +428,7 @@ def _estimator(
     d_limit: float,
     learn_damping: bool,
     disturbance_bandwidth_rad_s: float,
+    reference_noise: float,
 ) -> EffectivenessEstimator:
     """One channel's effectiveness estimator; the two differ in noise floor, ``d`` bound
     and bandwidth, and whether the damping's scale is learned."""
@@ -438,4 +441,6 @@ def _estimator(
         d_limit=d_limit,
         covariance_limit=ad.estimator_covariance_limit,
         learn_damping=learn_damping,
+        reference_noise=reference_noise,
+        max_filter_tau_s=ad.estimator_max_filter_s,
     )

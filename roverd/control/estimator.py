@@ -72,6 +72,11 @@ __all__ = ["EffectivenessEstimator", "GyroBiasObserver"]
 
 # of the innovations' running variance (Mehra's adaptive filter)
 NOISE_TIME_CONSTANT_S: Final = 10.0
+# a white noise's second difference has the deviation sqrt(6) sigma; its absolute value's
+# median is 0.6745 of that (sysid.sensor_noise, offline, divides by the same)
+SECOND_DIFFERENCE_MEDIAN: Final = 0.6745 * math.sqrt(6.0)
+# of the running median of the second difference (the sensor noise's estimate)
+SENSOR_NOISE_TIME_CONSTANT_S: Final = 5.0
 
 
 class EffectivenessEstimator:
@@ -97,11 +102,22 @@ class EffectivenessEstimator:
         initial_covariance: float = 0.01,
         sign: float = 1.0,
         learn_damping: bool = True,
+        reference_noise: float = 0.0,
+        max_filter_tau_s: float = 0.0,
     ) -> None:
         """``learn_damping`` False: ``k`` stays the model's 1 (its variance is zero and has
-        no random walk), and only ``b`` and ``d`` are learned."""
+        no random walk), and only ``b`` and ``d`` are learned.
+
+        ``reference_noise`` > 0: the sensor's white-noise deviation at which
+        ``filter_tau_s`` holds. The noise is measured online (the running median
+        of the signal's second difference) and the filter lengthens as its square,
+        up to ``max_filter_tau_s``, so that the filtered derivative the estimate
+        learns from keeps the noise it has at the reference (see :meth:`filter_tau_s`).
+        """
         self._sign = sign  # -1 only in tests: the wrong sign must be seen to fail
-        self._tau = filter_tau_s
+        self._tau0 = self._tau = filter_tau_s
+        self._sigma0 = reference_noise
+        self._tau_max = max(max_filter_tau_s, filter_tau_s)
         # random-walk intensities from the bandwidths: omega = sqrt(q / r) for unit regressors
         qg = gain_bandwidth_rad_s**2 * noise_density
         self._q = (qg, qg if learn_damping else 0.0, disturbance_bandwidth_rad_s**2 * noise_density)
@@ -130,6 +146,29 @@ class EffectivenessEstimator:
         self._phi = [0.0, 0.0, 0.0]  # F(g), F(-c), F(1) of the delayed regressor
         self.residual = 0.0
         self.noise_var = 0.0  # running mean of the squared innovation
+        self._x_prev2: float | None = None
+        # running median of |second difference|, started at the reference noise's
+        self._d2_median = self._sigma0 * SECOND_DIFFERENCE_MEDIAN
+        if self._sigma0 > 0.0:
+            self._tau = self._tau0
+            self._dt = -1.0  # the filter's coefficient is computed anew
+
+    @property
+    def sensor_noise(self) -> float:
+        """The measured white-noise deviation of the observed signal (0: not measured)."""
+        return self._d2_median / SECOND_DIFFERENCE_MEDIAN
+
+    @property
+    def filter_tau_s(self) -> float:
+        """The filter's time constant now.
+
+        A white noise ``sigma`` differenced at ``dt`` and filtered at ``tau`` has the
+        deviation ``sigma / sqrt(dt tau)`` (for ``tau >> dt``): at ``tau = tau0
+        (sigma / sigma0)^2`` the estimate sees the same noise as at the reference,
+        and so moves ``d`` (and ``b``, ``k``) no more than it would there; what it
+        gives up is the speed at which it follows a change.
+        """
+        return self._tau
 
     @property
     def b(self) -> float:
@@ -161,7 +200,11 @@ class EffectivenessEstimator:
         if self._x_prev is None:
             self._x_prev = x
             return False
-        dx = x - self._x_prev
+        x_prev = self._x_prev
+        dx = x - x_prev
+        if self._sigma0 > 0.0:
+            self._track_noise(x, x_prev, dt_s)
+        self._x_prev2 = x_prev
         self._x_prev = x
         a = self._a
         w = 1.0 - a
@@ -174,6 +217,28 @@ class EffectivenessEstimator:
         if not learn:
             return False
         return self._rls(phi, self._y)
+
+    def _track_noise(self, x: float, x_prev: float, dt_s: float) -> None:
+        # the median by stochastic approximation, in log steps: up when above, down when
+        # below, so it settles where half the samples are above (robust to manoeuvres,
+        # whose second difference at the loop's rate is a fraction of the noise's)
+        x_prev2 = self._x_prev2
+        if x_prev2 is None:
+            return
+        d2 = abs(x - 2.0 * x_prev + x_prev2)
+        if not math.isfinite(d2):
+            return
+        step = dt_s / SENSOR_NOISE_TIME_CONSTANT_S
+        m = self._d2_median
+        m = m * (1.0 + step) if d2 > m else m * (1.0 - step)
+        floor = self._sigma0 * SECOND_DIFFERENCE_MEDIAN
+        self._d2_median = m = floor if m < floor else m
+        ratio = m / floor
+        tau = self._tau0 * ratio * ratio
+        tau = self._tau_max if tau > self._tau_max else tau
+        if abs(tau - self._tau) > 0.01 * self._tau:
+            self._tau = tau
+            self._a = math.exp(-dt_s / tau)
 
     def applied(self, control_term: float, damping_term: float) -> None:
         """The model's control and damping terms of what was applied this tick."""

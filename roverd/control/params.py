@@ -74,6 +74,14 @@ class AdaptationConfig(_Frozen):
     # floors of the filtered accelerations' residual noise density, (m/s^2)^2 s and (rad/s^2)^2 s
     estimator_noise_density_speed: Positive = 1e-4
     estimator_noise_density_yaw: Positive = 1e-4
+    # the sensor noise (1 sigma) at which estimator_filter_s holds; the estimator measures
+    # the noise and lengthens its filter as its square (estimator.py), at most to
+    # estimator_max_filter_s. 0: the filter stays at estimator_filter_s. The yaw channel's
+    # is off: its d is already held to the feedback's net gain, and the longer filter
+    # cost 1.4-1.6 x the heading error on steering faults under three times the noise
+    estimator_reference_noise_speed_m_s: NonNegative = 0.02
+    estimator_reference_noise_yaw_rate_rad_s: NonNegative = 0.0
+    estimator_max_filter_s: Positive = 2.0
     effectiveness_bounds: tuple[Positive, Positive] = (0.2, 5.0)
     speed_disturbance_limit_m_s2: Positive = 3.0
     yaw_disturbance_limit_rad_s2: Positive = 3.0
