@@ -11,6 +11,7 @@ from typing import Any
 import pytest
 
 from roverd.config import deep_merge
+from roverd.control import tuning
 from roverd.control.adaptive import AdaptiveController
 from roverd.control.params import ActuatorConfig, AdaptationConfig
 from roverd.control.rbf import AdaptiveChannel, RbfBasis, training_ratio
@@ -291,3 +292,38 @@ def test_the_network_reading_the_pseudo_control_oscillates_and_the_reference_doe
         activity[source] = run_scenario(run, ControllerKind.ADAPTIVE).metrics["steering_activity"]
     assert activity["reference"] <= 1.5 * baseline
     assert activity["pseudo-control"] > 3.0 * baseline
+
+
+def _rear_stuck_run(kind: ControllerKind, yaw_rate_filter_s: float) -> tuple[float, float]:
+    scenario = heading_steps_scenario(
+        duration_s=60.0,
+        controller={"feedback": {"yaw_rate_filter_s": yaw_rate_filter_s}},
+        faults=[{"at_s": 20.0, "kind": "stuck", "channel": "steer_rear", "value": 0.0}],
+    )
+    metrics = run_scenario(scenario, kind).metrics
+    return metrics["rms_heading_error_rad"], metrics["steering_activity"]
+
+
+@pytest.mark.parametrize("kind", [ControllerKind.ADAPTIVE, ControllerKind.FIXED])
+def test_the_yaw_rate_filter_takes_noise_out_of_the_steering_not_tracking(
+    kind: ControllerKind,
+) -> None:
+    """The NAV420 model's gyro noise, heading steps, the rear steering stuck at 20 s (the
+    adaptive inversion then doubles its gain on the noise): one sample of smoothing cuts
+    the steering's per-tick change by a fifth or more and leaves the heading error."""
+    error_raw, activity_raw = _rear_stuck_run(kind, 0.0)
+    error, activity = _rear_stuck_run(kind, 0.01)
+    assert activity < 0.8 * activity_raw, (activity, activity_raw)
+    assert error < 1.05 * error_raw + 1e-4, (error, error_raw)
+
+
+def test_the_designed_yaw_margin_counts_the_rate_filter() -> None:
+    """The yaw loop the design checks has the filter's lag in it: at the paper rover's
+    2.4 rad/s crossover the phase margin is about atan(2.4 x 0.01) lower than without."""
+    plant = PlantEstimate(0.8, 2.4, 0.35, 1.6, 0.1, 0.05)
+    yaw = next(m for m in design_controller(plant, 2.0).margins if m.channel == "yaw")
+    without = tuning._yaw_margins(
+        "yaw", [2.67 - 0.35, 1.85], [1.0], plant, 0.015, [yaw.speed_m_s], 0.3, 0.0
+    )[0]
+    lost = without.phase_margin_deg - yaw.phase_margin_deg
+    assert lost == pytest.approx(math.degrees(math.atan(yaw.crossover_rad_s * 0.01)), abs=0.3)

@@ -35,6 +35,7 @@ on`` starts it again at once.
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 from enum import StrEnum
 from math import isfinite
@@ -129,6 +130,9 @@ class AdaptiveController:
         self._fallback_active = ActiveController(ad.fallback).value
         self._to_baseline = ad.fallback == ActiveController.BASELINE.value
         self._gains = (fb.Kp_speed, fb.Ki_speed, fb.Kp_yaw_rate, fb.Ki_heading)
+        self._rate_filter_s = fb.yaw_rate_filter_s
+        self._rate_filter = (-1.0, 0.0)  # (dt, its coefficient exp(-dt / tau))
+        self._yaw_rate_filtered: float | None = None
         self._model = (model.Kdv, model.Kv, model.Kdr, model.Kw, model.min_steer_speed_m_s)
         self._switches = (ad.estimator, ad.network, ad.gyro_bias_bandwidth_rad_s > 0.0, ad.hedging)
         self._learning_speeds = (ad.standstill_speed_m_s, ad.min_yaw_adapt_speed_m_s)
@@ -149,6 +153,7 @@ class AdaptiveController:
             self.heading_ref.reset(state.heading_rad, 0.0)
             self._initialised = True
         self._speed_integral_m = 0.0
+        self._yaw_rate_filtered = None
         self.allocator.reset(NEUTRAL)
 
     def _reset_learned(self) -> None:
@@ -253,6 +258,11 @@ class AdaptiveController:
         if adapting and gyro_on:
             # every yaw-rate use below (error, inversion, regressor) sees the corrected rate
             r -= self.gyro_bias.update(psi, r, dt_s)
+        # the estimator models the plant: it reads the rate as measured (its own filter),
+        # the feedback and the inversion the smoothed one
+        r_measured = r
+        if self._rate_filter_s > 0.0:
+            r = self._smoothed_yaw_rate(r, dt_s)
 
         v_ref, accel_ref = self.speed_ref.output_values(command.speed_m_s)
         psi_ref, r_ref, r_accel_ref = self.heading_ref.output_values(command.heading_rad)
@@ -311,10 +321,10 @@ class AdaptiveController:
         if use_estimator:
             est_v, est_r = self.est_speed, self.est_yaw
             estimating_v = est_v.observe(v, dt_s, learn_v)
-            estimating_r = est_r.observe(r, dt_s, learn_r)
+            estimating_r = est_r.observe(r_measured, dt_s, learn_r)
             # what the model says the delivered commands accelerate (true speed, not V_eff)
             est_v.applied(kv * throttle_eff, kdv * v)
-            est_r.applied(kw * v * steer_eff, kdr * r)
+            est_r.applied(kw * v * steer_eff, kdr * r_measured)
 
         adapting_v = adapting_r = False
         if self.adaptation_enabled and network_on:
@@ -352,6 +362,17 @@ class AdaptiveController:
             (),  # flags
         )  # fmt: skip
         return step_result_of(outputs_of(th_f, th_r_out, st_f, st_r), diagnostics)
+
+    def _smoothed_yaw_rate(self, r: float, dt_s: float) -> float:
+        """``r`` through ``1 / (yaw_rate_filter_s s + 1)``, exact for a held sample."""
+        last_dt, a = self._rate_filter
+        if dt_s != last_dt:
+            a = math.exp(-dt_s / self._rate_filter_s)
+            self._rate_filter = (dt_s, a)
+        previous = self._yaw_rate_filtered
+        smoothed = r if previous is None or not isfinite(previous) else a * previous + (1.0 - a) * r
+        self._yaw_rate_filtered = smoothed
+        return smoothed
 
     def _network_outputs(self, phi_v: list[float], phi_r: list[float]) -> tuple[float, float]:
         """Network outputs, or zeros; a non-finite or out-of-bound output falls back."""

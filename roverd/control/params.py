@@ -41,6 +41,10 @@ class FeedbackConfig(_Frozen):
     Kp_yaw_rate: Positive = 2.67
     Ki_heading: NonNegative = 1.85
     speed_integral_limit_m: Positive = 2.94
+    # the measured yaw rate the feedback and the inversion use is smoothed by 1/(tau s + 1)
+    # (0: not): at one sample it halves the white noise's part of each tick's steering
+    # change (rms 0.54 of it) for 0.57 deg of phase per rad/s of crossover (controller.md)
+    yaw_rate_filter_s: NonNegative = 0.01
 
 
 class ModelConfig(_Frozen):

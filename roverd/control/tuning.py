@@ -173,6 +173,10 @@ def _actuator(lag_s: float, delay_s: float) -> ct.TransferFunction:
     return delay * ct.tf([1.0], [lag_s, 1.0])
 
 
+def _sensor_filter(tau_s: float) -> ct.TransferFunction:
+    return ct.tf([1.0], [tau_s, 1.0]) if tau_s > 0.0 else ct.tf([1.0], [1.0])
+
+
 def _plant_loop(damping: float, actuator: ct.TransferFunction) -> ct.TransferFunction:
     """``1 / (s (s + a))`` times the actuator: what the PD-on-integral feedback sees."""
     return ct.tf([1.0], [1.0, damping, 0.0]) * actuator
@@ -209,7 +213,12 @@ def _pd_loop(
 
 
 def _design_channel(
-    damping: float, lag_s: float, delay_s: float, wc_max: float, bounds: _Bounds
+    damping: float,
+    lag_s: float,
+    delay_s: float,
+    wc_max: float,
+    bounds: _Bounds,
+    sensor_filter_s: float = 0.0,
 ) -> _Loop:
     """Largest crossover on a log grid below ``wc_max`` whose loop meets the margins
     and whose gains ``bounds`` admit (the sensor's noise, the actuator's rate).
@@ -219,9 +228,10 @@ def _design_channel(
     loop's gain is flat at ``(Kp - k_d) / k_d``, near 1, and the delay's phase takes
     the margin), the integral-led shapes are tried, the zero at ``INTEGRAL_LED_RATIOS``
     of the crossover's: the crossover then falls where the integral alone gives the
-    gain, and the proportional part stays small.
+    gain, and the proportional part stays small. ``sensor_filter_s``: the feedback's
+    smoothing of the measurement, a lag in the loop like the actuator's.
     """
-    plant = _plant_loop(damping, _actuator(lag_s, delay_s))
+    plant = _plant_loop(damping, _actuator(lag_s, delay_s) * _sensor_filter(sensor_filter_s))
     if lag_s > 0.0:
         wc_max = min(wc_max, ACTUATOR_BANDWIDTH_FRACTION / lag_s)
     grid = np.geomspace(0.05, max(wc_max, 0.05), 60)
@@ -260,10 +270,11 @@ def _yaw_margins(
     delay_s: float,
     speeds: list[float],
     min_steer_speed: float,
+    sensor_filter_s: float = 0.0,
 ) -> list[Margin]:
     """Yaw loop at each speed: the plant's ``kw V`` against the controller's ``1/(kw V_eff)``."""
     out = []
-    actuator = _actuator(plant.steer_lag_s, delay_s)
+    actuator = _actuator(plant.steer_lag_s, delay_s) * _sensor_filter(sensor_filter_s)
     for v in speeds:
         schedule = v / max(v, min_steer_speed)
         loop = (
@@ -337,7 +348,10 @@ def design_controller(
     speed = _design_channel(
         max(plant.kdv, 0.0), plant.throttle_lag_s, speed_delay_s, speed_cap, speed_bounds
     )
-    yaw = _design_channel(max(plant.kdr, 0.0), plant.steer_lag_s, yaw_delay_s, yaw_cap, yaw_bounds)
+    rate_filter_s = defaults.feedback.yaw_rate_filter_s
+    yaw = _design_channel(
+        max(plant.kdr, 0.0), plant.steer_lag_s, yaw_delay_s, yaw_cap, yaw_bounds, rate_filter_s
+    )
 
     kp_speed = speed.kd + plant.kdv
     kp_yaw = yaw.kd + plant.kdr
@@ -400,7 +414,9 @@ def design_controller(
     min_steer = defaults.model.min_steer_speed_m_s
     kw = plant.kw
     margins = _speed_margins("speed", speed.kd, speed.ki, plant, speed_delay_s, speeds)
-    margins += _yaw_margins("yaw", [yaw.kd, yaw.ki], [1.0], plant, yaw_delay_s, speeds, min_steer)
+    margins += _yaw_margins(
+        "yaw", [yaw.kd, yaw.ki], [1.0], plant, yaw_delay_s, speeds, min_steer, rate_filter_s
+    )
     margins += _speed_margins(
         "baseline-speed", b_speed_p * plant.kv, b_speed_i * plant.kv, plant, speed_delay_s, speeds
     )
