@@ -155,7 +155,8 @@ class EffectivenessEstimator:
 
     @property
     def sensor_noise(self) -> float:
-        """The measured white-noise deviation of the observed signal (0: not measured)."""
+        """The white-noise deviation of the observed signal as measured, floored at the
+        reference (0: not measured): a quieter sensor keeps the reference's filter."""
         return self._d2_median / SECOND_DIFFERENCE_MEDIAN
 
     @property
@@ -163,10 +164,12 @@ class EffectivenessEstimator:
         """The filter's time constant now.
 
         A white noise ``sigma`` differenced at ``dt`` and filtered at ``tau`` has the
-        deviation ``sigma / sqrt(dt tau)`` (for ``tau >> dt``): at ``tau = tau0
-        (sigma / sigma0)^2`` the estimate sees the same noise as at the reference,
-        and so moves ``d`` (and ``b``, ``k``) no more than it would there; what it
-        gives up is the speed at which it follows a change.
+        deviation about ``sigma / tau`` (for ``tau >> dt``), and ``d`` follows it onto
+        the actuator; the plant integrates that back, so in the controlled signal it
+        is roughly the noise low-passed at ``1 / tau``, deviation ``sigma sqrt(dt / 2
+        tau)``. At ``tau = tau0 (sigma / sigma0)^2`` that stays what it is at the
+        reference; what the estimate gives up is the speed at which it follows a
+        change.
         """
         return self._tau
 
