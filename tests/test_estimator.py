@@ -47,10 +47,12 @@ def _drive(
     est: EffectivenessEstimator,
     seconds: float,
     truth: list[tuple[float, float, float, float]],
-    noise: float = 0.0,
+    noise: float | list[tuple[float, float]] = 0.0,
     seed: int = 3,
 ) -> list[tuple[float, float, float, float]]:
     """Euler plant ``x' = b g - k c + d`` under an exciting input; ``truth``: (from_s, b, k, d).
+
+    ``noise``: the measurement's deviation, or a schedule of (from_s, deviation).
 
     The input is what a controller of the estimated plant would apply: a
     sinusoidal acceleration demand inverted through the estimate, plus the
@@ -61,7 +63,10 @@ def _drive(
     for i in range(round(seconds / DT)):
         t = i * DT
         b, k, d = next((b, k, d) for t0, b, k, d in reversed(truth) if t >= t0)
-        measured = x + noise * rng.gauss(0.0, 1.0)
+        sigma = (
+            noise if isinstance(noise, float) else next(s for t0, s in reversed(noise) if t >= t0)
+        )
+        measured = x + sigma * rng.gauss(0.0, 1.0)
         est.observe(measured, DT, learn=True)
         demand = 0.6 * math.sin(0.7 * t) + 0.3 * math.sin(2.3 * t)
         c = 0.8 * x
@@ -197,22 +202,10 @@ def test_the_filter_follows_the_noise_without_biasing_a_fault() -> None:
 
     def b_at(times_s: tuple[float, ...], reference_noise: float) -> list[float]:
         est = _estimator(reference_noise=reference_noise)
-        rng = random.Random(9)
-        x, found = 0.5, []
-        for i in range(round(max(times_s) / DT) + 1):
-            t = i * DT
-            b = 1.0 if t < 30.0 else 0.5
-            sigma = 0.02 if t < 20.0 else 0.06
-            est.observe(x + sigma * rng.gauss(0.0, 1.0), DT, learn=True)
-            demand = 0.6 * math.sin(0.7 * t) + 0.3 * math.sin(2.3 * t)
-            c = 0.8 * x
-            g = est.control_term_for(demand, c)
-            est.applied(g, c)
-            x += DT * (b * g - c)
-            if any(abs(t - t1) < DT / 2 for t1 in times_s):
-                found.append(est.b)
+        truth = [(0.0, 1.0, 1.0, 0.0), (30.0, 0.5, 1.0, 0.0)]
+        history = _drive(est, max(times_s) + DT, truth, noise=[(0.0, 0.02), (20.0, 0.06)], seed=9)
         assert est.filter_tau_s > (1.0 if reference_noise else 0.0)
-        return found
+        return [history[round(t / DT)][0] for t in times_s]
 
     following_90, following_300 = b_at((90.0, 300.0), reference_noise=0.02)
     (held_90,) = b_at((90.0,), reference_noise=0.0)

@@ -72,9 +72,10 @@ __all__ = ["EffectivenessEstimator", "GyroBiasObserver"]
 
 # of the innovations' running variance (Mehra's adaptive filter)
 NOISE_TIME_CONSTANT_S: Final = 10.0
-# a white noise's second difference has the deviation sqrt(6) sigma; its absolute value's
-# median is 0.6745 of that (sysid.sensor_noise, offline, divides by the same)
-SECOND_DIFFERENCE_MEDIAN: Final = 0.6745 * math.sqrt(6.0)
+# a white noise's second difference has the deviation sqrt(6) sigma, and the median of a
+# normal's absolute value is 0.67449 of its deviation (roverd.sim.sysid.sensor_noise, the
+# offline estimate, divides by the same)
+SECOND_DIFFERENCE_MEDIAN: Final = 0.6744897501960817 * math.sqrt(6.0)
 # of the running median of the second difference (the sensor noise's estimate)
 SENSOR_NOISE_TIME_CONSTANT_S: Final = 5.0
 
@@ -111,13 +112,15 @@ class EffectivenessEstimator:
         ``reference_noise`` > 0: the sensor's white-noise deviation at which
         ``filter_tau_s`` holds. The noise is measured online (the running median
         of the signal's second difference) and the filter lengthens as its square,
-        up to ``max_filter_tau_s``, so that the filtered derivative the estimate
-        learns from keeps the noise it has at the reference (see :meth:`filter_tau_s`).
+        up to ``max_filter_tau_s``, so that the noise the estimate hands back to the
+        controlled signal stays what it is at the reference (see :meth:`filter_tau_s`).
         """
         self._sign = sign  # -1 only in tests: the wrong sign must be seen to fail
         self._tau0 = self._tau = filter_tau_s
         self._sigma0 = reference_noise
         self._tau_max = max(max_filter_tau_s, filter_tau_s)
+        self._d2_floor = reference_noise * SECOND_DIFFERENCE_MEDIAN  # the reference's median
+        self._noise_step = 0.0  # the median's log step a tick (from dt, in _set_dt)
         # random-walk intensities from the bandwidths: omega = sqrt(q / r) for unit regressors
         qg = gain_bandwidth_rad_s**2 * noise_density
         self._q = (qg, qg if learn_damping else 0.0, disturbance_bandwidth_rad_s**2 * noise_density)
@@ -148,7 +151,7 @@ class EffectivenessEstimator:
         self.noise_var = 0.0  # running mean of the squared innovation
         self._x_prev2: float | None = None
         # running median of |second difference|, started at the reference noise's
-        self._d2_median = self._sigma0 * SECOND_DIFFERENCE_MEDIAN
+        self._d2_median = self._d2_floor
         if self._sigma0 > 0.0:
             self._tau = self._tau0
             self._dt = -1.0  # the filter's coefficient is computed anew
@@ -190,6 +193,7 @@ class EffectivenessEstimator:
         self._a = math.exp(-dt_s / self._tau)
         self._r = self._r_density / dt_s  # a sample's variance from the noise density
         self._r_alpha = min(1.0, dt_s / NOISE_TIME_CONSTANT_S)
+        self._noise_step = dt_s / SENSOR_NOISE_TIME_CONSTANT_S
 
     def observe(self, x: float, dt_s: float, learn: bool) -> bool:
         """Filter the new sample ``x``; one RLS step when ``learn``. Returns whether it learned.
@@ -231,10 +235,10 @@ class EffectivenessEstimator:
         d2 = abs(x - 2.0 * x_prev + x_prev2)
         if not math.isfinite(d2):
             return
-        step = dt_s / SENSOR_NOISE_TIME_CONSTANT_S
+        step = self._noise_step
         m = self._d2_median
         m = m * (1.0 + step) if d2 > m else m * (1.0 - step)
-        floor = self._sigma0 * SECOND_DIFFERENCE_MEDIAN
+        floor = self._d2_floor
         self._d2_median = m = floor if m < floor else m
         ratio = m / floor
         tau = self._tau0 * ratio * ratio

@@ -45,6 +45,7 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.signal import lfilter
 
+from roverd.control.estimator import SECOND_DIFFERENCE_MEDIAN
 from roverd.control.mathutil import FloatArray
 from roverd.loop.manoeuvres import MANOEUVRES, manoeuvre_duration, manoeuvre_setpoint
 
@@ -56,10 +57,6 @@ DELAY_GAIN = 0.1  # a delay must cut the residual sum of squares by this share t
 # ... and be at least this many samples: one or two are the discrete loop's own (a sample
 # of zero-order hold, the physics' substeps), which the tuning already counts
 MIN_DELAY_SAMPLES = 3
-
-
-# median |z| of a unit normal: the deviation from a median absolute value
-_MEDIAN_ABS_NORMAL = 0.6744897501960817
 
 
 def sensor_noise(x: FloatArray, *, angle: bool = False) -> float:
@@ -74,7 +71,7 @@ def sensor_noise(x: FloatArray, *, angle: bool = False) -> float:
     second = second[np.isfinite(second)]
     if len(second) < 10:
         return 0.0
-    return float(np.median(np.abs(second)) / (_MEDIAN_ABS_NORMAL * math.sqrt(6.0)))
+    return float(np.median(np.abs(second)) / SECOND_DIFFERENCE_MEDIAN)
 
 
 @dataclass(frozen=True)
