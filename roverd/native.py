@@ -46,6 +46,7 @@ COMPILED = (
     "roverd.control.baseline",
     "roverd.control.adaptive",
     "roverd.loop.hold",
+    "roverd.control.grip",
     "roverd.control.guidance",
     "roverd.sim.ackermann",
     "roverd.sim.plants",

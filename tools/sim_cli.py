@@ -35,6 +35,8 @@ SUMMARY_KEYS = (
     ("start_overshoot_m", "start overshoot m"),
     ("corner_overshoot_m", "corner overshoot m"),
     ("speed_sign_reversals", "reversals"),
+    ("slides", "slides"),
+    ("lowest_lateral_accel_m_s2", "lowest lateral m/s2"),
     ("standstill_drift_m", "standstill drift m"),
     ("standstill_heading_change_rad", "standstill turn rad"),
     ("saturation_fraction", "saturated"),

@@ -22,8 +22,10 @@ from __future__ import annotations
 
 import bisect
 import math
+from array import array
 from typing import Final
 
+from roverd.control.grip import GripObserver
 from roverd.control.mathutil import wrap_angle
 from roverd.control.params import GuidanceConfig, GuidanceLaw, ReferenceConfig
 from roverd.control.paths import (
@@ -33,6 +35,8 @@ from roverd.control.paths import (
     drivable,
     fillet_corners,
     floats,
+    grip_levels,
+    packed,
     path_profile,
     rounded_rectangle,
     segment_table,
@@ -95,6 +99,14 @@ class PathFollower:
         self.cross_track_m = 0.0
         self.progress_m = 0.0
         self.target: tuple[float, float] | None = None  # the point aimed at, for displays
+        # the lateral acceleration the speed profile is planned for (line of sight's grip
+        # observer lowers it after a slide; inf: pure pursuit plans for none)
+        self.lateral_accel_limit_m_s2 = math.inf
+
+    @property
+    def slides(self) -> int:
+        """Slides seen on this path (line of sight's grip observer; 0 for pure pursuit)."""
+        return 0
 
     @property
     def finished(self) -> bool:
@@ -191,6 +203,9 @@ FINISH_TOLERANCE_M: Final = 0.05  # the end of a path is reached within this
 INTEGRAL_BAND_M: Final = 0.5  # the cross-track is integrated only this near the line
 INTEGRAL_ANGLE_RAD: Final = 0.2  # the most the integral may turn the line of sight
 MAX_DRIFT_M_S: Final = 0.5  # the observer's sideways drift is bounded by this
+# the reference's turn rate is brought back inside the grip's bound at this rate [1/s]
+TURN_RATE_BOUND_GAIN: Final = 4.0
+MIN_GRIP_SPEED_M_S: Final = 0.1  # below this the grip's turn-rate bound is that at this speed
 
 
 class LineOfSightFollower(PathFollower):
@@ -225,6 +240,14 @@ class LineOfSightFollower(PathFollower):
         self._tangent = floats(profile.eased_tangent_rad)
         self._curvature = floats(profile.eased_curvature_1_m)
         self._speed2 = floats(profile.speed_m_s**2)
+        # the squared speeds of the grip levels below the configured one, as packed
+        # doubles: a float object a value, for each level, would be 30 MB a level on
+        # a 53 km path
+        self._levels = list(grip_levels(cfg)[: 1 + len(profile.slippery_speed_m_s)])
+        self._slippery2: list[array[float]] = [packed(v**2) for v in profile.slippery_speed_m_s]
+        # the level driven's, below the configured one (read only then)
+        self._level_speed2: array[float] = self._slippery2[0] if self._slippery2 else array("d")
+        self._grip = GripObserver(cfg) if cfg.grip_aware else None
         self._ref = HeadingReference(reference)
         self._speed_ref = SpeedReference(reference)
         self._ref_wn2 = reference.heading_wn_rad_s**2
@@ -256,6 +279,36 @@ class LineOfSightFollower(PathFollower):
         self.curvature_1_m = 0.0
         self.desired_heading_rad = 0.0
         self.lookahead_m = self.cfg.lookahead_min_m
+        self._set_level(0)
+        if self._grip is not None:
+            self._grip.reset()
+
+    def _set_level(self, level: int) -> None:
+        self._level = level
+        if level:
+            self._level_speed2 = self._slippery2[level - 1]
+        self.lateral_accel_limit_m_s2 = self._levels[level]
+        # below the configured level the turn rate asked is bounded to what that level's
+        # profile drives (V^2 kappa at most the level, so V kappa at most level / V)
+        self._turn_bound_m_s2 = self._levels[level] if level else math.inf
+
+    @property
+    def slides(self) -> int:
+        return 0 if self._grip is None else self._grip.slides
+
+    def _observe_grip(self, state: VehicleState, dt_s: float) -> None:
+        """The grip observer's tick, and the profile of the grip it plans for."""
+        grip = self._grip
+        if grip is None:
+            return
+        error = wrap_angle(self._ref.heading_rad - state.heading_rad)
+        planned = grip.update(state.speed_m_s, state.yaw_rate_rad_s, error, dt_s)
+        levels = self._levels
+        level = 0
+        while level < len(levels) - 1 and levels[level] > planned:
+            level += 1
+        if level != self._level:
+            self._set_level(level)
 
     def follow(self, state: VehicleState, dt_s: float) -> Command:
         seg, frac, cross = self._closest(state.north_m, state.east_m)
@@ -272,6 +325,7 @@ class LineOfSightFollower(PathFollower):
             self._started = True
         else:
             self._observe(cross, self.progress_m, speed, dt_s)
+            self._observe_grip(state, dt_s)
         seg_here = self._segment_at(self._along)
         speed_command = self._profile_speed(self._along, dt_s)
         heading = self._heading_command(seg_here, dt_s)
@@ -359,7 +413,11 @@ class LineOfSightFollower(PathFollower):
         seg = self._segment_at(distance_m)
         length = cum[seg + 1] - cum[seg]
         frac = min(max((distance_m - cum[seg]) / length, 0.0), 1.0) if length > 0.0 else 0.0
-        v0, v1 = self._speed2[seg], self._speed2[seg + 1]
+        if self._level:
+            table = self._level_speed2
+            v0, v1 = table[seg], table[seg + 1]
+        else:
+            v0, v1 = self._speed2[seg], self._speed2[seg + 1]
         return math.sqrt(max(v0 + frac * (v1 - v0), 0.0))
 
     def _heading_command(self, seg: int, dt_s: float) -> float:
@@ -417,6 +475,13 @@ class LineOfSightFollower(PathFollower):
         )
         limit = self._turn_accel_limit
         accel = -limit if accel < -limit else limit if accel > limit else accel
+        lateral = self._turn_bound_m_s2
+        if lateral < math.inf:
+            # no turn rate the planned grip does not give at this speed (V r = lateral)
+            most = lateral / (v if v > MIN_GRIP_SPEED_M_S else MIN_GRIP_SPEED_M_S)
+            low = (-most - rate) * TURN_RATE_BOUND_GAIN
+            high = (most - rate) * TURN_RATE_BOUND_GAIN
+            accel = low if accel < low else high if accel > high else accel
         offset = (accel + self._ref_two_zeta_wn * rate) / self._ref_wn2
         offset = (
             -MAX_COMMAND_OFFSET_RAD

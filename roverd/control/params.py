@@ -213,6 +213,17 @@ class GuidanceConfig(_Frozen):
     # (0: none); it removes a steady offset from a rover that drifts sideways
     cross_track_integral_s: NonNegative = 4.0
     lateral_accel_limit_m_s2: Positive = 1.0
+    # the turn rate the profile keeps in hand at any speed: at most lateral / this
+    turn_reserve_rad_s: Positive = 0.15
+    # the grip observer (docs/guidance.md, slides): a heading error of at least
+    # slide_heading_error_rad for slide_s is a slide; the profile then plans for
+    # grip_margin of the lateral acceleration the rover reached, and that figure
+    # doubles every grip_recovery_s without a slide until the configured limit is back
+    grip_aware: bool = True
+    slide_heading_error_rad: Annotated[float, Field(gt=0.0, le=1.0)] = 0.08
+    slide_s: Positive = 0.5
+    grip_margin: Annotated[float, Field(gt=0.0, le=1.0)] = 0.5
+    grip_recovery_s: Positive = 60.0
     accel_limit_m_s2: Positive = 0.5
     decel_limit_m_s2: Positive = 0.5
     max_speed_m_s: Annotated[float, Field(gt=0.0, le=6.0)] = 3.0

@@ -20,6 +20,7 @@ path was prepared), and floats are not tracked.
 from __future__ import annotations
 
 import math
+from array import array
 from dataclasses import dataclass
 from typing import Final
 
@@ -37,6 +38,14 @@ def floats(values: FloatArray) -> list[float]:
     out: list[float] = []
     for start in range(0, len(values), CHUNK):
         out.extend(values[start : start + CHUNK].tolist())
+    return out
+
+
+def packed(values: FloatArray) -> array[float]:
+    """A 1-D array as packed doubles (``array("d")``), without a Python float made for
+    each value: a table read a value or two a tick, kept compact."""
+    out = array("d")
+    out.frombytes(np.ascontiguousarray(values, dtype=np.float64).tobytes())
     return out
 
 
@@ -187,6 +196,10 @@ CURVATURE_WINDOW_M: Final = 1.0
 # The share of the reference's turn-rate limit a corner's speed may ask (V x curvature):
 # the rest is left to the cross-track correction.
 TURN_RATE_SHARE: Final = 0.7
+# The profiles a slippery surface is driven on (grip_levels): a half-octave apart, down to
+# 0.05 m/s^2 (0.005 g; below it a rover that cannot turn is stopped sooner by its operator).
+GRIP_LEVEL_RATIO: Final = 0.5**0.5
+MIN_PLANNED_GRIP_M_S2: Final = 0.05
 
 
 def fillet_corners(path: Path, radius_m: float) -> Path:
@@ -285,6 +298,9 @@ class PathProfile:
     # and the tangent that turns at that curvature, per vertex and per segment
     eased_tangent_rad: FloatArray
     eased_curvature_1_m: FloatArray
+    # the speed profile for each lateral acceleration of grip_levels but the first (the
+    # guidance's grip observer moves down to them when the tyres slide); empty without it
+    slippery_speed_m_s: tuple[FloatArray, ...] = ()
 
 
 def path_profile(path: Path, cfg: GuidanceConfig, turn_rate_limit_rad_s: float) -> PathProfile:
@@ -305,13 +321,62 @@ def path_profile(path: Path, cfg: GuidanceConfig, turn_rate_limit_rad_s: float) 
     signed = _window_mean(cum, curvature, CURVATURE_WINDOW_M, absolute=False)
     eased_curvature = (signed[:-1] + signed[1:]) / 2.0
     eased_tangent = tangent[0] + np.concatenate([[0.0], np.cumsum(eased_curvature * lengths)])
-    limit = np.concatenate(
+    base = np.concatenate(
         [[path.speeds_m_s[0]], np.minimum(path.speeds_m_s[:-1], path.speeds_m_s[1:]), [0.0]]
     )
-    limit = np.minimum(limit, cfg.max_speed_m_s)
+    base = np.minimum(base, cfg.max_speed_m_s)
     bend = np.maximum(smoothed, 1e-9)
-    limit = np.minimum(limit, np.sqrt(cfg.lateral_accel_limit_m_s2 / bend))
-    limit = np.minimum(limit, TURN_RATE_SHARE * turn_rate_limit_rad_s / bend)
+    base = np.minimum(base, TURN_RATE_SHARE * turn_rate_limit_rad_s / bend)
+
+    def limit_at(lateral_m_s2: float) -> FloatArray:
+        limit: FloatArray = np.minimum(base, np.sqrt(lateral_m_s2 / bend))
+        # the turn rate kept in hand for corrections at any speed (V r = lateral)
+        return np.minimum(limit, lateral_m_s2 / cfg.turn_reserve_rad_s)
+
+    speed = _accelerate_and_brake(limit_at(cfg.lateral_accel_limit_m_s2), lengths, cfg)
+    slippery = (
+        tuple(_scan_accelerate_and_brake(limit_at(a), cum, cfg) for a in grip_levels(cfg)[1:])
+        if cfg.grip_aware
+        else ()
+    )
+    return PathProfile(
+        cum, tangent, curvature, smoothed, speed, eased_tangent, eased_curvature, slippery
+    )
+
+
+def _scan_accelerate_and_brake(
+    limit: FloatArray, cum: FloatArray, cfg: GuidanceConfig
+) -> FloatArray:
+    """:func:`_accelerate_and_brake` as two scans, without a Python loop (to rounding).
+
+    In squares the braking pass is ``w_i = min(L_i^2, w_(i+1) + 2 d l_i)``, unrolled
+    ``w_i = min over j >= i of (L_j^2 + 2 d s_j) - 2 d s_i`` with ``s`` the distance
+    along the path: a running minimum from the end. The accelerating pass is the same
+    from the start. A grip level's profile is worked out so, for each level, at every
+    upload: a 53 km path has 212,000 vertices.
+    """
+    brake, accel = 2.0 * cfg.decel_limit_m_s2 * cum, 2.0 * cfg.accel_limit_m_s2 * cum
+    w = np.minimum.accumulate((limit**2 + brake)[::-1])[::-1] - brake
+    w = np.minimum.accumulate(w - accel) + accel
+    speed: FloatArray = np.sqrt(np.maximum(w, 0.0))
+    return speed
+
+
+def grip_levels(cfg: GuidanceConfig) -> tuple[float, ...]:
+    """The lateral accelerations a profile is worked out for: the configured limit and
+    each half-octave below it down to :data:`MIN_PLANNED_GRIP_M_S2`; the guidance drives
+    the highest that is at most what its grip observer plans for."""
+    levels = [cfg.lateral_accel_limit_m_s2]
+    while levels[-1] * GRIP_LEVEL_RATIO >= MIN_PLANNED_GRIP_M_S2:
+        levels.append(levels[-1] * GRIP_LEVEL_RATIO)
+    return tuple(levels)
+
+
+def _accelerate_and_brake(
+    limit: FloatArray, lengths: FloatArray, cfg: GuidanceConfig
+) -> FloatArray:
+    """The fastest profile under ``limit`` that brakes into what follows and accelerates
+    out of what went before within the deceleration and acceleration limits."""
     speed = limit.copy()
     for i in range(len(speed) - 2, -1, -1):  # brake into what follows
         speed[i] = min(
@@ -321,7 +386,7 @@ def path_profile(path: Path, cfg: GuidanceConfig, turn_rate_limit_rad_s: float) 
         speed[i] = min(
             speed[i], math.sqrt(speed[i - 1] ** 2 + 2.0 * cfg.accel_limit_m_s2 * lengths[i - 1])
         )
-    return PathProfile(cum, tangent, curvature, smoothed, speed, eased_tangent, eased_curvature)
+    return speed
 
 
 def _window_mean(

@@ -556,6 +556,7 @@ def run_scenario(
     plant_values, step_plant = plant.values, plant.step
     advance_speed, advance_heading = yard_speed.advance, yard_heading.advance
     apply_faults = faults.apply if faults.scheduled else None
+    lowest_lateral = math.inf  # the lowest lateral acceleration the profile planned for
     wall0 = time.perf_counter()
     for k in range(n):
         t = k * dt
@@ -579,6 +580,8 @@ def run_scenario(
             if follower is not None:
                 cmd = follower.follow(meas, dt)
                 cross_track, progress = follower.cross_track_m, follower.progress_m
+                planned = follower.lateral_accel_limit_m_s2
+                lowest_lateral = planned if planned < lowest_lateral else lowest_lateral
                 if path_complete(follower.finished, meas.speed_m_s):
                     holding = True  # as the daemon: this tick still PATH, HOLD from the next
                     hold.enter(meas.heading_rad)
@@ -620,6 +623,9 @@ def run_scenario(
     metrics = compute_metrics(tr, follower is not None, window_s)
     if follower is not None:
         metrics.update(path_metrics(tr, follower.path, scenario.guidance_for(rover)))
+        metrics["slides"] = follower.slides
+        if lowest_lateral < math.inf:  # pure pursuit plans for none
+            metrics["lowest_lateral_accel_m_s2"] = lowest_lateral
     metrics.update(report.metrics(tr, n))
     metrics["realtime_factor"] = scenario.duration_s / wall if wall > 0 else math.inf
     return RunResult(scenario.name, label, tr, metrics)

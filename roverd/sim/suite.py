@@ -36,6 +36,8 @@ KEPT_METRICS = (
     "start_overshoot_m",
     "corner_overshoot_m",
     "speed_sign_reversals",
+    "slides",
+    "lowest_lateral_accel_m_s2",
     "min_speed_m_s",
     "saturation_fraction",
     "throttle_activity",
