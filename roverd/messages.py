@@ -423,6 +423,16 @@ class PathProgress(_Msg):
     ]
     cross_track_m: Annotated[float, _field("distance from the path [m]")]
     finished: Annotated[bool, _field("the end of the path is reached")]
+    slides: Annotated[
+        int, _field("slides seen on this path: the heading held off the reference (guidance)")
+    ] = 0
+    lateral_accel_limit_m_s2: Annotated[
+        float | None,
+        _field(
+            "the lateral acceleration the speed profile plans for [m/s^2]: below the "
+            "configured limit after a slide (null: pure pursuit, which plans for none)"
+        ),
+    ] = None
 
 
 class Telemetry(_Msg):

@@ -148,6 +148,8 @@ def test_mission_progress_advances_through_a_path_run(page: Any) -> None:
     assert all(p["eta_s"] is not None for p, _ in samples)
     text = samples[len(samples) // 2][1]
     assert "segment" in text and "m to go" in text and "ETA" in text and "cross-track" in text
+    # no slide on this path: the line says nothing of grip
+    assert all(p["slides"] == 0 for p, _ in samples) and "slid" not in text
 
 
 def test_a_refused_upload_shows_as_refused(page: Any) -> None:

@@ -20,6 +20,7 @@ import re
 from typing import Any, Literal, Protocol
 
 import orjson
+import structlog
 
 from roverd.codes import Failsafe, failsafe_code
 from roverd.config import RoverConfig
@@ -47,6 +48,8 @@ from roverd.messages import (
     Status,
     Telemetry,
 )
+
+log = structlog.get_logger("roverd")
 
 
 class ReportSource(Protocol):
@@ -113,6 +116,7 @@ class Reporter:
         self.log = LogFeed(rover)  # the flight log's records
         self._channels = tuple(c.channel for c in rover.cals)
         self._last_mode: Mode | None = None  # the mode of the tick before
+        self._slides = 0  # the follower's slides last told of
         # the daemon sets it once, before the loop starts (roverd.loop.realtime.prepare_process)
         self.process: ProcessStatus | None = None
 
@@ -146,6 +150,11 @@ class Reporter:
                 rover.counters.telemetry_published += 1
             if recorder is not None:
                 self.log.after_tick(snap)
+        follower = rover.follower
+        if follower is not None and follower.slides != self._slides:
+            self._slides = slides = follower.slides
+            if slides:  # 0: a new path
+                run(self._tell_of_slide, (slides, follower.lateral_accel_limit_m_s2))
         # the status (the dearest message) goes out on a tick without telemetry when it can
         if link is not None and ticks % self._status_every == self._status_phase:
             run(self._publish_status, self._status_parts(now_s))
@@ -186,13 +195,22 @@ class Reporter:
             rover.nav.last_raw,
             (
                 (rover.path_id, clock, follower.progress_m, follower.cross_track_m,
-                 follower.finished)
+                 follower.finished, follower.slides, follower.lateral_accel_limit_m_s2)
                 if follower is not None and clock is not None and mode is Mode.PATH
                 else None
             ),
         )  # fmt: skip
 
     # -- the jobs (on the post-tick thread in the daemon) --------------------------------
+
+    @staticmethod
+    def _tell_of_slide(seen: tuple[int, float]) -> None:
+        slides, lateral = seen
+        log.warning(
+            "slide: the heading fell behind its reference; the path is driven slower",
+            slides=slides,
+            lateral_accel_limit_m_s2=round(lateral, 3),
+        )
 
     def _publish_telemetry(self, snap: TickSnapshot) -> None:
         link = self.rover.link
@@ -277,12 +295,12 @@ class Reporter:
         }
 
     def _progress(
-        self, progress: tuple[int, MissionClock, float, float, bool] | None
+        self, progress: tuple[int, MissionClock, float, float, bool, int, float] | None
     ) -> dict[str, Any] | None:
         """Mission progress from the follower's figures (on the post-tick thread)."""
         if progress is None:
             return None
-        path_id, clock, progress_m, cross_track_m, finished = progress
+        path_id, clock, progress_m, cross_track_m, finished, slides, lateral = progress
         segment, to_go_m, eta_s = clock.at(progress_m)
         return {
             "path_id": path_id,
@@ -292,6 +310,8 @@ class Reporter:
             "eta_s": eta_s,
             "cross_track_m": abs(cross_track_m),
             "finished": finished,
+            "slides": slides,
+            "lateral_accel_limit_m_s2": lateral if math.isfinite(lateral) else None,
         }
 
     def pulses_us(self) -> tuple[float, float, float, float]:

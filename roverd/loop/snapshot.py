@@ -57,5 +57,6 @@ class TickSnapshot:
     by_sample: bool
     sample_age_us: float | None  # None: the tick acted on no sample
     nav_raw: bytes
-    # PATH: (path id, its clock, progress [m], cross-track [m], finished); None otherwise
-    path_progress: tuple[int, MissionClock, float, float, bool] | None = None
+    # PATH: (path id, its clock, progress [m], cross-track [m], finished, slides, the
+    # lateral acceleration the profile plans for [m/s^2]); None otherwise
+    path_progress: tuple[int, MissionClock, float, float, bool, int, float] | None = None
