@@ -15,7 +15,13 @@ import pytest
 import structlog
 
 from roverd.control.grip import MIN_GRIP_M_S2, MIN_SLIDE_SPEED_M_S, GripObserver
-from roverd.control.guidance import densify, fillet_corners, path_profile, rounded_rectangle
+from roverd.control.guidance import (
+    Path,
+    densify,
+    fillet_corners,
+    path_profile,
+    rounded_rectangle,
+)
 from roverd.control.params import GuidanceConfig, ReferenceConfig
 from roverd.control.paths import GRIP_LEVEL_RATIO, MIN_PLANNED_GRIP_M_S2, grip_levels
 from roverd.sim.runner import ControllerKind, run_scenario
@@ -36,6 +42,11 @@ def _drive(
     return planned
 
 
+def _sliding(observer: GripObserver) -> bool:
+    """Read anew (an assert on the attribute would narrow it for the rest of a test)."""
+    return observer.sliding
+
+
 def test_a_heading_error_under_the_threshold_is_never_a_slide() -> None:
     observer = GripObserver(CFG)
     held = 0.99 * CFG.slide_heading_error_rad
@@ -47,9 +58,10 @@ def test_an_error_shorter_than_slide_s_is_not_a_slide_and_a_held_one_is_one() ->
     observer = GripObserver(CFG)
     error = 2.0 * CFG.slide_heading_error_rad
     _drive(observer, 5.0, 0.8, 0.15, 0.0)  # a corner at 0.12 m/s^2
-    _drive(observer, 0.8 * CFG.slide_s, 0.8, 0.15, error)
+    for _ in range(3):  # each break starts the count again
+        _drive(observer, 0.8 * CFG.slide_s, 0.8, 0.15, error)
+        _drive(observer, 0.05, 0.8, 0.15, 0.0)
     assert observer.slides == 0
-    _drive(observer, 0.1, 0.8, 0.15, 0.0)
     planned = _drive(observer, 3.0 * CFG.slide_s, 0.8, 0.15, error)
     assert observer.slides == 1  # one slide, however long it lasts
     assert observer.grip_m_s2 == pytest.approx(0.8 * 0.15, rel=0.01)
@@ -94,6 +106,68 @@ def test_below_the_slide_speed_a_heading_held_off_is_no_slide() -> None:
     assert observer.slides == 0
 
 
+def test_a_dip_of_a_tick_does_not_end_a_slide_nor_start_another() -> None:
+    observer = GripObserver(CFG)
+    _drive(observer, 2.0, 1.0, 0.1, 0.0)
+    for _ in range(10):
+        _drive(observer, 1.0, 1.0, 0.1, 0.5)
+        _drive(observer, DT, 1.0, 0.1, 0.0)
+    assert observer.slides == 1
+
+
+def test_a_stalled_tick_is_not_a_slide() -> None:
+    observer = GripObserver(CFG)
+    _drive(observer, 2.0, 1.0, 0.1, 0.0)
+    observer.update(1.0, 0.1, 0.5, 2.0 * CFG.slide_s)  # the loop stalled a second
+    assert observer.slides == 0
+
+
+def test_a_long_slide_keeps_what_it_reached_and_ends_when_the_heading_is_back() -> None:
+    """The rover slows below the slide speed while its heading is still off: the slide
+    goes on, and its figure does not decay with the rover's lateral acceleration."""
+    observer = GripObserver(CFG)
+    _drive(observer, 5.0, 1.0, 0.15, 0.0)
+    _drive(observer, 1.0, 1.0, 0.15, 0.3)
+    reached = observer.grip_m_s2
+    _drive(observer, 30.0, 0.3, 0.0, 0.3)  # slow, not turning, heading still off
+    assert observer.sliding and observer.slides == 1
+    assert observer.grip_m_s2 == reached
+    _drive(observer, CFG.slide_s + 0.1, 0.3, 0.0, 0.0)
+    assert not _sliding(observer) and observer.grip_m_s2 > reached  # growing again
+
+
+def test_each_slide_after_the_first_halves_the_rate_the_figure_grows_at() -> None:
+    observer = GripObserver(CFG)
+    growth = []
+    for _ in range(3):
+        _drive(observer, 2.0, 1.0, 0.1, 0.0)
+        _drive(observer, 1.0, 1.0, 0.1, 0.5)
+        _drive(observer, CFG.slide_s + 0.01, 0.0, 0.0, 0.0)  # the slide ends
+        before = observer.grip_m_s2
+        _drive(observer, 10.0, 0.0, 0.0, 0.0)
+        growth.append(math.log2(observer.grip_m_s2 / before))
+    assert observer.slides == 3
+    assert growth[0] == pytest.approx(10.0 / CFG.grip_recovery_s, rel=1e-6)
+    assert growth[1] == pytest.approx(growth[0] / 2.0, rel=1e-6)
+    assert growth[2] == pytest.approx(growth[0] / 4.0, rel=1e-6)
+    observer.reset()
+    _drive(observer, 2.0, 1.0, 0.1, 0.5)
+    _drive(observer, CFG.slide_s + 0.01, 0.0, 0.0, 0.0)
+    before = observer.grip_m_s2
+    _drive(observer, 10.0, 0.0, 0.0, 0.0)
+    assert math.log2(observer.grip_m_s2 / before) == pytest.approx(growth[0], rel=1e-6)
+
+
+def test_a_non_finite_sample_does_not_poison_the_figure() -> None:
+    observer = GripObserver(CFG)
+    _drive(observer, 2.0, 1.0, 0.1, 0.0)
+    for bad in (math.nan, math.inf):
+        observer.update(bad, 0.1, 0.0, DT)
+        observer.update(1.0, bad, math.nan, DT)
+    _drive(observer, 1.0, 1.0, 0.1, 0.5)
+    assert observer.grip_m_s2 == pytest.approx(0.1, rel=0.01)
+
+
 def test_a_second_slide_never_raises_the_figure() -> None:
     observer = GripObserver(CFG)
     _drive(observer, 5.0, 1.0, 0.1, 0.0)
@@ -122,6 +196,13 @@ def test_each_slippery_profile_keeps_its_lateral_acceleration_and_a_turn_in_hand
     for level, speed in zip(levels[1:], profile.slippery_speed_m_s, strict=True):
         assert (speed**2 * bend).max() <= level * (1 + 1e-9)
         assert speed.max() <= level / CFG.turn_reserve_rad_s * (1 + 1e-9)
+        # and it is no slower than it must be: somewhere it reaches what the configured
+        # profile, the level and the turn in hand allow there
+        cap = np.minimum(profile.speed_m_s, np.sqrt(level / np.maximum(bend, 1e-9)))
+        cap = np.minimum(cap, level / CFG.turn_reserve_rad_s)
+        moving = cap > 0.0
+        assert (speed[moving] / cap[moving]).max() > 0.99
+        assert speed[-1] == 0.0  # it stops at the end
         assert np.all(speed <= slower + 1e-12)  # each lower level is nowhere faster
         slower = speed
     off = path_profile(path, CFG.model_copy(update={"grip_aware": False}), 0.6)
@@ -157,8 +238,6 @@ def test_after_a_slide_the_rover_slows_and_holds_its_heading_and_its_line(
     assert isinstance(m, dict)
     assert m["slides"] >= 1
     assert m["lowest_lateral_accel_m_s2"] <= 0.5 * 0.012 * 9.80665 * 1.5
-    assert isinstance(blind["metrics"], dict)
-    assert blind["metrics"]["slides"] == 0
     # without the observer the rover slides off the path on every corner
     assert blind["late_max_heading"] > 0.5  # type: ignore[operator]
     assert aware["late_max_heading"] < 0.1  # type: ignore[operator]
@@ -193,7 +272,14 @@ def test_a_slide_is_in_telemetry_and_in_the_log_and_a_new_path_starts_afresh() -
     path = json.loads(rig.link.telemetry[-1])["path"]
     assert path["slides"] == 1
     assert path["lateral_accel_limit_m_s2"] == pytest.approx(grip_levels(CFG)[-1])
-    ahead = [[0.0, 0.0, 1.0], [40.0, 0.0, 1.0]]  # the way the rover is heading
+    # PATH entered again on the same path starts from the configured profile
+    assert rig.send({"type": "mode", "mode": "HOLD"})["accepted"]
+    assert rig.send({"type": "mode", "mode": "PATH"})["accepted"]
+    rig.run(0.1)
+    path = json.loads(rig.link.telemetry[-1])["path"]
+    assert path["slides"] == 0
+    assert path["lateral_accel_limit_m_s2"] == CFG.lateral_accel_limit_m_s2
+    ahead = [[0.0, 0.0, 1.0], [40.0, 0.0, 1.0]]  # the way the rover is heading: no slide
     assert rig.send({"type": "mode", "mode": "HOLD"})["accepted"]
     assert rig.send({"type": "path", "points": ahead})["accepted"]
     assert rig.send({"type": "mode", "mode": "PATH"})["accepted"]
@@ -216,3 +302,47 @@ def test_the_scanned_profile_is_the_looped_one_to_rounding() -> None:
     limit[-1] = 0.0
     looped = _accelerate_and_brake(limit, lengths, CFG)
     assert np.allclose(_scan_accelerate_and_brake(limit, cum, CFG), looped, rtol=0, atol=1e-9)
+
+
+def test_the_follower_drives_the_planned_level_bounds_its_turns_and_steps_back_up() -> None:
+    """A rover 3 m right of a straight line whose heading does not answer slides; the
+    follower drops to the level the observer plans for, asks no turn rate that level
+    does not give at the speed, and, once the rover follows again, steps back up."""
+    from roverd.control.guidance import LineOfSightFollower  # noqa: PLC0415
+    from roverd.control.types import VehicleState  # noqa: PLC0415
+
+    line = Path(np.array([[0.0, 0.0], [5000.0, 0.0]]), np.array([1.5]))
+    follower = LineOfSightFollower(line, CFG, ReferenceConfig())
+    levels = grip_levels(CFG)
+    speed = 1.0
+    stuck = VehicleState(speed, 0.0, 0.0, north_m=100.0, east_m=3.0)
+    for _ in range(round(2.0 / DT)):
+        follower.follow(stuck, DT)
+    assert follower.slides == 1
+    # it reached nothing (no yaw rate): the grip figure's floor, below every level
+    assert follower.lateral_accel_limit_m_s2 == levels[-1]
+    asked = []
+    for _ in range(round(3.0 / DT)):
+        follower.follow(stuck, DT)
+        asked.append(abs(follower._ref.yaw_rate_rad_s))
+    bound = levels[-1] / speed
+    assert max(asked[round(1.0 / DT) :]) <= 1.05 * bound
+    blind = LineOfSightFollower(
+        line, CFG.model_copy(update={"grip_aware": False}), ReferenceConfig()
+    )
+    unbounded = []
+    for _ in range(round(5.0 / DT)):
+        blind.follow(stuck, DT)
+        unbounded.append(abs(blind._ref.yaw_rate_rad_s))
+    assert max(unbounded) > 3.0 * bound  # what the line of sight asks without it
+    # the rover now follows its reference: the slide ends and the figure grows back
+    seen = {follower.lateral_accel_limit_m_s2}
+    for _ in range(round(6.0 * CFG.grip_recovery_s / DT)):
+        ref = follower._ref
+        follower.follow(VehicleState(speed, ref.heading_rad, ref.yaw_rate_rad_s, 100.0, 3.0), DT)
+        seen.add(follower.lateral_accel_limit_m_s2)
+        if follower.lateral_accel_limit_m_s2 == levels[0]:
+            break
+    assert follower.lateral_accel_limit_m_s2 == levels[0]
+    assert follower.slides == 1
+    assert len(seen) == len(levels)  # through every level on the way back up

@@ -23,6 +23,7 @@ from __future__ import annotations
 import bisect
 import math
 from array import array
+from dataclasses import replace
 from typing import Final
 
 from roverd.control.grip import GripObserver
@@ -241,10 +242,11 @@ class LineOfSightFollower(PathFollower):
         self._curvature = floats(profile.eased_curvature_1_m)
         self._speed2 = floats(profile.speed_m_s**2)
         # the squared speeds of the grip levels below the configured one, as packed
-        # doubles: a float object a value, for each level, would be 30 MB a level on
-        # a 53 km path
+        # doubles (a float object a value would be 7 MB a level on a 53 km path), and the
+        # profile kept without its numpy copies of them
         self._levels = list(grip_levels(cfg)[: 1 + len(profile.slippery_speed_m_s)])
         self._slippery2: list[array[float]] = [packed(v**2) for v in profile.slippery_speed_m_s]
+        self.profile = replace(profile, slippery_speed_m_s=())
         # the level driven's, below the configured one (read only then)
         self._level_speed2: array[float] = self._slippery2[0] if self._slippery2 else array("d")
         self._grip = GripObserver(cfg) if cfg.grip_aware else None

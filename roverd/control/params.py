@@ -223,7 +223,7 @@ class GuidanceConfig(_Frozen):
     slide_heading_error_rad: Annotated[float, Field(gt=0.0, le=1.0)] = 0.08
     slide_s: Positive = 0.5
     grip_margin: Annotated[float, Field(gt=0.0, le=1.0)] = 0.5
-    grip_recovery_s: Positive = 60.0
+    grip_recovery_s: Positive = 300.0
     accel_limit_m_s2: Positive = 0.5
     decel_limit_m_s2: Positive = 0.5
     max_speed_m_s: Annotated[float, Field(gt=0.0, le=6.0)] = 3.0

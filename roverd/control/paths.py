@@ -196,8 +196,9 @@ CURVATURE_WINDOW_M: Final = 1.0
 # The share of the reference's turn-rate limit a corner's speed may ask (V x curvature):
 # the rest is left to the cross-track correction.
 TURN_RATE_SHARE: Final = 0.7
-# The profiles a slippery surface is driven on (grip_levels): a half-octave apart, down to
-# 0.05 m/s^2 (0.005 g; below it a rover that cannot turn is stopped sooner by its operator).
+# The profiles a slippery surface is driven on (grip_levels): a half-octave apart, the
+# lowest at least 0.05 m/s^2 (0.005 g; 0.0625 from the configured 1 m/s^2): a rover on
+# ground that gives less has to be stopped by its operator.
 GRIP_LEVEL_RATIO: Final = 0.5**0.5
 MIN_PLANNED_GRIP_M_S2: Final = 0.05
 
@@ -353,7 +354,7 @@ def _scan_accelerate_and_brake(
     ``w_i = min over j >= i of (L_j^2 + 2 d s_j) - 2 d s_i`` with ``s`` the distance
     along the path: a running minimum from the end. The accelerating pass is the same
     from the start. A grip level's profile is worked out so, for each level, at every
-    upload: a 53 km path has 212,000 vertices.
+    upload: a 53 km path has 218,000 vertices.
     """
     brake, accel = 2.0 * cfg.decel_limit_m_s2 * cum, 2.0 * cfg.accel_limit_m_s2 * cum
     w = np.minimum.accumulate((limit**2 + brake)[::-1])[::-1] - brake

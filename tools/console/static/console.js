@@ -259,7 +259,7 @@ function missionState() {
     const eta = g.eta_s == null ? "no ETA (a waypoint speed of 0 ahead)" : `ETA ${fmt(g.eta_s, 0)} s`;
     // after a slide the guidance drives a slower profile: say so, and that the ETA does not know
     const slid = g.slides ? `; slid ${g.slides} time${g.slides > 1 ? "s" : ""}, driven for ` +
-      `${fmt(g.lateral_accel_limit_m_s2, 2)} m/s² of grip (the ETA assumes full grip)` : "";
+      `${fmt(g.lateral_accel_limit_m_s2, 2)} m/s² of lateral acceleration (the ETA assumes the configured profile)` : "";
     return ["running", `running path ${g.path_id}: segment ${g.segment + 1} of ${n}, ` +
       `${fmt(g.to_go_m, 1)} m to go, ${eta}, cross-track ${fmt(g.cross_track_m, 2)} m${slid}`];
   }
