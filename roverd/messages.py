@@ -419,12 +419,19 @@ class PathProgress(_Msg):
     to_go_m: Annotated[float, _field("distance along the path still to go [m]")]
     eta_s: Annotated[
         float | None,
-        _field("time to the end at the waypoints' speeds [s] (null: a speed of 0 ahead)"),
+        _field(
+            "time to the end at the configured speed profile (pure pursuit: the waypoints' "
+            "speeds) [s]; after a slide the rover is slower (null: a speed of 0 ahead)"
+        ),
     ]
     cross_track_m: Annotated[float, _field("distance from the path [m]")]
     finished: Annotated[bool, _field("the end of the path is reached")]
     slides: Annotated[
-        int, _field("slides seen on this path: the heading held off the reference (guidance)")
+        int,
+        _field(
+            "slides seen since PATH was entered (the heading held off the guidance's "
+            "reference); PATH entered again starts from 0 and the configured profile"
+        ),
     ] = 0
     lateral_accel_limit_m_s2: Annotated[
         float | None,
