@@ -346,3 +346,30 @@ def test_the_follower_drives_the_planned_level_bounds_its_turns_and_steps_back_u
     assert follower.lateral_accel_limit_m_s2 == levels[0]
     assert follower.slides == 1
     assert len(seen) == len(levels)  # through every level on the way back up
+
+
+def test_the_log_tells_of_the_profile_stepping_back_up_as_the_grip_comes_back() -> None:
+    rig = Rig(guidance={"grip_recovery_s": 1.0})  # a doubling a second: quick to see
+    rig.nav.set(v_north_m_s=1.0)
+    rig.run(2.0)
+    assert rig.send({"type": "arm"})["accepted"]
+    aside = [[0.0, 0.0, 1.0], [40.0 * math.cos(0.4), 40.0 * math.sin(0.4), 1.0]]
+    assert rig.send({"type": "path", "points": aside})["accepted"]
+    with structlog.testing.capture_logs() as logs:
+        assert rig.send({"type": "mode", "mode": "PATH"})["accepted"]
+        rig.time_to(lambda: rig.rover.follower is not None and rig.rover.follower.slides, 5.0)
+        heading = 0.0
+        while heading < 0.4:  # the rover turns onto the path, its yaw rate explaining it
+            heading = min(heading + 0.2 * DT, 0.4)
+            rig.nav.set(heading_rad=heading, yaw_rate_rad_s=0.2)
+            rig.run(DT)
+        rig.nav.set(yaw_rate_rad_s=0.0)
+        rig.run(15.0)
+    assert rig.rover.mode.value == "PATH"
+    follower = rig.rover.follower
+    assert follower is not None and follower.slides == 1
+    assert follower.lateral_accel_limit_m_s2 == CFG.lateral_accel_limit_m_s2
+    steps = [e for e in logs if e["event"].startswith("grip: the path's speed profile")]
+    told = [e["lateral_accel_limit_m_s2"] for e in steps]
+    assert len(told) == len(grip_levels(CFG)) - 1  # each level on the way up, once
+    assert told == sorted(told) and told[-1] == CFG.lateral_accel_limit_m_s2

@@ -117,6 +117,7 @@ class Reporter:
         self._channels = tuple(c.channel for c in rover.cals)
         self._last_mode: Mode | None = None  # the mode of the tick before
         self._slides = 0  # the follower's slides last told of
+        self._lateral = math.inf  # and the lateral acceleration its profile was planned for
         # the daemon sets it once, before the loop starts (roverd.loop.realtime.prepare_process)
         self.process: ProcessStatus | None = None
 
@@ -151,10 +152,14 @@ class Reporter:
             if recorder is not None:
                 self.log.after_tick(snap)
         follower = rover.follower
-        if follower is not None and follower.slides != self._slides:
-            self._slides = slides = follower.slides
-            if slides:  # 0: a new path
-                run(self._tell_of_slide, (slides, follower.lateral_accel_limit_m_s2))
+        if follower is not None:
+            slides, lateral = follower.slides, follower.lateral_accel_limit_m_s2
+            if slides != self._slides or lateral != self._lateral:
+                # a slide (0 slides: a new path or PATH entered again, told of by its mode),
+                # or the profile stepping back up as the grip figure grows
+                if slides > self._slides or (slides and lateral > self._lateral):
+                    run(self._tell_of_grip, (slides > self._slides, slides, lateral))
+                self._slides, self._lateral = slides, lateral
         # the status (the dearest message) goes out on a tick without telemetry when it can
         if link is not None and ticks % self._status_every == self._status_phase:
             run(self._publish_status, self._status_parts(now_s))
@@ -204,13 +209,20 @@ class Reporter:
     # -- the jobs (on the post-tick thread in the daemon) --------------------------------
 
     @staticmethod
-    def _tell_of_slide(seen: tuple[int, float]) -> None:
-        slides, lateral = seen
-        log.warning(
-            "slide: the heading fell behind its reference; the path is driven slower",
-            slides=slides,
-            lateral_accel_limit_m_s2=round(lateral, 3),
-        )
+    def _tell_of_grip(seen: tuple[bool, int, float]) -> None:
+        slid, slides, lateral = seen
+        if slid:
+            log.warning(
+                "slide: the heading fell behind its reference; the path is driven slower",
+                slides=slides,
+                lateral_accel_limit_m_s2=round(lateral, 3),
+            )
+        else:
+            log.info(
+                "grip: the path's speed profile steps back up",
+                slides=slides,
+                lateral_accel_limit_m_s2=round(lateral, 3),
+            )
 
     def _publish_telemetry(self, snap: TickSnapshot) -> None:
         link = self.rover.link
