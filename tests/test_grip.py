@@ -252,19 +252,28 @@ def test_on_grippy_ground_no_slide_is_seen_and_the_profile_is_the_configured_one
         assert run.metrics["lowest_lateral_accel_m_s2"] == CFG.lateral_accel_limit_m_s2
 
 
-def test_a_slide_is_in_telemetry_and_in_the_log_and_a_new_path_starts_afresh() -> None:
-    """A rover whose heading does not follow (the rig's navigation holds it, at 1 m/s)
-    slides: the operator sees it in the telemetry's path and in the log."""
-    rig = Rig()
+def _armed_beside_a_path(rig: Rig) -> None:
+    """The rig's rover at 1 m/s north, armed, with a path 0.4 rad to its right uploaded:
+    its heading does not follow (the rig's navigation holds it), so PATH slides."""
     # moving before arming: a 1 m/s step in one sample is implausible (roverd.loop.navcheck)
     rig.nav.set(v_north_m_s=1.0)
     rig.run(2.0)
     assert rig.send({"type": "arm"})["accepted"]
     aside = [[0.0, 0.0, 1.0], [40.0 * math.cos(0.4), 40.0 * math.sin(0.4), 1.0]]
-    assert rig.send({"type": "path", "points": aside})["accepted"]  # 0.4 rad to turn
+    assert rig.send({"type": "path", "points": aside})["accepted"]
+
+
+def _enter_path_until_a_slide(rig: Rig) -> None:
+    assert rig.send({"type": "mode", "mode": "PATH"})["accepted"]
+    rig.time_to(lambda: rig.rover.follower is not None and rig.rover.follower.slides, 5.0)
+
+
+def test_a_slide_is_in_telemetry_and_in_the_log_and_a_new_path_starts_afresh() -> None:
+    """The operator sees a slide in the telemetry's path and in the log."""
+    rig = Rig()
+    _armed_beside_a_path(rig)
     with structlog.testing.capture_logs() as logs:
-        assert rig.send({"type": "mode", "mode": "PATH"})["accepted"]
-        rig.time_to(lambda: rig.rover.follower is not None and rig.rover.follower.slides, 5.0)
+        _enter_path_until_a_slide(rig)
         rig.run(0.2)
     told = [entry for entry in logs if entry["event"].startswith("slide")]
     assert len(told) == 1 and told[0]["slides"] == 1
@@ -350,14 +359,9 @@ def test_the_follower_drives_the_planned_level_bounds_its_turns_and_steps_back_u
 
 def test_the_log_tells_of_the_profile_stepping_back_up_as_the_grip_comes_back() -> None:
     rig = Rig(guidance={"grip_recovery_s": 1.0})  # a doubling a second: quick to see
-    rig.nav.set(v_north_m_s=1.0)
-    rig.run(2.0)
-    assert rig.send({"type": "arm"})["accepted"]
-    aside = [[0.0, 0.0, 1.0], [40.0 * math.cos(0.4), 40.0 * math.sin(0.4), 1.0]]
-    assert rig.send({"type": "path", "points": aside})["accepted"]
+    _armed_beside_a_path(rig)
     with structlog.testing.capture_logs() as logs:
-        assert rig.send({"type": "mode", "mode": "PATH"})["accepted"]
-        rig.time_to(lambda: rig.rover.follower is not None and rig.rover.follower.slides, 5.0)
+        _enter_path_until_a_slide(rig)
         heading = 0.0
         while heading < 0.4:  # the rover turns onto the path, its yaw rate explaining it
             heading = min(heading + 0.2 * DT, 0.4)

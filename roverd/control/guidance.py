@@ -237,7 +237,6 @@ class LineOfSightFollower(PathFollower):
         self.cfg = cfg
         if profile is None:
             profile = path_profile(driven, cfg, reference.turn_rate_limit_rad_s)
-        self.profile = profile
         self._tangent = floats(profile.eased_tangent_rad)
         self._curvature = floats(profile.eased_curvature_1_m)
         self._speed2 = floats(profile.speed_m_s**2)
@@ -290,9 +289,6 @@ class LineOfSightFollower(PathFollower):
         if level:
             self._level_speed2 = self._slippery2[level - 1]
         self.lateral_accel_limit_m_s2 = self._levels[level]
-        # below the configured level the turn rate asked is bounded to what that level's
-        # profile drives (V^2 kappa at most the level, so V kappa at most level / V)
-        self._turn_bound_m_s2 = self._levels[level] if level else math.inf
 
     @property
     def slides(self) -> int:
@@ -477,10 +473,11 @@ class LineOfSightFollower(PathFollower):
         )
         limit = self._turn_accel_limit
         accel = -limit if accel < -limit else limit if accel > limit else accel
-        lateral = self._turn_bound_m_s2
-        if lateral < math.inf:
-            # no turn rate the planned grip does not give at this speed (V r = lateral)
-            most = lateral / (v if v > MIN_GRIP_SPEED_M_S else MIN_GRIP_SPEED_M_S)
+        if self._level:
+            # below the configured level no turn rate that level's profile does not give
+            # at this speed (V^2 kappa at most the level, so V r at most the level)
+            slow = v if v > MIN_GRIP_SPEED_M_S else MIN_GRIP_SPEED_M_S
+            most = self.lateral_accel_limit_m_s2 / slow
             low = (-most - rate) * TURN_RATE_BOUND_GAIN
             high = (most - rate) * TURN_RATE_BOUND_GAIN
             accel = low if accel < low else high if accel > high else accel
