@@ -460,9 +460,14 @@ class Telemetry(_Msg):
     speed_ref_m_s: Annotated[float, _field("speed reference model output [m/s]")]
     heading_ref_rad: Annotated[float, _field("heading reference model output [rad]")]
     yaw_rate_ref_rad_s: Annotated[float, _field("yaw-rate reference [rad/s]")]
-    nn_speed_m_s2: Annotated[float, _field("adaptive element, speed channel [m/s^2]")]
+    nn_speed_m_s2: Annotated[
+        float,
+        _field("adaptive element, speed channel [m/s^2]; 0 unless adaptation.speed_network"),
+    ]
     nn_yaw_rad_s2: Annotated[float, _field("adaptive element, yaw channel [rad/s^2]")]
-    weight_norm_speed: Annotated[float, _field("norm of the speed network's weights [1]")]
+    weight_norm_speed: Annotated[
+        float, _field("norm of the speed network's weights [1]; 0 unless adaptation.speed_network")
+    ]
     weight_norm_yaw: Annotated[float, _field("norm of the yaw network's weights [1]")]
     throttle: Annotated[FrontRear, _field("throttle written [1], -1 .. 1: [front, rear]")]
     steer_rad: Annotated[FrontRear, _field("road-wheel angle [rad], + right: [front, rear]")]
@@ -592,7 +597,14 @@ class Status(_Msg):
     failsafe_codes: FailsafeCodes = []
     held_after: HeldAfter = []
     last_transition: Annotated[str, _field("the last mode change and why")]
-    adaptation: Annotated[dict[str, Any], _field("adaptation state: enabled, fault, weight norms")]
+    adaptation: Annotated[
+        dict[str, Any],
+        _field(
+            "adaptation state: enabled, fault, controller_active, fallback_reason, fallbacks,"
+            " weight norms, steering_delay_s (the steering's transport delay the yaw"
+            " estimate found and allows for, 0: none) [s]"
+        ),
+    ]
     nav420: Annotated[
         dict[str, Any], _field("NAV420 link health (a value of null in it: none yet)")
     ]

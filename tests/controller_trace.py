@@ -142,7 +142,11 @@ def _faults(k: int, u: list[float]) -> list[float]:
 
 
 def config(overrides: dict[str, Any]) -> ControllerConfig:
-    return ControllerConfig.model_validate(deep_merge(ControllerConfig().model_dump(), overrides))
+    # the recorded law has the speed channel's network on (off by default), so that its
+    # arithmetic is pinned too, and the learning rates it was recorded with
+    recorded = {"speed_network": True, "gamma_speed": 0.61, "gamma_yaw": 0.893}
+    base = deep_merge(ControllerConfig().model_dump(), {"adaptation": recorded})
+    return ControllerConfig.model_validate(deep_merge(base, overrides))
 
 
 def _estimates(ctrl: AdaptiveController) -> list[float]:

@@ -2,15 +2,20 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from roverd.control.adaptive import AdaptiveController
+from roverd.control.params import AdaptationConfig
 from roverd.control.rbf import AdaptiveChannel, RbfBasis
 from roverd.control.types import Command, VehicleState
-from roverd.sim.runner import ControllerKind, run_scenario
+from roverd.sim.runner import ControllerKind, Trace, run_scenario
+from roverd.sim.scenario import load_scenario
 
 from .helpers import NOISELESS, controller_config, heading_steps_scenario, speed_steps_scenario
 
+ROOT = Path(__file__).resolve().parent.parent
 HALF_STEERING = [
     {"kind": "scale", "channel": "steer_front", "value": 0.5},
     {"kind": "scale", "channel": "steer_rear", "value": 0.5},
@@ -22,6 +27,8 @@ NO_BOUND = {
         "output_limit_speed_m_s2": 1e9,
     }
 }
+# the speed channel's network is off by default (params.AdaptationConfig.speed_network)
+SPEED_NETWORK_NO_BOUND = {"adaptation": {**NO_BOUND["adaptation"], "speed_network": True}}
 
 
 def test_derived_sign_learns_a_halved_steering_gain() -> None:
@@ -53,7 +60,7 @@ def test_flipped_sign_diverges_on_the_yaw_channel() -> None:
 
 def test_flipped_sign_diverges_on_the_speed_channel() -> None:
     plant = {"kind": "lowfi", "params": {"Kdv": 0.2}}
-    scenario = speed_steps_scenario(duration_s=60.0, plant=plant, controller=NO_BOUND)
+    scenario = speed_steps_scenario(duration_s=60.0, plant=plant, controller=SPEED_NETWORK_NO_BOUND)
     cfg = scenario.controller_config()
     derived = run_scenario(scenario, controller=AdaptiveController(cfg)).metrics
     flipped = run_scenario(
@@ -89,12 +96,14 @@ def test_hedging_prevents_weight_windup_while_saturated() -> None:
     """A speed the throttle cannot reach: hedged weights stay small, unhedged ones wind up."""
     plant = {"kind": "lowfi"}
     # 3.0 m/s needs throttle 1.0 on the model; the limit is 0.5
-    base = {"actuators": {"throttle_limit": 0.5}}
+    base = {"actuators": {"throttle_limit": 0.5}, "adaptation": {"speed_network": True}}
     scenario = speed_steps_scenario(
         duration_s=40.0, plant=plant, speeds=(3.0,), controller=base, sensor=NOISELESS
     )
     hedged = run_scenario(scenario, ControllerKind.ADAPTIVE)
-    unhedged_cfg = controller_config({**base, "adaptation": {"hedging": False}})
+    unhedged_cfg = controller_config(
+        {**base, "adaptation": {"speed_network": True, "hedging": False}}
+    )
     unhedged_ctrl = AdaptiveController(unhedged_cfg)
     unhedged = run_scenario(scenario, controller=unhedged_ctrl)
     assert hedged.metrics["saturation_fraction"] > 0.9  # it really was saturated
@@ -118,3 +127,29 @@ def test_adaptation_fault_falls_back_and_keeps_weights() -> None:
     ctrl.reset_adaptation()
     assert ctrl.adapting
     assert all(w == 0.0 for w in ctrl.nn_yaw.weights)
+
+
+def _speed_error_rms(trace: Trace, start_s: float, end_s: float) -> float:
+    window = trace.tracking & (trace.t_s >= start_s) & (trace.t_s < end_s)
+    return float(np.sqrt(np.mean(trace.speed_error_m_s()[window] ** 2)))
+
+
+def test_the_speed_network_is_off_by_default_and_would_overshoot_a_friction_step() -> None:
+    """Beside the plant estimate, a speed network learns the estimate's lag and then
+    overshoots with it (docs/controller.md, "The speed network")."""
+    path = ROOT / "config" / "scenarios" / "suite" / "friction-rising-nonlinear.toml"
+    scenario = load_scenario(path).model_copy(update={"duration_s": 70.0})
+    assert not AdaptationConfig().speed_network
+    default = run_scenario(scenario, ControllerKind.ADAPTIVE)
+    assert float(np.max(default.trace.weight_norm_speed)) == 0.0
+    cfg = scenario.controller_config()
+    on = cfg.model_copy(
+        update={"adaptation": cfg.adaptation.model_copy(update={"speed_network": True})}
+    )
+    with_network = run_scenario(scenario, controller=AdaptiveController(on))
+    assert float(np.max(with_network.trace.weight_norm_speed)) > 0.01  # it did learn
+    # the friction steps at 50 s: 1-3 s after it the network's overshoot
+    assert _speed_error_rms(default.trace, 51.0, 53.0) < 0.5 * _speed_error_rms(
+        with_network.trace, 51.0, 53.0
+    )
+    assert default.metrics["rms_speed_error_m_s"] < with_network.metrics["rms_speed_error_m_s"]

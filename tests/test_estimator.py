@@ -8,30 +8,38 @@ low-fidelity plant where a fault must be recovered and a broken variant
 
 from __future__ import annotations
 
+import collections
 import math
 import random
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from roverd.control.adaptive import AdaptiveController, disturbance_bandwidth
-from roverd.control.estimator import EffectivenessEstimator, GyroBiasObserver
+from roverd.control.estimator import DelaySearch, EffectivenessEstimator, GyroBiasObserver
 from roverd.control.mathutil import wrap_angle
 from roverd.control.params import AdaptationConfig
 from roverd.sim.runner import ControllerKind, RunResult, run_scenario
+from roverd.sim.scenario import load_scenario
 
 from .helpers import heading_steps_scenario, speed_steps_scenario
 
 DT = 0.01
+SUITE = Path(__file__).resolve().parent.parent / "config" / "scenarios" / "suite"
 
 
 def _estimator(
-    sign: float = 1.0, learn_damping: bool = True, reference_noise: float = 0.0
+    sign: float = 1.0,
+    learn_damping: bool = True,
+    reference_noise: float = 0.0,
+    disturbance_bandwidth_rad_s: float = 8.0,
+    max_delay_s: float = 0.0,
 ) -> EffectivenessEstimator:
     return EffectivenessEstimator(
         filter_tau_s=0.2,
         gain_bandwidth_rad_s=0.3,
-        disturbance_bandwidth_rad_s=8.0,
+        disturbance_bandwidth_rad_s=disturbance_bandwidth_rad_s,
         noise_density=1e-4,
         b_bounds=(0.2, 5.0),
         d_limit=3.0,
@@ -40,6 +48,7 @@ def _estimator(
         learn_damping=learn_damping,
         reference_noise=reference_noise,
         max_filter_tau_s=2.0,
+        max_delay_s=max_delay_s,
     )
 
 
@@ -302,3 +311,111 @@ def test_the_disturbance_bandwidth_is_at_most_the_channel_s_net_feedback_gain() 
     assert disturbance_bandwidth(ad, 2.67, 0.35) == pytest.approx(2.32)  # and its yaw
     assert disturbance_bandwidth(ad, 77.5, 39.0) == 8.0  # a crisp rover's yaw: the configured
     assert disturbance_bandwidth(ad, 0.3, 0.35) == 8.0  # no net gain to bound it by
+
+
+def _delay_estimator(max_delay_s: float) -> EffectivenessEstimator:
+    """A yaw channel's: the damping's scale held, ``d`` at the paper rover's 2 rad/s."""
+    return _estimator(learn_damping=False, disturbance_bandwidth_rad_s=2.0, max_delay_s=max_delay_s)
+
+
+def _drive_delayed(est: EffectivenessEstimator, b: float, delay_ticks: int) -> None:
+    """The Euler plant ``x' = b g - c``, ``g`` arriving ``delay_ticks`` late, in the
+    estimator's own loop (as :func:`_drive`), with a little measurement noise."""
+    rng = random.Random(5)
+    x, late = 0.0, collections.deque([0.0] * delay_ticks)
+    for i in range(12000):
+        t = i * DT
+        est.observe(x + 0.002 * rng.gauss(0.0, 1.0), DT, learn=True)
+        c = 0.8 * x
+        g = est.control_term_for(0.6 * math.sin(0.7 * t) + 0.3 * math.sin(2.3 * t), c)
+        est.applied(g, c)
+        late.append(g)
+        x += DT * (b * late.popleft() - c)
+
+
+@pytest.mark.parametrize("delay_ticks", [10, 20, 29])
+def test_the_delay_search_finds_a_transport_delay_and_learns_b_with_it(delay_ticks: int) -> None:
+    """It finds a delay, short of the truth: the disturbance term, fitted with the delay in
+    use, takes up part of that delay's misfit, so the search favours it (docs/controller.md).
+    Candidates 0.02-0.05 s apart: at most two below the nearest."""
+    est = _delay_estimator(0.3)
+    _drive_delayed(est, 0.6, delay_ticks)
+    true_delay_s = (delay_ticks - 1) * DT  # beyond the regressor's own tick
+    assert true_delay_s - 0.07 <= est.delay_s < true_delay_s + 0.01
+    assert est.delay_s >= 0.5 * true_delay_s
+    assert abs(est.b - 0.6) < 0.02
+
+
+def test_the_delay_search_counts_in_the_loop_s_period_not_its_first_dt() -> None:
+    """A first dt of a stall (0.2 s) or a burst must not set the candidates' spacing."""
+    search = DelaySearch(0.3, (0.2, 5.0))
+    search.regressor(0.0, 0.2)  # the first period, a stall
+    for _ in range(49):
+        search.regressor(0.0, 0.01)
+    assert search._dt == pytest.approx((0.2 + 49 * 0.01) / 50, abs=1e-6)
+    # and the offsets map to what the ring holds: k ticks back
+    for i in range(40):
+        search.regressor(float(i), 0.01)
+    assert search._back(0) == 39.0 and search._back(5) == 34.0
+
+
+def test_an_anti_phase_fit_is_not_taken_for_a_delay() -> None:
+    """A ringing loop fits a regressor in anti-phase as well as one in phase: a b below its
+    bounds is no delay."""
+    search = DelaySearch(0.3, (0.2, 5.0))
+    for _ in range(50):
+        search.regressor(0.0, 0.01)
+    switched = False
+    for k in range(20000):
+        g = math.sin(2.0 * math.pi * k * 0.01 / 0.5)  # a 0.5 s ringing
+        search.regressor(g, 0.01)
+        # the response is the regressor 0.25 s back, negated: the same as g, in anti-phase
+        switched |= search.weigh(-search._back(25) if k > 30 else 0.0, 0.01)
+    assert not switched and search.delay_s == 0.0
+    # the same response in phase is a delay
+    for k in range(20000):
+        search.regressor(math.sin(2.0 * math.pi * k * 0.01 / 0.7), 0.01)
+        switched |= search.weigh(search._back(16) if k > 30 else 0.0, 0.01)
+    assert switched and search.delay_s == pytest.approx(0.16)
+
+
+def test_a_non_finite_regressor_starts_the_search_again() -> None:
+    search = DelaySearch(0.3, (0.2, 5.0))
+    for _ in range(60):
+        search.regressor(1.0, 0.01)
+    assert search._ring
+    search.regressor(math.inf, 0.01)
+    assert not search._ring and search.index == 0
+    assert not search.weigh(math.nan, 0.01)
+
+
+def test_the_delay_search_finds_none_where_there_is_none() -> None:
+    est = _delay_estimator(0.3)
+    _drive_delayed(est, 0.6, 0)
+    assert est.delay_s == 0.0
+    # and then it is the estimator without a search, to the bit
+    plain = _delay_estimator(0.0)
+    _drive_delayed(plain, 0.6, 0)
+    assert est.theta == plain.theta
+
+
+def test_a_steering_delay_the_model_does_not_know_is_found_and_the_loop_holds() -> None:
+    """0.2 s of steering delay from 60 s: without the search the yaw estimator learns a low
+    effectiveness, the inversion raises the loop's gain and the heading rings."""
+    scenario = load_scenario(SUITE / "steer-delay-nonlinear.toml")
+    faults = [f.model_copy(update={"value": 0.2}) for f in scenario.faults]
+    scenario = scenario.model_copy(update={"faults": faults})
+    cfg = scenario.controller_config()
+
+    def run(search_s: float) -> RunResult:
+        ad = cfg.adaptation.model_copy(update={"steering_delay_search_s": search_s})
+        return run_scenario(
+            scenario, controller=AdaptiveController(cfg.model_copy(update={"adaptation": ad}))
+        )
+
+    fixed = run_scenario(scenario, ControllerKind.FIXED).metrics["rms_heading_error_rad"]
+    searched, unsearched = run(0.3), run(0.0)
+    assert 0.1 <= searched.metrics["steering_delay_s"] <= 0.2
+    assert unsearched.metrics["steering_delay_s"] == 0.0
+    assert searched.metrics["rms_heading_error_rad"] < 1.5 * fixed
+    assert unsearched.metrics["rms_heading_error_rad"] > 3.0 * fixed

@@ -38,7 +38,7 @@ def test_projection_binds_in_closed_loop_and_holds_the_bound() -> None:
 
     The network alone (the estimator would leave it little to learn).
     """
-    bound = 0.15
+    bound = 0.08
     scenario = heading_steps_scenario(
         duration_s=90.0,
         faults=HALF_STEERING,
@@ -278,16 +278,20 @@ def test_the_network_reading_the_pseudo_control_oscillates_and_the_reference_doe
     """The crisp rover with a 0.02 s servo (Kp_yaw_rate 77.5), rear steering stuck at 60 s,
     no sensor noise: the pseudo-control's feedback closes a loop through the basis that
     oscillated at 11.8 Hz once the weights grew (8 x the baseline's steering activity);
-    the reference's acceleration closes none (1.4 x)."""
+    the reference's acceleration closes none (1.4 x). With the learning loop at the
+    crossover (twice the committed rate), where the loop through the basis was found; at
+    half it the pseudo-control's activity is 2.6 x."""
     path = Path(__file__).parent.parent / "config/scenarios/suite"
     scenario = load_scenario(path / "crisp-tuned-lag-0.02-rear-steer-stuck-mujoco.toml")
     scenario = scenario.model_copy(
         update={"sensor": scenario.sensor.model_copy(update=QUIET_SENSOR)}
     )
     baseline = run_scenario(scenario, ControllerKind.BASELINE).metrics["steering_activity"]
+    at_crossover = 2.0 * scenario.controller_config().adaptation.gamma_yaw
     activity = {}
     for source in ("reference", "pseudo-control"):
-        controller = deep_merge(scenario.controller, {"adaptation": {"network_input": source}})
+        adaptation = {"network_input": source, "gamma_yaw": at_crossover}
+        controller = deep_merge(scenario.controller, {"adaptation": adaptation})
         run = scenario.model_copy(update={"controller": controller})
         activity[source] = run_scenario(run, ControllerKind.ADAPTIVE).metrics["steering_activity"]
     assert activity["reference"] <= 1.5 * baseline

@@ -7,6 +7,7 @@ import math
 from typing import Any
 
 import pytest
+import structlog
 
 from roverd.config import RoverConfig
 from roverd.drivers.nav420 import Nav420Status
@@ -291,3 +292,20 @@ def test_arming_after_an_estop_does_not_drive_on_the_interrupted_drive() -> None
     after_arm = rig.servo.written[before:]
     assert after_arm and all(set(p.values()) == {NEUTRAL_US} for p in after_arm), after_arm[:3]
     assert rig.rover.hold_stopped
+
+
+def test_a_steering_delay_in_use_is_in_the_status_and_the_log() -> None:
+    rig = Rig()
+    rig.run(0.2)
+    assert json.loads(rig.link.status[-1])["adaptation"]["steering_delay_s"] == 0.0
+    # what the yaw estimator's delay search concludes from a late steering
+    # (tests/test_estimator.py finds it from data); here set, to see it told
+    search = rig.rover.controller.est_yaw._search
+    assert search is not None
+    with structlog.testing.capture_logs() as logs:
+        search.delay_s = 0.13
+        rig.run(1.5)
+    told = [entry for entry in logs if entry["event"].startswith("steering delay")]
+    assert len(told) == 1 and told[0]["steering_delay_s"] == 0.13
+    assert told[0]["log_level"] == "warning"
+    assert json.loads(rig.link.status[-1])["adaptation"]["steering_delay_s"] == 0.13

@@ -37,6 +37,7 @@ SUMMARY_KEYS = (
     ("speed_sign_reversals", "reversals"),
     ("slides", "slides"),
     ("lowest_lateral_accel_m_s2", "lowest lateral m/s2"),
+    ("steering_delay_s", "steering delay found s"),
     ("standstill_drift_m", "standstill drift m"),
     ("standstill_heading_change_rad", "standstill turn rad"),
     ("saturation_fraction", "saturated"),
@@ -157,7 +158,8 @@ def summary_table(results: Sequence[RunResult]) -> str:
     for key, label in SUMMARY_KEYS:
         if key not in results[0].metrics:
             continue
-        row = "".join(f"{_format_value(r.metrics[key]):>{width}}" for r in results)
+        # "-": a controller without the figure (the baseline has no delay search)
+        row = "".join(f"{_format_value(r.metrics.get(key, '-')):>{width}}" for r in results)
         lines.append(f"{label:22}{row}")
     lines.append("per window (speed err m/s | heading err rad):")
     for i, window in enumerate(results[0].metrics["windows"]):

@@ -115,6 +115,7 @@ class AdaptiveController:
             ad.estimate_yaw_damping,
             disturbance_bandwidth(ad, fb.Kp_yaw_rate, cfg.model.Kdr),
             ad.estimator_reference_noise_yaw_rate_rad_s,
+            ad.steering_delay_search_s,
         )
         self.gyro_bias = GyroBiasObserver(ad.gyro_bias_bandwidth_rad_s, ad.gyro_bias_limit_rad_s)
         self.adaptation_enabled = ad.enabled
@@ -139,6 +140,7 @@ class AdaptiveController:
         self._output_limits = (ad.output_limit_speed_m_s2, ad.output_limit_yaw_rad_s2)
         self._integral_limit = fb.speed_integral_limit_m
         self._reference_input = ad.network_input == "reference"
+        self._speed_network = ad.speed_network
 
     # -- life cycle -----------------------------------------------------------------
 
@@ -183,6 +185,12 @@ class AdaptiveController:
     @property
     def adapting(self) -> bool:
         return self.adaptation_enabled and not self.fallback_reason
+
+    @property
+    def steering_delay_s(self) -> float:
+        """The steering's transport delay the yaw estimator found and uses (0: none found,
+        or not searched: ``adaptation.steering_delay_search_s``)."""
+        return self.est_yaw.delay_s
 
     @property
     def active(self) -> ActiveController:
@@ -285,7 +293,8 @@ class AdaptiveController:
             # the acceleration asked for: the reference's, or the paper's pseudo-control
             # (feedback in it: a loop through the basis, see ``network_input``)
             ask_v, ask_r = (accel_ref, r_accel_ref) if self._reference_input else (nu0_v, nu0_r)
-            phi_v = nn_speed.basis((v, ask_v))
+            if self._speed_network:
+                phi_v = nn_speed.basis((v, ask_v))
             phi_r = nn_yaw.basis((v, r, ask_r))
             nn_v, nn_r = self._network_outputs(phi_v, phi_r)
             adapting = use_network = not self.fallback_reason
@@ -329,11 +338,12 @@ class AdaptiveController:
         adapting_v = adapting_r = False
         if self.adaptation_enabled and network_on:
             # the filters and noise estimates run whenever adaptation may run
-            s_v = nn_speed.observe(self._speed_integral_m, e_v, dt_s)
+            speed_network = self._speed_network
+            s_v = nn_speed.observe(self._speed_integral_m, e_v, dt_s) if speed_network else 0.0
             s_r = nn_yaw.observe(e_psi, e_r, dt_s)
             if use_network:
                 # frozen while the channel saturates: the error then says nothing of the model
-                if learn_v:
+                if learn_v and speed_network:
                     adapting_v = nn_speed.learn(phi_v, s_v, dt_s)
                 if learn_r:
                     adapting_r = nn_yaw.learn(phi_r, s_r, dt_s)
@@ -377,7 +387,7 @@ class AdaptiveController:
     def _network_outputs(self, phi_v: list[float], phi_r: list[float]) -> tuple[float, float]:
         """Network outputs, or zeros; a non-finite or out-of-bound output falls back."""
         limit_v, limit_r = self._output_limits
-        nn_v = self.nn_speed.output(phi_v)
+        nn_v = self.nn_speed.output(phi_v) if phi_v else 0.0
         nn_r = self.nn_yaw.output(phi_r)
         if not (isfinite(nn_v) and isfinite(nn_r)):
             self._fall_back("network output not finite")
@@ -450,6 +460,7 @@ def _estimator(
     learn_damping: bool,
     disturbance_bandwidth_rad_s: float,
     reference_noise: float,
+    max_delay_s: float = 0.0,
 ) -> EffectivenessEstimator:
     """One channel's effectiveness estimator; the two differ in noise floor, ``d`` bound
     and bandwidth, and whether the damping's scale is learned."""
@@ -464,4 +475,5 @@ def _estimator(
         learn_damping=learn_damping,
         reference_noise=reference_noise,
         max_filter_tau_s=ad.estimator_max_filter_s,
+        max_delay_s=max_delay_s,
     )

@@ -68,7 +68,7 @@ from typing import Final
 
 from roverd.control.mathutil import wrap_angle
 
-__all__ = ["EffectivenessEstimator", "GyroBiasObserver"]
+__all__ = ["DelaySearch", "EffectivenessEstimator", "GyroBiasObserver"]
 
 # of the innovations' running variance (Mehra's adaptive filter)
 NOISE_TIME_CONSTANT_S: Final = 10.0
@@ -78,6 +78,144 @@ NOISE_TIME_CONSTANT_S: Final = 10.0
 SECOND_DIFFERENCE_MEDIAN: Final = 0.6744897501960817 * math.sqrt(6.0)
 # of the running median of the second difference (the sensor noise's estimate)
 SENSOR_NOISE_TIME_CONSTANT_S: Final = 5.0
+# the transport delays (beyond the regressor's one tick) the delay search weighs, up to
+# the configured longest: dense where servos and serial or CAN hops put them [s]
+DELAY_CANDIDATES_S: Final = (0.02, 0.04, 0.07, 0.10, 0.13, 0.16, 0.19, 0.24, 0.29)
+# a candidate is taken when its residual is at most this share of the one in use ...
+DELAY_SWITCH_RATIO: Final = 0.7
+# ... for this long of learning (a corner's worth: one manoeuvre's fit is not evidence)
+DELAY_SWITCH_S: Final = 2.0
+# the fits' memory (exponential forgetting), several corners long
+DELAY_MEMORY_S: Final = 20.0
+# the fits are weighed every this many learning ticks (their memory is 500 weighings long)
+DELAY_WEIGH_EVERY: Final = 4
+# the candidates are counted in the mean of this many first periods, within these bounds
+# (a daemon's first dt may be a stall or a burst; 0.002 s keeps the ring at most 150 long)
+DELAY_PERIOD_TICKS: Final = 50
+MIN_DELAY_PERIOD_S: Final = 0.002
+MAX_DELAY_PERIOD_S: Final = 0.05
+
+
+class DelaySearch:
+    """Which transport delay of the applied control term explains the filtered response best.
+
+    A delay the model does not know (a servo that answers late, a CAN or serial hop)
+    leaves the regression ``F(dx/dt) = b F(g) - k F(c) + d F(1)`` with a regressor that
+    leads the response: the closed loop's own ringing then fits best with a smaller
+    ``b``, the inversion divides by it, and a loop that the delay had only weakened
+    goes unstable (steer-delay at 0.2 s, docs/controller.md). The search keeps, for
+    each candidate delay, a least-squares fit of ``b`` alone to what the other terms
+    leave, with ``F(g)`` that many ticks back as its regressor; the estimator uses the
+    candidate whose residual is clearly and lastingly the smallest, with a ``b`` inside
+    its bounds (an anti-phase fit of a ringing loop is not a delay).
+
+    ``F`` commutes with a delay, so the candidates' regressors are the model's own
+    filtered regressor, kept in a ring: while the search keeps the model's one tick the
+    estimator's arithmetic is what it is without it. The candidates are counted in ticks
+    of the loop's period, the mean of the first ``DELAY_PERIOD_TICKS`` periods (a
+    daemon's measured ``dt`` jitters, and its first may be anything).
+    """
+
+    def __init__(self, max_delay_s: float, b_bounds: tuple[float, float]) -> None:
+        self._max_delay_s = max_delay_s
+        self._b_lo, self._b_hi = b_bounds
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to the model's one tick, nothing weighed."""
+        self._offsets: list[int] = []  # ticks back in the ring, 0 = the model's
+        self._dt = -1.0  # the loop's period the candidates are counted in (-1: not yet)
+        self._period_sum = 0.0
+        self._periods = 0
+        self._ring: list[float] = []  # the model's filtered regressor, the last ticks
+        self._head = 0
+        self._syg: list[float] = []
+        self._sgg: list[float] = []
+        self._syy = 0.0
+        self._better_s = 0.0
+        self._forget = 1.0
+        self._count = 0
+        self.index = 0
+        self.delay_s = 0.0  # the delay in use, beyond the model's one tick
+
+    def _start(self, period_s: float) -> None:
+        offsets = {0}
+        for delay in DELAY_CANDIDATES_S:
+            if delay <= self._max_delay_s + 1e-9:
+                offsets.add(round(delay / period_s))
+        self._offsets = sorted(offsets)
+        n = len(self._offsets)
+        self._ring = [0.0] * (self._offsets[-1] + 1)
+        self._syg = [0.0] * n
+        self._sgg = [0.0] * n
+        self._dt = period_s
+        self._forget = math.exp(-DELAY_WEIGH_EVERY * period_s / DELAY_MEMORY_S)
+
+    def regressor(self, model_filtered: float, dt_s: float) -> float:
+        """Keep this tick's ``F(g)`` of the model's tick; ``F(g)`` of the delay in use."""
+        ring = self._ring
+        if not ring:
+            self._period_sum += dt_s
+            self._periods += 1
+            if self._periods >= DELAY_PERIOD_TICKS:
+                mean = round(self._period_sum / self._periods, 6)  # no summing noise
+                self._start(min(max(mean, MIN_DELAY_PERIOD_S), MAX_DELAY_PERIOD_S))
+            return model_filtered
+        if not math.isfinite(model_filtered):
+            self.reset()  # a poisoned ring would hold the search for good
+            return model_filtered
+        head = self._head + 1
+        head = 0 if head == len(ring) else head
+        ring[head] = model_filtered
+        self._head = head
+        if self.index == 0:
+            return model_filtered
+        return self._back(self._offsets[self.index])
+
+    def _back(self, ticks: int) -> float:
+        j = self._head - ticks
+        return self._ring[j + len(self._ring) if j < 0 else j]
+
+    def weigh(self, left: float, dt_s: float) -> bool:
+        """Fit ``left`` (the response less the damping and disturbance terms) with each
+        candidate, every few learning ticks; True when the delay in use changed."""
+        if not self._ring or not math.isfinite(left):
+            return False
+        self._count += 1
+        if self._count < DELAY_WEIGH_EVERY:
+            return False
+        self._count = 0
+        lam = self._forget
+        self._syy = syy = lam * self._syy + left * left
+        offsets, syg, sgg = self._offsets, self._syg, self._sgg
+        b_lo, b_hi = self._b_lo, self._b_hi
+        best, best_residual, current = 0, math.inf, math.inf
+        for i in range(len(offsets)):
+            f = self._back(offsets[i])
+            syg[i] = sy = lam * syg[i] + left * f
+            sgg[i] = sf = lam * sgg[i] + f * f
+            residual = syy - sy * sy / sf if sf > 0.0 else syy
+            if i == self.index:
+                current = residual
+            # a fit whose b is outside its bounds (anti-phase, or absurd) cannot win
+            plausible = sf > 0.0 and b_lo * sf <= sy <= b_hi * sf
+            if plausible and residual < best_residual:
+                best, best_residual = i, residual
+        if best == self.index or not best_residual < DELAY_SWITCH_RATIO * current:
+            self._better_s = 0.0
+            return False
+        self._better_s += DELAY_WEIGH_EVERY * self._dt
+        if self._better_s < DELAY_SWITCH_S:
+            return False
+        self._better_s = 0.0
+        self.index = best
+        self.delay_s = offsets[best] * self._dt
+        return True
+
+    @property
+    def in_use(self) -> float:
+        """``F(g)`` of the candidate in use."""
+        return self._back(self._offsets[self.index]) if self._ring else 0.0
 
 
 class EffectivenessEstimator:
@@ -105,9 +243,13 @@ class EffectivenessEstimator:
         learn_damping: bool = True,
         reference_noise: float = 0.0,
         max_filter_tau_s: float = 0.0,
+        max_delay_s: float = 0.0,
     ) -> None:
         """``learn_damping`` False: ``k`` stays the model's 1 (its variance is zero and has
         no random walk), and only ``b`` and ``d`` are learned.
+
+        ``max_delay_s`` > 0: a :class:`DelaySearch` of the control term's transport delay,
+        up to that long; the regressor is the control term that many ticks back.
 
         ``reference_noise`` > 0: the sensor's white-noise deviation at which
         ``filter_tau_s`` holds. The noise is measured online (the running median
@@ -131,6 +273,9 @@ class EffectivenessEstimator:
         self._d_limit = d_limit
         self._p_limit = covariance_limit
         self._p0 = initial_covariance
+        self._search: DelaySearch | None = (
+            DelaySearch(max_delay_s, b_bounds) if max_delay_s > 0.0 else None
+        )
         self._dt = -1.0
         self._a = 0.0
         self._r = 1.0
@@ -147,11 +292,14 @@ class EffectivenessEstimator:
         self._u_prev2 = (0.0, 0.0)  # the tick before
         self._y = 0.0  # F(dx / dt)
         self._phi = [0.0, 0.0, 0.0]  # F(g), F(-c), F(1) of the delayed regressor
+        self._g_filtered = 0.0  # F(g) of the model's tick (with a search, beside phi's)
         self.residual = 0.0
         self.noise_var = 0.0  # running mean of the squared innovation
         self._x_prev2: float | None = None
         # running median of |second difference|, started at the reference noise's
         self._d2_median = self._d2_floor
+        if self._search is not None:
+            self._search.reset()
         if self._sigma0 > 0.0:
             self._tau = self._tau0
             self._dt = -1.0  # the filter's coefficient is computed anew
@@ -175,6 +323,12 @@ class EffectivenessEstimator:
         change.
         """
         return self._tau
+
+    @property
+    def delay_s(self) -> float:
+        """The control term's transport delay the search found, beyond the model's one
+        tick (0 without a search)."""
+        return self._search.delay_s if self._search is not None else 0.0
 
     @property
     def b(self) -> float:
@@ -204,6 +358,7 @@ class EffectivenessEstimator:
         """
         if dt_s != self._dt:
             self._set_dt(dt_s)
+        search = self._search
         if self._x_prev is None:
             self._x_prev = x
             return False
@@ -217,12 +372,20 @@ class EffectivenessEstimator:
         w = 1.0 - a
         g, c = self._u_prev2
         phi = self._phi
-        phi[0] = a * phi[0] + w * g
+        if search is None:
+            phi[0] = a * phi[0] + w * g
+        else:
+            self._g_filtered = g_filtered = a * self._g_filtered + w * g
+            phi[0] = search.regressor(g_filtered, dt_s)
         phi[1] = a * phi[1] - w * c
         phi[2] = a * phi[2] + w
         self._y = a * self._y + w * dx / dt_s
         if not learn:
             return False
+        if search is not None:
+            th = self.theta
+            if search.weigh(self._y - th[1] * phi[1] - th[2] * phi[2], dt_s):
+                phi[0] = search.in_use
         return self._rls(phi, self._y)
 
     def _track_noise(self, x: float, x_prev: float, dt_s: float) -> None:

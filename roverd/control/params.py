@@ -68,6 +68,9 @@ class AdaptationConfig(_Frozen):
 
     enabled: bool = True
     network: bool = True  # the paper's RBF network (direct, error-driven)
+    # the speed channel's network too. Off: beside the estimate of (b, k, d) it learns only
+    # that estimate's lag, and then overshoots it (docs/controller.md, "The speed network")
+    speed_network: bool = False
     estimator: bool = True  # composite: estimate effectiveness b and disturbance d (estimator.py)
     estimator_filter_s: Positive = 0.2
     estimator_gain_bandwidth_rad_s: Positive = 0.3  # how fast b and k may be learned
@@ -86,14 +89,18 @@ class AdaptationConfig(_Frozen):
     estimator_reference_noise_speed_m_s: NonNegative = 0.02
     estimator_reference_noise_yaw_rate_rad_s: NonNegative = 0.0
     estimator_max_filter_s: Positive = 2.0
+    # the longest steering transport delay the yaw estimator looks for (estimator.DelaySearch;
+    # 0: none): a delay it does not know makes it learn a low b, and the inversion's gain
+    # then destabilises the loop
+    steering_delay_search_s: Annotated[float, Field(ge=0.0, le=0.3)] = 0.3
     effectiveness_bounds: tuple[Positive, Positive] = (0.2, 5.0)
     speed_disturbance_limit_m_s2: Positive = 3.0
     yaw_disturbance_limit_rad_s2: Positive = 3.0
     estimator_covariance_limit: Positive = 1.0
     gyro_bias_bandwidth_rad_s: NonNegative = 0.2  # 0: no gyro-bias observer
     gyro_bias_limit_rad_s: Positive = 0.1
-    gamma_speed: NonNegative = 0.61
-    gamma_yaw: NonNegative = 0.893
+    gamma_speed: NonNegative = 0.305
+    gamma_yaw: NonNegative = 0.447
     centers_per_input: Annotated[int, Field(ge=1, le=7)] = 3
     rbf_width: Positive = 1.0
     speed_range_m_s: tuple[Finite, Finite] = (-0.5, 2.5)

@@ -71,7 +71,10 @@ DEFAULT_HEADING_WN_RAD_S = 0.8
 DEFAULT_SPEED_TAU_S = 1.0
 BASELINE_RATE_I_ZERO_RATIO = 10.0
 ESTIMATOR_PHASE_BUDGET_RAD = 0.35  # 20 deg: the disturbance estimate's phase lost to a delay
-ADAPTATION_BANDWIDTH_RATIO = 1.0  # the network's learning loop this many times below w_c
+# the network's learning loop this many times below w_c: at w_c itself an unmodelled delay that
+# leaves the fixed loop 49 deg of margin (0.15 s on the paper rover) set the pair ringing
+# (docs/tuning.md, "The learning loop's bandwidth")
+ADAPTATION_BANDWIDTH_RATIO = 2.0
 # the sensor's noise alone may move an actuator by at most this share of its limit (1 sigma)
 NOISE_ACTUATOR_FRACTION = 0.1
 

@@ -118,6 +118,7 @@ class Reporter:
         self._last_mode: Mode | None = None  # the mode of the tick before
         self._slides = 0  # the follower's slides last told of
         self._lateral = math.inf  # and the lateral acceleration its profile was planned for
+        self._steering_delay_s = 0.0  # the steering delay the controller found, last told of
         # the daemon sets it once, before the loop starts (roverd.loop.realtime.prepare_process)
         self.process: ProcessStatus | None = None
 
@@ -160,6 +161,10 @@ class Reporter:
                 if slides > self._slides or (slides and lateral > self._lateral):
                     run(self._tell_of_grip, (slides > self._slides, slides, lateral))
                 self._slides, self._lateral = slides, lateral
+        delay_s = rover.controller.steering_delay_s
+        if delay_s != self._steering_delay_s:
+            run(self._tell_of_steering_delay, (delay_s, self._steering_delay_s))
+            self._steering_delay_s = delay_s
         # the status (the dearest message) goes out on a tick without telemetry when it can
         if link is not None and ticks % self._status_every == self._status_phase:
             run(self._publish_status, self._status_parts(now_s))
@@ -223,6 +228,18 @@ class Reporter:
                 slides=slides,
                 lateral_accel_limit_m_s2=round(lateral, 3),
             )
+
+    @staticmethod
+    def _tell_of_steering_delay(seen: tuple[float, float]) -> None:
+        delay_s, before_s = seen
+        if delay_s > 0.0:
+            log.warning(
+                "steering delay: the steering answers late; the yaw estimate allows for it",
+                steering_delay_s=round(delay_s, 3),
+                previous_s=round(before_s, 3),
+            )
+        else:
+            log.info("steering delay: back to none", previous_s=round(before_s, 3))
 
     def _publish_telemetry(self, snap: TickSnapshot) -> None:
         link = self.rover.link
@@ -420,6 +437,7 @@ class Reporter:
                 "controller_active": controller.active.value,
                 "fallback_reason": controller.fallback_reason,
                 "fallbacks": controller.fallbacks,
+                "steering_delay_s": controller.steering_delay_s,
                 "weight_norm_speed": controller.nn_speed.weight_norm,
                 "weight_norm_yaw": controller.nn_yaw.weight_norm,
             },

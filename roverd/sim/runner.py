@@ -22,6 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from roverd.config import ControllerConfig, RoverConfig
+from roverd.control.adaptive import AdaptiveController
 from roverd.control.allocation import Allocator
 from roverd.control.factory import Controller, ControllerKind, make_controller
 from roverd.control.guidance import (
@@ -627,6 +628,8 @@ def run_scenario(
         if lowest_lateral < math.inf:  # pure pursuit plans for none
             metrics["lowest_lateral_accel_m_s2"] = lowest_lateral
     metrics.update(report.metrics(tr, n))
+    if isinstance(ctrl, AdaptiveController) and ctrl.cfg.adaptation.enabled:
+        metrics["steering_delay_s"] = ctrl.steering_delay_s  # the delay its estimate found
     metrics["realtime_factor"] = scenario.duration_s / wall if wall > 0 else math.inf
     return RunResult(scenario.name, label, tr, metrics)
 

@@ -38,6 +38,7 @@ KEPT_METRICS = (
     "speed_sign_reversals",
     "slides",
     "lowest_lateral_accel_m_s2",
+    "steering_delay_s",
     "min_speed_m_s",
     "saturation_fraction",
     "throttle_activity",
