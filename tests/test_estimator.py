@@ -20,10 +20,11 @@ from roverd.control.adaptive import AdaptiveController, disturbance_bandwidth
 from roverd.control.estimator import DelaySearch, EffectivenessEstimator, GyroBiasObserver
 from roverd.control.mathutil import wrap_angle
 from roverd.control.params import AdaptationConfig
+from roverd.control.types import Command, VehicleState
 from roverd.sim.runner import ControllerKind, RunResult, run_scenario
 from roverd.sim.scenario import load_scenario
 
-from .helpers import heading_steps_scenario, speed_steps_scenario
+from .helpers import controller_config, heading_steps_scenario, speed_steps_scenario
 
 DT = 0.01
 SUITE = Path(__file__).resolve().parent.parent / "config" / "scenarios" / "suite"
@@ -419,3 +420,30 @@ def test_a_steering_delay_the_model_does_not_know_is_found_and_the_loop_holds() 
     assert unsearched.metrics["steering_delay_s"] == 0.0
     assert searched.metrics["rms_heading_error_rad"] < 1.5 * fixed
     assert unsearched.metrics["rms_heading_error_rad"] > 3.0 * fixed
+
+
+def _held_drive_b(speed_m_s: float, margin: float, noise: float = 0.0) -> float:
+    """The speed channel's ``b`` after 10 s of asking for 1.5 m/s of a rover whose measured
+    speed stays at ``speed_m_s`` (plus white noise): a drive that does nothing. Before,
+    10 s asked to hold that speed, as a rover waits in HOLD: the noise is measured."""
+    cfg = controller_config({"adaptation": {"standstill_noise_margin": margin}})
+    ctrl = AdaptiveController(cfg)
+    rng = random.Random(5)
+    ctrl.reset(VehicleState(speed_m_s, 0.0, 0.0))
+    for i in range(round(20.0 / DT)):
+        measured = speed_m_s + noise * rng.gauss(0.0, 1.0)
+        asked = speed_m_s if i < round(10.0 / DT) else 1.5
+        ctrl.step(VehicleState(measured, 0.0, 0.0), Command(asked, 0.0), DT)
+    return ctrl.est_speed.b
+
+
+def test_the_speed_is_not_learned_where_its_sign_is_not_known() -> None:
+    """A drive held by static friction while the reference runs away: below
+    ``standstill_speed_m_s`` plus three of the measured noise's deviations nothing is
+    learned, so a breakaway is not taken for lost effectiveness. At a speed the same
+    drive that does nothing is learned (the check can fail), and with no margin a
+    noisy standstill is too."""
+    assert _held_drive_b(0.0, margin=3.0) == 1.0
+    assert _held_drive_b(0.0, margin=3.0, noise=0.06) > 0.97  # a 3.8-sigma sample or two
+    assert _held_drive_b(0.0, margin=0.0, noise=0.06) < 0.9
+    assert _held_drive_b(1.0, margin=3.0, noise=0.06) < 0.9

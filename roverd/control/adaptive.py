@@ -141,6 +141,7 @@ class AdaptiveController:
         self._integral_limit = fb.speed_integral_limit_m
         self._reference_input = ad.network_input == "reference"
         self._speed_network = ad.speed_network
+        self._standstill_margin = ad.standstill_noise_margin
 
     # -- life cycle -----------------------------------------------------------------
 
@@ -323,8 +324,12 @@ class AdaptiveController:
         hedge_r = b_r * kw * v_eff * (steer_cmd - steer_eff)
 
         standstill_speed, min_yaw_speed = self._learning_speeds
-        standstill = abs(v) < standstill_speed and abs(v_ref) < standstill_speed
-        learn_v = not (throttle_sat or standstill)
+        # near standstill the speed's sign is not known for the sensor's noise, and a drive
+        # breaking away from static friction is not the model: learning there put b at 0.74
+        # under three times the NAV420's noise (docs/controller.md, "Where the speed is learned")
+        sign_known = standstill_speed + self._standstill_margin * self.est_speed.sensor_noise
+        near_standstill = abs(v) < sign_known
+        learn_v = not (throttle_sat or near_standstill)
         learn_r = abs(v) >= min_yaw_speed and not steer_sat
         estimating_v = estimating_r = False
         if use_estimator:

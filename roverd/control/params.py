@@ -117,6 +117,8 @@ class AdaptationConfig(_Frozen):
     network_input: Literal["reference", "pseudo-control"] = "reference"
     min_yaw_adapt_speed_m_s: NonNegative = 0.3
     standstill_speed_m_s: NonNegative = 0.05
+    # ... plus this many deviations of the speed's measured noise: where its sign is known
+    standstill_noise_margin: NonNegative = 3.0
     output_limit_speed_m_s2: Positive = 4.0
     output_limit_yaw_rad_s2: Positive = 4.0
     hedging: bool = True
