@@ -447,3 +447,28 @@ def test_the_speed_is_not_learned_where_its_sign_is_not_known() -> None:
     assert _held_drive_b(0.0, margin=3.0, noise=0.06) > 0.97  # a 3.8-sigma sample or two
     assert _held_drive_b(0.0, margin=0.0, noise=0.06) < 0.9
     assert _held_drive_b(1.0, margin=3.0, noise=0.06) < 0.9
+
+
+def _cruise_theta(instruments: bool) -> list[float]:
+    """The speed estimate after 150 s cruising at 1.2 m/s on the low-fidelity plant (the
+    model itself) with the NAV420 model's noise."""
+    adaptation = {"estimator_instruments": instruments}
+    scenario = speed_steps_scenario(
+        duration_s=150.0, controller={"adaptation": adaptation}, speeds=(1.2,), period_s=150.0
+    )
+    ctrl = AdaptiveController(scenario.controller_config(None))
+    run_scenario(scenario, controller=ctrl)
+    return list(ctrl.est_speed.theta)
+
+
+def test_the_reference_as_instruments_removes_the_closed_loop_noise_bias() -> None:
+    """Cruising, the regressor is all but constant and only ``b g - k c + d`` at that
+    point is known. With the applied terms as their own instruments, the noise the
+    feedback put in them and the same noise in the differenced speed (paired by the
+    filter's memory) drive ``b`` and ``k`` along the unknown directions all run,
+    although the plant is the model; with the reference's terms as instruments they
+    stay the model's."""
+    b, k, d = _cruise_theta(instruments=True)
+    assert abs(b - 1.0) < 0.05 and abs(k - 1.0) < 0.05 and abs(d) < 0.1, (b, k, d)
+    b, k, _ = _cruise_theta(instruments=False)
+    assert b > 1.3 and k > 1.15, (b, k)

@@ -107,6 +107,7 @@ class AdaptiveController:
             True,
             ad.estimator_disturbance_bandwidth_rad_s,
             ad.estimator_reference_noise_speed_m_s,
+            instruments=ad.estimator_instruments,
         )
         self.est_yaw = _estimator(
             ad,
@@ -337,7 +338,8 @@ class AdaptiveController:
             estimating_v = est_v.observe(v, dt_s, learn_v)
             estimating_r = est_r.observe(r_measured, dt_s, learn_r)
             # what the model says the delivered commands accelerate (true speed, not V_eff)
-            est_v.applied(kv * throttle_eff, kdv * v)
+            damping_ref = kdv * v_ref
+            est_v.applied(kv * throttle_eff, kdv * v, accel_ref + damping_ref, damping_ref)
             est_r.applied(kw * v * steer_eff, kdr * r_measured)
 
         adapting_v = adapting_r = False
@@ -466,6 +468,7 @@ def _estimator(
     disturbance_bandwidth_rad_s: float,
     reference_noise: float,
     max_delay_s: float = 0.0,
+    instruments: bool = False,
 ) -> EffectivenessEstimator:
     """One channel's effectiveness estimator; the two differ in noise floor, ``d`` bound
     and bandwidth, and whether the damping's scale is learned."""
@@ -481,4 +484,5 @@ def _estimator(
         reference_noise=reference_noise,
         max_filter_tau_s=ad.estimator_max_filter_s,
         max_delay_s=max_delay_s,
+        instruments=instruments,
     )

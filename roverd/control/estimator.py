@@ -25,6 +25,15 @@ difference, so the measurement noise of the sample that ``dx`` starts from
 (which the feedback put into ``g`` and ``c``) is not in the same product: the
 closed-loop least-squares bias that would otherwise push ``b`` up.
 
+The one tick keeps a sample's noise out of its own product, not the filter's memory:
+``F(g)`` holds the noise the feedback put into ``g`` some ticks ago, and ``F(dx)`` the
+same noise in the difference a tick after it. Cruising, when the regressor is all but
+constant and only ``b g - k c + d`` at that point is known, that bias drives the
+estimate along the unknown directions. With ``instruments`` (the speed channel) the
+update correlates the error with the reference's terms instead, which move with the
+regressor and hold no noise: an instrumental-variable estimate (Soderstrom and
+Stoica, *System Identification*, ch. 8).
+
 Estimator: a Kalman filter on a random walk of ``theta`` (recursive least
 squares whose covariance grows by ``q dt`` each step instead of exponential
 forgetting: a friction step under forgetting was explained by a collapse of
@@ -244,12 +253,22 @@ class EffectivenessEstimator:
         reference_noise: float = 0.0,
         max_filter_tau_s: float = 0.0,
         max_delay_s: float = 0.0,
+        instruments: bool = False,
     ) -> None:
         """``learn_damping`` False: ``k`` stays the model's 1 (its variance is zero and has
         no random walk), and only ``b`` and ``d`` are learned.
 
         ``max_delay_s`` > 0: a :class:`DelaySearch` of the control term's transport delay,
         up to that long; the regressor is the control term that many ticks back.
+
+        ``instruments``: the update correlates the error with the *reference's* terms
+        (what :meth:`applied` is given as ``control_ref`` and ``damping_ref``, filtered
+        alike) instead of the regressor's: an instrumental-variable estimate. In the
+        closed loop the applied terms carry the sensor's noise that the feedback and the
+        measured damping put in them, and the filter's memory pairs it with the same
+        noise in the differenced signal: a bias, which with the regressor near constant
+        (cruising) drove the estimate along the unexcited directions all run. The
+        reference holds no noise.
 
         ``reference_noise`` > 0: the sensor's white-noise deviation at which
         ``filter_tau_s`` holds. The noise is measured online (the running median
@@ -273,6 +292,7 @@ class EffectivenessEstimator:
         self._d_limit = d_limit
         self._p_limit = covariance_limit
         self._p0 = initial_covariance
+        self._instruments = instruments
         self._search: DelaySearch | None = (
             DelaySearch(max_delay_s, b_bounds) if max_delay_s > 0.0 else None
         )
@@ -290,6 +310,9 @@ class EffectivenessEstimator:
         self._x_prev: float | None = None
         self._u_prev = (0.0, 0.0)  # (g, c) applied at the last tick
         self._u_prev2 = (0.0, 0.0)  # the tick before
+        self._ref_prev = (0.0, 0.0)  # the reference's (g, c) at the last tick (instruments)
+        self._ref_prev2 = (0.0, 0.0)
+        self._z = [0.0, 0.0, 0.0]  # F(g_ref), F(-c_ref), F(1): the instruments
         self._y = 0.0  # F(dx / dt)
         self._phi = [0.0, 0.0, 0.0]  # F(g), F(-c), F(1) of the delayed regressor
         self._g_filtered = 0.0  # F(g) of the model's tick (with a search, beside phi's)
@@ -379,6 +402,12 @@ class EffectivenessEstimator:
             phi[0] = search.regressor(g_filtered, dt_s)
         phi[1] = a * phi[1] - w * c
         phi[2] = a * phi[2] + w
+        if self._instruments:
+            z = self._z
+            g_ref, c_ref = self._ref_prev2
+            z[0] = a * z[0] + w * g_ref
+            z[1] = a * z[1] - w * c_ref
+            z[2] = phi[2]
         self._y = a * self._y + w * dx / dt_s
         if not learn:
             return False
@@ -410,10 +439,19 @@ class EffectivenessEstimator:
             self._tau = tau
             self._a = math.exp(-dt_s / tau)
 
-    def applied(self, control_term: float, damping_term: float) -> None:
-        """The model's control and damping terms of what was applied this tick."""
+    def applied(
+        self,
+        control_term: float,
+        damping_term: float,
+        control_ref: float = 0.0,
+        damping_ref: float = 0.0,
+    ) -> None:
+        """The model's control and damping terms of what was applied this tick, and (for
+        ``instruments``) of what the reference asked for."""
         self._u_prev2 = self._u_prev
         self._u_prev = (control_term, damping_term)
+        self._ref_prev2 = self._ref_prev
+        self._ref_prev = (control_ref, damping_ref)
 
     def _rls(self, phi: list[float], y: float) -> bool:
         # Written out on floats (the step budget): the same operations in the same order
@@ -432,8 +470,24 @@ class EffectivenessEstimator:
         pf2 = p20 * f0 + p21 * f1 + p22 * f2
         # the sample's variance: the configured floor, or what the innovations measure
         r = self._r if self.noise_var < self._r else self.noise_var
-        denom = r + f0 * pf0 + f1 * pf1 + f2 * pf2
-        g0, g1, g2 = pf0 / denom, pf1 / denom, pf2 / denom
+        if self._instruments:
+            # IV: gain P z / (r + phi^T P z), covariance P - P z (P^T phi)^T / (...)
+            z0, z1, z2 = self._z
+            pz0 = p00 * z0 + p01 * z1 + p02 * z2
+            pz1 = p10 * z0 + p11 * z1 + p12 * z2
+            pz2 = p20 * z0 + p21 * z1 + p22 * z2
+            denom = r + f0 * pz0 + f1 * pz1 + f2 * pz2
+            if not denom > 0.5 * r:  # phi and z at odds: no information, no update
+                self._p = [[p00, p01, p02], [p10, p11, p12], [p20, p21, p22]]
+                return False
+            # phi^T P (the IV recursion's P is not symmetric)
+            pf0 = p00 * f0 + p10 * f1 + p20 * f2
+            pf1 = p01 * f0 + p11 * f1 + p21 * f2
+            pf2 = p02 * f0 + p12 * f1 + p22 * f2
+            g0, g1, g2 = pz0 / denom, pz1 / denom, pz2 / denom
+        else:
+            denom = r + f0 * pf0 + f1 * pf1 + f2 * pf2
+            g0, g1, g2 = pf0 / denom, pf1 / denom, pf2 / denom
         th0, th1, th2 = self.theta
         err = self._sign * (y - (th0 * f0 + th1 * f1 + th2 * f2))
         isfinite = math.isfinite

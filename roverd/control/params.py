@@ -93,6 +93,10 @@ class AdaptationConfig(_Frozen):
     # 0: none): a delay it does not know makes it learn a low b, and the inversion's gain
     # then destabilises the loop
     steering_delay_search_s: Annotated[float, Field(ge=0.0, le=0.3)] = 0.3
+    # the speed estimate correlates its error with the reference's terms, not the applied
+    # ones, which carry the sensor's noise through the feedback (estimator.py). Off: it
+    # removes a drift while cruising, but learns a lost drive more slowly (controller.md)
+    estimator_instruments: bool = False
     effectiveness_bounds: tuple[Positive, Positive] = (0.2, 5.0)
     speed_disturbance_limit_m_s2: Positive = 3.0
     yaw_disturbance_limit_rad_s2: Positive = 3.0
