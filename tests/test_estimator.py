@@ -472,3 +472,22 @@ def test_the_reference_as_instruments_removes_the_closed_loop_noise_bias() -> No
     assert abs(b - 1.0) < 0.05 and abs(k - 1.0) < 0.05 and abs(d) < 0.1, (b, k, d)
     b, k, _ = _cruise_theta(instruments=False)
     assert b > 1.3 and k > 1.15, (b, k)
+
+
+def test_the_instruments_still_learn_a_halved_throttle() -> None:
+    """With the reference's terms as instruments a fault is still learned: half the
+    throttle from 40 s, speed steps, ``b`` well down from 1 by the end (the instruments
+    missing, ``z = (0, 0, F(1))``, would hold ``b`` and ``k`` at 1)."""
+    faults = [
+        {"at_s": 40.0, "kind": "scale", "channel": channel, "value": 0.5}
+        for channel in ("throttle_front", "throttle_rear")
+    ]
+    base = speed_steps_scenario(
+        duration_s=120.0,
+        controller={"adaptation": {"estimator_instruments": True}},
+        speeds=(1.0, 1.2, 0.5, 0.8),
+    )
+    scenario = type(base).model_validate({**base.model_dump(), "faults": faults})
+    ctrl = AdaptiveController(scenario.controller_config(None))
+    run_scenario(scenario, controller=ctrl)
+    assert ctrl.est_speed.b < 0.8, ctrl.est_speed.theta
