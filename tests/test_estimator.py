@@ -22,7 +22,7 @@ from roverd.control.mathutil import wrap_angle
 from roverd.control.params import AdaptationConfig
 from roverd.control.types import Command, VehicleState
 from roverd.sim.runner import ControllerKind, RunResult, run_scenario
-from roverd.sim.scenario import load_scenario
+from roverd.sim.scenario import Scenario, load_scenario
 
 from .helpers import controller_config, heading_steps_scenario, speed_steps_scenario
 
@@ -142,16 +142,21 @@ def test_gyro_bias_observer_converges_and_does_not_follow_turns() -> None:
     assert abs(obs.bias_rad_s - bias) < 1e-3
 
 
-def _speed_fault(controller: dict[str, object]) -> tuple[RunResult, RunResult]:
+def _throttle_scaled(controller: dict[str, object], value: float) -> tuple[Scenario, Scenario]:
+    """Speed steps with both throttles scaled by ``value`` from 40 s, and their unfaulted twin."""
     faults = [
-        {"at_s": 40.0, "kind": "scale", "channel": "throttle_front", "value": 0.6},
-        {"at_s": 40.0, "kind": "scale", "channel": "throttle_rear", "value": 0.6},
+        {"at_s": 40.0, "kind": "scale", "channel": channel, "value": value}
+        for channel in ("throttle_front", "throttle_rear")
     ]
-    # speeds the remaining 60% of the throttle can still hold (no controller recovers saturation)
+    # speeds the remaining throttle can still hold (no controller recovers saturation)
     base = speed_steps_scenario(
         duration_s=120.0, controller=controller, speeds=(1.0, 1.2, 0.5, 0.8)
     )
-    faulted = type(base).model_validate({**base.model_dump(), "faults": faults})
+    return type(base).model_validate({**base.model_dump(), "faults": faults}), base
+
+
+def _speed_fault(controller: dict[str, object]) -> tuple[RunResult, RunResult]:
+    faulted, base = _throttle_scaled(controller, 0.6)
     return run_scenario(faulted), run_scenario(base)
 
 
@@ -478,16 +483,7 @@ def test_the_instruments_still_learn_a_halved_throttle() -> None:
     """With the reference's terms as instruments a fault is still learned: half the
     throttle from 40 s, speed steps, ``b`` well down from 1 by the end (the instruments
     missing, ``z = (0, 0, F(1))``, would hold ``b`` and ``k`` at 1)."""
-    faults = [
-        {"at_s": 40.0, "kind": "scale", "channel": channel, "value": 0.5}
-        for channel in ("throttle_front", "throttle_rear")
-    ]
-    base = speed_steps_scenario(
-        duration_s=120.0,
-        controller={"adaptation": {"estimator_instruments": True}},
-        speeds=(1.0, 1.2, 0.5, 0.8),
-    )
-    scenario = type(base).model_validate({**base.model_dump(), "faults": faults})
+    scenario, _ = _throttle_scaled({"adaptation": {"estimator_instruments": True}}, 0.5)
     ctrl = AdaptiveController(scenario.controller_config(None))
     run_scenario(scenario, controller=ctrl)
     assert ctrl.est_speed.b < 0.8, ctrl.est_speed.theta

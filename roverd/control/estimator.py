@@ -465,9 +465,6 @@ class EffectivenessEstimator:
         p11 += q1 * dt
         p22 += q2 * dt
         f0, f1, f2 = phi
-        pf0 = p00 * f0 + p01 * f1 + p02 * f2
-        pf1 = p10 * f0 + p11 * f1 + p12 * f2
-        pf2 = p20 * f0 + p21 * f1 + p22 * f2
         # the sample's variance: the configured floor, or what the innovations measure
         r = self._r if self.noise_var < self._r else self.noise_var
         if self._instruments:
@@ -486,6 +483,9 @@ class EffectivenessEstimator:
             pf2 = p02 * f0 + p12 * f1 + p22 * f2
             g0, g1, g2 = pz0 / denom, pz1 / denom, pz2 / denom
         else:
+            pf0 = p00 * f0 + p01 * f1 + p02 * f2
+            pf1 = p10 * f0 + p11 * f1 + p12 * f2
+            pf2 = p20 * f0 + p21 * f1 + p22 * f2
             denom = r + f0 * pf0 + f1 * pf1 + f2 * pf2
             g0, g1, g2 = pf0 / denom, pf1 / denom, pf2 / denom
         th0, th1, th2 = self.theta
