@@ -39,6 +39,7 @@ __all__ = [
 COMPILED = (
     "roverd.control.mathutil",
     "roverd.control.rbf",
+    "roverd.control.delay",
     "roverd.control.estimator",
     "roverd.control.reference",
     "roverd.control.allocation",

@@ -17,7 +17,8 @@ import numpy as np
 import pytest
 
 from roverd.control.adaptive import AdaptiveController, disturbance_bandwidth
-from roverd.control.estimator import DelaySearch, EffectivenessEstimator, GyroBiasObserver
+from roverd.control.delay import DelaySearch
+from roverd.control.estimator import EffectivenessEstimator, GyroBiasObserver
 from roverd.control.mathutil import wrap_angle
 from roverd.control.params import AdaptationConfig
 from roverd.control.types import Command, VehicleState

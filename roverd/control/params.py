@@ -89,7 +89,7 @@ class AdaptationConfig(_Frozen):
     estimator_reference_noise_speed_m_s: NonNegative = 0.02
     estimator_reference_noise_yaw_rate_rad_s: NonNegative = 0.0
     estimator_max_filter_s: Positive = 2.0
-    # the longest steering transport delay the yaw estimator looks for (estimator.DelaySearch;
+    # the longest steering transport delay the yaw estimator looks for (delay.DelaySearch;
     # 0: none): a delay it does not know makes it learn a low b, and the inversion's gain
     # then destabilises the loop
     steering_delay_search_s: Annotated[float, Field(ge=0.0, le=0.3)] = 0.3
