@@ -61,3 +61,16 @@ def test_under_noise_adaptation_may_add_nothing_on_either_channel() -> None:
     assert judge("noise-x3-gyro-bias-mujoco", worse_speed)[1] == ["speed 1.02 x fixed"]
     saturating = {**ok, "saturation_fraction_adaptive": _spread(0.05)}
     assert judge("noise-x3-gyro-bias-mujoco", saturating)[1] == ["saturated 5.0% against 2.0%"]
+
+
+def test_a_fault_free_cruise_is_held_to_the_noise_rows_bar_not_the_floor() -> None:
+    """A cruise's speed 1.5 x fixed is within the 0.01 m/s floor of "no harm"; it is
+    not within "adaptation never adds noise"."""
+    drift = _entry(
+        "heading",
+        {"heading": (0.002, 0.003), "speed": (0.0045, 0.003)},
+        saturation_fraction_adaptive=0.01,
+        saturation_fraction_fixed=0.04,
+    )
+    assert judge("cruise-nominal-mujoco", drift)[1] == ["speed 1.50 x fixed"]
+    assert judge("paper-path-mujoco", drift)[1] == []

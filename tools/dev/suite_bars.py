@@ -7,8 +7,9 @@ Which bar a scenario is held to comes from its name, as in docs/tuning.md (the s
 activity at most 1.5 x the baseline's (no chatter); the other ``crisp-*`` (the
 paper's model on the crisp rover, no tuning) and the guidance's fault-free
 ``paper-path-*`` and ``offset-start-*`` "no harm": at most 1.0 x fixed plus the
-floor; ``noise-*`` at most 1.0 x fixed on both channels, no floor, and on an
-actuator limit at most 2 points more often than fixed; every other scenario
+floor; ``noise-*`` and the fault-free ``cruise-*`` ("adaptation never adds
+noise") at most 1.0 x fixed on both channels, no floor, and on an actuator
+limit at most 2 points more often than fixed; every other scenario
 is a fault: at most 0.5 x fixed and 0.7 x the baseline on the fault's channel.
 Every scenario: the other channel at most 1.1 x the better of fixed and
 baseline plus the floor, and, with a mid-run fault, recovery within 30 s.
@@ -25,6 +26,7 @@ from typing import Any
 
 FLOOR = {"speed": 0.01, "heading": 0.002}
 NO_FAULT = ("paper-path", "offset-start")  # the guidance's scenarios: no fault, "no harm"
+NEVER_WORSE = ("noise-", "cruise-")  # no fault: adaptation must not add noise, no floor
 RECOVERY_BAR_S = 30.0
 CHATTER_BAR = 1.5  # a tuned crisp rover's steering activity, at most this x the baseline's
 SATURATION_POINTS = 0.02  # under noise, on an actuator limit at most this more than fixed
@@ -72,7 +74,7 @@ def judge(name: str, e: dict[str, Any]) -> tuple[list[str], list[str]]:
         bar_f, bar_b = "<= 1.0 + floor (no harm)", "-"
         if a > f + FLOOR[channel]:
             misses.append("worse than fixed")
-    elif name.startswith("noise-"):
+    elif name.startswith(NEVER_WORSE):
         bar_f, bar_b = "<= 1.0 both channels, saturation + 2 points", "-"
         for ch in (channel, other):
             a_ch, f_ch = _med(e[f"{ch}_adaptive"]) or 0.0, _med(e[f"{ch}_fixed"]) or 0.0
