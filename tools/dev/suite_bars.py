@@ -29,7 +29,7 @@ NO_FAULT = ("paper-path", "offset-start")  # the guidance's scenarios: no fault,
 NEVER_WORSE = ("noise-", "cruise-")  # no fault: adaptation must not add noise, no floor
 RECOVERY_BAR_S = 30.0
 CHATTER_BAR = 1.5  # a tuned crisp rover's steering activity, at most this x the baseline's
-SATURATION_POINTS = 0.02  # under noise, on an actuator limit at most this more than fixed
+SATURATION_POINTS = 0.02  # noise and cruise rows: on an actuator limit at most this over fixed
 
 
 def _med(spread: dict[str, Any]) -> float | None:
