@@ -430,8 +430,8 @@ def test_a_steering_delay_the_model_does_not_know_is_found_and_the_loop_holds() 
 
 def _held_drive_b(speed_m_s: float, margin: float, noise: float = 0.0) -> float:
     """The speed channel's ``b`` after 10 s of asking for 1.5 m/s of a rover whose measured
-    speed stays at ``speed_m_s`` (plus white noise): a drive that does nothing. Before,
-    10 s asked to hold that speed, as a rover waits in HOLD: the noise is measured."""
+    speed stays at ``speed_m_s`` (plus white noise): a drive that does nothing. The first
+    10 s ask to hold that speed, as a rover waits in HOLD, so the noise is measured."""
     cfg = controller_config({"adaptation": {"standstill_noise_margin": margin}})
     ctrl = AdaptiveController(cfg)
     rng = random.Random(5)
