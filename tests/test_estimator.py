@@ -488,3 +488,46 @@ def test_the_instruments_still_learn_a_halved_throttle() -> None:
     ctrl = AdaptiveController(scenario.controller_config(None))
     run_scenario(scenario, controller=ctrl)
     assert ctrl.est_speed.b < 0.8, ctrl.est_speed.theta
+
+
+def _gated(change_threshold: float = 0.3) -> EffectivenessEstimator:
+    return EffectivenessEstimator(
+        filter_tau_s=0.2,
+        gain_bandwidth_rad_s=0.3,
+        disturbance_bandwidth_rad_s=8.0,
+        noise_density=1e-4,
+        b_bounds=(0.2, 5.0),
+        d_limit=3.0,
+        covariance_limit=1.0,
+        quiet_fraction=0.01,
+        change_threshold=change_threshold,
+        change_window_s=1.0,
+        change_hold_s=20.0,
+    )
+
+
+def test_the_change_gated_walk_holds_still_under_noise() -> None:
+    """Three times the NAV420's speed noise on a plant that is the model: with the walk
+    quiet, ``d`` wanders at most half as much as with the walk whole, and no change is seen."""
+    truth = [(0.0, 1.0, 1.0, 0.0)]
+    whole = np.array(_drive(_estimator(), 120.0, truth, noise=0.06)[round(40.0 / DT) :])
+    gated_est = _gated()
+    gated = np.array(_drive(gated_est, 120.0, truth, noise=0.06)[round(40.0 / DT) :])
+    assert gated_est.changes == 0
+    assert float(np.std(gated[:, 2])) < 0.5 * float(np.std(whole[:, 2]))
+    assert abs(float(np.mean(gated[:, 0])) - 1.0) < 0.1
+
+
+def test_the_change_gated_walk_sees_a_step_and_learns_it_and_a_deaf_one_does_not() -> None:
+    """Mass doubled at 60 s: the detector fires and the covariance reset learns the step
+    within 10 s (prediction error 0.023 m/s^2 rms from 70 s, the whole walk's 0.081); with
+    the detector deaf (a threshold no mean reaches) the quiet walk is still wrong (0.12)."""
+    truth = [(0.0, 1.0, 1.0, 0.0), (60.0, 0.5, 0.5, 0.0)]
+    est = _gated()
+    history = _drive(est, 120.0, truth, noise=0.02)
+    assert est.changes >= 1
+    assert _rms_prediction_error(history, 60.0, 60.5) > 0.15  # the step is seen
+    assert _rms_prediction_error(history, 70.0, 90.0) < 0.05
+    deaf = _gated(change_threshold=1e9)
+    assert _rms_prediction_error(_drive(deaf, 120.0, truth, noise=0.02), 70.0, 90.0) > 0.08
+    assert deaf.changes == 0

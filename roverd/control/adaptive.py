@@ -108,6 +108,7 @@ class AdaptiveController:
             ad.estimator_disturbance_bandwidth_rad_s,
             ad.estimator_reference_noise_speed_m_s,
             instruments=ad.estimator_instruments,
+            quiet_fraction=ad.estimator_quiet_fraction_speed,
         )
         self.est_yaw = _estimator(
             ad,
@@ -193,6 +194,12 @@ class AdaptiveController:
         """The steering's transport delay the yaw estimator found and uses (0: none found,
         or not searched: ``adaptation.steering_delay_search_s``)."""
         return self.est_yaw.delay_s
+
+    @property
+    def speed_changes(self) -> int:
+        """The changes of the speed plant the speed estimator has seen and relearned since
+        the start (estimator.py, "Change-gated random walk"; 0 with the walk always whole)."""
+        return self.est_speed.changes
 
     @property
     def active(self) -> ActiveController:
@@ -469,6 +476,7 @@ def _estimator(
     reference_noise: float,
     max_delay_s: float = 0.0,
     instruments: bool = False,
+    quiet_fraction: float = 1.0,
 ) -> EffectivenessEstimator:
     """One channel's effectiveness estimator; the two differ in noise floor, ``d`` bound
     and bandwidth, and whether the damping's scale is learned."""
@@ -485,4 +493,8 @@ def _estimator(
         max_filter_tau_s=ad.estimator_max_filter_s,
         max_delay_s=max_delay_s,
         instruments=instruments,
+        quiet_fraction=quiet_fraction,
+        change_threshold=ad.estimator_change_threshold,
+        change_window_s=ad.estimator_change_window_s,
+        change_hold_s=ad.estimator_change_hold_s,
     )

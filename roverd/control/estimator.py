@@ -43,7 +43,21 @@ configured noise floor and the innovations' running variance (Mehra), the
 covariance's trace is bounded (no wind-up while a direction is not excited),
 ``b`` projected onto ``[b_min, b_max]``, ``k`` onto ``[0, b_max]``
 and ``d`` onto ``[-d_max, d_max]``; no update while the caller says the data say nothing
-(saturated, standstill, too slow to steer). Convergence: with ``phi = [F(g),
+(saturated, standstill, too slow to steer).
+
+Change-gated random walk (``quiet_fraction`` < 1, the speed channel): a random walk at
+the bandwidth a fault needs is, on a plant that has not changed, a disturbance observer
+that hands the sensor's noise to the actuator and lets the estimate wander at 0.05-1 Hz
+(docs/controller.md, "The change-gated random walk"). So the walk runs at
+``quiet_fraction`` of its intensity until the innovations say the plant changed -- their
+mean, normalised by the deviation the filter expects and averaged over
+``change_window_s``, beyond ``change_threshold`` -- and then at its whole intensity,
+decaying over ``change_hold_s``; at the detection the covariance is raised back to its
+initial value on every learned parameter, so that a change is learned at once
+(covariance resetting on a change detector: Goodwin and Sin, *Adaptive Filtering
+Prediction and Control*, 1984, ch. 3; Astrom and Wittenmark, *Adaptive Control*, ch. 11).
+The walk starts whole: the plant is not yet known. A false alarm costs the walk's whole
+intensity for a while, which is the estimator without the gate. Convergence: with ``phi = [F(g),
 -F(c), F(1)]`` persistently exciting, the RLS error ``theta~`` decays like
 ``lambda^k`` (Ioannou and Sun, ch. 4); without it the estimate stays where
 the data put it and the bounded covariance caps how fast noise can move it.
@@ -117,6 +131,10 @@ class EffectivenessEstimator:
         max_filter_tau_s: float = 0.0,
         max_delay_s: float = 0.0,
         instruments: bool = False,
+        quiet_fraction: float = 1.0,
+        change_threshold: float = 0.3,
+        change_window_s: float = 1.0,
+        change_hold_s: float = 20.0,
     ) -> None:
         """``learn_damping`` False: ``k`` stays the model's 1 (its variance is zero and has
         no random walk), and only ``b`` and ``d`` are learned.
@@ -138,6 +156,11 @@ class EffectivenessEstimator:
         of the signal's second difference) and the filter lengthens as its square,
         up to ``max_filter_tau_s``, so that the noise the estimate hands back to the
         controlled signal stays what it is at the reference (see :meth:`filter_tau_s`).
+
+        ``quiet_fraction`` < 1: the random walk's intensity while no change is seen
+        (the module's docstring, "Change-gated random walk"); ``change_threshold`` the
+        innovations' normalised mean over ``change_window_s`` that is a change, after
+        which the walk is whole for about ``change_hold_s``. 1: the walk always whole.
         """
         self._sign = sign  # -1 only in tests: the wrong sign must be seen to fail
         self._tau0 = self._tau = filter_tau_s
@@ -156,6 +179,13 @@ class EffectivenessEstimator:
         self._p_limit = covariance_limit
         self._p0 = initial_covariance
         self._instruments = instruments
+        self._quiet = min(1.0, max(0.0, quiet_fraction))
+        self._change_threshold = change_threshold
+        self._change_window_s = change_window_s
+        self._change_hold_s = change_hold_s
+        self._window_alpha = 0.0  # of the innovations' mean a tick (from dt, in _set_dt)
+        self._hold_decay = 1.0
+        self.changes = 0  # changes detected since the start (not reset: a count for the log)
         self._search: DelaySearch | None = (
             DelaySearch(max_delay_s, b_bounds) if max_delay_s > 0.0 else None
         )
@@ -181,6 +211,8 @@ class EffectivenessEstimator:
         self._g_filtered = 0.0  # F(g) of the model's tick (with a search, beside phi's)
         self.residual = 0.0
         self.noise_var = 0.0  # running mean of the squared innovation
+        self._innovation_mean = 0.0  # normalised, over change_window_s
+        self._alert = 1.0  # the random walk's whole intensity: 1 just after a change
         self._x_prev2: float | None = None
         # running median of |second difference|, started at the reference noise's
         self._d2_median = self._d2_floor
@@ -234,6 +266,8 @@ class EffectivenessEstimator:
         self._r = self._r_density / dt_s  # a sample's variance from the noise density
         self._r_alpha = min(1.0, dt_s / NOISE_TIME_CONSTANT_S)
         self._noise_step = dt_s / SENSOR_NOISE_TIME_CONSTANT_S
+        self._window_alpha = min(1.0, dt_s / self._change_window_s)
+        self._hold_decay = math.exp(-dt_s / self._change_hold_s)
 
     def observe(self, x: float, dt_s: float, learn: bool) -> bool:
         """Filter the new sample ``x``; one RLS step when ``learn``. Returns whether it learned.
@@ -324,9 +358,15 @@ class EffectivenessEstimator:
         (p00, p01, p02), (p10, p11, p12), (p20, p21, p22) = self._p
         dt = self._dt
         q0, q1, q2 = self._q
-        p00 += q0 * dt  # the random walk: what may have changed since
-        p11 += q1 * dt
-        p22 += q2 * dt
+        quiet = self._quiet
+        if quiet < 1.0:
+            walk = dt * (quiet + (1.0 - quiet) * self._alert)
+            self._alert *= self._hold_decay
+        else:
+            walk = dt
+        p00 += q0 * walk  # the random walk: what may have changed since
+        p11 += q1 * walk
+        p22 += q2 * walk
         f0, f1, f2 = phi
         # the sample's variance: the configured floor, or what the innovations measure
         r = self._r if self.noise_var < self._r else self.noise_var
@@ -377,10 +417,36 @@ class EffectivenessEstimator:
             n00, n01, n02 = n00 * s, n01 * s, n02 * s
             n10, n11, n12 = n10 * s, n11 * s, n12 * s
             n20, n21, n22 = n20 * s, n21 * s, n22 * s
+        if quiet < 1.0 and self._changed(err / math.sqrt(r)):
+            # covariance resetting: what changed is learned at once (a larger diagonal
+            # keeps the covariance positive definite)
+            p0 = self._p0
+            n00 = p0 if n00 < p0 else n00
+            if self._learn_damping:
+                n11 = p0 if n11 < p0 else n11
+            n22 = p0 if n22 < p0 else n22
         self._p = [[n00, n01, n02], [n10, n11, n12], [n20, n21, n22]]
         self.theta = [b, k, d]
         self.residual = err
         return True
+
+    def _changed(self, z: float) -> bool:
+        """One normalised innovation into the change detector; whether a change starts."""
+        m = self._innovation_mean + self._window_alpha * (z - self._innovation_mean)
+        self._innovation_mean = m
+        if not (m > self._change_threshold or m < -self._change_threshold):
+            return False
+        starts = self._alert < 0.5
+        self._alert = 1.0
+        if starts:
+            self.changes += 1
+        return starts
+
+    @property
+    def alert(self) -> float:
+        """The random walk's share of its whole intensity beyond ``quiet_fraction``:
+        1 at the start and just after a change, decaying over ``change_hold_s``."""
+        return self._alert
 
     def control_term_for(self, nu: float, damping_term: float) -> float:
         """The model control term ``g`` to ask for so that ``b g - k c + d = nu``."""

@@ -94,9 +94,18 @@ class AdaptationConfig(_Frozen):
     # then destabilises the loop
     steering_delay_search_s: Annotated[float, Field(ge=0.0, le=0.3)] = 0.3
     # the speed estimate correlates its error with the reference's terms, not the applied
-    # ones, which carry the sensor's noise through the feedback (estimator.py). Off: it
-    # removes a drift while cruising, but learns a lost drive more slowly (controller.md)
-    estimator_instruments: bool = False
+    # ones, which carry the sensor's noise through the feedback (estimator.py): it removes
+    # a drift while cruising; alone it learned a lost drive slowly, which the change-gated
+    # walk's covariance reset below makes up for (controller.md)
+    estimator_instruments: bool = True
+    # the speed estimate's random walk while its innovations show no change, as a fraction
+    # of its whole intensity (1: always whole); a change (their normalised mean over the
+    # window beyond the threshold) makes it whole again for about the hold, and raises
+    # the covariance to its initial value (estimator.py, "Change-gated random walk")
+    estimator_quiet_fraction_speed: Annotated[float, Field(gt=0.0, le=1.0)] = 0.01
+    estimator_change_threshold: Positive = 0.3
+    estimator_change_window_s: Positive = 1.0
+    estimator_change_hold_s: Positive = 20.0
     effectiveness_bounds: tuple[Positive, Positive] = (0.2, 5.0)
     speed_disturbance_limit_m_s2: Positive = 3.0
     yaw_disturbance_limit_rad_s2: Positive = 3.0
