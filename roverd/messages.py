@@ -602,7 +602,8 @@ class Status(_Msg):
         _field(
             "adaptation state: enabled, fault, controller_active, fallback_reason, fallbacks,"
             " weight norms, steering_delay_s (the steering's transport delay the yaw"
-            " estimate found and allows for, 0: none) [s]"
+            " estimate found and allows for, 0: none) [s], speed_changes (the changes of"
+            " the speed plant the estimate has seen and relearned since the start)"
         ),
     ]
     nav420: Annotated[

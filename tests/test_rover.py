@@ -309,3 +309,18 @@ def test_a_steering_delay_in_use_is_in_the_status_and_the_log() -> None:
     assert len(told) == 1 and told[0]["steering_delay_s"] == 0.13
     assert told[0]["log_level"] == "warning"
     assert json.loads(rig.link.status[-1])["adaptation"]["steering_delay_s"] == 0.13
+
+
+def test_a_change_of_the_speed_plant_is_in_the_status_and_the_log() -> None:
+    rig = Rig()
+    rig.run(0.2)
+    assert json.loads(rig.link.status[-1])["adaptation"]["speed_changes"] == 0
+    # what the speed estimator's change detector concludes from a jump in its innovations
+    # (tests/test_estimator.py sees one from data); here set, to see it told
+    with structlog.testing.capture_logs() as logs:
+        rig.rover.controller.est_speed.changes = 1
+        rig.run(1.5)
+    told = [entry for entry in logs if entry["event"].startswith("speed plant changed")]
+    assert len(told) == 1 and told[0]["speed_changes"] == 1
+    assert told[0]["log_level"] == "warning"
+    assert json.loads(rig.link.status[-1])["adaptation"]["speed_changes"] == 1

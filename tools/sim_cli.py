@@ -38,6 +38,7 @@ SUMMARY_KEYS = (
     ("slides", "slides"),
     ("lowest_lateral_accel_m_s2", "lowest lateral m/s2"),
     ("steering_delay_s", "steering delay found s"),
+    ("speed_changes", "speed plant changes seen"),
     ("standstill_drift_m", "standstill drift m"),
     ("standstill_heading_change_rad", "standstill turn rad"),
     ("saturation_fraction", "saturated"),

@@ -119,6 +119,7 @@ class Reporter:
         self._slides = 0  # the follower's slides last told of
         self._lateral = math.inf  # and the lateral acceleration its profile was planned for
         self._steering_delay_s = 0.0  # the steering delay the controller found, last told of
+        self._speed_changes = 0  # the speed plant's changes the estimate saw, last told of
         # the daemon sets it once, before the loop starts (roverd.loop.realtime.prepare_process)
         self.process: ProcessStatus | None = None
 
@@ -165,6 +166,11 @@ class Reporter:
         if delay_s != self._steering_delay_s:
             run(self._tell_of_steering_delay, (delay_s, self._steering_delay_s))
             self._steering_delay_s = delay_s
+        speed_changes = rover.controller.speed_changes
+        if speed_changes != self._speed_changes:
+            if speed_changes > self._speed_changes:
+                run(self._tell_of_speed_change, speed_changes)
+            self._speed_changes = speed_changes
         # the status (the dearest message) goes out on a tick without telemetry when it can
         if link is not None and ticks % self._status_every == self._status_phase:
             run(self._publish_status, self._status_parts(now_s))
@@ -240,6 +246,14 @@ class Reporter:
             )
         else:
             log.info("steering delay: back to none", previous_s=round(before_s, 3))
+
+    @staticmethod
+    def _tell_of_speed_change(changes: int) -> None:
+        log.warning(
+            "speed plant changed: the speed estimate's innovations left their bound;"
+            " it relearns at its whole rate",
+            speed_changes=changes,
+        )
 
     def _publish_telemetry(self, snap: TickSnapshot) -> None:
         link = self.rover.link
@@ -438,6 +452,7 @@ class Reporter:
                 "fallback_reason": controller.fallback_reason,
                 "fallbacks": controller.fallbacks,
                 "steering_delay_s": controller.steering_delay_s,
+                "speed_changes": controller.speed_changes,
                 "weight_norm_speed": controller.nn_speed.weight_norm,
                 "weight_norm_yaw": controller.nn_yaw.weight_norm,
             },

@@ -630,6 +630,7 @@ def run_scenario(
     metrics.update(report.metrics(tr, n))
     if isinstance(ctrl, AdaptiveController) and ctrl.cfg.adaptation.enabled:
         metrics["steering_delay_s"] = ctrl.steering_delay_s  # the delay its estimate found
+        metrics["speed_changes"] = ctrl.speed_changes  # the speed plant's changes it saw
     metrics["realtime_factor"] = scenario.duration_s / wall if wall > 0 else math.inf
     return RunResult(scenario.name, label, tr, metrics)
 

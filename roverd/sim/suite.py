@@ -39,6 +39,7 @@ KEPT_METRICS = (
     "slides",
     "lowest_lateral_accel_m_s2",
     "steering_delay_s",
+    "speed_changes",
     "min_speed_m_s",
     "saturation_fraction",
     "throttle_activity",
