@@ -531,3 +531,14 @@ def test_the_change_gated_walk_sees_a_step_and_learns_it_and_a_deaf_one_does_not
     deaf = _gated(change_threshold=1e9)
     assert _rms_prediction_error(_drive(deaf, 120.0, truth, noise=0.02), 70.0, 90.0) > 0.08
     assert deaf.changes == 0
+
+
+def test_two_changes_six_seconds_apart_are_both_seen_and_learned() -> None:
+    """The mass doubled at 60 s and back at 66 s: each is a change of its own, with its own
+    covariance reset, and the model is right again within 10 s of the second."""
+    truth = [(0.0, 1.0, 1.0, 0.0), (60.0, 0.5, 0.5, 0.0), (66.0, 1.0, 1.0, 0.0)]
+    est = _gated()
+    history = _drive(est, 100.0, truth, noise=0.02)
+    assert est.changes == 2
+    assert _rms_prediction_error(history, 76.0, 100.0) < 0.05
+    assert abs(history[-1][0] - 1.0) < 0.1

@@ -50,14 +50,18 @@ the bandwidth a fault needs is, on a plant that has not changed, a disturbance o
 that hands the sensor's noise to the actuator and lets the estimate wander at 0.05-1 Hz
 (docs/controller.md, "The change-gated random walk"). So the walk runs at
 ``quiet_fraction`` of its intensity until the innovations say the plant changed -- their
-mean, normalised by the deviation the filter expects and averaged over
-``change_window_s``, beyond ``change_threshold`` -- and then at its whole intensity,
-decaying over ``change_hold_s``; at the detection the covariance is raised back to its
-initial value on every learned parameter, so that a change is learned at once
-(covariance resetting on a change detector: Goodwin and Sin, *Adaptive Filtering
-Prediction and Control*, 1984, ch. 3; Astrom and Wittenmark, *Adaptive Control*, ch. 11).
-The walk starts whole: the plant is not yet known. A false alarm costs the walk's whole
-intensity for a while, which is the estimator without the gate. Convergence: with ``phi = [F(g),
+mean, each divided by the sample deviation the update uses (the innovations' running
+rms over 10 s, floored by the configured noise), averaged over ``change_window_s``,
+beyond ``change_threshold`` -- and then at its whole intensity, back toward the quiet one
+with the time constant ``change_hold_s`` once the mean is within half the threshold; at
+the change's start the covariance's diagonal is raised back to its initial value on every
+learned parameter, so that the change is learned at once (covariance resetting on a
+change detector: Goodwin and Sin, *Adaptive Filtering Prediction and Control*, 1984, ch.
+3; Astrom and Wittenmark, *Adaptive Control*, ch. 11). The window and the hold count
+learning ticks: a saturated or standstill tick says nothing and moves neither. The walk
+starts whole (the plant is not yet known), and the start's learning is not a change. A
+false alarm costs the walk's whole intensity for a while and a covariance reset, which is
+what the estimator without the gate does all the time. Convergence: with ``phi = [F(g),
 -F(c), F(1)]`` persistently exciting, the RLS error ``theta~`` decays like
 ``lambda^k`` (Ioannou and Sun, ch. 4); without it the estimate stays where
 the data put it and the bounded covariance caps how fast noise can move it.
@@ -213,6 +217,8 @@ class EffectivenessEstimator:
         self.noise_var = 0.0  # running mean of the squared innovation
         self._innovation_mean = 0.0  # normalised, over change_window_s
         self._alert = 1.0  # the random walk's whole intensity: 1 just after a change
+        self._in_change = False  # the mean beyond the threshold, not yet back within half
+        self._armed = False  # the start's hold is over: a change can be told from it
         self._x_prev2: float | None = None
         # running median of |second difference|, started at the reference noise's
         self._d2_median = self._d2_floor
@@ -431,16 +437,34 @@ class EffectivenessEstimator:
         return True
 
     def _changed(self, z: float) -> bool:
-        """One normalised innovation into the change detector; whether a change starts."""
+        """One normalised innovation into the change detector; whether a change starts.
+
+        A change starts when the mean passes the threshold and lasts until it is back
+        within half of it (a mean that hovers at the threshold is one change, not many);
+        the walk stays whole while it lasts. Until the start's hold has decayed to half
+        with the mean within the threshold, the start's own learning is not a change: a
+        mean beyond it holds the walk whole as a change would, uncounted, unreset.
+        """
         m = self._innovation_mean + self._window_alpha * (z - self._innovation_mean)
         self._innovation_mean = m
-        if not (m > self._change_threshold or m < -self._change_threshold):
+        threshold = self._change_threshold
+        if self._in_change:
+            if -0.5 * threshold < m < 0.5 * threshold:
+                self._in_change = False
+            else:
+                self._alert = 1.0
             return False
-        starts = self._alert < 0.5
+        if -threshold <= m <= threshold:
+            if not self._armed:
+                self._armed = self._alert < 0.5
+            return False
+        if not self._armed:
+            self._alert = 1.0  # the start's learning goes on
+            return False
+        self._in_change = True
         self._alert = 1.0
-        if starts:
-            self.changes += 1
-        return starts
+        self.changes += 1
+        return True
 
     @property
     def alert(self) -> float:
