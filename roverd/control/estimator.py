@@ -163,8 +163,9 @@ class EffectivenessEstimator:
 
         ``quiet_fraction`` < 1: the random walk's intensity while no change is seen
         (the module's docstring, "Change-gated random walk"); ``change_threshold`` the
-        innovations' normalised mean over ``change_window_s`` that is a change, after
-        which the walk is whole for about ``change_hold_s``. 1: the walk always whole.
+        innovations' normalised mean over ``change_window_s`` that is a change; the walk
+        is whole while it lasts, then decays back with the time constant
+        ``change_hold_s``. 1: the walk always whole.
         """
         self._sign = sign  # -1 only in tests: the wrong sign must be seen to fail
         self._tau0 = self._tau = filter_tau_s
@@ -465,12 +466,6 @@ class EffectivenessEstimator:
         self._alert = 1.0
         self.changes += 1
         return True
-
-    @property
-    def alert(self) -> float:
-        """The random walk's share of its whole intensity beyond ``quiet_fraction``:
-        1 at the start and just after a change, decaying over ``change_hold_s``."""
-        return self._alert
 
     def control_term_for(self, nu: float, damping_term: float) -> float:
         """The model control term ``g`` to ask for so that ``b g - k c + d = nu``."""

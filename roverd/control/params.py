@@ -100,8 +100,9 @@ class AdaptationConfig(_Frozen):
     estimator_instruments: bool = True
     # the speed estimate's random walk while its innovations show no change, as a fraction
     # of its whole intensity (1: always whole); a change (their normalised mean over the
-    # window beyond the threshold) makes it whole again for about the hold, and raises
-    # the covariance to its initial value (estimator.py, "Change-gated random walk")
+    # window beyond the threshold, until back within half of it) makes it whole, then
+    # decaying back with the hold's time constant, and raises the covariance to its
+    # initial value (estimator.py, "Change-gated random walk")
     estimator_quiet_fraction_speed: Annotated[float, Field(gt=0.0, le=1.0)] = 0.01
     estimator_change_threshold: Positive = 0.3
     estimator_change_window_s: Positive = 1.0
